@@ -1,0 +1,1 @@
+//! Synthetic phantoms with analytic truth. STUB — to be implemented.

@@ -1,0 +1,1 @@
+//! The pipeline: loading, extraction per label, measurement, writing, report.
