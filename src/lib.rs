@@ -7,6 +7,7 @@
 //! `DESIGN.md` for the pipeline.
 #![warn(missing_docs)]
 
+pub mod cli;
 pub mod error;
 pub mod extract;
 pub mod io;

@@ -1,1 +1,4 @@
-fn main(){}
+//! The `medsurf` command-line tool; see `medsurf --help`.
+fn main() -> std::process::ExitCode {
+    medsurf::cli::main()
+}

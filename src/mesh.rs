@@ -75,21 +75,34 @@ impl Mesh {
     pub fn append(&mut self, other: &Mesh) {
         let off = self.positions.len() as u32;
         self.positions.extend_from_slice(&other.positions);
-        self.triangles.extend(other.triangles.iter().map(|t| [t[0] + off, t[1] + off, t[2] + off]));
+        self.triangles.extend(
+            other
+                .triangles
+                .iter()
+                .map(|t| [t[0] + off, t[1] + off, t[2] + off]),
+        );
         merge_attrs(&mut self.point_data, &other.point_data);
         merge_attrs(&mut self.cell_data, &other.cell_data);
     }
 
     /// Adds (or replaces) a per-face attribute. Panics if the length is wrong.
     pub fn set_cell_data(&mut self, name: &str, a: Attribute) {
-        assert_eq!(a.len(), self.triangles.len(), "cell attribute {name} has wrong length");
+        assert_eq!(
+            a.len(),
+            self.triangles.len(),
+            "cell attribute {name} has wrong length"
+        );
         self.cell_data.retain(|(n, _)| n != name);
         self.cell_data.push((name.to_string(), a));
     }
 
     /// Adds (or replaces) a per-vertex attribute. Panics if the length is wrong.
     pub fn set_point_data(&mut self, name: &str, a: Attribute) {
-        assert_eq!(a.len(), self.positions.len(), "point attribute {name} has wrong length");
+        assert_eq!(
+            a.len(),
+            self.positions.len(),
+            "point attribute {name} has wrong length"
+        );
         self.point_data.retain(|(n, _)| n != name);
         self.point_data.push((name.to_string(), a));
     }
@@ -107,7 +120,9 @@ impl Mesh {
                 *v = map[*v as usize];
             }
         }
-        if next as usize == self.positions.len() && map.iter().enumerate().all(|(i, &m)| m == i as u32) {
+        if next as usize == self.positions.len()
+            && map.iter().enumerate().all(|(i, &m)| m == i as u32)
+        {
             return;
         }
         let mut pos = vec![Vec3::ZERO; next as usize];

@@ -52,14 +52,20 @@ impl Topology {
     }
     /// 2-manifold: no non-manifold edge or vertex, consistently oriented.
     pub fn manifold(&self) -> bool {
-        self.nonmanifold_edges == 0 && self.nonmanifold_vertices == 0 && self.inconsistent_edges == 0
+        self.nonmanifold_edges == 0
+            && self.nonmanifold_vertices == 0
+            && self.inconsistent_edges == 0
     }
 }
 
 /// Computes the topology summary.
 pub fn topology(mesh: &Mesh) -> Topology {
     let em = EdgeMap::new(mesh);
-    let mut t = Topology { faces: mesh.num_faces(), edges: em.edges.len(), ..Default::default() };
+    let mut t = Topology {
+        faces: mesh.num_faces(),
+        edges: em.edges.len(),
+        ..Default::default()
+    };
     for faces in em.edges.values() {
         match faces.len() {
             1 => t.boundary_edges += 1,
@@ -147,7 +153,9 @@ struct UnionFind {
 
 impl UnionFind {
     fn new(n: usize) -> Self {
-        UnionFind { parent: (0..n).collect() }
+        UnionFind {
+            parent: (0..n).collect(),
+        }
     }
     fn find(&mut self, mut i: usize) -> usize {
         while self.parent[i] != i {
@@ -244,4 +252,15 @@ mod tests {
         assert_eq!(t.nonmanifold_vertices, 1);
         assert_eq!(t.nonmanifold_edges, 0);
     }
+}
+
+/// STUB: distance from points to the mesh surface.
+pub fn distance_points_to_mesh(points: &[DVec3], mesh: &Mesh) -> DistanceStats {
+    let _ = (points, mesh);
+    unimplemented!()
+}
+
+/// STUB: two-sided distances.
+pub fn hausdorff(a: &Mesh, b: &Mesh) -> (DistanceStats, DistanceStats) {
+    (distance_mesh_to_mesh(a, b), distance_mesh_to_mesh(b, a))
 }

@@ -1,1 +1,621 @@
-//! The pipeline: loading, extraction per label, measurement, writing, report.
+//! The pipeline: the only place that chains stages.
+//!
+//! `load → (threshold) → select labels → extract per label → measure → write → report`.
+//! Each stage is timed; the effective configuration and every measurement go into the
+//! [`Report`], whose JSON form is the contract in DESIGN.md (`input`, `config`,
+//! `timings_s`, `surfaces[]`).
+//!
+//! Smoothing, component filtering and decimation are not stages yet; `run` therefore
+//! writes the raw extraction (the `raw` preset).
+
+use crate::error::{Error, Result};
+use crate::extract::cuberille::{cuberille, CuberilleOptions};
+use crate::extract::marching_cubes::{marching_cubes, McOptions};
+use crate::io::vtk::VtkWriteOptions;
+use crate::io::{self, Image, Space};
+use crate::mesh::{Attribute, Mesh};
+use crate::metrics;
+use crate::phantom::{self, Phantom};
+use crate::volume::{LabelMap, Volume};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Surface extraction method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// Exposed voxel faces; exact voxel volume.
+    Cuberille,
+    /// Topologically consistent marching cubes.
+    #[default]
+    Mc,
+}
+
+/// Which labels to extract.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum LabelSelection {
+    /// Every non-zero label present.
+    #[default]
+    All,
+    /// These labels (each must be present).
+    List(Vec<u16>),
+}
+
+/// The effective configuration of a run; written into every report.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunOptions {
+    /// Extractor.
+    pub method: Method,
+    /// Isovalue for scalar input: extract `{f = iso}` of the intensities (samples ≥ iso
+    /// inside). `None` for label input (each label at 0.5 on its mask).
+    pub iso: Option<f32>,
+    /// Threshold window `[lo, hi]` turning an intensity volume into a mask (label 1).
+    pub threshold: Option<(f32, Option<f32>)>,
+    /// Labels to extract.
+    pub labels: LabelSelection,
+    /// Frame of the written coordinates.
+    pub space: Space,
+    /// zlib-compress `.vtp` output.
+    pub compress: bool,
+    /// Also measure against the analytic truth when the input is a phantom.
+    pub measure_truth: bool,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        RunOptions {
+            method: Method::Mc,
+            iso: None,
+            threshold: None,
+            labels: LabelSelection::All,
+            space: Space::Lps,
+            compress: true,
+            measure_truth: true,
+        }
+    }
+}
+
+/// A loaded input: the image plus where it came from.
+#[derive(Debug, Clone)]
+pub struct Input {
+    /// The image.
+    pub image: Image,
+    /// The input string as given (path or `phantom:NAME`).
+    pub source: String,
+    /// The phantom, when the input is one (for truth measurements).
+    pub phantom: Option<Phantom>,
+    /// Loader details (header fields) for reports and `info`.
+    pub details: serde_json::Value,
+}
+
+/// Loads `INPUT`: a `.nii`/`.nii.gz` path, or `phantom:NAME` (a built-in phantom or a
+/// phantom `.toml` path), voxelised on the fly.
+pub fn load_input(source: &str) -> Result<Input> {
+    if let Some(name) = source.strip_prefix("phantom:") {
+        let ph = phantom::load(name)?;
+        let labels = ph.voxelise();
+        let details = serde_json::json!({
+            "kind": "phantom",
+            "name": ph.name,
+            "description": ph.description,
+        });
+        return Ok(Input {
+            image: Image::Labels(labels),
+            source: source.to_string(),
+            phantom: Some(ph),
+            details,
+        });
+    }
+    let path = Path::new(source);
+    if path.is_dir() {
+        return Err(Error::Usage(format!(
+            "{source}: is a folder; DICOM series input is not supported yet (NIfTI .nii/.nii.gz or phantom:NAME)"
+        )));
+    }
+    let lower = source.to_ascii_lowercase();
+    if !(lower.ends_with(".nii") || lower.ends_with(".nii.gz")) {
+        return Err(Error::Usage(format!(
+            "{source}: unsupported input; expected a .nii or .nii.gz file, or phantom:NAME"
+        )));
+    }
+    let (image, info) = io::nifti::read(path)?;
+    let mut details = serde_json::to_value(&info).unwrap_or_default();
+    if let Some(o) = details.as_object_mut() {
+        o.insert("kind".into(), "nifti".into());
+    }
+    Ok(Input {
+        image,
+        source: source.to_string(),
+        phantom: None,
+        details,
+    })
+}
+
+/// Stage timings in seconds, in execution order.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Timings(pub Vec<(String, f64)>);
+
+impl Timings {
+    fn add(&mut self, stage: &str, t: Instant) {
+        let s = t.elapsed().as_secs_f64();
+        if let Some(e) = self.0.iter_mut().find(|(n, _)| n == stage) {
+            e.1 += s;
+        } else {
+            self.0.push((stage.to_string(), s));
+        }
+    }
+}
+
+/// Accuracy against a phantom's analytic truth.
+#[derive(Debug, Clone, Serialize)]
+pub struct TruthReport {
+    /// Exact volume of the shape, mm³.
+    pub exact_volume_mm3: f64,
+    /// (mesh volume − exact) / exact.
+    pub volume_rel_error: f64,
+    /// Distance from the mesh to the true surface (|SDF| at mesh samples), mm.
+    pub mesh_to_truth_mm: metrics::DistanceStats,
+    /// Distance from true-surface samples to the mesh, mm.
+    pub truth_to_mesh_mm: metrics::DistanceStats,
+    /// Two-sided Hausdorff distance, mm.
+    pub hausdorff_mm: f64,
+}
+
+/// One extracted surface and what was measured on it.
+#[derive(Debug, Clone, Serialize)]
+pub struct SurfaceReport {
+    /// Label value (1 for a thresholded or iso surface).
+    pub label: u16,
+    /// Label name.
+    pub name: String,
+    /// File the surface was written to (the block file for `.vtm`).
+    pub file: Option<String>,
+    /// Vertex count.
+    pub vertices: usize,
+    /// Triangle count.
+    pub faces: usize,
+    /// Voxels of the label.
+    pub voxel_count: usize,
+    /// Voxel count × voxel volume, mm³.
+    pub voxel_volume_mm3: f64,
+    /// Enclosed volume of the mesh (signed tetrahedra), mm³.
+    pub volume_mm3: f64,
+    /// Surface area, mm².
+    pub area_mm2: f64,
+    /// No boundary edge.
+    pub closed: bool,
+    /// No non-manifold edge or vertex, consistent winding.
+    pub manifold: bool,
+    /// Euler characteristic.
+    pub euler: i64,
+    /// Full topology counts.
+    pub topology: metrics::Topology,
+    /// Accuracy against the analytic truth (phantom input only).
+    pub truth: Option<TruthReport>,
+}
+
+/// The case report (DESIGN.md contract).
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    /// medsurf version.
+    pub medsurf_version: String,
+    /// Input as given.
+    pub input: String,
+    /// Loader details.
+    pub input_details: serde_json::Value,
+    /// Grid of the input (dims, spacing, origin, direction columns; LPS mm).
+    pub grid: serde_json::Value,
+    /// Effective configuration.
+    pub config: RunOptions,
+    /// Output file.
+    pub output: Option<String>,
+    /// Seconds per stage.
+    pub timings_s: serde_json::Map<String, serde_json::Value>,
+    /// One entry per surface.
+    pub surfaces: Vec<SurfaceReport>,
+}
+
+/// Result of [`extract_all`]: one mesh per label, with its report.
+#[derive(Debug, Clone)]
+pub struct Extracted {
+    /// `(label, name, mesh, voxel_count)`.
+    pub surfaces: Vec<(u16, String, Mesh, usize)>,
+    /// Voxel volume, mm³.
+    pub voxel_volume: f64,
+}
+
+/// The grid as JSON (for reports and `info`).
+pub fn grid_json(g: &crate::volume::Grid) -> serde_json::Value {
+    let d = g.direction.to_cols_array_2d();
+    serde_json::json!({
+        "dims": g.dims,
+        "spacing_mm": g.spacing,
+        "origin_lps_mm": g.origin.to_array(),
+        "direction_columns": d,
+        "slice_normal": g.slice_normal().to_array(),
+        "slice_spacing_mm": g.slice_spacing(),
+        "voxel_volume_mm3": g.voxel_volume(),
+        "frame": "LPS",
+    })
+}
+
+fn select_labels(
+    present: &[(u16, usize)],
+    sel: &LabelSelection,
+    source: &str,
+) -> Result<Vec<(u16, usize)>> {
+    match sel {
+        LabelSelection::All => Ok(present.to_vec()),
+        LabelSelection::List(ls) => ls
+            .iter()
+            .map(|l| {
+                present
+                    .iter()
+                    .find(|(p, _)| p == l)
+                    .copied()
+                    .ok_or_else(|| {
+                        let have: Vec<String> =
+                            present.iter().map(|(p, _)| p.to_string()).collect();
+                        Error::Usage(format!(
+                            "{source}: label {l} is not present (labels present: {})",
+                            have.join(",")
+                        ))
+                    })
+            })
+            .collect(),
+    }
+}
+
+/// Extracts one surface per selected label (or one iso/threshold surface).
+pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> Result<Extracted> {
+    let grid = *input.image.grid();
+    let voxel_volume = grid.voxel_volume();
+    let src = &input.source;
+    let mut surfaces = Vec::new();
+
+    // Scalar route: an isosurface of the intensities.
+    if let Some(iso) = opts.iso {
+        if opts.threshold.is_some() {
+            return Err(Error::Usage(
+                "--iso and --threshold exclude each other".into(),
+            ));
+        }
+        if !iso.is_finite() {
+            return Err(Error::Usage(format!(
+                "--iso {iso}: expected a finite value"
+            )));
+        }
+        let t = Instant::now();
+        let (mesh, count) = match (&input.image, opts.method) {
+            (Image::Scalar(v), Method::Mc) => (
+                marching_cubes(v, &McOptions { iso }),
+                v.as_fortran_slice().iter().filter(|&&x| x >= iso).count(),
+            ),
+            (Image::Labels(l), Method::Mc) => {
+                let v = &l.volume;
+                (
+                    marching_cubes(v, &McOptions { iso }),
+                    v.as_fortran_slice()
+                        .iter()
+                        .filter(|&&x| x as f32 >= iso)
+                        .count(),
+                )
+            }
+            (img, Method::Cuberille) => {
+                let mask = threshold_mask(img, iso, None);
+                let c = count_nonzero(&mask);
+                (cuberille(&mask, &CuberilleOptions::default()), c)
+            }
+        };
+        timings.add("extract", t);
+        surfaces.push((1, format!("iso_{iso}"), mesh, count));
+        return finish(surfaces, voxel_volume, src);
+    }
+
+    // Label route.
+    let t = Instant::now();
+    let owned;
+    let labels: &LabelMap = match (&input.image, opts.threshold) {
+        (img, Some((lo, hi))) => {
+            if !lo.is_finite() || hi.is_some_and(|h| !h.is_finite() || h < lo) {
+                return Err(Error::Usage(format!(
+                    "--threshold {lo}:{hi:?}: expected finite LO ≤ HI"
+                )));
+            }
+            let mask = threshold_mask(img, lo, hi);
+            let vals = mask.as_fortran_slice().iter().map(|&m| m as u16).collect();
+            owned = LabelMap::new(Volume::from_fortran_vec(grid, vals));
+            &owned
+        }
+        (Image::Labels(l), None) => l,
+        (Image::Scalar(_), None) => {
+            return Err(Error::Usage(format!(
+                "{src}: the image holds intensities (float or scaled values), not labels; \
+                 give --iso VALUE or --threshold LO[:HI]"
+            )))
+        }
+    };
+    let present = labels.label_counts();
+    timings.add("labels", t);
+    if present.is_empty() {
+        return Err(Error::Empty(format!(
+            "{src}: the segmentation is empty (no non-zero voxel)"
+        )));
+    }
+    let chosen = select_labels(&present, &opts.labels, src)?;
+    for (label, count) in chosen {
+        let t = Instant::now();
+        let mask = labels.mask_of(label);
+        timings.add("labels", t);
+        let t = Instant::now();
+        let mesh = match opts.method {
+            Method::Cuberille => cuberille(&mask, &CuberilleOptions::default()),
+            Method::Mc => marching_cubes(&mask, &McOptions::default()),
+        };
+        timings.add("extract", t);
+        surfaces.push((label, labels.name_of(label), mesh, count));
+    }
+    finish(surfaces, voxel_volume, src)
+}
+
+fn finish(
+    surfaces: Vec<(u16, String, Mesh, usize)>,
+    voxel_volume: f64,
+    src: &str,
+) -> Result<Extracted> {
+    if let Some((l, _, _, _)) = surfaces.iter().find(|s| s.2.num_faces() == 0) {
+        return Err(Error::Empty(format!(
+            "{src}: label {l} produced an empty surface"
+        )));
+    }
+    Ok(Extracted {
+        surfaces,
+        voxel_volume,
+    })
+}
+
+fn count_nonzero(m: &Volume<u8>) -> usize {
+    m.as_fortran_slice().iter().filter(|&&v| v != 0).count()
+}
+
+/// A mask of the samples in `[lo, hi]` (`hi` open when `None`).
+pub fn threshold_mask(img: &Image, lo: f32, hi: Option<f32>) -> Volume<u8> {
+    let hi = hi.unwrap_or(f32::INFINITY);
+    match img {
+        Image::Scalar(v) => {
+            let vals = v
+                .as_fortran_slice()
+                .iter()
+                .map(|&x| (x >= lo && x <= hi) as u8)
+                .collect();
+            Volume::from_fortran_vec(v.grid, vals)
+        }
+        Image::Labels(l) => {
+            let v = &l.volume;
+            let vals = v
+                .as_fortran_slice()
+                .iter()
+                .map(|&x| (x as f32 >= lo && x as f32 <= hi) as u8)
+                .collect();
+            Volume::from_fortran_vec(v.grid, vals)
+        }
+    }
+}
+
+/// Output format, from the file extension.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    /// XML PolyData.
+    Vtp,
+    /// Legacy VTK 4.2 binary.
+    Vtk,
+    /// Binary STL.
+    Stl,
+    /// Multiblock: one `.vtp` per label.
+    Vtm,
+}
+
+impl Format {
+    /// Chooses the format from the output path's extension.
+    pub fn from_path(p: &Path) -> Result<Format> {
+        let ext = p
+            .extension()
+            .map(|e| e.to_string_lossy().to_ascii_lowercase())
+            .unwrap_or_default();
+        match ext.as_str() {
+            "vtp" => Ok(Format::Vtp),
+            "vtk" => Ok(Format::Vtk),
+            "stl" => Ok(Format::Stl),
+            "vtm" => Ok(Format::Vtm),
+            _ => Err(Error::Usage(format!(
+                "{}: unknown output format; expected .vtp, .vtk, .stl or .vtm",
+                p.display()
+            ))),
+        }
+    }
+}
+
+/// Writes the surfaces: `.vtm` one block per label; otherwise all labels in one mesh
+/// with a `label` cell array. Returns the file written for each surface.
+pub fn write_surfaces(
+    path: &Path,
+    surfaces: &[(u16, String, Mesh, usize)],
+    opts: &RunOptions,
+) -> Result<Vec<String>> {
+    let fmt = Format::from_path(path)?;
+    if let Some(parent) = path.parent() {
+        if !parent.as_os_str().is_empty() && !parent.exists() {
+            std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+        }
+    }
+    let vopts = VtkWriteOptions {
+        space: opts.space,
+        compress: opts.compress,
+    };
+    let labelled = |label: u16, m: &Mesh| {
+        let mut m = m.clone();
+        m.set_cell_data("label", Attribute::I32(vec![label as i32; m.num_faces()]));
+        m
+    };
+    match fmt {
+        Format::Vtm => {
+            let blocks: Vec<(String, Mesh)> = surfaces
+                .iter()
+                .map(|(l, n, m, _)| (n.clone(), labelled(*l, m)))
+                .collect();
+            io::vtk::write_vtm(path, &blocks, &vopts)?;
+            let stem = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            Ok(surfaces
+                .iter()
+                .enumerate()
+                .map(|(i, (_, n, _, _))| {
+                    format!(
+                        "{}",
+                        PathBuf::from(&stem)
+                            .join(io::vtk::block_file_name(i, n))
+                            .display()
+                    )
+                })
+                .collect())
+        }
+        _ => {
+            let mut all = Mesh::default();
+            for (l, _, m, _) in surfaces {
+                all.append(&labelled(*l, m));
+            }
+            match fmt {
+                Format::Vtp => io::vtk::write_vtp(path, &all, &vopts)?,
+                Format::Vtk => io::vtk::write_legacy(path, &all, &vopts)?,
+                Format::Stl => io::stl::write_stl(path, &all, opts.space)?,
+                Format::Vtm => unreachable!(),
+            }
+            Ok(vec![path.display().to_string(); surfaces.len()])
+        }
+    }
+}
+
+/// Measures a surface (and its truth error when the input is a phantom).
+pub fn measure(
+    label: u16,
+    name: &str,
+    mesh: &Mesh,
+    voxel_count: usize,
+    voxel_volume: f64,
+    phantom: Option<&Phantom>,
+) -> SurfaceReport {
+    let topo = metrics::topology(mesh);
+    let volume = metrics::enclosed_volume(mesh);
+    let truth = phantom.filter(|p| p.labels().contains(&label)).map(|p| {
+        let exact = p.exact_volume(label);
+        let sdf = |q: glam::DVec3| p.sdf(label, q);
+        let m2t = metrics::distance_to_sdf(mesh, &sdf);
+        let spacing = p.grid.spacing.iter().cloned().fold(f64::INFINITY, f64::min) * 0.5;
+        let samples = p.surface_samples(label, spacing);
+        let t2m = metrics::distance_points_to_mesh(&samples, mesh);
+        TruthReport {
+            exact_volume_mm3: exact,
+            volume_rel_error: (volume - exact) / exact,
+            hausdorff_mm: m2t.max.max(t2m.max),
+            mesh_to_truth_mm: m2t,
+            truth_to_mesh_mm: t2m,
+        }
+    });
+    SurfaceReport {
+        label,
+        name: name.to_string(),
+        file: None,
+        vertices: mesh.num_vertices(),
+        faces: mesh.num_faces(),
+        voxel_count,
+        voxel_volume_mm3: voxel_count as f64 * voxel_volume,
+        volume_mm3: volume,
+        area_mm2: metrics::area(mesh),
+        closed: topo.closed(),
+        manifold: topo.manifold(),
+        euler: topo.euler,
+        topology: topo,
+        truth,
+    }
+}
+
+/// Runs a whole case: load, extract, write (when `output` is given), measure, and
+/// return the report. The report is also written to `report_path` when given.
+pub fn run(
+    source: &str,
+    output: Option<&Path>,
+    report_path: Option<&Path>,
+    opts: &RunOptions,
+) -> Result<Report> {
+    if let Some(o) = output {
+        Format::from_path(o)?;
+    }
+    let mut timings = Timings::default();
+    let t = Instant::now();
+    let input = load_input(source)?;
+    timings.add("load", t);
+    let ex = extract_all(&input, opts, &mut timings)?;
+    let files = match output {
+        Some(o) => {
+            let t = Instant::now();
+            let f = write_surfaces(o, &ex.surfaces, opts)?;
+            timings.add("write", t);
+            f.into_iter().map(Some).collect()
+        }
+        None => vec![None; ex.surfaces.len()],
+    };
+    let t = Instant::now();
+    let ph = if opts.measure_truth {
+        input.phantom.as_ref()
+    } else {
+        None
+    };
+    let surfaces = ex
+        .surfaces
+        .iter()
+        .zip(files)
+        .map(|((l, n, m, c), f)| {
+            let mut r = measure(*l, n, m, *c, ex.voxel_volume, ph);
+            r.file = f;
+            r
+        })
+        .collect();
+    timings.add("measure", t);
+    let report = Report {
+        medsurf_version: env!("CARGO_PKG_VERSION").to_string(),
+        input: source.to_string(),
+        input_details: input.details.clone(),
+        grid: grid_json(input.image.grid()),
+        config: opts.clone(),
+        output: output.map(|o| o.display().to_string()),
+        timings_s: timings
+            .0
+            .iter()
+            .map(|(k, v)| (k.clone(), serde_json::json!(v)))
+            .collect(),
+        surfaces,
+    };
+    if let Some(rp) = report_path {
+        write_report(rp, &report)?;
+    }
+    Ok(report)
+}
+
+/// Writes a report as pretty JSON, atomically.
+pub fn write_report(path: &Path, report: &Report) -> Result<()> {
+    if let Some(parent) = path.parent() {
+        if !parent.as_os_str().is_empty() && !parent.exists() {
+            std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+        }
+    }
+    let text = serde_json::to_string_pretty(report).expect("report serialises");
+    io::atomic::write_atomic(path, |w| {
+        use std::io::Write;
+        w.write_all(text.as_bytes())?;
+        w.write_all(b"\n")
+    })
+}

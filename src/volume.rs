@@ -58,7 +58,12 @@ pub struct Grid {
 impl Grid {
     /// An axis-aligned grid (identity direction).
     pub fn new(dims: [usize; 3], spacing: [f64; 3], origin: DVec3) -> Self {
-        Grid { dims, spacing, origin, direction: DMat3::IDENTITY }
+        Grid {
+            dims,
+            spacing,
+            origin,
+            direction: DMat3::IDENTITY,
+        }
     }
 
     /// Checks the geometry: non-zero dims, finite positive spacing, finite non-singular
@@ -66,7 +71,10 @@ impl Grid {
     pub fn validate(&self) -> Result<(), GridError> {
         for a in 0..3 {
             if self.dims[a] == 0 {
-                return Err(GridError::ZeroDim { axis: a, dims: self.dims });
+                return Err(GridError::ZeroDim {
+                    axis: a,
+                    dims: self.dims,
+                });
             }
             let s = self.spacing[a];
             if !(s.is_finite() && s > 0.0) {
@@ -87,7 +95,9 @@ impl Grid {
 
     /// Total number of voxels (saturating).
     pub fn len(&self) -> usize {
-        self.dims[0].saturating_mul(self.dims[1]).saturating_mul(self.dims[2])
+        self.dims[0]
+            .saturating_mul(self.dims[1])
+            .saturating_mul(self.dims[2])
     }
 
     /// True when the grid holds no voxel.
@@ -135,7 +145,11 @@ impl Grid {
     /// Unit world direction of the slice normal: the stacking axis k as the acquisition
     /// sees it, i.e. `normalize(col_i × col_j)` oriented to agree with column k.
     pub fn slice_normal(&self) -> DVec3 {
-        let n = self.direction.x_axis.cross(self.direction.y_axis).normalize();
+        let n = self
+            .direction
+            .x_axis
+            .cross(self.direction.y_axis)
+            .normalize();
         if n.dot(self.direction.z_axis) < 0.0 {
             -n
         } else {
@@ -180,7 +194,11 @@ impl<T> Volume<T> {
     /// Wraps an existing Fortran-order flat buffer (`i` fastest). Panics (programmer error)
     /// if the length does not match the grid.
     pub fn from_fortran_vec(grid: Grid, values: Vec<T>) -> Self {
-        assert_eq!(values.len(), grid.len(), "buffer length does not match grid dims");
+        assert_eq!(
+            values.len(),
+            grid.len(),
+            "buffer length does not match grid dims"
+        );
         let data = Array3::from_shape_vec(grid.dims.f(), values).expect("shape checked above");
         Volume { data, grid }
     }
@@ -190,8 +208,13 @@ impl<T> Volume<T> {
     /// Every volume built by medsurf is Fortran-ordered and contiguous; a volume built by
     /// hand in C order is reported as a programmer error.
     pub fn as_fortran_slice(&self) -> &[T] {
-        assert!(is_fortran(&self.data), "Volume data must be contiguous in Fortran order");
-        self.data.as_slice_memory_order().expect("Fortran-contiguous checked above")
+        assert!(
+            is_fortran(&self.data),
+            "Volume data must be contiguous in Fortran order"
+        );
+        self.data
+            .as_slice_memory_order()
+            .expect("Fortran-contiguous checked above")
     }
 
     /// Dims as `[nx, ny, nz]`.
@@ -229,7 +252,10 @@ pub struct LabelMap {
 impl LabelMap {
     /// Wraps a label volume with an empty table.
     pub fn new(volume: Volume<u16>) -> Self {
-        LabelMap { volume, table: Vec::new() }
+        LabelMap {
+            volume,
+            table: Vec::new(),
+        }
     }
 
     /// Sorted distinct non-zero labels with their voxel counts.
@@ -258,7 +284,12 @@ impl LabelMap {
 
     /// A binary mask (1 where the label equals `label`) on the same grid.
     pub fn mask_of(&self, label: u16) -> Volume<u8> {
-        let vals = self.volume.as_fortran_slice().iter().map(|&v| (v == label) as u8).collect();
+        let vals = self
+            .volume
+            .as_fortran_slice()
+            .iter()
+            .map(|&v| (v == label) as u8)
+            .collect();
         Volume::from_fortran_vec(self.volume.grid, vals)
     }
 }
@@ -285,7 +316,10 @@ mod tests {
         let mut g = Grid::new([2, 2, 2], [1.0, 1.0, 1.0], DVec3::ZERO);
         assert!(g.validate().is_ok());
         g.spacing[1] = f64::NAN;
-        assert!(matches!(g.validate(), Err(GridError::BadSpacing { axis: 1, .. })));
+        assert!(matches!(
+            g.validate(),
+            Err(GridError::BadSpacing { axis: 1, .. })
+        ));
         g.spacing[1] = 1.0;
         g.direction = DMat3::from_cols(DVec3::X, DVec3::X, DVec3::Z);
         assert!(matches!(g.validate(), Err(GridError::BadDirection(_))));

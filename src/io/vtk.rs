@@ -16,7 +16,10 @@ pub struct VtkWriteOptions {
 
 impl Default for VtkWriteOptions {
     fn default() -> Self {
-        VtkWriteOptions { space: Space::Lps, compress: true }
+        VtkWriteOptions {
+            space: Space::Lps,
+            compress: true,
+        }
     }
 }
 
@@ -44,4 +47,9 @@ pub fn write_vtm(path: &Path, blocks: &[(String, Mesh)], opts: &VtkWriteOptions)
 pub fn read_mesh(path: &Path) -> Result<Mesh> {
     let _ = path;
     unimplemented!("read_mesh")
+}
+
+/// STUB: file name of block `index` named `name` inside the `.vtm` folder.
+pub fn block_file_name(index: usize, name: &str) -> String {
+    format!("{index}_{name}.vtp")
 }

@@ -1,0 +1,430 @@
+//! The command-line interface: the only place that parses arguments, prints and sets exit
+//! codes (0 ok, 1 some cases failed, 2 bad usage or input).
+
+use crate::error::{Error, Result};
+use crate::io::{self, Image, Space};
+use crate::metrics;
+use crate::phantom;
+use crate::pipeline::{self, LabelSelection, Method, RunOptions};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// medsurf: medical segmentations to accurate, verified surface models.
+#[derive(Debug, Parser)]
+#[command(name = "medsurf", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Extract surfaces from a segmentation and write them (VTK, STL) with a report.
+    Run(RunArgs),
+    /// Write a built-in phantom as NIfTI, or list the phantoms.
+    Phantom(PhantomArgs),
+    /// Describe an input: grid, frame, labels, voxel counts.
+    Info(InfoArgs),
+    /// Compare two surfaces (files, or `phantom:NAME` for the analytic truth).
+    Compare(CompareArgs),
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum MethodArg {
+    Cuberille,
+    Mc,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum SpaceArg {
+    Lps,
+    Ras,
+}
+
+#[derive(Debug, Args)]
+struct RunArgs {
+    /// Input: a .nii / .nii.gz file, or phantom:NAME (see `medsurf phantom --list`).
+    input: String,
+    /// Output file: .vtp (XML PolyData), .vtk (legacy 4.2 binary), .stl (binary) or .vtm
+    /// (one .vtp block per label in a folder beside it).
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Extractor.
+    #[arg(long, value_enum, default_value = "mc")]
+    method: MethodArg,
+    /// Isovalue for intensity input: extract the surface where the samples cross VALUE.
+    #[arg(long, allow_hyphen_values = true)]
+    iso: Option<f32>,
+    /// Make a mask from an intensity volume: LO (≥ LO) or LO:HI (LO ≤ v ≤ HI), e.g. 226:3071.
+    #[arg(long, allow_hyphen_values = true)]
+    threshold: Option<String>,
+    /// Labels to extract: all, or a comma list such as 1,3,7.
+    #[arg(long, default_value = "all")]
+    labels: String,
+    /// Frame of the written coordinates.
+    #[arg(long, value_enum, default_value = "lps")]
+    space: SpaceArg,
+    /// Write the case report (JSON) here.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Write uncompressed .vtp arrays.
+    #[arg(long)]
+    no_compress: bool,
+    /// Skip the analytic-truth measurements on phantom input.
+    #[arg(long)]
+    no_truth: bool,
+}
+
+#[derive(Debug, Args)]
+struct PhantomArgs {
+    /// Phantom name (or a phantom .toml file).
+    name: Option<String>,
+    /// Output NIfTI file (.nii or .nii.gz).
+    #[arg(short, long)]
+    output: Option<PathBuf>,
+    /// List the built-in phantoms.
+    #[arg(long)]
+    list: bool,
+    /// Write the partial-volume intensity image of this label instead of the label map.
+    #[arg(long)]
+    intensity: Option<u16>,
+}
+
+#[derive(Debug, Args)]
+struct InfoArgs {
+    /// Input: a .nii / .nii.gz file, or phantom:NAME.
+    input: String,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Debug, Args)]
+struct CompareArgs {
+    /// First surface (.vtp, .vtk, .stl).
+    a: String,
+    /// Second surface, or phantom:NAME[#LABEL] for the analytic truth.
+    b: String,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Entry point of the binary.
+pub fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::SUCCESS
+            };
+        }
+    };
+    let res = match cli.command {
+        Command::Run(a) => cmd_run(a),
+        Command::Phantom(a) => cmd_phantom(a),
+        Command::Info(a) => cmd_info(a),
+        Command::Compare(a) => cmd_compare(a),
+    };
+    match res {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("medsurf: error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn parse_threshold(s: &str) -> Result<(f32, Option<f32>)> {
+    let bad = || {
+        Error::Usage(format!(
+            "--threshold {s}: expected LO or LO:HI with numbers, e.g. 226:3071"
+        ))
+    };
+    let mut it = s.splitn(2, ':');
+    let lo: f32 = it
+        .next()
+        .ok_or_else(bad)?
+        .trim()
+        .parse()
+        .map_err(|_| bad())?;
+    let hi = match it.next() {
+        Some(h) => Some(h.trim().parse::<f32>().map_err(|_| bad())?),
+        None => None,
+    };
+    if !lo.is_finite() || hi.is_some_and(|h| !h.is_finite() || h < lo) {
+        return Err(bad());
+    }
+    Ok((lo, hi))
+}
+
+fn parse_labels(s: &str) -> Result<LabelSelection> {
+    if s.eq_ignore_ascii_case("all") {
+        return Ok(LabelSelection::All);
+    }
+    let ls: std::result::Result<Vec<u16>, _> =
+        s.split(',').map(|x| x.trim().parse::<u16>()).collect();
+    match ls {
+        Ok(v) if !v.is_empty() && v.iter().all(|&l| l > 0) => Ok(LabelSelection::List(v)),
+        _ => Err(Error::Usage(format!(
+            "--labels {s}: expected `all` or a comma list of labels 1..65535"
+        ))),
+    }
+}
+
+fn cmd_run(a: RunArgs) -> Result<()> {
+    let opts = RunOptions {
+        method: match a.method {
+            MethodArg::Cuberille => Method::Cuberille,
+            MethodArg::Mc => Method::Mc,
+        },
+        iso: a.iso,
+        threshold: a.threshold.as_deref().map(parse_threshold).transpose()?,
+        labels: parse_labels(&a.labels)?,
+        space: match a.space {
+            SpaceArg::Lps => Space::Lps,
+            SpaceArg::Ras => Space::Ras,
+        },
+        compress: !a.no_compress,
+        measure_truth: !a.no_truth,
+    };
+    let pb = spinner(&format!("{} → {}", a.input, a.output.display()));
+    let report = pipeline::run(&a.input, Some(&a.output), a.report.as_deref(), &opts);
+    pb.finish_and_clear();
+    let report = report?;
+    for s in &report.surfaces {
+        let mut line = format!(
+            "label {:>3} {:<16} {:>8} faces  volume {:>12.2} mm³ (voxels {:>12.2})  {}{}",
+            s.label,
+            s.name,
+            s.faces,
+            s.volume_mm3,
+            s.voxel_volume_mm3,
+            if s.closed { "closed" } else { "OPEN" },
+            if s.manifold {
+                " manifold"
+            } else {
+                " NON-MANIFOLD"
+            },
+        );
+        if let Some(t) = &s.truth {
+            line += &format!(
+                "  | truth: volume {:+.3} %, Hausdorff {:.3} mm, mean {:.3} mm",
+                100.0 * t.volume_rel_error,
+                t.hausdorff_mm,
+                t.mesh_to_truth_mm.mean
+            );
+        }
+        eprintln!("{line}");
+    }
+    let total: f64 = report.timings_s.values().filter_map(|v| v.as_f64()).sum();
+    eprintln!("wrote {} in {:.2} s", a.output.display(), total);
+    Ok(())
+}
+
+fn spinner(msg: &str) -> indicatif::ProgressBar {
+    let pb = indicatif::ProgressBar::new_spinner();
+    pb.set_message(msg.to_string());
+    pb.enable_steady_tick(std::time::Duration::from_millis(120));
+    pb
+}
+
+fn cmd_phantom(a: PhantomArgs) -> Result<()> {
+    if a.list {
+        for (name, desc) in phantom::list() {
+            println!("{name:<16} {desc}");
+        }
+        return Ok(());
+    }
+    let name = a
+        .name
+        .ok_or_else(|| Error::Usage("phantom: give a NAME (or --list)".into()))?;
+    let out = a
+        .output
+        .ok_or_else(|| Error::Usage("phantom: give -o FILE.nii.gz".into()))?;
+    let lower = out.to_string_lossy().to_ascii_lowercase();
+    if !(lower.ends_with(".nii") || lower.ends_with(".nii.gz")) {
+        return Err(Error::Usage(format!(
+            "{}: phantom output must be .nii or .nii.gz",
+            out.display()
+        )));
+    }
+    let name = name.strip_prefix("phantom:").unwrap_or(&name);
+    let ph = phantom::load(name)?;
+    if let Some(parent) = out.parent() {
+        if !parent.as_os_str().is_empty() && !parent.exists() {
+            std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+        }
+    }
+    match a.intensity {
+        Some(l) => {
+            if !ph.labels().contains(&l) {
+                return Err(Error::Usage(format!(
+                    "phantom {}: has no label {l}",
+                    ph.name
+                )));
+            }
+            io::nifti::write_scalar(&out, &ph.intensity(l))?
+        }
+        None => io::nifti::write_labels(&out, &ph.voxelise().volume)?,
+    }
+    eprintln!("wrote phantom {} to {}", ph.name, out.display());
+    Ok(())
+}
+
+fn cmd_info(a: InfoArgs) -> Result<()> {
+    let input = pipeline::load_input(&a.input)?;
+    let grid = pipeline::grid_json(input.image.grid());
+    let (kind, labels) = match &input.image {
+        Image::Labels(l) => (
+            "labels",
+            l.label_counts()
+                .into_iter()
+                .map(|(v, c)| {
+                    serde_json::json!({"label": v, "name": l.name_of(v), "voxels": c,
+                        "volume_mm3": c as f64 * input.image.grid().voxel_volume()})
+                })
+                .collect::<Vec<_>>(),
+        ),
+        Image::Scalar(_) => ("intensity", vec![]),
+    };
+    let mut j = serde_json::json!({
+        "input": a.input, "details": input.details, "grid": grid, "kind": kind, "labels": labels,
+    });
+    if let Image::Scalar(v) = &input.image {
+        let s = v.as_fortran_slice();
+        let (mut lo, mut hi, mut nan) = (f32::INFINITY, f32::NEG_INFINITY, 0usize);
+        for &x in s {
+            if x.is_nan() {
+                nan += 1;
+            } else {
+                lo = lo.min(x);
+                hi = hi.max(x);
+            }
+        }
+        j["range"] = serde_json::json!({"min": lo, "max": hi, "nan_count": nan});
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&j).expect("json"));
+        return Ok(());
+    }
+    let g = input.image.grid();
+    println!("input      {}", a.input);
+    println!("kind       {kind}");
+    println!("dims       {} x {} x {}", g.dims[0], g.dims[1], g.dims[2]);
+    println!(
+        "spacing    {:.4} x {:.4} x {:.4} mm",
+        g.spacing[0], g.spacing[1], g.spacing[2]
+    );
+    println!(
+        "origin     ({:.3}, {:.3}, {:.3}) mm, LPS",
+        g.origin.x, g.origin.y, g.origin.z
+    );
+    for (n, c) in ["i", "j", "k"].iter().zip(g.direction.to_cols_array_2d()) {
+        println!("axis {n}     ({:+.5}, {:+.5}, {:+.5})", c[0], c[1], c[2]);
+    }
+    let n = g.slice_normal();
+    println!(
+        "slice      normal ({:+.5}, {:+.5}, {:+.5}), spacing {:.4} mm",
+        n.x,
+        n.y,
+        n.z,
+        g.slice_spacing()
+    );
+    if let Some(r) = j.get("range") {
+        println!(
+            "range      {} .. {} (NaN: {})",
+            r["min"], r["max"], r["nan_count"]
+        );
+    }
+    for l in &labels {
+        println!(
+            "label {:>5}  {:<20} {:>10} voxels {:>14.2} mm³",
+            l["label"],
+            l["name"].as_str().unwrap_or(""),
+            l["voxels"],
+            l["volume_mm3"].as_f64().unwrap_or(0.0)
+        );
+    }
+    Ok(())
+}
+
+fn cmd_compare(a: CompareArgs) -> Result<()> {
+    let ma = read_surface(&a.a)?;
+    let va = metrics::enclosed_volume(&ma);
+    let (vb, ab, ba) = if let Some(spec) = a.b.strip_prefix("phantom:") {
+        let (name, label) = match spec.split_once('#') {
+            Some((n, l)) => (
+                n,
+                Some(
+                    l.parse::<u16>()
+                        .map_err(|_| Error::Usage(format!("{}: bad label after #", a.b)))?,
+                ),
+            ),
+            None => (spec, None),
+        };
+        let ph = phantom::load(name)?;
+        let labels = ph.labels();
+        let label = match label {
+            Some(l) if labels.contains(&l) => l,
+            Some(l) => return Err(Error::Usage(format!("phantom {name}: has no label {l}"))),
+            None if labels.len() == 1 => labels[0],
+            None => {
+                return Err(Error::Usage(format!(
+                    "phantom {name} has several labels; write phantom:{name}#LABEL"
+                )))
+            }
+        };
+        let sdf = |q: glam::DVec3| ph.sdf(label, q);
+        let ab = metrics::distance_to_sdf(&ma, &sdf);
+        let spacing = ph
+            .grid
+            .spacing
+            .iter()
+            .cloned()
+            .fold(f64::INFINITY, f64::min)
+            * 0.5;
+        let ba = metrics::distance_points_to_mesh(&ph.surface_samples(label, spacing), &ma);
+        (ph.exact_volume(label), ab, ba)
+    } else {
+        let mb = read_surface(&a.b)?;
+        let (ab, ba) = metrics::hausdorff(&ma, &mb);
+        (metrics::enclosed_volume(&mb), ab, ba)
+    };
+    let j = serde_json::json!({
+        "a": a.a, "b": a.b, "volume_a_mm3": va, "volume_b_mm3": vb,
+        "volume_rel_diff": (va - vb) / vb,
+        "a_to_b_mm": ab, "b_to_a_mm": ba, "hausdorff_mm": ab.max.max(ba.max),
+    });
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&j).expect("json"));
+    } else {
+        println!("volume A   {va:.3} mm³");
+        println!(
+            "volume B   {vb:.3} mm³  (A−B)/B = {:+.4} %",
+            100.0 * (va - vb) / vb
+        );
+        println!(
+            "A → B      mean {:.4}  p95 {:.4}  max {:.4} mm",
+            ab.mean, ab.p95, ab.max
+        );
+        println!(
+            "B → A      mean {:.4}  p95 {:.4}  max {:.4} mm",
+            ba.mean, ba.p95, ba.max
+        );
+        println!("Hausdorff  {:.4} mm", ab.max.max(ba.max));
+    }
+    Ok(())
+}
+
+fn read_surface(s: &str) -> Result<crate::mesh::Mesh> {
+    let m = io::vtk::read_mesh(Path::new(s))?;
+    if m.num_faces() == 0 {
+        return Err(Error::Empty(format!("{s}: holds no triangle")));
+    }
+    Ok(m)
+}

@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Runs the whole medsurf test suite on a fresh machine: installs what the tests need
+# (a Python venv with VTK, pyvista, nibabel and scikit-image, used to read our files back),
+# checks formatting and lints, then runs every Rust test (unit, integration, property
+# tests and the real-client tests that call Python VTK).
+set -euo pipefail
+cd "$(dirname "$0")"
+
+if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c "import vtk, pyvista, nibabel" 2>/dev/null; then
+    echo "== setting up .venv (Python VTK, pyvista, nibabel, scikit-image)"
+    python3 -m venv .venv
+    .venv/bin/pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
+fi
+export MEDSURF_PYTHON="$PWD/.venv/bin/python"
+
+if ! cargo clippy --version >/dev/null 2>&1; then rustup component add clippy rustfmt; fi
+
+echo "== cargo fmt --check"
+cargo fmt --all -- --check
+echo "== cargo clippy"
+cargo clippy --all-targets --quiet -- -D warnings
+echo "== cargo test"
+cargo test --quiet "$@"

@@ -1,0 +1,232 @@
+//! End-to-end tests of the `medsurf` binary, as a user runs it.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn medsurf(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_medsurf"))
+        .args(args)
+        .output()
+        .expect("medsurf runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn report(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).expect("report written"))
+        .expect("report is JSON")
+}
+
+#[test]
+fn run_on_builtin_phantom_writes_closed_surface_and_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sub/sphere.vtp");
+    let rep = dir.path().join("sphere.json");
+    let o = medsurf(&[
+        "run",
+        "phantom:sphere",
+        "-o",
+        out.to_str().unwrap(),
+        "--report",
+        rep.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(out.exists());
+    let r = report(&rep);
+    for key in ["input", "config", "timings_s", "surfaces"] {
+        assert!(r.get(key).is_some(), "report lacks {key}");
+    }
+    let s = &r["surfaces"][0];
+    for key in [
+        "label",
+        "name",
+        "file",
+        "vertices",
+        "faces",
+        "voxel_volume_mm3",
+        "volume_mm3",
+        "area_mm2",
+        "closed",
+        "manifold",
+        "euler",
+    ] {
+        assert!(s.get(key).is_some(), "surface entry lacks {key}");
+    }
+    assert_eq!(s["closed"], true);
+    assert_eq!(s["manifold"], true);
+    assert_eq!(s["euler"], 2);
+    // Binary-mask marching cubes: within half a voxel diagonal (0.87 mm at 1 mm voxels).
+    let h = s["truth"]["hausdorff_mm"].as_f64().unwrap();
+    assert!(h < 0.87, "Hausdorff {h}");
+    // No temporary files left beside the outputs.
+    for e in std::fs::read_dir(dir.path().join("sub")).unwrap() {
+        let n = e.unwrap().file_name().to_string_lossy().into_owned();
+        assert!(!n.contains(".tmp-"), "temporary file left: {n}");
+    }
+}
+
+#[test]
+fn multilabel_to_vtm_has_one_block_per_label() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("two.vtm");
+    let rep = dir.path().join("two.json");
+    let o = medsurf(&[
+        "run",
+        "phantom:two-spheres",
+        "-o",
+        out.to_str().unwrap(),
+        "--report",
+        rep.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = report(&rep);
+    let surfaces = r["surfaces"].as_array().unwrap();
+    assert_eq!(surfaces.len(), 2);
+    for s in surfaces {
+        let f = dir.path().join(s["file"].as_str().unwrap());
+        assert!(f.exists(), "block file {} missing", f.display());
+    }
+}
+
+#[test]
+fn phantom_to_nifti_then_run_cuberille_keeps_voxel_volume() {
+    let dir = tempfile::tempdir().unwrap();
+    let nii = dir.path().join("torus.nii.gz");
+    let o = medsurf(&["phantom", "torus", "-o", nii.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = dir.path().join("torus.stl");
+    let rep = dir.path().join("torus.json");
+    let o = medsurf(&[
+        "run",
+        nii.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--method",
+        "cuberille",
+        "--report",
+        rep.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = &report(&rep)["surfaces"][0];
+    let (v, vv) = (
+        s["volume_mm3"].as_f64().unwrap(),
+        s["voxel_volume_mm3"].as_f64().unwrap(),
+    );
+    assert!((v - vv).abs() <= 1e-9 * vv, "{v} vs {vv}");
+    assert_eq!(s["euler"], 0);
+    // STL: 84 + 50 bytes per triangle.
+    let len = std::fs::metadata(&out).unwrap().len();
+    assert_eq!(len, 84 + 50 * s["faces"].as_u64().unwrap());
+}
+
+#[test]
+fn info_json_lists_labels() {
+    let o = medsurf(&["info", "phantom:two-spheres", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let labels: Vec<u64> = j["labels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l["label"].as_u64().unwrap())
+        .collect();
+    assert_eq!(labels, vec![1, 2]);
+    assert_eq!(j["grid"]["frame"], "LPS");
+}
+
+#[test]
+fn phantom_list_names_required_phantoms() {
+    let o = medsurf(&["phantom", "--list"]);
+    assert!(o.status.success());
+    let s = String::from_utf8_lossy(&o.stdout);
+    for name in [
+        "sphere",
+        "sphere-aniso",
+        "sphere-oblique",
+        "torus",
+        "two-spheres",
+        "three-labels",
+        "vessel-tree",
+        "blobs-256",
+        "blobs-512",
+    ] {
+        assert!(
+            s.lines().any(|l| l.split_whitespace().next() == Some(name)),
+            "missing phantom {name}"
+        );
+    }
+}
+
+#[test]
+fn compare_against_truth_and_between_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = dir.path().join("a.vtp");
+    let b = dir.path().join("b.vtk");
+    assert!(
+        medsurf(&["run", "phantom:sphere", "-o", a.to_str().unwrap()])
+            .status
+            .success()
+    );
+    assert!(medsurf(&[
+        "run",
+        "phantom:sphere",
+        "-o",
+        b.to_str().unwrap(),
+        "--space",
+        "ras"
+    ])
+    .status
+    .success());
+    let o = medsurf(&[
+        "compare",
+        a.to_str().unwrap(),
+        b.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    // The RAS file is converted back to LPS on read: same surface.
+    assert!(j["hausdorff_mm"].as_f64().unwrap() < 1e-4, "{j}");
+    let o = medsurf(&["compare", a.to_str().unwrap(), "phantom:sphere", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(j["hausdorff_mm"].as_f64().unwrap() < 0.87);
+    assert!(j["volume_rel_diff"].as_f64().unwrap().abs() < 0.02);
+}
+
+#[test]
+fn bad_input_exits_2_with_a_message() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("x.vtp");
+    let o_s = out.to_str().unwrap();
+    // Missing file.
+    let o = medsurf(&["run", "/nonexistent/seg.nii.gz", "-o", o_s]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("/nonexistent/seg.nii.gz"),
+        "{}",
+        stderr(&o)
+    );
+    // Not a NIfTI file.
+    let junk = dir.path().join("junk.nii");
+    std::fs::write(&junk, b"this is not a nifti file at all").unwrap();
+    let o = medsurf(&["run", junk.to_str().unwrap(), "-o", o_s]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("junk.nii"), "{}", stderr(&o));
+    // Unknown output format, unknown phantom, bad labels, bad threshold, bad method.
+    for args in [
+        vec!["run", "phantom:sphere", "-o", "x.obj"],
+        vec!["run", "phantom:nosuch", "-o", o_s],
+        vec!["run", "phantom:sphere", "-o", o_s, "--labels", "7"],
+        vec!["run", "phantom:sphere", "-o", o_s, "--labels", "a,b"],
+        vec!["run", "phantom:sphere", "-o", o_s, "--threshold", "5:1"],
+        vec!["run", "phantom:sphere", "-o", o_s, "--method", "nets"],
+    ] {
+        let o = medsurf(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(!stderr(&o).contains("panicked"), "{args:?} panicked");
+    }
+    assert!(!out.exists(), "no output on failure");
+}
