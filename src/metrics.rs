@@ -1,5 +1,5 @@
 //! Measurements on meshes. STUB — to be implemented.
-use crate::mesh::{EdgeMap, Mesh};
+use crate::mesh::Mesh;
 use glam::DVec3;
 
 /// Enclosed volume by signed tetrahedra (f64), mm³.
@@ -59,89 +59,75 @@ impl Topology {
 }
 
 /// Computes the topology summary.
+///
+/// Sort-based (no hashing): the 3F half-edges are sorted by undirected key, so a mesh of
+/// millions of triangles is checked in well under a second. Vertex manifoldness uses a
+/// union-find over corners: the two corners of a vertex in the faces on either side of a
+/// two-face edge are joined; a vertex whose corners form more than one set has several
+/// fans (a bow-tie or a pinch).
 pub fn topology(mesh: &Mesh) -> Topology {
-    let em = EdgeMap::new(mesh);
+    use rayon::prelude::*;
+    let nf = mesh.num_faces();
+    let nv = mesh.num_vertices();
+    // (key, face * 3 + corner index of the edge's start, forward?)
+    let mut he: Vec<(u64, u32, bool)> = Vec::with_capacity(nf * 3);
+    for (f, t) in mesh.triangles.iter().enumerate() {
+        for e in 0..3 {
+            let (a, b) = (t[e], t[(e + 1) % 3]);
+            let key = ((a.min(b) as u64) << 32) | a.max(b) as u64;
+            he.push((key, (f * 3 + e) as u32, a < b));
+        }
+    }
+    he.par_sort_unstable_by_key(|h| (h.0, h.1));
     let mut t = Topology {
-        faces: mesh.num_faces(),
-        edges: em.edges.len(),
+        faces: nf,
         ..Default::default()
     };
-    for faces in em.edges.values() {
-        match faces.len() {
+    let mut corners = UnionFind::new(nf * 3);
+    let mut faces = UnionFind::new(nf);
+    let corner_of = |f: usize, v: u32| -> usize {
+        let tri = mesh.triangles[f];
+        f * 3 + tri.iter().position(|&x| x == v).expect("vertex of face")
+    };
+    let mut i = 0;
+    while i < he.len() {
+        let mut j = i + 1;
+        while j < he.len() && he[j].0 == he[i].0 {
+            j += 1;
+        }
+        t.edges += 1;
+        let n = j - i;
+        match n {
             1 => t.boundary_edges += 1,
             2 => {
-                if faces[0].1 == faces[1].1 {
+                let (f1, f2) = ((he[i].1 / 3) as usize, (he[i + 1].1 / 3) as usize);
+                if he[i].2 == he[i + 1].2 {
                     t.inconsistent_edges += 1;
                 }
+                let (a, b) = ((he[i].0 >> 32) as u32, he[i].0 as u32);
+                corners.union(corner_of(f1, a), corner_of(f2, a));
+                corners.union(corner_of(f1, b), corner_of(f2, b));
+                faces.union(f1, f2);
             }
-            _ => t.nonmanifold_edges += 1,
-        }
-    }
-    // Vertex fans: per vertex, the incident faces must form one connected fan through
-    // shared edges around it (one cycle when closed, one path on a boundary).
-    let nv = mesh.num_vertices();
-    let mut vf_start = vec![0u32; nv + 1];
-    for tri in &mesh.triangles {
-        for &v in tri {
-            vf_start[v as usize + 1] += 1;
-        }
-    }
-    for i in 0..nv {
-        vf_start[i + 1] += vf_start[i];
-    }
-    let mut fill = vf_start.clone();
-    let mut vf = vec![0u32; mesh.num_faces() * 3];
-    for (f, tri) in mesh.triangles.iter().enumerate() {
-        for &v in tri {
-            vf[fill[v as usize] as usize] = f as u32;
-            fill[v as usize] += 1;
-        }
-    }
-    let mut uf = UnionFind::new(mesh.num_faces());
-    for faces in em.edges.values() {
-        if faces.len() == 2 {
-            uf.union(faces[0].0 as usize, faces[1].0 as usize);
-        }
-    }
-    for v in 0..nv {
-        let fs = &vf[vf_start[v] as usize..vf_start[v + 1] as usize];
-        if fs.is_empty() {
-            continue;
-        }
-        t.vertices += 1;
-        // Local union-find over this vertex's faces joined through manifold edges at v.
-        let mut local: Vec<usize> = (0..fs.len()).collect();
-        fn find(l: &mut [usize], mut i: usize) -> usize {
-            while l[i] != i {
-                l[i] = l[l[i]];
-                i = l[i];
-            }
-            i
-        }
-        for (a, &fa) in fs.iter().enumerate() {
-            let ta = mesh.triangles[fa as usize];
-            for &w in &ta {
-                if w as usize == v {
-                    continue;
-                }
-                let key = (w.min(v as u32), w.max(v as u32));
-                if let Some(ef) = em.edges.get(&key) {
-                    if ef.len() == 2 {
-                        let other = if ef[0].0 == fa { ef[1].0 } else { ef[0].0 };
-                        if let Some(b) = fs.iter().position(|&x| x == other) {
-                            let (ra, rb) = (find(&mut local, a), find(&mut local, b));
-                            local[ra] = rb;
-                        }
-                    }
+            _ => {
+                t.nonmanifold_edges += 1;
+                for k in i + 1..j {
+                    faces.union((he[i].1 / 3) as usize, (he[k].1 / 3) as usize);
                 }
             }
         }
-        let roots = (0..fs.len()).filter(|&i| find(&mut local, i) == i).count();
-        if roots > 1 {
-            t.nonmanifold_vertices += 1;
+        i = j;
+    }
+    let mut fans = vec![0u32; nv];
+    for c in 0..nf * 3 {
+        let v = mesh.triangles[c / 3][c % 3] as usize;
+        if corners.find(c) == c {
+            fans[v] += 1;
         }
     }
-    t.components = (0..mesh.num_faces()).filter(|&f| uf.find(f) == f).count();
+    t.vertices = fans.iter().filter(|&&k| k > 0).count();
+    t.nonmanifold_vertices = fans.iter().filter(|&&k| k > 1).count();
+    t.components = (0..nf).filter(|&f| faces.find(f) == f).count();
     t.euler = t.vertices as i64 - t.edges as i64 + t.faces as i64;
     t
 }
