@@ -367,7 +367,7 @@ fn load<R: Read>(src: &Source, r: &mut R) -> Result<(Image, NiftiInfo)> {
             format!("truncated: {got} bytes is too short for a NIfTI header"),
         ));
     }
-    let (version, big_endian) = sniff(path, &raw)?;
+    let (version, big_endian) = sniff_version(path, &raw)?;
     let size = if version == 1 {
         NIFTI1_SIZE
     } else {
@@ -384,15 +384,19 @@ fn load<R: Read>(src: &Source, r: &mut R) -> Result<(Image, NiftiInfo)> {
             format!("truncated: the NIfTI-{version} header needs {size} bytes, the file holds only {got}"),
         ));
     }
+    check_magic(path, &raw, version)?;
     let h = parse_header(path, &raw[..size], version, big_endian)?;
     let grid = geometry(path, &h)?;
 
     // Plausibility of the data size before anything is allocated.
     let nbytes = (h.voxels() as u64) * h.datatype.size() as u64; // both capped: no overflow
-    let end = h
-        .vox_offset
-        .checked_add(nbytes)
-        .expect("vox_offset and size are both bounded");
+    let end = h.vox_offset.checked_add(nbytes).ok_or_else(|| {
+        Error::header(
+            path,
+            "vox_offset",
+            format!("{} is absurdly large", h.vox_offset),
+        )
+    })?;
     let describe = || {
         format!(
             "{} × {} × {} {} voxels = {nbytes} bytes at offset {}",
@@ -408,6 +412,16 @@ fn load<R: Read>(src: &Source, r: &mut R) -> Result<(Image, NiftiInfo)> {
             .file_len
             .saturating_mul(MAX_DEFLATE_RATIO)
             .saturating_add(1 << 20);
+        if h.vox_offset > cap {
+            return Err(Error::header(
+                path,
+                "vox_offset",
+                format!(
+                    "{} is past the end of what a {}-byte gzip file can hold",
+                    h.vox_offset, src.file_len
+                ),
+            ));
+        }
         if end > cap {
             return Err(Error::header(
                 path,
@@ -508,8 +522,8 @@ fn load<R: Read>(src: &Source, r: &mut R) -> Result<(Image, NiftiInfo)> {
     Ok((image, info))
 }
 
-/// Version and byte order from `sizeof_hdr`, then the magic.
-fn sniff(path: &Path, raw: &[u8]) -> Result<(u8, bool)> {
+/// Version and byte order from `sizeof_hdr`.
+fn sniff_version(path: &Path, raw: &[u8]) -> Result<(u8, bool)> {
     let le = i32::from_le_bytes(raw[0..4].try_into().expect("4 bytes"));
     let be = i32::from_be_bytes(raw[0..4].try_into().expect("4 bytes"));
     let (version, big) = match (le, be) {
@@ -525,6 +539,11 @@ fn sniff(path: &Path, raw: &[u8]) -> Result<(u8, bool)> {
             ))
         }
     };
+    Ok((version, big))
+}
+
+/// The magic string must mark a single-file NIfTI of the version `sizeof_hdr` announced.
+fn check_magic(path: &Path, raw: &[u8], version: u8) -> Result<()> {
     let (magic, expected, pair): (&[u8], &[u8], &[u8]) = if version == 1 {
         (&raw[344..348], NIFTI1_MAGIC, b"ni1\0")
     } else {
@@ -546,7 +565,7 @@ fn sniff(path: &Path, raw: &[u8]) -> Result<(u8, bool)> {
         };
         return Err(Error::header(path, "magic", msg));
     }
-    Ok((version, big))
+    Ok(())
 }
 
 fn parse_header(path: &Path, raw: &[u8], version: u8, big_endian: bool) -> Result<Header> {
