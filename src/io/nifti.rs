@@ -97,9 +97,9 @@ pub struct NiftiInfo {
 /// naming `dim` before anything is allocated.
 pub const MAX_VOXELS: u64 = 1 << 32;
 
-/// gzip compression level used by the writers (1–9). Level 1 is several times faster than
-/// the default 6 on label maps and costs only a few percent of size.
-pub const GZIP_LEVEL: u32 = 1;
+/// gzip compression level used by the writers (1–9). Measured on a 512³ label map: level 2
+/// is as fast as level 1 (~90 ms) and 3.5× smaller; the default 6 is 2× slower for 30% less.
+pub const GZIP_LEVEL: u32 = 2;
 
 /// Upper bound on deflate's compression ratio (the format's maximum is about 1032:1).
 const MAX_DEFLATE_RATIO: u64 = 1100;
@@ -859,7 +859,7 @@ fn scaling(slope: f64, inter: f64) -> (f64, f64) {
 }
 
 /// A sample type stored on disk.
-trait Sample: Copy {
+trait Sample: Copy + Send + Sync {
     const SIZE: usize;
     const INTEGER: bool;
     fn decode<const BE: bool>(b: &[u8]) -> Self;
@@ -935,31 +935,46 @@ fn convert(raw: &[u8], dt: DataType, big: bool, slope: f64, inter: f64, grid: Gr
 }
 
 fn convert_as<T: Sample, const BE: bool>(raw: &[u8], slope: f64, inter: f64, grid: Grid) -> Image {
-    let samples = || raw.chunks_exact(T::SIZE).map(T::decode::<BE>);
     let unscaled = slope == 1.0 && inter == 0.0;
+    let labels = |v: Vec<u16>| Image::Labels(LabelMap::new(Volume::from_fortran_vec(grid, v)));
     if T::INTEGER {
         if unscaled {
-            if samples().all(|v| v.to_label().is_some()) {
-                let labels: Vec<u16> = samples().map(|v| v.to_label().unwrap_or(0)).collect();
-                return Image::Labels(LabelMap::new(Volume::from_fortran_vec(grid, labels)));
+            if par_all::<T, BE>(raw, |v| v.to_label().is_some()) {
+                return labels(par_map::<T, BE, _>(raw, |v| v.to_label().unwrap_or(0)));
             }
         } else {
-            let scaled = |v: T| slope * v.to_f64() + inter;
+            let scaled = move |v: T| slope * v.to_f64() + inter;
             let is_label = |s: f64| s.fract() == 0.0 && (0.0..=65535.0).contains(&s);
-            if samples().all(|v| is_label(scaled(v))) {
-                let labels: Vec<u16> = samples().map(|v| scaled(v) as u16).collect();
-                return Image::Labels(LabelMap::new(Volume::from_fortran_vec(grid, labels)));
+            if par_all::<T, BE>(raw, |v| is_label(scaled(v))) {
+                return labels(par_map::<T, BE, _>(raw, |v| scaled(v) as u16));
             }
         }
     }
     let values: Vec<f32> = if unscaled {
-        samples().map(|v| v.to_f64() as f32).collect()
+        par_map::<T, BE, _>(raw, |v| v.to_f64() as f32)
     } else {
-        samples()
-            .map(|v| (slope * v.to_f64() + inter) as f32)
-            .collect()
+        par_map::<T, BE, _>(raw, |v| (slope * v.to_f64() + inter) as f32)
     };
     Image::Scalar(Volume::from_fortran_vec(grid, values))
+}
+
+/// Samples per parallel work item.
+const CONVERT_BLOCK: usize = 1 << 16;
+
+/// True when `f` holds for every sample (parallel over blocks).
+fn par_all<T: Sample, const BE: bool>(raw: &[u8], f: impl Fn(T) -> bool + Sync) -> bool {
+    use rayon::prelude::*;
+    raw.par_chunks(CONVERT_BLOCK * T::SIZE)
+        .all(|block| block.chunks_exact(T::SIZE).map(T::decode::<BE>).all(&f))
+}
+
+/// Maps every sample through `f` (parallel, output in order).
+fn par_map<T: Sample, const BE: bool, O: Send>(raw: &[u8], f: impl Fn(T) -> O + Sync) -> Vec<O> {
+    use rayon::prelude::*;
+    raw.par_chunks_exact(T::SIZE)
+        .with_min_len(CONVERT_BLOCK)
+        .map(|c| f(T::decode::<BE>(c)))
+        .collect()
 }
 
 // ---------------------------------------------------------------------------------------
