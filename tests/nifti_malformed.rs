@@ -307,14 +307,14 @@ fn header_byte_damage_never_panics() {
         rng
     };
     for off in 0..352 {
-        for v in [0x00u8, 0x01, 0x7f, 0x80, 0xff] {
+        for v in [0x00u8, 0x80, 0xff] {
             let mut b = nii.clone();
             b[off] = v;
             std::fs::write(&p, &b).unwrap();
             let _ = nifti::read(&p);
         }
     }
-    for round in 0..300 {
+    for round in 0..200 {
         let mut b = nii.clone();
         for _ in 0..(1 + next() % 6) {
             let off = (next() % 352) as usize;

@@ -961,16 +961,25 @@ fn convert_as<T: Sample, const BE: bool>(raw: &[u8], slope: f64, inter: f64, gri
 /// Samples per parallel work item.
 const CONVERT_BLOCK: usize = 1 << 16;
 
-/// True when `f` holds for every sample (parallel over blocks).
+/// True when `f` holds for every sample (parallel over blocks for large data).
 fn par_all<T: Sample, const BE: bool>(raw: &[u8], f: impl Fn(T) -> bool + Sync) -> bool {
     use rayon::prelude::*;
+    if raw.len() < 4 * CONVERT_BLOCK * T::SIZE {
+        return raw.chunks_exact(T::SIZE).map(T::decode::<BE>).all(f);
+    }
     raw.par_chunks(CONVERT_BLOCK * T::SIZE)
         .all(|block| block.chunks_exact(T::SIZE).map(T::decode::<BE>).all(&f))
 }
 
-/// Maps every sample through `f` (parallel, output in order).
+/// Maps every sample through `f` (parallel for large data, output in order).
 fn par_map<T: Sample, const BE: bool, O: Send>(raw: &[u8], f: impl Fn(T) -> O + Sync) -> Vec<O> {
     use rayon::prelude::*;
+    if raw.len() < 4 * CONVERT_BLOCK * T::SIZE {
+        return raw
+            .chunks_exact(T::SIZE)
+            .map(|c| f(T::decode::<BE>(c)))
+            .collect();
+    }
     raw.par_chunks_exact(T::SIZE)
         .with_min_len(CONVERT_BLOCK)
         .map(|c| f(T::decode::<BE>(c)))
