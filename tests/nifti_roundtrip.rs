@@ -125,8 +125,19 @@ fn scalar_roundtrip_nii_and_gz_keeps_nan() {
 #[test]
 fn written_qform_matches_sform() {
     let dir = tempfile::tempdir().unwrap();
-    for left_handed in [false, true] {
+    let pi = std::f64::consts::PI;
+    let rotations = [
+        DMat3::IDENTITY,
+        DMat3::from_axis_angle(DVec3::new(1.0, 2.0, 3.0).normalize(), 0.4),
+        DMat3::from_rotation_x(pi),
+        DMat3::from_rotation_y(pi),
+        DMat3::from_rotation_z(pi), // RAS identity seen from LPS
+        DMat3::from_axis_angle(DVec3::new(1.0, 1.0, 0.0).normalize(), pi),
+        DMat3::from_rotation_z(0.5 * pi),
+    ];
+    for (rot, left_handed) in rotations.iter().flat_map(|r| [(*r, false), (*r, true)]) {
         let mut grid = oblique_grid([3, 4, 5]);
+        grid.direction = rot;
         if left_handed {
             grid.direction.z_axis = -grid.direction.z_axis;
         }

@@ -22,7 +22,7 @@
 //! 1. `sform_code > 0`: the rows `srow_x`, `srow_y`, `srow_z`. The 3×3 part may be sheared;
 //!    spacing is taken as its column norms and the direction as its normalized columns.
 //! 2. else `qform_code > 0`: the unit quaternion `(a, b, c, d)` with
-//!    `a = sqrt(1 - b² - c² - d²)`, scaled by `pixdim[1..=3]` with `qfac = pixdim[0]`
+//!    `a = sqrt(1 - b² - c² - d²)` (0 when `a² < 1e-7`, as nifti1_io does), scaled by `pixdim[1..=3]` with `qfac = pixdim[0]`
 //!    (0 is read as 1) applied to the k axis, translated by `qoffset_{x,y,z}`.
 //! 3. else ("method 1"): `diag(pixdim[1], pixdim[2], pixdim[3])`, origin 0. This is mapped
 //!    through the same RAS→LPS rule as the other two, as ITK does (nibabel instead flips
@@ -777,7 +777,11 @@ fn geometry(path: &Path, h: &Header) -> Result<Grid> {
                     ),
                 ));
             }
-            let a = (1.0 - bcd).max(0.0).sqrt();
+            // As the reference nifti1_io: when a² is within f32 rounding of 0, the rotation
+            // is a half turn (a = 0) and (b, c, d) is renormalized; a = sqrt(a²) there would
+            // amplify the rounding of b, c, d into a visible tilt.
+            let a2 = 1.0 - bcd;
+            let a = if a2 < 1e-7 { 0.0 } else { a2.sqrt() };
             let q = DQuat::from_xyzw(b, c, d, a).normalize();
             let qfac = h.pixdim[0];
             if !qfac.is_finite() {
