@@ -504,14 +504,17 @@ fn legacy_bytes(path: &Path, mesh: &Mesh, space: Space) -> Result<Vec<u8>> {
     out.extend_from_slice(header.as_bytes());
     be_f32(&mut out, mesh.positions.iter().flat_map(|&p| space.from_lps(p).to_array()));
     out.push(b'\n');
-    out.extend_from_slice(format!("POLYGONS {nt} {}\n", 4 * nt).as_bytes());
-    for t in &mesh.triangles {
-        out.extend_from_slice(&3i32.to_be_bytes());
-        for &v in t {
-            out.extend_from_slice(&(v as i32).to_be_bytes());
+    // VTK's reader rejects `POLYGONS 0 0`; like VTK's writer, omit the section when empty.
+    if nt > 0 {
+        out.extend_from_slice(format!("POLYGONS {nt} {}\n", 4 * nt).as_bytes());
+        for t in &mesh.triangles {
+            out.extend_from_slice(&3i32.to_be_bytes());
+            for &v in t {
+                out.extend_from_slice(&(v as i32).to_be_bytes());
+            }
         }
+        out.push(b'\n');
     }
-    out.push(b'\n');
     legacy_attrs(&mut out, "CELL_DATA", nt, &mesh.cell_data, space);
     legacy_attrs(&mut out, "POINT_DATA", nv, &mesh.point_data, space);
     Ok(out)

@@ -124,10 +124,13 @@ def read_one(path):
     info["errors"] = err.messages
     try:
         m = pyvista.read(path)
-        info["pyvista_points"] = int(m.n_points)
-        info["pyvista_cells"] = int(m.n_cells)
         if isinstance(m, pyvista.MultiBlock):
             info["pyvista_block_names"] = [m.get_block_name(i) for i in range(m.n_blocks)]
+            info["pyvista_points"] = int(sum(b.n_points for b in m))
+            info["pyvista_cells"] = int(sum(b.n_cells for b in m))
+        else:
+            info["pyvista_points"] = int(m.n_points)
+            info["pyvista_cells"] = int(m.n_cells)
     except Exception as e:
         info["pyvista_error"] = repr(e)
     return info
