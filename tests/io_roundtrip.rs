@@ -18,13 +18,28 @@ fn assert_same_geometry(a: &Mesh, b: &Mesh) {
     assert_eq!(a.positions.len(), b.positions.len());
     assert_eq!(a.triangles, b.triangles);
     // f32 exact: LPS↔RAS only flips signs.
-    assert!(a.positions.iter().zip(&b.positions).all(|(p, q)| p.to_array() == q.to_array()));
+    assert!(a
+        .positions
+        .iter()
+        .zip(&b.positions)
+        .all(|(p, q)| p.to_array() == q.to_array()));
 }
 
 fn assert_attrs(a: &[(String, Attribute)], b: &[(String, Attribute)]) {
-    assert_eq!(a.len(), b.len(), "{:?} vs {:?}", a.iter().map(|x| &x.0).collect::<Vec<_>>(), b.iter().map(|x| &x.0).collect::<Vec<_>>());
+    assert_eq!(
+        a.len(),
+        b.len(),
+        "{:?} vs {:?}",
+        a.iter().map(|x| &x.0).collect::<Vec<_>>(),
+        b.iter().map(|x| &x.0).collect::<Vec<_>>()
+    );
     for (name, attr) in a {
-        let got = b.iter().find(|(n, _)| n == name).unwrap_or_else(|| panic!("attribute {name} lost")).1.clone();
+        let got = b
+            .iter()
+            .find(|(n, _)| n == name)
+            .unwrap_or_else(|| panic!("attribute {name} lost"))
+            .1
+            .clone();
         assert_eq!(&got, attr, "attribute {name}");
     }
 }
@@ -68,7 +83,13 @@ fn legacy_roundtrip_both_frames() {
         let p = dir.path().join(format!("m_{}.vtk", space.tag()));
         write_legacy(&p, &mesh, &opts(space, true)).unwrap();
         let text = std::fs::read(&p).unwrap();
-        assert!(text.starts_with(format!("# vtk DataFile Version 4.2\nmedsurf output SPACE={}\nBINARY\n", space.tag()).as_bytes()));
+        assert!(text.starts_with(
+            format!(
+                "# vtk DataFile Version 4.2\nmedsurf output SPACE={}\nBINARY\n",
+                space.tag()
+            )
+            .as_bytes()
+        ));
         let back = read_mesh(&p).unwrap();
         assert_same_geometry(&mesh, &back);
         assert_attrs(&mesh.point_data, &back.point_data);
@@ -123,8 +144,18 @@ fn empty_mesh_writes_valid_files() {
     write_stl(&p, &empty, Space::Lps).unwrap();
     assert_eq!(std::fs::metadata(&p).unwrap().len(), 84);
     assert_eq!(read_mesh(&p).unwrap(), empty);
-    write_vtm(&dir.path().join("none.vtm"), &[], &VtkWriteOptions::default()).unwrap();
-    write_vtm(&dir.path().join("one.vtm"), &[("empty".into(), empty)], &VtkWriteOptions::default()).unwrap();
+    write_vtm(
+        &dir.path().join("none.vtm"),
+        &[],
+        &VtkWriteOptions::default(),
+    )
+    .unwrap();
+    write_vtm(
+        &dir.path().join("one.vtm"),
+        &[("empty".into(), empty)],
+        &VtkWriteOptions::default(),
+    )
+    .unwrap();
 }
 
 #[test]
@@ -133,13 +164,24 @@ fn bad_meshes_are_errors_naming_the_file() {
     let mut bad = icosphere(1, 1.0, Vec3::ZERO);
     bad.triangles.push([0, 1, 1000]);
     let p = dir.path().join("bad.vtp");
-    let e = write_vtp(&p, &bad, &VtkWriteOptions::default()).unwrap_err().to_string();
+    let e = write_vtp(&p, &bad, &VtkWriteOptions::default())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("bad.vtp") && e.contains("1000"), "{e}");
-    assert!(write_legacy(&dir.path().join("bad.vtk"), &bad, &VtkWriteOptions::default()).is_err());
+    assert!(write_legacy(
+        &dir.path().join("bad.vtk"),
+        &bad,
+        &VtkWriteOptions::default()
+    )
+    .is_err());
     assert!(write_stl(&dir.path().join("bad.stl"), &bad, Space::Lps).is_err());
     let mut bad_attr = icosphere(1, 1.0, Vec3::ZERO);
-    bad_attr.cell_data.push(("short".into(), Attribute::F32(vec![1.0])));
-    let e = write_vtp(&p, &bad_attr, &VtkWriteOptions::default()).unwrap_err().to_string();
+    bad_attr
+        .cell_data
+        .push(("short".into(), Attribute::F32(vec![1.0])));
+    let e = write_vtp(&p, &bad_attr, &VtkWriteOptions::default())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("short"), "{e}");
     assert!(listing(dir.path()).is_empty(), "{:?}", listing(dir.path()));
 }
@@ -150,7 +192,10 @@ fn read_errors_name_the_file() {
     for (name, content) in [
         ("junk.vtp", &b"not xml at all"[..]),
         ("trunc.stl", &[0u8; 90][..]),
-        ("junk.vtk", &b"# vtk DataFile Version 4.2\nx\nBINARY\nDATASET POLYDATA\nPOINTS 10 float\n"[..]),
+        (
+            "junk.vtk",
+            &b"# vtk DataFile Version 4.2\nx\nBINARY\nDATASET POLYDATA\nPOINTS 10 float\n"[..],
+        ),
         ("x.obj", &b""[..]),
     ] {
         let p = dir.path().join(name);
@@ -160,12 +205,20 @@ fn read_errors_name_the_file() {
     }
     // Truncated compressed vtp.
     let p = dir.path().join("cut.vtp");
-    write_vtp(&p, &icosphere(4, 1.0, Vec3::ZERO), &VtkWriteOptions::default()).unwrap();
+    write_vtp(
+        &p,
+        &icosphere(4, 1.0, Vec3::ZERO),
+        &VtkWriteOptions::default(),
+    )
+    .unwrap();
     let bytes = std::fs::read(&p).unwrap();
     std::fs::write(&p, &bytes[..bytes.len() / 2]).unwrap();
     let e = read_mesh(&p).unwrap_err().to_string();
     assert!(e.contains("cut.vtp"), "{e}");
-    assert!(read_mesh(Path::new("/nonexistent/x.vtp")).unwrap_err().to_string().contains("/nonexistent/x.vtp"));
+    assert!(read_mesh(Path::new("/nonexistent/x.vtp"))
+        .unwrap_err()
+        .to_string()
+        .contains("/nonexistent/x.vtp"));
 }
 
 #[test]
@@ -174,7 +227,9 @@ fn writes_into_missing_folder_fail_and_leave_nothing() {
     let missing = dir.path().join("no_such_dir");
     let mesh = icosphere(1, 1.0, Vec3::ZERO);
     let o = VtkWriteOptions::default();
-    let e = write_vtp(&missing.join("a.vtp"), &mesh, &o).unwrap_err().to_string();
+    let e = write_vtp(&missing.join("a.vtp"), &mesh, &o)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("a.vtp"), "{e}");
     assert!(write_legacy(&missing.join("a.vtk"), &mesh, &o).is_err());
     assert!(write_stl(&missing.join("a.stl"), &mesh, Space::Lps).is_err());
@@ -218,15 +273,27 @@ fn vtm_writes_sanitized_block_files_then_index() {
     let p = dir.path().join("organs.vtm");
     let blocks = vec![
         ("liver".to_string(), icosphere(2, 5.0, Vec3::ZERO)),
-        ("left kidney/../x".to_string(), icosphere(1, 2.0, Vec3::X * 20.0)),
+        (
+            "left kidney/../x".to_string(),
+            icosphere(1, 2.0, Vec3::X * 20.0),
+        ),
         ("".to_string(), icosphere(1, 1.0, Vec3::Y * 20.0)),
     ];
     write_vtm(&p, &blocks, &VtkWriteOptions::default()).unwrap();
-    assert_eq!(listing(&dir.path().join("organs")), vec!["0_liver.vtp", "1_left_kidney_.._x.vtp", "2_block.vtp"]);
+    assert_eq!(
+        listing(&dir.path().join("organs")),
+        vec!["0_liver.vtp", "1_left_kidney_.._x.vtp", "2_block.vtp"]
+    );
     let x = std::fs::read_to_string(&p).unwrap();
-    assert!(x.contains(r#"<DataSet index="0" name="liver" file="organs/0_liver.vtp"/>"#), "{x}");
+    assert!(
+        x.contains(r#"<DataSet index="0" name="liver" file="organs/0_liver.vtp"/>"#),
+        "{x}"
+    );
     assert!(x.contains(r#"name="left kidney/../x""#), "{x}");
-    for (i, f) in ["0_liver.vtp", "1_left_kidney_.._x.vtp", "2_block.vtp"].iter().enumerate() {
+    for (i, f) in ["0_liver.vtp", "1_left_kidney_.._x.vtp", "2_block.vtp"]
+        .iter()
+        .enumerate()
+    {
         let m = read_mesh(&dir.path().join("organs").join(f)).unwrap();
         assert_same_geometry(&blocks[i].1, &m);
     }
@@ -243,7 +310,11 @@ fn ras_files_read_back_in_lps() {
     let bytes = std::fs::read(&p).unwrap();
     let text = String::from_utf8_lossy(&bytes).into_owned();
     assert!(text.contains("82 65 83 0"));
-    let untagged: Vec<u8> = replace_bytes(&replace_bytes(&bytes, b"82 65 83 0", b"76 80 83 0"), b"SPACE=RAS", b"SPACE=LPS");
+    let untagged: Vec<u8> = replace_bytes(
+        &replace_bytes(&bytes, b"82 65 83 0", b"76 80 83 0"),
+        b"SPACE=RAS",
+        b"SPACE=LPS",
+    );
     let q = dir.path().join("u.vtp");
     std::fs::write(&q, untagged).unwrap();
     assert_same_geometry(&ras, &read_mesh(&q).unwrap());

@@ -52,7 +52,8 @@ fn facet_normal(a: Vec3, b: Vec3, c: Vec3) -> Vec3 {
 pub fn write_stl(path: &Path, mesh: &Mesh, space: Space) -> Result<()> {
     crate::io::vtk::validate(path, mesh)?;
     let nt = mesh.triangles.len();
-    let count = u32::try_from(nt).map_err(|_| Error::format(path, format!("{nt} triangles exceed STL's u32 count")))?;
+    let count = u32::try_from(nt)
+        .map_err(|_| Error::format(path, format!("{nt} triangles exceed STL's u32 count")))?;
     let pos: Vec<Vec3> = mesh.positions.iter().map(|&p| space.from_lps(p)).collect();
     let mut out = Vec::with_capacity(84 + 50 * nt);
     out.extend_from_slice(&stl_header(space));
@@ -74,7 +75,10 @@ pub fn write_stl(path: &Path, mesh: &Mesh, space: Space) -> Result<()> {
 pub(crate) fn read_stl(path: &Path) -> Result<(Mesh, Space)> {
     let data = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     if data.len() < 84 {
-        return Err(Error::format(path, format!("{} bytes, too short for binary STL", data.len())));
+        return Err(Error::format(
+            path,
+            format!("{} bytes, too short for binary STL", data.len()),
+        ));
     }
     let n = u32::from_le_bytes(data[80..84].try_into().expect("4 bytes")) as usize;
     let expect = 84u64 + 50 * n as u64;
@@ -85,19 +89,31 @@ pub(crate) fn read_stl(path: &Path) -> Result<(Mesh, Space)> {
             if ascii {
                 "ASCII STL is not supported (binary STL expected)".to_string()
             } else {
-                format!("binary STL of {n} triangles should be {expect} bytes, file has {}", data.len())
+                format!(
+                    "binary STL of {n} triangles should be {expect} bytes, file has {}",
+                    data.len()
+                )
             },
         ));
     }
     let header = String::from_utf8_lossy(&data[..80]);
-    let space = if header.contains("SPACE=RAS") { Space::Ras } else { Space::Lps };
+    let space = if header.contains("SPACE=RAS") {
+        Space::Ras
+    } else {
+        Space::Lps
+    };
     let mut index: HashMap<[u32; 3], u32> = HashMap::with_capacity(n / 2 + 1);
-    let mut mesh = Mesh { triangles: Vec::with_capacity(n), ..Default::default() };
+    let mut mesh = Mesh {
+        triangles: Vec::with_capacity(n),
+        ..Default::default()
+    };
     for rec in data[84..].chunks_exact(50) {
         let mut tri = [0u32; 3];
         for (k, corner) in tri.iter_mut().enumerate() {
             let o = 12 + 12 * k;
-            let f = |i: usize| f32::from_le_bytes(rec[o + 4 * i..o + 4 * i + 4].try_into().expect("4 bytes"));
+            let f = |i: usize| {
+                f32::from_le_bytes(rec[o + 4 * i..o + 4 * i + 4].try_into().expect("4 bytes"))
+            };
             let p = Vec3::new(f(0), f(1), f(2));
             // Weld on the bit pattern, with -0.0 folded onto 0.0.
             let key = (p + Vec3::ZERO).to_array().map(f32::to_bits);

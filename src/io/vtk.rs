@@ -68,7 +68,10 @@ pub struct VtkWriteOptions {
 
 impl Default for VtkWriteOptions {
     fn default() -> Self {
-        VtkWriteOptions { space: Space::Lps, compress: true }
+        VtkWriteOptions {
+            space: Space::Lps,
+            compress: true,
+        }
     }
 }
 
@@ -80,18 +83,29 @@ impl Default for VtkWriteOptions {
 /// never write a file a reader would reject).
 pub(crate) fn validate(path: &Path, mesh: &Mesh) -> Result<()> {
     let nv = mesh.positions.len();
-    if let Some((f, t)) = mesh.triangles.iter().enumerate().find(|(_, t)| t.iter().any(|&v| v as usize >= nv)) {
+    if let Some((f, t)) = mesh
+        .triangles
+        .iter()
+        .enumerate()
+        .find(|(_, t)| t.iter().any(|&v| v as usize >= nv))
+    {
         return Err(Error::format(
             path,
             format!("triangle {f} {t:?} references a vertex beyond the mesh's {nv} vertices"),
         ));
     }
-    for (kind, attrs, n) in [("point", &mesh.point_data, nv), ("cell", &mesh.cell_data, mesh.triangles.len())] {
+    for (kind, attrs, n) in [
+        ("point", &mesh.point_data, nv),
+        ("cell", &mesh.cell_data, mesh.triangles.len()),
+    ] {
         for (name, a) in attrs {
             if a.len() != n {
                 return Err(Error::format(
                     path,
-                    format!("{kind} attribute `{name}` has {} values, expected {n}", a.len()),
+                    format!(
+                        "{kind} attribute `{name}` has {} values, expected {n}",
+                        a.len()
+                    ),
                 ));
             }
         }
@@ -142,7 +156,9 @@ fn xml_unescape(s: &str) -> String {
             "gt" => Some('>'),
             "quot" => Some('"'),
             "apos" => Some('\''),
-            e if e.starts_with("#x") => u32::from_str_radix(&e[2..], 16).ok().and_then(char::from_u32),
+            e if e.starts_with("#x") => u32::from_str_radix(&e[2..], 16)
+                .ok()
+                .and_then(char::from_u32),
             e if e.starts_with('#') => e[1..].parse().ok().and_then(char::from_u32),
             _ => None,
         };
@@ -198,7 +214,12 @@ fn attr_array(name: &str, a: &Attribute, space: Space) -> RawArray {
             for x in v {
                 b.extend_from_slice(&x.to_le_bytes());
             }
-            RawArray { name: name.to_string(), vtk_type: "Int32", ncomp: 1, bytes: b }
+            RawArray {
+                name: name.to_string(),
+                vtk_type: "Int32",
+                ncomp: 1,
+                bytes: b,
+            }
         }
         Attribute::Vec3(v) => RawArray {
             name: name.to_string(),
@@ -221,7 +242,12 @@ fn polys_arrays(mesh: &Mesh) -> (RawArray, RawArray) {
                 b.extend_from_slice(&(v as i32).to_le_bytes());
             }
         }
-        RawArray { name: "connectivity".into(), vtk_type: "Int32", ncomp: 1, bytes: b }
+        RawArray {
+            name: "connectivity".into(),
+            vtk_type: "Int32",
+            ncomp: 1,
+            bytes: b,
+        }
     } else {
         let mut b = Vec::with_capacity(nt * 24);
         for t in &mesh.triangles {
@@ -229,27 +255,45 @@ fn polys_arrays(mesh: &Mesh) -> (RawArray, RawArray) {
                 b.extend_from_slice(&(v as i64).to_le_bytes());
             }
         }
-        RawArray { name: "connectivity".into(), vtk_type: "Int64", ncomp: 1, bytes: b }
+        RawArray {
+            name: "connectivity".into(),
+            vtk_type: "Int64",
+            ncomp: 1,
+            bytes: b,
+        }
     };
     let offs = if off32 {
         let mut b = Vec::with_capacity(nt * 4);
         for i in 1..=nt {
             b.extend_from_slice(&((3 * i) as i32).to_le_bytes());
         }
-        RawArray { name: "offsets".into(), vtk_type: "Int32", ncomp: 1, bytes: b }
+        RawArray {
+            name: "offsets".into(),
+            vtk_type: "Int32",
+            ncomp: 1,
+            bytes: b,
+        }
     } else {
         let mut b = Vec::with_capacity(nt * 8);
         for i in 1..=nt {
             b.extend_from_slice(&((3 * i) as i64).to_le_bytes());
         }
-        RawArray { name: "offsets".into(), vtk_type: "Int64", ncomp: 1, bytes: b }
+        RawArray {
+            name: "offsets".into(),
+            vtk_type: "Int64",
+            ncomp: 1,
+            bytes: b,
+        }
     };
     (conn, offs)
 }
 
 fn zlib(block: &[u8]) -> Vec<u8> {
     use flate2::write::ZlibEncoder;
-    let mut e = ZlibEncoder::new(Vec::with_capacity(block.len() / 2 + 64), flate2::Compression::new(VTP_ZLIB_LEVEL));
+    let mut e = ZlibEncoder::new(
+        Vec::with_capacity(block.len() / 2 + 64),
+        flate2::Compression::new(VTP_ZLIB_LEVEL),
+    );
     // Writing into a Vec cannot fail.
     e.write_all(block).expect("zlib into Vec");
     e.finish().expect("zlib into Vec")
@@ -373,7 +417,9 @@ pub fn write_vtp(path: &Path, mesh: &Mesh, opts: &VtkWriteOptions) -> Result<()>
     x.push_str("      </Points>\n      <Polys>\n");
     da(&mut x, &arrays[k + 1], offsets[k + 1], "        ");
     da(&mut x, &arrays[k + 2], offsets[k + 2], "        ");
-    x.push_str("      </Polys>\n    </Piece>\n  </PolyData>\n  <AppendedData encoding=\"raw\">\n   _");
+    x.push_str(
+        "      </Polys>\n    </Piece>\n  </PolyData>\n  <AppendedData encoding=\"raw\">\n   _",
+    );
     drop(arrays);
 
     write_atomic(path, |w| {
@@ -417,7 +463,10 @@ fn legacy_unescape(name: &str) -> String {
     let mut i = 0;
     while i < b.len() {
         if b[i] == b'%' && i + 2 < b.len() {
-            if let Some(v) = std::str::from_utf8(&b[i + 1..i + 3]).ok().and_then(|h| u8::from_str_radix(h, 16).ok()) {
+            if let Some(v) = std::str::from_utf8(&b[i + 1..i + 3])
+                .ok()
+                .and_then(|h| u8::from_str_radix(h, 16).ok())
+            {
                 out.push(v);
                 i += 3;
                 continue;
@@ -442,19 +491,35 @@ fn be_i32(out: &mut Vec<u8>, it: impl Iterator<Item = i32>) {
 }
 
 /// Appends one attribute section (`POINT_DATA n` / `CELL_DATA n`).
-fn legacy_attrs(out: &mut Vec<u8>, kind: &str, n: usize, attrs: &[(String, Attribute)], space: Space) {
+fn legacy_attrs(
+    out: &mut Vec<u8>,
+    kind: &str,
+    n: usize,
+    attrs: &[(String, Attribute)],
+    space: Space,
+) {
     if attrs.is_empty() || n == 0 {
         return;
     }
     out.extend_from_slice(format!("{kind} {n}\n").as_bytes());
-    let scalar = attrs.iter().position(|(_, a)| !matches!(a, Attribute::Vec3(_)));
-    let vector = attrs.iter().position(|(_, a)| matches!(a, Attribute::Vec3(_)));
+    let scalar = attrs
+        .iter()
+        .position(|(_, a)| !matches!(a, Attribute::Vec3(_)));
+    let vector = attrs
+        .iter()
+        .position(|(_, a)| matches!(a, Attribute::Vec3(_)));
     let mut field = Vec::new();
     for (i, (name, a)) in attrs.iter().enumerate() {
         let lname = legacy_name(name);
         if Some(i) == scalar {
-            let ty = if matches!(a, Attribute::I32(_)) { "int" } else { "float" };
-            out.extend_from_slice(format!("SCALARS {lname} {ty} 1\nLOOKUP_TABLE default\n").as_bytes());
+            let ty = if matches!(a, Attribute::I32(_)) {
+                "int"
+            } else {
+                "float"
+            };
+            out.extend_from_slice(
+                format!("SCALARS {lname} {ty} 1\nLOOKUP_TABLE default\n").as_bytes(),
+            );
         } else if Some(i) == vector {
             out.extend_from_slice(format!("VECTORS {lname} float\n").as_bytes());
         } else {
@@ -493,16 +558,29 @@ fn legacy_bytes(path: &Path, mesh: &Mesh, space: Space) -> Result<Vec<u8>> {
     let nv = mesh.positions.len();
     let nt = mesh.triangles.len();
     if nv > i32::MAX as usize || nt.saturating_mul(4) > i32::MAX as usize {
-        return Err(Error::format(path, format!("mesh too large for legacy VTK ({nv} vertices, {nt} triangles)")));
+        return Err(Error::format(
+            path,
+            format!("mesh too large for legacy VTK ({nv} vertices, {nt} triangles)"),
+        ));
     }
-    let attr_bytes: usize = mesh.point_data.iter().chain(&mesh.cell_data).map(|(_, a)| 12 * a.len() + 64).sum();
+    let attr_bytes: usize = mesh
+        .point_data
+        .iter()
+        .chain(&mesh.cell_data)
+        .map(|(_, a)| 12 * a.len() + 64)
+        .sum();
     let mut out = Vec::with_capacity(256 + nv * 12 + nt * 16 + attr_bytes);
     let header = format!(
         "# vtk DataFile Version 4.2\nmedsurf output SPACE={}\nBINARY\nDATASET POLYDATA\nPOINTS {nv} float\n",
         space.tag()
     );
     out.extend_from_slice(header.as_bytes());
-    be_f32(&mut out, mesh.positions.iter().flat_map(|&p| space.from_lps(p).to_array()));
+    be_f32(
+        &mut out,
+        mesh.positions
+            .iter()
+            .flat_map(|&p| space.from_lps(p).to_array()),
+    );
     out.push(b'\n');
     // VTK's reader rejects `POLYGONS 0 0`; like VTK's writer, omit the section when empty.
     if nt > 0 {
@@ -539,7 +617,13 @@ pub fn write_legacy(path: &Path, mesh: &Mesh, opts: &VtkWriteOptions) -> Result<
 pub fn sanitize_block_name(name: &str) -> String {
     let s: String = name
         .chars()
-        .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.' { c } else { '_' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.' {
+                c
+            } else {
+                '_'
+            }
+        })
         .collect();
     let s = s.trim_start_matches('.');
     let s: String = s.chars().take(64).collect();
@@ -553,8 +637,15 @@ pub fn sanitize_block_name(name: &str) -> String {
 /// The block files [`write_vtm`] writes for `path` and `names`, relative to the `.vtm`'s
 /// folder (`<stem>/<index>_<sanitized name>.vtp`, with `/` separators).
 pub fn vtm_block_files(path: &Path, names: &[&str]) -> Vec<String> {
-    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "blocks".into());
-    names.iter().enumerate().map(|(i, n)| format!("{stem}/{i}_{}.vtp", sanitize_block_name(n))).collect()
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "blocks".into());
+    names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| format!("{stem}/{i}_{}.vtp", sanitize_block_name(n)))
+        .collect()
 }
 
 /// Writes a `.vtm` multiblock: one `.vtp` per block in folder `<stem>/` beside it, each
@@ -569,7 +660,10 @@ pub fn write_vtm(path: &Path, blocks: &[(String, Mesh)], opts: &VtkWriteOptions)
     if let Some(first) = files.first() {
         let dir = parent.join(first.split('/').next().unwrap_or("blocks"));
         if !parent.is_dir() {
-            return Err(Error::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, "folder does not exist")));
+            return Err(Error::io(
+                path,
+                std::io::Error::new(std::io::ErrorKind::NotFound, "folder does not exist"),
+            ));
         }
         std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
     }
@@ -578,7 +672,10 @@ pub fn write_vtm(path: &Path, blocks: &[(String, Mesh)], opts: &VtkWriteOptions)
     }
     let mut x = String::with_capacity(256 + 128 * blocks.len());
     x.push_str("<?xml version=\"1.0\"?>\n");
-    x.push_str(&format!("<!-- medsurf output SPACE={} -->\n", opts.space.tag()));
+    x.push_str(&format!(
+        "<!-- medsurf output SPACE={} -->\n",
+        opts.space.tag()
+    ));
     x.push_str("<VTKFile type=\"vtkMultiBlockDataSet\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">\n");
     x.push_str("  <vtkMultiBlockDataSet>\n");
     for (i, ((name, _), file)) in blocks.iter().zip(&files).enumerate() {
@@ -609,13 +706,19 @@ pub fn write_vtm(path: &Path, blocks: &[(String, Mesh)], opts: &VtkWriteOptions)
 /// headers, inline ascii arrays) is parsed directly; other layouts (e.g. base64) go through
 /// vtkio's XML reader.
 pub fn read_mesh(path: &Path) -> Result<Mesh> {
-    let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
     let (mut mesh, space) = match ext.as_str() {
         "vtp" => read_vtp(path)?,
         "vtk" => read_legacy(path)?,
         "stl" => crate::io::stl::read_stl(path)?,
         _ => {
-            return Err(Error::format(path, format!("unknown mesh extension `.{ext}` (expected .vtp, .vtk or .stl)")))
+            return Err(Error::format(
+                path,
+                format!("unknown mesh extension `.{ext}` (expected .vtp, .vtk or .stl)"),
+            ))
         }
     };
     if space == Space::Ras {
@@ -677,19 +780,37 @@ impl Nums {
 }
 
 /// Builds triangles from polygon connectivity / end offsets (fan triangulation).
-fn polys_to_triangles(path: &Path, conn: &[i64], offsets: &[i64], nv: usize) -> Result<Vec<[u32; 3]>> {
+fn polys_to_triangles(
+    path: &Path,
+    conn: &[i64],
+    offsets: &[i64],
+    nv: usize,
+) -> Result<Vec<[u32; 3]>> {
     let mut tris = Vec::with_capacity(offsets.len());
     let mut start = 0i64;
     // Some writers include a leading 0.
-    let offsets = if offsets.first() == Some(&0) { &offsets[1..] } else { offsets };
+    let offsets = if offsets.first() == Some(&0) {
+        &offsets[1..]
+    } else {
+        offsets
+    };
     for &end in offsets {
         if end < start || end as usize > conn.len() {
-            return Err(Error::format(path, format!("polygon offsets are not increasing within 0..={}", conn.len())));
+            return Err(Error::format(
+                path,
+                format!(
+                    "polygon offsets are not increasing within 0..={}",
+                    conn.len()
+                ),
+            ));
         }
         let c = &conn[start as usize..end as usize];
         for v in c {
             if *v < 0 || *v as usize >= nv {
-                return Err(Error::format(path, format!("polygon references vertex {v} of {nv}")));
+                return Err(Error::format(
+                    path,
+                    format!("polygon references vertex {v} of {nv}"),
+                ));
             }
         }
         for k in 1..c.len().saturating_sub(1) {
@@ -708,7 +829,12 @@ fn to_attribute(nums: &Nums, ncomp: usize, n: usize) -> Option<Attribute> {
     match (nums, ncomp) {
         (Nums::I(v), 1) => Some(Attribute::I32(v.iter().map(|&x| x as i32).collect())),
         (Nums::F(_), 1) => Some(Attribute::F32(nums.as_f32())),
-        (_, 3) => Some(Attribute::Vec3(nums.as_f32().chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())),
+        (_, 3) => Some(Attribute::Vec3(
+            nums.as_f32()
+                .chunks_exact(3)
+                .map(|c| [c[0], c[1], c[2]])
+                .collect(),
+        )),
         _ => None,
     }
 }
@@ -727,7 +853,10 @@ struct Tag {
 
 impl Tag {
     fn get(&self, k: &str) -> Option<&str> {
-        self.attrs.iter().find(|(a, _)| a == k).map(|(_, v)| v.as_str())
+        self.attrs
+            .iter()
+            .find(|(a, _)| a == k)
+            .map(|(_, v)| v.as_str())
     }
 }
 
@@ -739,7 +868,10 @@ fn scan_tags(text: &str) -> Vec<Tag> {
     while let Some(rel) = text[i..].find('<') {
         let s = i + rel;
         if text[s..].starts_with("<!--") {
-            i = text[s..].find("-->").map(|e| s + e + 3).unwrap_or(text.len());
+            i = text[s..]
+                .find("-->")
+                .map(|e| s + e + 3)
+                .unwrap_or(text.len());
             continue;
         }
         if text[s..].starts_with("<?") || text[s..].starts_with("<!") {
@@ -769,19 +901,31 @@ fn scan_tags(text: &str) -> Vec<Tag> {
         let closing = inner.starts_with('/');
         let self_closing = inner.ends_with('/');
         let inner = inner.trim_start_matches('/').trim_end_matches('/');
-        let name_end = inner.find(|c: char| c.is_whitespace()).unwrap_or(inner.len());
+        let name_end = inner
+            .find(|c: char| c.is_whitespace())
+            .unwrap_or(inner.len());
         let name = inner[..name_end].to_string();
         let mut attrs = Vec::new();
         let mut rest = &inner[name_end..];
         while let Some(eq) = rest.find('=') {
             let key = rest[..eq].trim().to_string();
             let after = rest[eq + 1..].trim_start();
-            let Some(q) = after.chars().next().filter(|c| *c == '"' || *c == '\'') else { break };
-            let Some(close) = after[1..].find(q) else { break };
+            let Some(q) = after.chars().next().filter(|c| *c == '"' || *c == '\'') else {
+                break;
+            };
+            let Some(close) = after[1..].find(q) else {
+                break;
+            };
             attrs.push((key, xml_unescape(&after[1..1 + close])));
             rest = &after[close + 2..];
         }
-        tags.push(Tag { name, attrs, end: j + 1, self_closing, closing });
+        tags.push(Tag {
+            name,
+            attrs,
+            end: j + 1,
+            self_closing,
+            closing,
+        });
         i = j + 1;
     }
     tags
@@ -816,9 +960,11 @@ fn read_vtp(path: &Path) -> Result<(Mesh, Space)> {
     match parse_vtp(path, &data) {
         Ok(r) => r,
         Err(Unsupported(why)) => {
-            let vtk = vtkio::Vtk::import(path)
-                .map_err(|e| Error::format(path, format!("{why}; vtkio's XML reader failed too: {e}")))?;
-            let space = space_from_text(&String::from_utf8_lossy(&data[..data.len().min(4096)])).unwrap_or(Space::Lps);
+            let vtk = vtkio::Vtk::import(path).map_err(|e| {
+                Error::format(path, format!("{why}; vtkio's XML reader failed too: {e}"))
+            })?;
+            let space = space_from_text(&String::from_utf8_lossy(&data[..data.len().min(4096)]))
+                .unwrap_or(Space::Lps);
             Ok((from_vtkio(path, vtk)?, space))
         }
     }
@@ -839,7 +985,10 @@ fn parse_vtp(path: &Path, data: &[u8]) -> ParseResult {
         return fmt("not a VTK XML file (no <VTKFile>)".into());
     };
     if root.get("type") != Some("PolyData") {
-        return fmt(format!("VTK XML type is {:?}, expected PolyData", root.get("type").unwrap_or("?")));
+        return fmt(format!(
+            "VTK XML type is {:?}, expected PolyData",
+            root.get("type").unwrap_or("?")
+        ));
     }
     if root.get("byte_order").unwrap_or("LittleEndian") != "LittleEndian" {
         return Err(Unsupported("big-endian XML".into()));
@@ -858,7 +1007,9 @@ fn parse_vtp(path: &Path, data: &[u8]) -> ParseResult {
     let mut app_start = None;
     if let Some(a) = app_tag {
         let rest = &data[a..];
-        let Some(gt) = rest.iter().position(|&c| c == b'>') else { return fmt("unterminated <AppendedData>".into()) };
+        let Some(gt) = rest.iter().position(|&c| c == b'>') else {
+            return fmt("unterminated <AppendedData>".into());
+        };
         let tag_text = String::from_utf8_lossy(&rest[..gt]);
         if tag_text.contains("base64") {
             return Err(Unsupported("base64 appended data".into()));
@@ -881,8 +1032,14 @@ fn parse_vtp(path: &Path, data: &[u8]) -> ParseResult {
         }
         if t.name == "Piece" {
             pieces += 1;
-            npoints = t.get("NumberOfPoints").and_then(|v| v.parse().ok()).unwrap_or(0);
-            npolys = t.get("NumberOfPolys").and_then(|v| v.parse().ok()).unwrap_or(0);
+            npoints = t
+                .get("NumberOfPoints")
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(0);
+            npolys = t
+                .get("NumberOfPolys")
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(0);
         }
         if t.name == "DataArray" || t.name == "Array" {
             let section = stack
@@ -907,8 +1064,18 @@ fn parse_vtp(path: &Path, data: &[u8]) -> ParseResult {
                     (Some(o), String::new())
                 }
                 "ascii" => {
-                    let end = xml[t.end..].find('<').map(|e| t.end + e).unwrap_or(xml.len());
-                    (None, if t.self_closing { String::new() } else { xml[t.end..end].to_string() })
+                    let end = xml[t.end..]
+                        .find('<')
+                        .map(|e| t.end + e)
+                        .unwrap_or(xml.len());
+                    (
+                        None,
+                        if t.self_closing {
+                            String::new()
+                        } else {
+                            xml[t.end..end].to_string()
+                        },
+                    )
                 }
                 f => return Err(Unsupported(format!("{f} arrays"))),
             };
@@ -916,7 +1083,10 @@ fn parse_vtp(path: &Path, data: &[u8]) -> ParseResult {
                 section,
                 name: t.get("Name").unwrap_or("").to_string(),
                 vtk_type: t.get("type").unwrap_or("").to_string(),
-                ncomp: t.get("NumberOfComponents").and_then(|v| v.parse().ok()).unwrap_or(1),
+                ncomp: t
+                    .get("NumberOfComponents")
+                    .and_then(|v| v.parse().ok())
+                    .unwrap_or(1),
                 offset,
                 ascii,
             });
@@ -934,7 +1104,13 @@ fn parse_vtp(path: &Path, data: &[u8]) -> ParseResult {
             None => decode_ascii(path, a),
             Some(o) => {
                 let Some(s) = app_start else {
-                    return Err(Error::format(path, format!("array `{}` is appended but there is no AppendedData", a.name)));
+                    return Err(Error::format(
+                        path,
+                        format!(
+                            "array `{}` is appended but there is no AppendedData",
+                            a.name
+                        ),
+                    ));
                 };
                 let bytes = appended_bytes(path, data, s + o, header64, compressed)?;
                 decode_binary(path, &a.vtk_type, &bytes)
@@ -949,7 +1125,11 @@ fn parse_vtp(path: &Path, data: &[u8]) -> ParseResult {
     for a in &arrays {
         match a.section {
             Section::FieldData if a.name == "SPACE" && a.vtk_type == "String" => {
-                let codes: Vec<u8> = a.ascii.split_whitespace().filter_map(|w| w.parse().ok()).collect();
+                let codes: Vec<u8> = a
+                    .ascii
+                    .split_whitespace()
+                    .filter_map(|w| w.parse().ok())
+                    .collect();
                 let s = String::from_utf8_lossy(&codes);
                 space = if s.contains("RAS") {
                     Some(Space::Ras)
@@ -966,9 +1146,15 @@ fn parse_vtp(path: &Path, data: &[u8]) -> ParseResult {
                 };
                 let f = n.as_f32();
                 if a.ncomp != 3 || f.len() != 3 * npoints {
-                    return fmt(format!("Points has {} values, expected 3 × {npoints}", f.len()));
+                    return fmt(format!(
+                        "Points has {} values, expected 3 × {npoints}",
+                        f.len()
+                    ));
                 }
-                mesh.positions = f.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])).collect();
+                mesh.positions = f
+                    .chunks_exact(3)
+                    .map(|c| Vec3::new(c[0], c[1], c[2]))
+                    .collect();
             }
             Section::Polys if a.name == "connectivity" => conn = Some(decode(a)),
             Section::Polys if a.name == "offsets" => offs = Some(decode(a)),
@@ -1022,14 +1208,28 @@ fn find_bytes(h: &[u8], n: &[u8]) -> Option<usize> {
 fn decode_ascii(path: &Path, a: &ArrayDesc) -> Result<Nums> {
     let bad = || Error::format(path, format!("array `{}`: bad ascii value", a.name));
     if a.vtk_type.starts_with("Float") {
-        a.ascii.split_whitespace().map(|w| w.parse::<f64>().map_err(|_| bad())).collect::<Result<_>>().map(Nums::F)
+        a.ascii
+            .split_whitespace()
+            .map(|w| w.parse::<f64>().map_err(|_| bad()))
+            .collect::<Result<_>>()
+            .map(Nums::F)
     } else {
-        a.ascii.split_whitespace().map(|w| w.parse::<i64>().map_err(|_| bad())).collect::<Result<_>>().map(Nums::I)
+        a.ascii
+            .split_whitespace()
+            .map(|w| w.parse::<i64>().map_err(|_| bad()))
+            .collect::<Result<_>>()
+            .map(Nums::I)
     }
 }
 
 /// Reads one appended array's payload (decompressed) starting at byte `at`.
-fn appended_bytes(path: &Path, data: &[u8], at: usize, header64: bool, compressed: bool) -> Result<Vec<u8>> {
+fn appended_bytes(
+    path: &Path,
+    data: &[u8],
+    at: usize,
+    header64: bool,
+    compressed: bool,
+) -> Result<Vec<u8>> {
     let hs = if header64 { 8 } else { 4 };
     let trunc = || Error::format(path, format!("appended data truncated at byte {at}"));
     let word = |i: usize| -> Result<usize> {
@@ -1044,7 +1244,10 @@ fn appended_bytes(path: &Path, data: &[u8], at: usize, header64: bool, compresse
     if !compressed {
         let n = word(0)?;
         let s = at + hs;
-        return data.get(s..s.checked_add(n).ok_or_else(trunc)?).map(<[u8]>::to_vec).ok_or_else(trunc);
+        return data
+            .get(s..s.checked_add(n).ok_or_else(trunc)?)
+            .map(<[u8]>::to_vec)
+            .ok_or_else(trunc);
     }
     let nb = word(0)?;
     let bs = word(1)?;
@@ -1054,30 +1257,50 @@ fn appended_bytes(path: &Path, data: &[u8], at: usize, header64: bool, compresse
     }
     let sizes: Vec<usize> = (0..nb).map(|i| word(3 + i)).collect::<Result<_>>()?;
     let mut p = at + hs * (3 + nb);
-    let total = if nb == 0 { 0 } else { bs * (nb - 1) + if last == 0 { bs } else { last } };
+    let total = if nb == 0 {
+        0
+    } else {
+        bs * (nb - 1) + if last == 0 { bs } else { last }
+    };
     let mut out = Vec::with_capacity(total.min(1 << 31));
     for (i, &cs) in sizes.iter().enumerate() {
-        let block = data.get(p..p.checked_add(cs).ok_or_else(trunc)?).ok_or_else(trunc)?;
+        let block = data
+            .get(p..p.checked_add(cs).ok_or_else(trunc)?)
+            .ok_or_else(trunc)?;
         let expect = if i + 1 == nb && last != 0 { last } else { bs };
         let before = out.len();
         let mut d = flate2::read::ZlibDecoder::new(block);
         std::io::Read::read_to_end(&mut d, &mut out)
             .map_err(|e| Error::format(path, format!("zlib block {i} at byte {p}: {e}")))?;
         if out.len() - before != expect {
-            return Err(Error::format(path, format!("zlib block {i} gave {} bytes, expected {expect}", out.len() - before)));
+            return Err(Error::format(
+                path,
+                format!(
+                    "zlib block {i} gave {} bytes, expected {expect}",
+                    out.len() - before
+                ),
+            ));
         }
         p += cs;
     }
     Ok(out)
 }
 
+#[allow(clippy::modulo_one, clippy::unnecessary_cast)]
 fn decode_binary(path: &Path, ty: &str, b: &[u8]) -> Result<Nums> {
     macro_rules! conv {
         ($t:ty, $n:expr, $variant:ident, $cast:ty) => {{
             if b.len() % $n != 0 {
-                return Err(Error::format(path, format!("{ty} array of {} bytes", b.len())));
+                return Err(Error::format(
+                    path,
+                    format!("{ty} array of {} bytes", b.len()),
+                ));
             }
-            Nums::$variant(b.chunks_exact($n).map(|c| <$t>::from_le_bytes(c.try_into().expect("size")) as $cast).collect())
+            Nums::$variant(
+                b.chunks_exact($n)
+                    .map(|c| <$t>::from_le_bytes(c.try_into().expect("size")) as $cast)
+                    .collect(),
+            )
         }};
     }
     Ok(match ty {
@@ -1098,7 +1321,8 @@ fn decode_binary(path: &Path, ty: &str, b: &[u8]) -> Result<Nums> {
 // --- legacy / vtkio ---------------------------------------------------------------------------
 
 fn read_legacy(path: &Path) -> Result<(Mesh, Space)> {
-    let vtk = vtkio::Vtk::import(path).map_err(|e| Error::format(path, format!("legacy VTK: {e}")))?;
+    let vtk =
+        vtkio::Vtk::import(path).map_err(|e| Error::format(path, format!("legacy VTK: {e}")))?;
     let space = space_from_text(&vtk.title).unwrap_or(Space::Lps);
     Ok((from_vtkio(path, vtk)?, space))
 }
@@ -1121,34 +1345,64 @@ fn from_vtkio(path: &Path, vtk: vtkio::Vtk) -> Result<Mesh> {
     let mut out = Mesh::default();
     for piece in pieces {
         let Piece::Inline(p) = piece else {
-            return Err(Error::format(path, "PolyData pieces in other files are not supported"));
+            return Err(Error::format(
+                path,
+                "PolyData pieces in other files are not supported",
+            ));
         };
-        let pos = iobuf_nums(&p.points).ok_or_else(|| Error::format(path, "bad points"))?.as_f32();
-        let positions: Vec<Vec3> = pos.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])).collect();
+        let pos = iobuf_nums(&p.points)
+            .ok_or_else(|| Error::format(path, "bad points"))?
+            .as_f32();
+        let positions: Vec<Vec3> = pos
+            .chunks_exact(3)
+            .map(|c| Vec3::new(c[0], c[1], c[2]))
+            .collect();
         let nv = positions.len();
         let (npolys, triangles) = match p.polys {
             None => (0, Vec::new()),
-            Some(VertexNumbers::Legacy { num_cells, vertices }) => {
+            Some(VertexNumbers::Legacy {
+                num_cells,
+                vertices,
+            }) => {
                 let mut conn = Vec::with_capacity(vertices.len());
                 let mut offs = Vec::with_capacity(num_cells as usize);
                 let mut i = 0usize;
                 for _ in 0..num_cells {
-                    let n = *vertices.get(i).ok_or_else(|| Error::format(path, "POLYGONS truncated"))? as usize;
-                    let c = vertices.get(i + 1..i + 1 + n).ok_or_else(|| Error::format(path, "POLYGONS truncated"))?;
+                    let n = *vertices
+                        .get(i)
+                        .ok_or_else(|| Error::format(path, "POLYGONS truncated"))?
+                        as usize;
+                    let c = vertices
+                        .get(i + 1..i + 1 + n)
+                        .ok_or_else(|| Error::format(path, "POLYGONS truncated"))?;
                     conn.extend(c.iter().map(|&v| v as i64));
                     offs.push(conn.len() as i64);
                     i += 1 + n;
                 }
-                (num_cells as usize, polys_to_triangles(path, &conn, &offs, nv)?)
+                (
+                    num_cells as usize,
+                    polys_to_triangles(path, &conn, &offs, nv)?,
+                )
             }
-            Some(VertexNumbers::XML { connectivity, offsets }) => {
+            Some(VertexNumbers::XML {
+                connectivity,
+                offsets,
+            }) => {
                 let c: Vec<i64> = connectivity.iter().map(|&v| v as i64).collect();
                 let o: Vec<i64> = offsets.iter().map(|&v| v as i64).collect();
-                let n = if o.first() == Some(&0) { o.len() - 1 } else { o.len() };
+                let n = if o.first() == Some(&0) {
+                    o.len() - 1
+                } else {
+                    o.len()
+                };
                 (n, polys_to_triangles(path, &c, &o, nv)?)
             }
         };
-        let mut m = Mesh { positions, triangles, ..Default::default() };
+        let mut m = Mesh {
+            positions,
+            triangles,
+            ..Default::default()
+        };
         let all_tris = m.triangles.len() == npolys;
         for (attrs, is_point) in [(&p.data.point, true), (&p.data.cell, false)] {
             let n = if is_point { nv } else { npolys };
@@ -1157,7 +1411,11 @@ fn from_vtkio(path: &Path, vtk: vtkio::Vtk) -> Result<Mesh> {
             }
             let mut push = |name: &str, ncomp: usize, buf: &vtkio::model::IOBuffer| {
                 if let Some(a) = iobuf_nums(buf).and_then(|nums| to_attribute(&nums, ncomp, n)) {
-                    let t = if is_point { &mut m.point_data } else { &mut m.cell_data };
+                    let t = if is_point {
+                        &mut m.point_data
+                    } else {
+                        &mut m.cell_data
+                    };
                     t.push((legacy_unescape(name), a));
                 }
             };

@@ -28,10 +28,26 @@ pub fn icosphere(level: u32, r: f32, c: Vec3) -> Mesh {
     .map(|&(x, y, z)| DVec3::new(x, y, z).normalize())
     .collect();
     let mut faces: Vec<[u32; 3]> = vec![
-        [0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11],
-        [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8],
-        [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9],
-        [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1],
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
     ];
     for f in &mut faces {
         let (a, b, cc) = (pos[f[0] as usize], pos[f[1] as usize], pos[f[2] as usize]);
@@ -57,14 +73,24 @@ pub fn icosphere(level: u32, r: f32, c: Vec3) -> Mesh {
         faces = next;
     }
     let positions: Vec<Vec3> = pos.iter().map(|p| p.as_vec3() * r + c).collect();
-    let mut mesh = Mesh { positions, triangles: faces, ..Default::default() };
+    let mut mesh = Mesh {
+        positions,
+        triangles: faces,
+        ..Default::default()
+    };
     let height = Attribute::F32(mesh.positions.iter().map(|p| p.z).collect());
     let normal = Attribute::Vec3(pos.iter().map(|p| p.as_vec3().to_array()).collect());
     mesh.set_point_data("height", height);
     mesh.set_point_data("normal", normal);
     let n = mesh.triangles.len();
-    mesh.set_cell_data("label", Attribute::I32((0..n).map(|i| (i % 7) as i32 - 3).collect()));
-    mesh.set_cell_data("cell value", Attribute::F32((0..n).map(|i| i as f32 * 0.25).collect()));
+    mesh.set_cell_data(
+        "label",
+        Attribute::I32((0..n).map(|i| (i % 7) as i32 - 3).collect()),
+    );
+    mesh.set_cell_data(
+        "cell value",
+        Attribute::F32((0..n).map(|i| i as f32 * 0.25).collect()),
+    );
     mesh
 }
 
@@ -90,7 +116,14 @@ pub fn area(m: &Mesh) -> f64 {
 
 /// Axis-aligned bounds `[xmin, xmax, ymin, ymax, zmin, zmax]` (VTK's order).
 pub fn bounds(m: &Mesh) -> [f64; 6] {
-    let mut b = [f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY];
+    let mut b = [
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    ];
     for p in &m.positions {
         for k in 0..3 {
             b[2 * k] = b[2 * k].min(p[k] as f64);
@@ -111,8 +144,10 @@ pub fn to_ras(m: &Mesh) -> Mesh {
 
 /// Files in `dir` (names), sorted.
 pub fn listing(dir: &std::path::Path) -> Vec<String> {
-    let mut v: Vec<String> =
-        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
     v.sort();
     v
 }
