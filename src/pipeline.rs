@@ -18,7 +18,7 @@ use crate::metrics;
 use crate::phantom::{self, Phantom};
 use crate::volume::{LabelMap, Volume};
 use serde::Serialize;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 /// Surface extraction method.
@@ -466,21 +466,11 @@ pub fn write_surfaces(
                 .map(|(l, n, m, _)| (n.clone(), labelled(*l, m)))
                 .collect();
             io::vtk::write_vtm(path, &blocks, &vopts)?;
-            let stem = path
-                .file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_default();
-            Ok(surfaces
+            let names: Vec<&str> = surfaces.iter().map(|s| s.1.as_str()).collect();
+            let dir = path.parent().unwrap_or(Path::new(""));
+            Ok(io::vtk::vtm_block_files(path, &names)
                 .iter()
-                .enumerate()
-                .map(|(i, (_, n, _, _))| {
-                    format!(
-                        "{}",
-                        PathBuf::from(&stem)
-                            .join(io::vtk::block_file_name(i, n))
-                            .display()
-                    )
-                })
+                .map(|f| dir.join(f).display().to_string())
                 .collect())
         }
         _ => {

@@ -85,7 +85,7 @@ fn multilabel_to_vtm_has_one_block_per_label() {
     let surfaces = r["surfaces"].as_array().unwrap();
     assert_eq!(surfaces.len(), 2);
     for s in surfaces {
-        let f = dir.path().join(s["file"].as_str().unwrap());
+        let f = std::path::PathBuf::from(s["file"].as_str().unwrap());
         assert!(f.exists(), "block file {} missing", f.display());
     }
 }

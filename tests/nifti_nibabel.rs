@@ -1,7 +1,8 @@
 //! Cross-check against an independent reader/writer: nibabel.
 //!
 //! Python is `$MEDSURF_PYTHON`, else `.venv/bin/python` in the crate root. When neither
-//! exists or nibabel is missing, the tests print a note and pass without checking.
+//! exists or nibabel is missing, the tests fail when `CI=true` (test.sh installs it) and
+//! otherwise print a note and pass without checking.
 
 use glam::{DMat3, DMat4, DVec3, DVec4};
 use medsurf::io::nifti;
@@ -10,14 +11,24 @@ use medsurf::volume::{Grid, Volume};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+/// Skips outside CI, fails in CI.
+fn skip(msg: String) -> Option<PathBuf> {
+    if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
+        panic!("{msg} (CI=true, so this is a failure)");
+    }
+    eprintln!("note: {msg}");
+    None
+}
+
 fn python() -> Option<PathBuf> {
     let py = match std::env::var_os("MEDSURF_PYTHON") {
         Some(p) => PathBuf::from(p),
         None => {
             let p = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
             if !p.exists() {
-                eprintln!("note: skipping nibabel cross-check: no MEDSURF_PYTHON and no {p:?}");
-                return None;
+                return skip(format!(
+                    "skipping nibabel cross-check: no MEDSURF_PYTHON and no {p:?}"
+                ));
             }
             p
         }
@@ -28,8 +39,9 @@ fn python() -> Option<PathBuf> {
         .map(|o| o.status.success())
         .unwrap_or(false);
     if !ok {
-        eprintln!("note: skipping nibabel cross-check: {py:?} cannot import nibabel and numpy");
-        return None;
+        return skip(format!(
+            "skipping nibabel cross-check: {py:?} cannot import nibabel and numpy"
+        ));
     }
     Some(py)
 }

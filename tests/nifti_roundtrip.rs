@@ -290,10 +290,15 @@ fn label_detection_after_scaling() {
     assert_eq!(read_labels(&p).0.as_fortran_slice(), &[0, 5, 32767]);
     std::fs::write(&p, h.file(&i16_bytes(&[0, -5, 3], false))).unwrap();
     assert_eq!(read_scalar(&p).0.as_fortran_slice(), &[0.0, -5.0, 3.0]);
-    // Integral float data stays scalar.
+    // A segmentation saved as float32 (whole numbers in 0..=65535) is a label map;
+    // fractions, negatives or NaN make it an intensity image.
     let h = Hdr::new(1, [2, 1, 1], 16, 32);
     std::fs::write(&p, h.file(&f32_bytes(&[1.0, 2.0], false))).unwrap();
-    assert_eq!(read_scalar(&p).0.as_fortran_slice(), &[1.0, 2.0]);
+    assert_eq!(read_labels(&p).0.as_fortran_slice(), &[1, 2]);
+    std::fs::write(&p, h.file(&f32_bytes(&[1.0, 2.5], false))).unwrap();
+    assert_eq!(read_scalar(&p).0.as_fortran_slice(), &[1.0, 2.5]);
+    std::fs::write(&p, h.file(&f32_bytes(&[1.0, f32::NAN], false))).unwrap();
+    assert!(read_scalar(&p).0.as_fortran_slice()[1].is_nan());
 }
 
 #[test]

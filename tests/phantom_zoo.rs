@@ -36,7 +36,10 @@ fn cuberille_on_zoo_is_closed_manifold_and_exact() {
             assert_eq!(t.euler, euler, "{name}#{label}: {t:?}");
             let v = metrics::enclosed_volume(&m);
             let exact = count as f64 * vv;
-            assert!((v - exact).abs() <= 1e-9 * exact, "{name}#{label}: {v} vs {exact}");
+            assert!(
+                (v - exact).abs() <= 1e-9 * exact,
+                "{name}#{label}: {v} vs {exact}"
+            );
         }
     }
 }
@@ -57,14 +60,23 @@ fn marching_cubes_on_zoo_is_closed_manifold_and_close_to_truth() {
             let rel = (v - exact) / exact;
             let sdf = |p: glam::DVec3| ph.sdf(label, p);
             let m2t = metrics::distance_to_sdf(&m, &sdf);
-            let min_sp = ph.grid.spacing.iter().cloned().fold(f64::INFINITY, f64::min);
-            let t2m = metrics::distance_points_to_mesh(&ph.surface_samples(label, 0.5 * min_sp), &m);
+            let min_sp = ph
+                .grid
+                .spacing
+                .iter()
+                .cloned()
+                .fold(f64::INFINITY, f64::min);
+            let t2m =
+                metrics::distance_points_to_mesh(&ph.surface_samples(label, 0.5 * min_sp), &m);
             let h = m2t.max.max(t2m.max);
             eprintln!(
                 "{name}#{label}: MC volume {rel:+.4e}, mesh→truth mean {:.3} p95 {:.3} max {:.3}, truth→mesh max {:.3}, bound {bound:.3}",
                 m2t.mean, m2t.p95, m2t.max, t2m.max
             );
-            assert!(h <= bound, "{name}#{label}: Hausdorff {h} > half voxel diagonal {bound}");
+            assert!(
+                h <= bound,
+                "{name}#{label}: Hausdorff {h} > half voxel diagonal {bound}"
+            );
             assert!(rel.abs() < VOLUME_TOL, "{name}#{label}: volume error {rel}");
         }
     }

@@ -25,17 +25,25 @@ fn solid_centroid(m: &Mesh) -> DVec3 {
 fn oblique_sphere_lands_where_the_truth_is() {
     let ph = phantom::load("sphere-oblique").unwrap();
     let truth = ph.exact_centroid(1).expect("sphere centre is analytic");
-    assert!(truth.length() > 100.0, "the phantom must sit far from the origin");
+    assert!(
+        truth.length() > 100.0,
+        "the phantom must sit far from the origin"
+    );
     let dir = tempfile::tempdir().unwrap();
     for file in ["s.nii", "s.nii.gz"] {
         let path = dir.path().join(file);
         nifti::write_labels(&path, &ph.voxelise().volume).unwrap();
         let (img, _) = nifti::read(&path).unwrap();
-        let Image::Labels(lm) = img else { panic!("labels expected") };
+        let Image::Labels(lm) = img else {
+            panic!("labels expected")
+        };
         let m = marching_cubes(&lm.mask_of(1), &McOptions::default());
         let c = solid_centroid(&m);
         let err = (c - truth).length();
         eprintln!("{file}: centroid error {err:.4} mm");
-        assert!(err < 0.05, "{file}: centroid {c} vs truth {truth} ({err} mm)");
+        assert!(
+            err < 0.05,
+            "{file}: centroid {c} vs truth {truth} ({err} mm)"
+        );
     }
 }

@@ -49,10 +49,11 @@
 //!   buffer grows as the stream actually delivers bytes (an early end is an error).
 //! - `scl_slope`/`scl_inter`: a slope of 0 or a non-finite slope means "no scaling"
 //!   (slope 1, inter 0); a non-finite inter with a valid slope is read as 0.
-//! - Result: an *integer* datatype whose scaled values are all integers in `0..=65535`
-//!   becomes [`Image::Labels`] (`u16`); everything else (negative, fractional, float
-//!   datatypes) becomes [`Image::Scalar`] (`f32`, computed as `slope * v + inter` in
-//!   `f64`). NaN samples in float data stay NaN.
+//! - Result: data whose scaled values are all whole numbers in `0..=65535` becomes
+//!   [`Image::Labels`] (`u16`), whatever the datatype (a segmentation saved as float32
+//!   is still a label map); everything else (negative, fractional, NaN) becomes
+//!   [`Image::Scalar`] (`f32`, computed as `slope * v + inter` in `f64`). NaN samples
+//!   in float data stay NaN.
 //!
 //! # Writer
 //!
@@ -941,17 +942,18 @@ fn convert(raw: &[u8], dt: DataType, big: bool, slope: f64, inter: f64, grid: Gr
 fn convert_as<T: Sample, const BE: bool>(raw: &[u8], slope: f64, inter: f64, grid: Grid) -> Image {
     let unscaled = slope == 1.0 && inter == 0.0;
     let labels = |v: Vec<u16>| Image::Labels(LabelMap::new(Volume::from_fortran_vec(grid, v)));
-    if T::INTEGER {
-        if unscaled {
-            if par_all::<T, BE>(raw, |v| v.to_label().is_some()) {
-                return labels(par_map::<T, BE, _>(raw, |v| v.to_label().unwrap_or(0)));
-            }
-        } else {
-            let scaled = move |v: T| slope * v.to_f64() + inter;
-            let is_label = |s: f64| s.fract() == 0.0 && (0.0..=65535.0).contains(&s);
-            if par_all::<T, BE>(raw, |v| is_label(scaled(v))) {
-                return labels(par_map::<T, BE, _>(raw, |v| scaled(v) as u16));
-            }
+    if T::INTEGER && unscaled {
+        if par_all::<T, BE>(raw, |v| v.to_label().is_some()) {
+            return labels(par_map::<T, BE, _>(raw, |v| v.to_label().unwrap_or(0)));
+        }
+    } else {
+        // Scaled integers, and float data: a segmentation saved as float32 (common from
+        // SimpleITK and some viewers) is a label map when every value is a whole number
+        // in 0..=65535 (NaN and fractions make it an intensity image).
+        let scaled = move |v: T| slope * v.to_f64() + inter;
+        let is_label = |s: f64| s.fract() == 0.0 && (0.0..=65535.0).contains(&s);
+        if par_all::<T, BE>(raw, |v| is_label(scaled(v))) {
+            return labels(par_map::<T, BE, _>(raw, |v| scaled(v) as u16));
         }
     }
     let values: Vec<f32> = if unscaled {

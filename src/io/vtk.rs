@@ -1438,8 +1438,3 @@ fn from_vtkio(path: &Path, vtk: vtkio::Vtk) -> Result<Mesh> {
     }
     Ok(out)
 }
-
-/// STUB: file name of block `index` named `name` inside the `.vtm` folder.
-pub fn block_file_name(index: usize, name: &str) -> String {
-    format!("{index}_{name}.vtp")
-}
