@@ -46,11 +46,15 @@ fn single_voxel_octahedron() {
 #[test]
 fn edge_and_corner_touching_voxels() {
     // Sharing only an edge: faces are separated (tie) -> two octahedra.
-    let m = mc(&mask([4, 4, 3], |i, j, k| k == 1 && ((i, j) == (1, 1) || (i, j) == (2, 2))));
+    let m = mc(&mask([4, 4, 3], |i, j, k| {
+        k == 1 && ((i, j) == (1, 1) || (i, j) == (2, 2))
+    }));
     let t = check(&m);
     assert_eq!((t.euler, t.components), (4, 2));
     // Sharing only a corner.
-    let m = mc(&mask([4, 4, 4], |i, j, k| (i, j, k) == (1, 1, 1) || (i, j, k) == (2, 2, 2)));
+    let m = mc(&mask([4, 4, 4], |i, j, k| {
+        (i, j, k) == (1, 1, 1) || (i, j, k) == (2, 2, 2)
+    }));
     let t = check(&m);
     assert_eq!((t.euler, t.components), (4, 2));
 }
@@ -66,7 +70,9 @@ fn checkerboard_2x2x2() {
 }
 
 fn sphere_mask(g: medsurf::volume::Grid, c: DVec3, r: f64) -> Volume<u8> {
-    mask_on(g, |i, j, k| (DVec3::new(i as f64, j as f64, k as f64) - c).length() <= r)
+    mask_on(g, |i, j, k| {
+        (DVec3::new(i as f64, j as f64, k as f64) - c).length() <= r
+    })
 }
 
 #[test]
@@ -102,7 +108,9 @@ fn distance_field_vertices_on_sphere() {
     let g = oblique_grid([30, 30, 30]);
     let c = DVec3::splat(14.5);
     let r = 11.0;
-    let v = field_on(g, |i, j, k| (r - (DVec3::new(i as f64, j as f64, k as f64) - c).length()) as f32);
+    let v = field_on(g, |i, j, k| {
+        (r - (DVec3::new(i as f64, j as f64, k as f64) - c).length()) as f32
+    });
     let m = marching_cubes(&v, &McOptions { iso: 0.0 });
     let t = check(&m);
     assert_eq!((t.euler, t.components), (2, 1));

@@ -61,10 +61,10 @@
 #[path = "mc_tables.rs"]
 mod mc_tables;
 
-use mc_tables::CENTRE_SLOT;
 use crate::mesh::Mesh;
 use crate::volume::Volume;
 use glam::{DMat3, DVec3, Vec3};
+use mc_tables::CENTRE_SLOT;
 use rayon::prelude::*;
 
 /// A sample type marching cubes can read.
@@ -207,7 +207,11 @@ impl<'a, T: Sample> Ctx<'a, T> {
             for q in 0..w {
                 let nxt = if q + 1 < w { r[q + 1] } else { 0 };
                 l.xd[jj * w + q] = r[q] ^ ((r[q] >> 1) | (nxt << 63));
-                l.yd[jj * w + q] = if jj + 1 < rows { r[q] ^ l.r[(jj + 1) * w + q] } else { 0 };
+                l.yd[jj * w + q] = if jj + 1 < rows {
+                    r[q] ^ l.r[(jj + 1) * w + q]
+                } else {
+                    0
+                };
             }
         }
         prefix(&l.xd, &mut l.xp, w);
@@ -340,7 +344,15 @@ pub fn marching_cubes<T: Sample>(vol: &Volume<T>, opts: &McOptions) -> Mesh {
     for (c, o) in cofs.iter_mut().enumerate() {
         *o = (c & 1) as isize + sx * ((c >> 1) & 1) as isize + sxy * ((c >> 2) & 1) as isize;
     }
-    let ctx = Ctx { data, nx, ny, nz, iso: opts.iso, w: (nx + 2).div_ceil(64) + 1, cofs };
+    let ctx = Ctx {
+        data,
+        nx,
+        ny,
+        nz,
+        iso: opts.iso,
+        w: (nx + 2).div_ceil(64) + 1,
+        cofs,
+    };
     let tab = mc_tables::table();
     let rows_per_layer = ny + 1;
     let layers = nz + 1; // cell layers k in -1..nz
@@ -350,35 +362,38 @@ pub fn marching_cubes<T: Sample>(vol: &Volume<T>, opts: &McOptions) -> Mesh {
 
     // Pass 1: counts per row.
     let mut counts: Vec<RowCount> = vec![[0; 5]; layers * rows_per_layer];
-    counts.par_chunks_mut(slab * rows_per_layer).enumerate().for_each(|(s, out)| {
-        let k0 = (s * slab) as isize - 1;
-        let mut l0 = ctx.new_layer();
-        let mut l1 = ctx.new_layer();
-        let mut zd = vec![0u64; (ny + 2) * ctx.w];
-        let mut zp = vec![0u32; (ny + 2) * ctx.w];
-        ctx.fill_layer(k0, &mut l0);
-        for (kk, out) in out.chunks_mut(rows_per_layer).enumerate() {
-            let k = k0 + kk as isize;
-            ctx.fill_layer(k + 1, &mut l1);
-            ctx.fill_z(&l0, &l1, &mut zd, &mut zp);
-            for (jj, c) in out.iter_mut().enumerate() {
-                let j = jj as isize - 1;
-                let rw = jj * ctx.w..(jj + 1) * ctx.w;
-                let pc = |v: &[u64]| v.iter().map(|x| x.count_ones()).sum::<u32>();
-                c[0] = pc(&l0.xd[rw.clone()]);
-                c[1] = pc(&l0.yd[rw.clone()]);
-                c[2] = pc(&zd[rw]);
-                let (mut nc, mut nt) = (0u32, 0u32);
-                ctx.cells(&l0, &l1, &zd, j, k, |_, key| {
-                    nt += tab.off[key + 1] - tab.off[key];
-                    nc += tab.coff[key + 1] - tab.coff[key];
-                });
-                c[3] = nc;
-                c[4] = nt;
+    counts
+        .par_chunks_mut(slab * rows_per_layer)
+        .enumerate()
+        .for_each(|(s, out)| {
+            let k0 = (s * slab) as isize - 1;
+            let mut l0 = ctx.new_layer();
+            let mut l1 = ctx.new_layer();
+            let mut zd = vec![0u64; (ny + 2) * ctx.w];
+            let mut zp = vec![0u32; (ny + 2) * ctx.w];
+            ctx.fill_layer(k0, &mut l0);
+            for (kk, out) in out.chunks_mut(rows_per_layer).enumerate() {
+                let k = k0 + kk as isize;
+                ctx.fill_layer(k + 1, &mut l1);
+                ctx.fill_z(&l0, &l1, &mut zd, &mut zp);
+                for (jj, c) in out.iter_mut().enumerate() {
+                    let j = jj as isize - 1;
+                    let rw = jj * ctx.w..(jj + 1) * ctx.w;
+                    let pc = |v: &[u64]| v.iter().map(|x| x.count_ones()).sum::<u32>();
+                    c[0] = pc(&l0.xd[rw.clone()]);
+                    c[1] = pc(&l0.yd[rw.clone()]);
+                    c[2] = pc(&zd[rw]);
+                    let (mut nc, mut nt) = (0u32, 0u32);
+                    ctx.cells(&l0, &l1, &zd, j, k, |_, key| {
+                        nt += tab.off[key + 1] - tab.off[key];
+                        nc += tab.coff[key + 1] - tab.coff[key];
+                    });
+                    c[3] = nc;
+                    c[4] = nt;
+                }
+                std::mem::swap(&mut l0, &mut l1);
             }
-            std::mem::swap(&mut l0, &mut l1);
-        }
-    });
+        });
 
     // Prefix sums: first vertex and first triangle of each row.
     let mut vbase = Vec::with_capacity(counts.len() + 1);
@@ -389,7 +404,10 @@ pub fn marching_cubes<T: Sample>(vol: &Volume<T>, opts: &McOptions) -> Mesh {
         tbase.push(nt as u32);
         nv += (c[0] + c[1] + c[2] + c[3]) as u64;
         nt += c[4] as u64;
-        assert!(nv < u32::MAX as u64, "marching cubes output exceeds u32 vertex ids");
+        assert!(
+            nv < u32::MAX as u64,
+            "marching cubes output exceeds u32 vertex ids"
+        );
     }
     vbase.push(nv as u32);
     tbase.push(nt as u32);
@@ -439,7 +457,11 @@ pub fn marching_cubes<T: Sample>(vol: &Volume<T>, opts: &McOptions) -> Mesh {
                 let rw = jj * w..(jj + 1) * w;
                 // Edge vertices of the row: x, then y, then z, in increasing i.
                 let mut o = (vbase[r] - v0) as usize;
-                for (axis, bits) in [(0usize, &l0.xd[rw.clone()]), (1, &l0.yd[rw.clone()]), (2, &zd[rw.clone()])] {
+                for (axis, bits) in [
+                    (0usize, &l0.xd[rw.clone()]),
+                    (1, &l0.yd[rw.clone()]),
+                    (2, &zd[rw.clone()]),
+                ] {
                     for (q, &word) in bits.iter().enumerate() {
                         let mut m = word;
                         while m != 0 {
@@ -515,5 +537,9 @@ pub fn marching_cubes<T: Sample>(vol: &Volume<T>, opts: &McOptions) -> Mesh {
             std::mem::swap(&mut l0, &mut l1);
         }
     });
-    Mesh { positions, triangles, ..Default::default() }
+    Mesh {
+        positions,
+        triangles,
+        ..Default::default()
+    }
 }

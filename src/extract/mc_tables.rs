@@ -214,8 +214,10 @@ fn build() -> McTable {
     let mut max_tris = 0;
     for (case, am) in ambig.iter_mut().enumerate() {
         for f in 0..6 {
-            let ins: Vec<bool> =
-                face_corners_ccw(f).iter().map(|&c| (case >> c) & 1 == 1).collect();
+            let ins: Vec<bool> = face_corners_ccw(f)
+                .iter()
+                .map(|&c| (case >> c) & 1 == 1)
+                .collect();
             if ins[0] == ins[2] && ins[1] == ins[3] && ins[0] != ins[1] {
                 *am |= 1 << f;
             }
@@ -234,7 +236,8 @@ fn build() -> McTable {
                     }
                     None => {
                         used_centre = true;
-                        let slot = CENTRE_SLOT + (centres.len() as u32 - coff.last().unwrap()) as u8;
+                        let slot =
+                            CENTRE_SLOT + (centres.len() as u32 - coff.last().unwrap()) as u8;
                         for m in 0..lp.len() {
                             tris.push([slot, lp[m] as u8, lp[(m + 1) % lp.len()] as u8]);
                         }
@@ -248,7 +251,15 @@ fn build() -> McTable {
     }
     off.push(tris.len() as u32);
     coff.push(centres.len() as u32);
-    McTable { off, tris, ambig, coff, centres, entries_with_centre, max_tris }
+    McTable {
+        off,
+        tris,
+        ambig,
+        coff,
+        centres,
+        entries_with_centre,
+        max_tris,
+    }
 }
 
 /// The table, built once.

@@ -19,11 +19,11 @@ pub fn oblique_grid(dims: [usize; 3]) -> Grid {
     g
 }
 
-pub fn mask(dims: [usize; 3], f: impl Fn(usize, usize, usize) -> bool) -> Volume<u8> {
+pub fn mask(dims: [usize; 3], f: impl FnMut(usize, usize, usize) -> bool) -> Volume<u8> {
     mask_on(grid(dims), f)
 }
 
-pub fn mask_on(g: Grid, f: impl Fn(usize, usize, usize) -> bool) -> Volume<u8> {
+pub fn mask_on(g: Grid, mut f: impl FnMut(usize, usize, usize) -> bool) -> Volume<u8> {
     let [nx, ny, nz] = g.dims;
     let mut v = Vec::with_capacity(nx * ny * nz);
     for k in 0..nz {
@@ -36,7 +36,7 @@ pub fn mask_on(g: Grid, f: impl Fn(usize, usize, usize) -> bool) -> Volume<u8> {
     Volume::from_fortran_vec(g, v)
 }
 
-pub fn field_on(g: Grid, f: impl Fn(usize, usize, usize) -> f32) -> Volume<f32> {
+pub fn field_on(g: Grid, mut f: impl FnMut(usize, usize, usize) -> f32) -> Volume<f32> {
     let [nx, ny, nz] = g.dims;
     let mut v = Vec::with_capacity(nx * ny * nz);
     for k in 0..nz {
@@ -52,6 +52,30 @@ pub fn field_on(g: Grid, f: impl Fn(usize, usize, usize) -> f32) -> Volume<f32> 
 /// Asserts closed, 2-manifold, consistently oriented, no unused vertex, positive volume
 /// (when non-empty); returns the topology.
 pub fn check(m: &Mesh) -> Topology {
+    let t = check_topology(m);
+    if m.num_faces() > 0 {
+        assert!(
+            enclosed_volume(m) > 0.0,
+            "orientation: volume {}",
+            enclosed_volume(m)
+        );
+    }
+    t
+}
+
+/// As [`check`], but allows a zero enclosed volume (surfaces collapsed onto samples equal
+/// to the iso value) up to rounding.
+pub fn check_loose(m: &Mesh) -> Topology {
+    let t = check_topology(m);
+    let v = enclosed_volume(m);
+    assert!(
+        v >= -1e-6 * (m.num_faces() as f64).max(1.0),
+        "orientation: volume {v}"
+    );
+    t
+}
+
+fn check_topology(m: &Mesh) -> Topology {
     let t = topology(m);
     assert_eq!(t.boundary_edges, 0, "{t:?}");
     assert_eq!(t.nonmanifold_edges, 0, "{t:?}");
@@ -59,10 +83,10 @@ pub fn check(m: &Mesh) -> Topology {
     assert_eq!(t.inconsistent_edges, 0, "{t:?}");
     assert_eq!(t.vertices, m.num_vertices(), "unused vertices");
     for tri in &m.triangles {
-        assert!(tri[0] != tri[1] && tri[1] != tri[2] && tri[0] != tri[2], "degenerate index");
-    }
-    if m.num_faces() > 0 {
-        assert!(enclosed_volume(m) > 0.0, "orientation: volume {}", enclosed_volume(m));
+        assert!(
+            tri[0] != tri[1] && tri[1] != tri[2] && tri[0] != tri[2],
+            "degenerate index"
+        );
     }
     t
 }
@@ -73,5 +97,9 @@ pub fn count(v: &Volume<u8>) -> usize {
 
 /// 2 threads vs 1 thread.
 pub fn in_pool<R: Send>(n: usize, f: impl FnOnce() -> R + Send) -> R {
-    rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap().install(f)
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build()
+        .unwrap()
+        .install(f)
 }
