@@ -33,11 +33,18 @@
 //!
 //! Implementation: two passes over corner rows, parallel over z-slabs (count vertices and
 //! triangles per row; prefix sums; generate into disjoint slices of the output).
+use super::marching_cubes::{get2, BitVolume};
 use crate::mesh::Mesh;
 use crate::volume::Volume;
 use glam::{DVec3, Vec3};
 use rayon::prelude::*;
 use std::sync::OnceLock;
+
+#[derive(Default)]
+struct LayerIds {
+    start: Vec<u32>,
+    items: Vec<(u32, u32)>,
+}
 
 /// Options of [`cuberille`].
 #[derive(Debug, Clone, Default)]
@@ -175,6 +182,7 @@ pub fn corner_table_stats() -> (usize, usize) {
 
 struct Ctx<'a> {
     data: &'a [u8],
+    bv: BitVolume,
     n: [isize; 3],
     tab: &'static CTab,
 }
@@ -200,19 +208,39 @@ impl Ctx<'_> {
             && self.data[(i + nx * (j + ny * k)) as usize] != 0
     }
 
-    /// The 2×2×2 configuration around lattice corner `c`.
+    /// The 2×2×2 configuration around lattice corner `c` (`0 <= c <= n`).
     #[inline]
     fn cfg(&self, c: C3) -> usize {
-        let mut g = 0;
-        for o in 0..8 {
-            let b = self.inside(
-                c[0] - 1 + (o & 1) as isize,
-                c[1] - 1 + ((o >> 1) & 1) as isize,
-                c[2] - 1 + ((o >> 2) & 1) as isize,
-            );
-            g |= (b as usize) << o;
+        let (i, j, k) = (c[0] as usize, c[1], c[2]);
+        get2(self.bv.row(j - 1, k - 1), i)
+            | get2(self.bv.row(j, k - 1), i) << 2
+            | get2(self.bv.row(j - 1, k), i) << 4
+            | get2(self.bv.row(j, k), i) << 6
+    }
+
+    /// Calls `f(i)` for the corners of corner row `(j, k)` whose configuration is neither
+    /// empty nor full, in increasing `i`.
+    #[inline]
+    fn active(&self, j: isize, k: isize, mut f: impl FnMut(usize)) {
+        let rows = [
+            self.bv.row(j - 1, k - 1),
+            self.bv.row(j, k - 1),
+            self.bv.row(j - 1, k),
+            self.bv.row(j, k),
+        ];
+        for q in 0..self.bv.w - 1 {
+            let (mut any, mut all) = (0u64, !0u64);
+            for r in rows {
+                let sh = (r[q] >> 1) | (r[q + 1] << 63);
+                any |= r[q] | sh;
+                all &= r[q] & sh;
+            }
+            let mut act = any & !all;
+            while act != 0 {
+                f(q * 64 + act.trailing_zeros() as usize);
+                act &= act - 1;
+            }
         }
-        g
     }
 
     /// True when the lattice edge from corner `c` along `+b` is split at its midpoint.
@@ -279,12 +307,14 @@ pub fn cuberille(mask: &Volume<u8>, opts: &CuberilleOptions) -> Mesh {
     if nx == 0 || ny == 0 || nz == 0 {
         return Mesh::default();
     }
+    let data = mask.as_fortran_slice();
     let ctx = Ctx {
-        data: mask.as_fortran_slice(),
+        data,
+        bv: BitVolume::new(data, [nx, ny, nz], |x: u8| x != 0),
         n: [nx as isize, ny as isize, nz as isize],
         tab: table(),
     };
-    let (cx, cy, cz) = (nx + 1, ny + 1, nz + 1); // corners per axis
+    let (cy, cz) = (ny + 1, nz + 1); // corners along j and k
     let threads = rayon::current_num_threads().max(1);
     let slab = (cz / (8 * threads)).clamp(2, 16);
 
@@ -292,11 +322,11 @@ pub fn cuberille(mask: &Volume<u8>, opts: &CuberilleOptions) -> Mesh {
     let mut counts = vec![[0u32; 2]; cy * cz];
     counts.par_chunks_mut(cy).enumerate().for_each(|(k, rows)| {
         for (j, r) in rows.iter_mut().enumerate() {
-            for i in 0..cx {
+            ctx.active(j as isize, k as isize, |i| {
                 let (v, t) = ctx.counts([i as isize, j as isize, k as isize]);
                 r[0] += v;
                 r[1] += t;
-            }
+            });
         }
     });
     let mut vbase = Vec::with_capacity(counts.len() + 1);
@@ -344,42 +374,43 @@ pub fn cuberille(mask: &Volume<u8>, opts: &CuberilleOptions) -> Mesh {
         );
         grid.to_world(p).as_vec3()
     };
-    // Vertex ids of every corner of layer k (first id of its vertices).
-    let layer_ids = |k: usize, out: &mut Vec<u32>| {
-        out.clear();
-        if k >= cz {
-            out.resize(cx * cy, u32::MAX);
-            return;
-        }
+    // First vertex id of the active corners of layer k: per row, sorted (i, id).
+    let layer_ids = |k: usize, out: &mut LayerIds| {
+        out.start.clear();
+        out.items.clear();
         for j in 0..cy {
-            let mut id = vbase[k * cy + j];
-            for i in 0..cx {
-                out.push(id);
-                id += ctx.counts([i as isize, j as isize, k as isize]).0;
+            out.start.push(out.items.len() as u32);
+            if k < cz {
+                let mut id = vbase[k * cy + j];
+                ctx.active(j as isize, k as isize, |i| {
+                    out.items.push((i as u32, id));
+                    id += ctx.counts([i as isize, j as isize, k as isize]).0;
+                });
             }
         }
+        out.start.push(out.items.len() as u32);
     };
     jobs.into_par_iter().for_each(|(s, pos, tris)| {
         let k0 = s * slab;
         let k1 = ((s + 1) * slab).min(cz);
         let (v0, t0) = (vbase[k0 * cy], tbase[k0 * cy]);
-        let mut ids0 = Vec::with_capacity(cx * cy);
-        let mut ids1 = Vec::with_capacity(cx * cy);
+        let mut ids0 = LayerIds::default();
+        let mut ids1 = LayerIds::default();
         layer_ids(k0, &mut ids0);
         let mut to = 0usize;
         for k in k0..k1 {
             layer_ids(k + 1, &mut ids1);
             let vid = |c: C3| -> u32 {
                 let l = if c[2] as usize == k { &ids0 } else { &ids1 };
-                l[c[0] as usize + cx * c[1] as usize]
+                let j = c[1] as usize;
+                let row = &l.items[l.start[j] as usize..l.start[j + 1] as usize];
+                let at = row.binary_search_by_key(&(c[0] as u32), |x| x.0);
+                row[at.expect("corner with faces is active")].1
             };
             for j in 0..cy {
-                for i in 0..cx {
+                ctx.active(j as isize, k as isize, |i| {
                     let c = [i as isize, j as isize, k as isize];
                     let g = ctx.cfg(c);
-                    if g == 0 || g == 255 {
-                        continue;
-                    }
                     let base = vid(c);
                     let mut o = (base - v0) as usize;
                     for _ in 0..ctx.tab.nfans[g] {
@@ -465,7 +496,7 @@ pub fn cuberille(mask: &Volume<u8>, opts: &CuberilleOptions) -> Mesh {
                             }
                         }
                     }
-                }
+                });
             }
             std::mem::swap(&mut ids0, &mut ids1);
         }

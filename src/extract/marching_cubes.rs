@@ -123,10 +123,85 @@ pub fn table_stats() -> McTableStats {
     }
 }
 
-/// One z-layer of classification bits and the x/y crossings derived from it.
-/// Rows are indexed `j + 1` for `j in -1..=ny`; bits `i + 1` for `i in -1..=nx`.
-struct Layer {
-    r: Vec<u64>,
+/// One bit per sample (set = inside) with one virtual empty sample of padding on every
+/// side: row `(j, k)` for `j in -1..=ny`, `k in -1..=nz`, bit `i + 1` for `i in -1..=nx`,
+/// plus one spare zero word per row. Shared by both extractors; 1/8 of a `u8` volume.
+pub(crate) struct BitVolume {
+    /// Words per row.
+    pub w: usize,
+    ny: usize,
+    bits: Vec<u64>,
+}
+
+impl BitVolume {
+    /// Classifies `data` (Fortran order, `dims`) with `inside`, in parallel over slices.
+    pub(crate) fn new<T: Copy + Sync>(
+        data: &[T],
+        dims: [usize; 3],
+        inside: impl Fn(T) -> bool + Sync,
+    ) -> Self {
+        let [nx, ny, nz] = dims;
+        let w = (nx + 2).div_ceil(64) + 1;
+        let per_layer = (ny + 2) * w;
+        let mut bits = vec![0u64; (nz + 2) * per_layer];
+        bits.par_chunks_mut(per_layer)
+            .enumerate()
+            .for_each(|(kk, layer)| {
+                if kk == 0 || kk > nz {
+                    return;
+                }
+                let k = kk - 1;
+                let mut tmp = [0u8; 64];
+                for j in 0..ny {
+                    let s = nx * (j + ny * k);
+                    let out = &mut layer[(j + 1) * w..(j + 2) * w];
+                    for (c, chunk) in data[s..s + nx].chunks(64).enumerate() {
+                        for (t, &x) in tmp.iter_mut().zip(chunk) {
+                            *t = inside(x) as u8;
+                        }
+                        tmp[chunk.len()..].fill(0);
+                        let mut word = 0u64;
+                        for m in 0..8 {
+                            let b = u64::from_le_bytes(tmp[8 * m..8 * m + 8].try_into().unwrap());
+                            // Gathers the low bit of each byte into one byte (no carries: all
+                            // partial products land on distinct bits).
+                            word |= (b.wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * m);
+                        }
+                        out[c] |= word << 1;
+                        out[c + 1] |= word >> 63;
+                    }
+                }
+            });
+        BitVolume { w, ny, bits }
+    }
+
+    /// The bit row of samples `(·, j, k)`, `j in -1..=ny`, `k in -1..=nz`.
+    #[inline]
+    pub(crate) fn row(&self, j: isize, k: isize) -> &[u64] {
+        let r = ((k + 1) as usize * (self.ny + 2) + (j + 1) as usize) * self.w;
+        &self.bits[r..r + self.w]
+    }
+
+    /// The rows of layer `k` (`ny + 2` rows, `j = -1` first).
+    #[inline]
+    pub(crate) fn layer(&self, k: isize) -> &[u64] {
+        let n = (self.ny + 2) * self.w;
+        let r = (k + 1) as usize * n;
+        &self.bits[r..r + n]
+    }
+}
+
+/// The two bits `p, p + 1` of a bit row.
+#[inline]
+pub(crate) fn get2(row: &[u64], p: usize) -> usize {
+    let q = p >> 6;
+    let lo = row[q] as u128 | ((row[q + 1] as u128) << 64);
+    ((lo >> (p & 63)) & 3) as usize
+}
+
+/// The x/y crossings of one z-layer. Rows are indexed `j + 1` for `j in -1..=ny`.
+struct Layer<'b> {
+    r: &'b [u64],
     xd: Vec<u64>,
     xp: Vec<u32>,
     yd: Vec<u64>,
@@ -135,6 +210,7 @@ struct Layer {
 
 struct Ctx<'a, T> {
     data: &'a [T],
+    bv: BitVolume,
     nx: usize,
     ny: usize,
     nz: usize,
@@ -143,13 +219,6 @@ struct Ctx<'a, T> {
     w: usize,
     /// Flat offsets of the 8 cell corners.
     cofs: [isize; 8],
-}
-
-#[inline]
-fn get2(row: &[u64], p: usize) -> usize {
-    let q = p >> 6;
-    let lo = row[q] as u128 | ((row[q + 1] as u128) << 64);
-    ((lo >> (p & 63)) & 3) as usize
 }
 
 #[inline]
@@ -170,10 +239,10 @@ fn prefix(rows: &[u64], pre: &mut [u32], w: usize) {
 }
 
 impl<'a, T: Sample> Ctx<'a, T> {
-    fn new_layer(&self) -> Layer {
+    fn new_layer(&self) -> Layer<'_> {
         let n = (self.ny + 2) * self.w;
         Layer {
-            r: vec![0; n],
+            r: self.bv.layer(-1),
             xd: vec![0; n],
             xp: vec![0; n],
             yd: vec![0; n],
@@ -181,26 +250,10 @@ impl<'a, T: Sample> Ctx<'a, T> {
         }
     }
 
-    /// Classifies layer `k` (virtual layers are empty).
-    fn fill_layer(&self, k: isize, l: &mut Layer) {
+    /// Derives the crossings of layer `k`.
+    fn fill_layer<'s>(&'s self, k: isize, l: &mut Layer<'s>) {
         let w = self.w;
-        l.r.fill(0);
-        if k >= 0 && (k as usize) < self.nz {
-            let k = k as usize;
-            for j in 0..self.ny {
-                let s = self.nx * (j + self.ny * k);
-                let row = &self.data[s..s + self.nx];
-                let out = &mut l.r[(j + 1) * w..(j + 2) * w];
-                for (c, chunk) in row.chunks(64).enumerate() {
-                    let mut bits = 0u64;
-                    for (b, &x) in chunk.iter().enumerate() {
-                        bits |= ((x.to_f32() >= self.iso) as u64) << b;
-                    }
-                    out[c] |= bits << 1;
-                    out[c + 1] |= bits >> 63;
-                }
-            }
-        }
+        l.r = self.bv.layer(k);
         let rows = self.ny + 2;
         for jj in 0..rows {
             let r = &l.r[jj * w..(jj + 1) * w];
@@ -219,7 +272,7 @@ impl<'a, T: Sample> Ctx<'a, T> {
     }
 
     fn fill_z(&self, a: &Layer, b: &Layer, zd: &mut [u64], zp: &mut [u32]) {
-        for ((z, x), y) in zd.iter_mut().zip(&a.r).zip(&b.r) {
+        for ((z, x), y) in zd.iter_mut().zip(a.r).zip(b.r) {
             *z = x ^ y;
         }
         prefix(zd, zp, self.w);
@@ -344,13 +397,16 @@ pub fn marching_cubes<T: Sample>(vol: &Volume<T>, opts: &McOptions) -> Mesh {
     for (c, o) in cofs.iter_mut().enumerate() {
         *o = (c & 1) as isize + sx * ((c >> 1) & 1) as isize + sxy * ((c >> 2) & 1) as isize;
     }
+    let iso = opts.iso;
+    let bv = BitVolume::new(data, [nx, ny, nz], |x: T| x.to_f32() >= iso);
     let ctx = Ctx {
         data,
         nx,
         ny,
         nz,
-        iso: opts.iso,
-        w: (nx + 2).div_ceil(64) + 1,
+        iso,
+        w: bv.w,
+        bv,
         cofs,
     };
     let tab = mc_tables::table();
