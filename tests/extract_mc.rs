@@ -160,3 +160,21 @@ fn thread_count_determinism() {
     check(&a);
     assert_eq!(a, b);
 }
+
+#[test]
+fn integer_samples_match_f32() {
+    let g = common::grid([9, 8, 7]);
+    let vals: Vec<u8> = (0..9 * 8 * 7).map(|n| ((n * 37 + n / 5) % 7) as u8).collect();
+    let f = Volume::from_fortran_vec(g, vals.iter().map(|&x| x as f32).collect());
+    let b = Volume::from_fortran_vec(g, vals.clone());
+    let w = Volume::from_fortran_vec(g, vals.iter().map(|&x| x as u16 * 3).collect());
+    let f3 = Volume::from_fortran_vec(g, vals.iter().map(|&x| x as f32 * 3.0).collect());
+    for iso in [-1.0f32, 0.0, 0.5, 2.0, 2.5, 6.0, 6.5, 300.0, f32::NAN] {
+        let o = McOptions { iso };
+        let mf = marching_cubes(&f, &o);
+        assert_eq!(mf, marching_cubes(&b, &o), "u8 iso {iso}");
+        let o3 = McOptions { iso: iso * 3.0 };
+        assert_eq!(marching_cubes(&f3, &o3), marching_cubes(&w, &o3), "u16 iso {iso}");
+        check_loose(&mf);
+    }
+}

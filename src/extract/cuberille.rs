@@ -310,7 +310,11 @@ pub fn cuberille(mask: &Volume<u8>, opts: &CuberilleOptions) -> Mesh {
     let data = mask.as_fortran_slice();
     let ctx = Ctx {
         data,
-        bv: BitVolume::new(data, [nx, ny, nz], |x: u8| x != 0),
+        bv: BitVolume::new(data, [nx, ny, nz], |r: &[u8], o: &mut [u8]| {
+            for (o, &x) in o.iter_mut().zip(r) {
+                *o = (x != 0) as u8;
+            }
+        }),
         n: [nx as isize, ny as isize, nz as isize],
         tab: table(),
     };

@@ -71,15 +71,55 @@ use rayon::prelude::*;
 pub trait Sample: Copy + Send + Sync {
     /// The sample as f32.
     fn to_f32(self) -> f32;
+
+    /// Writes `1` to `out[n]` when `row[n].to_f32() >= iso` (inside), else `0`.
+    /// Integer types override this with an exact integer threshold (vectorises well).
+    fn classify(row: &[Self], iso: f32, out: &mut [u8]) {
+        for (o, &x) in out.iter_mut().zip(row) {
+            *o = (x.to_f32() >= iso) as u8;
+        }
+    }
 }
+
+/// `x >= iso` for integers `x` in `0..=max` as `x >= t`; `None`: nothing is inside.
+fn int_threshold(iso: f32, max: u32) -> Option<u32> {
+    if iso.is_nan() || iso > max as f32 {
+        None
+    } else {
+        Some(iso.max(0.0).ceil() as u32)
+    }
+}
+
 impl Sample for u8 {
     fn to_f32(self) -> f32 {
         self as f32
+    }
+    fn classify(row: &[Self], iso: f32, out: &mut [u8]) {
+        match int_threshold(iso, u8::MAX as u32) {
+            None => out.fill(0),
+            Some(t) => {
+                let t = t as u8;
+                for (o, &x) in out.iter_mut().zip(row) {
+                    *o = (x >= t) as u8;
+                }
+            }
+        }
     }
 }
 impl Sample for u16 {
     fn to_f32(self) -> f32 {
         self as f32
+    }
+    fn classify(row: &[Self], iso: f32, out: &mut [u8]) {
+        match int_threshold(iso, u16::MAX as u32) {
+            None => out.fill(0),
+            Some(t) => {
+                let t = t as u16;
+                for (o, &x) in out.iter_mut().zip(row) {
+                    *o = (x >= t) as u8;
+                }
+            }
+        }
     }
 }
 impl Sample for f32 {
@@ -138,7 +178,7 @@ impl BitVolume {
     pub(crate) fn new<T: Copy + Sync>(
         data: &[T],
         dims: [usize; 3],
-        inside: impl Fn(T) -> bool + Sync,
+        classify: impl Fn(&[T], &mut [u8]) + Sync,
     ) -> Self {
         let [nx, ny, nz] = dims;
         let w = (nx + 2).div_ceil(64) + 1;
@@ -151,15 +191,12 @@ impl BitVolume {
                     return;
                 }
                 let k = kk - 1;
-                let mut tmp = [0u8; 64];
+                let mut cls = vec![0u8; nx.div_ceil(64) * 64];
                 for j in 0..ny {
                     let s = nx * (j + ny * k);
                     let out = &mut layer[(j + 1) * w..(j + 2) * w];
-                    for (c, chunk) in data[s..s + nx].chunks(64).enumerate() {
-                        for (t, &x) in tmp.iter_mut().zip(chunk) {
-                            *t = inside(x) as u8;
-                        }
-                        tmp[chunk.len()..].fill(0);
+                    classify(&data[s..s + nx], &mut cls[..nx]);
+                    for (c, tmp) in cls.chunks_exact(64).enumerate() {
                         let mut word = 0u64;
                         for m in 0..8 {
                             let b = u64::from_le_bytes(tmp[8 * m..8 * m + 8].try_into().unwrap());
@@ -398,7 +435,9 @@ pub fn marching_cubes<T: Sample>(vol: &Volume<T>, opts: &McOptions) -> Mesh {
         *o = (c & 1) as isize + sx * ((c >> 1) & 1) as isize + sxy * ((c >> 2) & 1) as isize;
     }
     let iso = opts.iso;
-    let bv = BitVolume::new(data, [nx, ny, nz], |x: T| x.to_f32() >= iso);
+    let bv = BitVolume::new(data, [nx, ny, nz], |r: &[T], o: &mut [u8]| {
+        T::classify(r, iso, o)
+    });
     let ctx = Ctx {
         data,
         nx,
