@@ -138,6 +138,13 @@ fn sphere_oblique_left_handed() {
         "cuberille sphere vs analytic: {:.4}",
         (want - exact) / exact
     );
+    let inv = g.world_to_index();
+    let worst = m
+        .positions
+        .iter()
+        .map(|p| ((inv.transform_point3(p.as_dvec3()) - c).length() - 10.0).abs())
+        .fold(0.0, f64::max);
+    eprintln!("cuberille sphere: max |radius error| {worst:.3} voxel");
 }
 
 #[test]

@@ -115,12 +115,17 @@ fn distance_field_vertices_on_sphere() {
     let t = check(&m);
     assert_eq!((t.euler, t.components), (2, 1));
     let inv = g.world_to_index();
-    let mut worst = 0.0f64;
+    let (mut worst, mut sum) = (0.0f64, 0.0f64);
     for p in &m.positions {
         let q = inv.transform_point3(p.as_dvec3());
-        worst = worst.max(((q - c).length() - r).abs());
+        let e = ((q - c).length() - r).abs();
+        worst = worst.max(e);
+        sum += e;
     }
-    eprintln!("MC distance field: max |radius error| = {worst:.2e} voxel");
+    eprintln!(
+        "MC distance field R=11: max |radius error| = {worst:.2e} voxel, mean {:.2e}",
+        sum / m.num_vertices() as f64
+    );
     // Interpolating a distance field along an edge not through the centre is not exact;
     // the error is second order in 1/R. Measured bound, see docs/extract.md.
     assert!(worst < 0.03, "{worst}");
@@ -164,7 +169,9 @@ fn thread_count_determinism() {
 #[test]
 fn integer_samples_match_f32() {
     let g = common::grid([9, 8, 7]);
-    let vals: Vec<u8> = (0..9 * 8 * 7).map(|n| ((n * 37 + n / 5) % 7) as u8).collect();
+    let vals: Vec<u8> = (0..9 * 8 * 7)
+        .map(|n| ((n * 37 + n / 5) % 7) as u8)
+        .collect();
     let f = Volume::from_fortran_vec(g, vals.iter().map(|&x| x as f32).collect());
     let b = Volume::from_fortran_vec(g, vals.clone());
     let w = Volume::from_fortran_vec(g, vals.iter().map(|&x| x as u16 * 3).collect());
@@ -174,7 +181,38 @@ fn integer_samples_match_f32() {
         let mf = marching_cubes(&f, &o);
         assert_eq!(mf, marching_cubes(&b, &o), "u8 iso {iso}");
         let o3 = McOptions { iso: iso * 3.0 };
-        assert_eq!(marching_cubes(&f3, &o3), marching_cubes(&w, &o3), "u16 iso {iso}");
+        assert_eq!(
+            marching_cubes(&f3, &o3),
+            marching_cubes(&w, &o3),
+            "u16 iso {iso}"
+        );
         check_loose(&mf);
     }
+}
+
+#[test]
+fn plane_field_vertices_exact() {
+    // A linear field: linear interpolation is exact, so vertices lie on the plane up to
+    // the f32 rounding of world positions.
+    let g = oblique_grid([20, 24, 18]);
+    let n = DVec3::new(0.3, -0.5, 0.81).normalize();
+    let d = 9.3;
+    let v = field_on(g, |i, j, k| {
+        (d - n.dot(DVec3::new(i as f64, j as f64, k as f64))) as f32
+    });
+    let m = marching_cubes(&v, &McOptions { iso: 0.0 });
+    let t = check(&m);
+    assert_eq!((t.euler, t.components), (2, 1));
+    let inv = g.world_to_index();
+    let mut worst = 0.0f64;
+    for p in &m.positions {
+        let q = inv.transform_point3(p.as_dvec3());
+        // Vertices on the volume border caps are not on the plane.
+        let inside_box = (0..3).all(|a| q[a] > -1e-3 && q[a] < g.dims[a] as f64 - 1.0 + 1e-3);
+        if inside_box {
+            worst = worst.max((n.dot(q) - d).abs());
+        }
+    }
+    eprintln!("MC plane field: max distance to plane = {worst:.2e} voxel");
+    assert!(worst < 1e-3, "{worst}");
 }

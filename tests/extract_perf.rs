@@ -43,6 +43,10 @@ fn time<R>(f: impl Fn() -> R) -> (f64, R) {
 fn perf_512() {
     let n = 512;
     let v = blob(n);
+    // Optional raw dump (u8, i fastest) to compare with other tools on the same input.
+    if let Ok(path) = std::env::var("MEDSURF_DUMP_RAW") {
+        std::fs::write(path, v.as_fortran_slice()).unwrap();
+    }
     let vox = (n * n * n) as f64;
     for threads in [1, 2] {
         let (t, m) = in_pool(threads, || {
