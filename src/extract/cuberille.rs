@@ -31,8 +31,14 @@
 //! per pair, and the faces along it are fanned from a face-centre vertex. All extra
 //! vertices lie on the cube faces, so the geometry (and the volume) is unchanged.
 //!
-//! Implementation: two passes over corner rows, parallel over z-slabs (count vertices and
-//! triangles per row; prefix sums; generate into disjoint slices of the output).
+//! Consequences: voxels sharing only an edge or a corner give separate closed surfaces.
+//! Cavities sharing an edge are joined through it (the outside is 18-connected there).
+//! Cavities sharing only a corner are separate.
+//!
+//! Implementation: the mask is classified once into a bit volume shared with marching cubes;
+//! only corners whose 2×2×2 configuration is neither empty nor full are visited. There are
+//! two passes over corner rows, parallel over z-slabs: count vertices and triangles per row,
+//! take prefix sums, then generate into disjoint slices of the output.
 use super::marching_cubes::{get2, BitVolume};
 use crate::mesh::Mesh;
 use crate::volume::Volume;

@@ -51,13 +51,15 @@
 //! the loop-chaining algorithm ([`table_stats`] reports on it).
 //!
 //! # Implementation
-//! Flying-edges style, parallel over z-slabs: per slab the samples are classified into
-//! bit rows (one bit per sample, with the virtual padding), x/y/z edge crossings are XORs of
-//! bit rows, and only cells with a crossing are visited (64 cells per word test). Pass 1
-//! counts per row the crossed x-, y-, z-edges and the triangles; prefix sums over rows give
-//! each row's first vertex and triangle; pass 2 writes vertices and triangles into disjoint
-//! slices of the preallocated output, vertex ids of edges being row bases plus a popcount
-//! rank in the row. Memory: the output plus a few bit rows and one counter per row.
+//! Flying-edges style, parallel over z-slabs. The samples are classified once into a bit
+//! volume (one bit per sample plus the virtual padding, 1/8 of a `u8` volume;
+//! [`Sample::classify`] uses an exact integer threshold for `u8`/`u16`). x/y/z edge crossings
+//! are XORs of bit rows, and only cells with a crossing are visited (64 cells per word test,
+//! so empty and full regions cost nothing per cell). Pass 1 counts per row the crossed x-,
+//! y-, z-edges and the triangles. Prefix sums over rows give each row's first vertex and
+//! triangle. Pass 2 writes vertices and triangles into disjoint slices of the preallocated
+//! output; an edge's vertex id is its row base plus a popcount rank in the row. Memory: the
+//! bit volume, one counter per row, and the output.
 #[path = "mc_tables.rs"]
 mod mc_tables;
 

@@ -147,6 +147,7 @@ pub(crate) fn loops(case: usize, fmask: usize) -> Vec<Vec<usize>> {
 /// Minimum-weight triangulation of a loop whose diagonals may not join two edges on a
 /// common cube face. Returns triangles as loop positions, or `None` when no such
 /// triangulation exists.
+#[allow(clippy::needless_range_loop)] // the O(n³) DP reads clearer with indices
 pub(crate) fn triangulate(lp: &[usize]) -> Option<Vec<[usize; 3]>> {
     let n = lp.len();
     if n == 3 {
@@ -266,4 +267,57 @@ fn build() -> McTable {
 pub(crate) fn table() -> &'static McTable {
     static T: OnceLock<McTable> = OnceLock::new();
     T.get_or_init(build)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn centre_vertices_only_with_joined_faces() {
+        let t = table();
+        let mut by_joined = [0usize; 7];
+        let mut canonical = 0;
+        for case in 0..256 {
+            for fmask in 0..64usize {
+                let key = case * 64 + fmask;
+                if fmask & !(t.ambig[case] as usize) != 0 {
+                    continue; // duplicate of a canonical entry
+                }
+                canonical += 1;
+                if t.coff[key + 1] > t.coff[key] {
+                    by_joined[fmask.count_ones() as usize] += 1;
+                }
+            }
+        }
+        eprintln!(
+            "{canonical} canonical entries; with a centre vertex, by joined faces: {by_joined:?}"
+        );
+        // All faces separated (e.g. every 0/1 mask at iso 0.5): never a centre vertex.
+        assert_eq!(by_joined[0], 0);
+    }
+
+    #[test]
+    fn every_entry_is_a_set_of_disks() {
+        // Each loop side appears once, each diagonal twice, within an entry.
+        let t = table();
+        for key in 0..256 * 64 {
+            let tris = &t.tris[t.off[key] as usize..t.off[key + 1] as usize];
+            let mut e = std::collections::HashMap::new();
+            for tr in tris {
+                for m in 0..3 {
+                    *e.entry((tr[m], tr[(m + 1) % 3])).or_insert(0) += 1;
+                }
+            }
+            for (&(a, b), &n) in &e {
+                assert_eq!(n, 1, "directed edge repeated in entry {key}");
+                if a < CENTRE_SLOT && b < CENTRE_SLOT {
+                    let shared = faces_of_edge(a as usize) & faces_of_edge(b as usize) != 0;
+                    // A mesh edge joining two edges of a common face is a loop side: used
+                    // once here and once by the neighbour cell (no reverse here).
+                    assert_eq!(shared, !e.contains_key(&(b, a)), "entry {key} edge {a}-{b}");
+                }
+            }
+        }
+    }
 }
