@@ -89,7 +89,7 @@ fn sphere_oblique_left_handed() {
         "MC sphere r=10: volume {vol:.1} analytic {exact:.1} rel {:.4} ; voxels {vox:.1}",
         (vol - exact) / exact
     );
-    assert!(((vol - exact) / exact).abs() < 0.03);
+    assert!(((vol - exact) / exact).abs() < 0.015);
 }
 
 #[test]
@@ -215,4 +215,44 @@ fn plane_field_vertices_exact() {
     }
     eprintln!("MC plane field: max distance to plane = {worst:.2e} voxel");
     assert!(worst < 1e-3, "{worst}");
+}
+
+#[test]
+fn centre_vertex_frequency() {
+    // Centre vertices = vertices - crossed lattice edges (including edges to the padding).
+    let g = common::grid([40, 40, 40]);
+    let mut s = 0x1234_5678_9abc_def1u64;
+    let v = field_on(g, |_, _, _| {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s % 1000) as f32 / 1000.0
+    });
+    let iso = 0.5;
+    let m = marching_cubes(&v, &McOptions { iso });
+    check_loose(&m);
+    let n = 40isize;
+    let ins = |i: isize, j: isize, k: isize| {
+        (0..n).contains(&i)
+            && (0..n).contains(&j)
+            && (0..n).contains(&k)
+            && v.data[[i as usize, j as usize, k as usize]] >= iso
+    };
+    let mut edges = 0usize;
+    for k in -1..=n {
+        for j in -1..=n {
+            for i in -1..=n {
+                edges += (ins(i, j, k) != ins(i + 1, j, k)) as usize;
+                edges += (ins(i, j, k) != ins(i, j + 1, k)) as usize;
+                edges += (ins(i, j, k) != ins(i, j, k + 1)) as usize;
+            }
+        }
+    }
+    let centres = m.num_vertices() - edges;
+    eprintln!(
+        "random field 40^3: {} triangles, {edges} edge vertices, {centres} centre vertices",
+        m.num_faces()
+    );
+    // White noise is the worst case (many joined faces); measured ≈ 1.6 %.
+    assert!(centres * 20 < edges);
 }

@@ -351,6 +351,10 @@ pub fn cuberille(mask: &Volume<u8>, opts: &CuberilleOptions) -> Mesh {
             nv < u32::MAX as u64,
             "cuberille output exceeds u32 vertex ids"
         );
+        assert!(
+            nt < u32::MAX as u64,
+            "cuberille output exceeds u32 triangle ids"
+        );
     }
     vbase.push(nv as u32);
     tbase.push(nt as u32);

@@ -505,6 +505,10 @@ pub fn marching_cubes<T: Sample>(vol: &Volume<T>, opts: &McOptions) -> Mesh {
             nv < u32::MAX as u64,
             "marching cubes output exceeds u32 vertex ids"
         );
+        assert!(
+            nt < u32::MAX as u64,
+            "marching cubes output exceeds u32 triangle ids"
+        );
     }
     vbase.push(nv as u32);
     tbase.push(nt as u32);
