@@ -79,10 +79,36 @@ proptest! {
     }
 
     #[test]
+    fn cuberille_oblique_left_handed(v in binary()) {
+        let g = oblique_grid(v.grid.dims);
+        let w = g.voxel_volume();
+        let v = Volume::from_fortran_vec(g, v.as_fortran_slice().to_vec());
+        let m = cuberille(&v, &CuberilleOptions::default());
+        check(&m);
+        let want = count(&v) as f64 * w;
+        // f32 positions on an oblique grid: rounding-limited.
+        prop_assert!((enclosed_volume(&m) - want).abs() <= 1e-5 * want.max(1.0));
+    }
+
+    #[test]
     fn mc_oblique_left_handed((v, iso) in field()) {
         let g = oblique_grid(v.grid.dims);
         let v = Volume::from_fortran_vec(g, v.as_fortran_slice().to_vec());
         let m = marching_cubes(&v, &McOptions { iso });
         check_loose(&m);
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 100, ..ProptestConfig::default() })]
+
+    #[test]
+    fn thread_count_does_not_change_output((v, iso) in field(), b in binary()) {
+        let a1 = in_pool(1, || marching_cubes(&v, &McOptions { iso }));
+        let a2 = in_pool(2, || marching_cubes(&v, &McOptions { iso }));
+        prop_assert_eq!(a1, a2);
+        let c1 = in_pool(1, || cuberille(&b, &CuberilleOptions::default()));
+        let c2 = in_pool(2, || cuberille(&b, &CuberilleOptions::default()));
+        prop_assert_eq!(c1, c2);
     }
 }
