@@ -1,5 +1,5 @@
-mod common;
-use common::*;
+mod extract_common;
+use extract_common::*;
 use glam::DVec3;
 use medsurf::extract::cuberille::{corner_table_stats, cuberille, CuberilleOptions};
 use medsurf::metrics::enclosed_volume;

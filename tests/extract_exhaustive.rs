@@ -1,8 +1,8 @@
 //! Exhaustive small inputs: every binary 2×2×2 and 2×2×3 volume (along each axis; this
 //! covers every corner configuration and every edge with both end corners), and every 2×2×2 field
 //! with values in {0, 1, 2} at iso 1 (ties and both face decisions), for both extractors.
-mod common;
-use common::*;
+mod extract_common;
+use extract_common::*;
 use medsurf::extract::cuberille::{cuberille, CuberilleOptions};
 use medsurf::extract::marching_cubes::{marching_cubes, McOptions};
 use medsurf::metrics::enclosed_volume;

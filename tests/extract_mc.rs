@@ -1,5 +1,5 @@
-mod common;
-use common::*;
+mod extract_common;
+use extract_common::*;
 use glam::DVec3;
 use medsurf::extract::marching_cubes::{marching_cubes, table_stats, McOptions};
 use medsurf::metrics::enclosed_volume;
@@ -139,7 +139,11 @@ fn object_touching_border() {
     let v = mask([10, 10, 10], |i, j, k| i < 4 || (j + k) % 3 == 0);
     let t = check(&mc(&v));
     assert_eq!(t.components, 1);
-    let v = sphere_mask(common::grid([12, 12, 12]), DVec3::new(0.0, 5.0, 11.0), 6.0);
+    let v = sphere_mask(
+        extract_common::grid([12, 12, 12]),
+        DVec3::new(0.0, 5.0, 11.0),
+        6.0,
+    );
     let t = check(&mc(&v));
     assert_eq!((t.euler, t.components), (2, 1));
 }
@@ -168,7 +172,7 @@ fn thread_count_determinism() {
 
 #[test]
 fn integer_samples_match_f32() {
-    let g = common::grid([9, 8, 7]);
+    let g = extract_common::grid([9, 8, 7]);
     let vals: Vec<u8> = (0..9 * 8 * 7)
         .map(|n| ((n * 37 + n / 5) % 7) as u8)
         .collect();
@@ -220,7 +224,7 @@ fn plane_field_vertices_exact() {
 #[test]
 fn centre_vertex_frequency() {
     // Centre vertices = vertices - crossed lattice edges (including edges to the padding).
-    let g = common::grid([40, 40, 40]);
+    let g = extract_common::grid([40, 40, 40]);
     let mut s = 0x1234_5678_9abc_def1u64;
     let v = field_on(g, |_, _, _| {
         s ^= s << 13;

@@ -1,7 +1,7 @@
 //! Hand-run timing on a 512³ blob mask (ignored by default):
 //! `cargo test --release --test extract_perf -- --ignored --nocapture`
-mod common;
-use common::*;
+mod extract_common;
+use extract_common::*;
 use medsurf::extract::cuberille::{cuberille, CuberilleOptions};
 use medsurf::extract::marching_cubes::{marching_cubes, McOptions};
 use medsurf::volume::{Grid, Volume};

@@ -1,7 +1,7 @@
 //! Property tests: both extractors give closed, 2-manifold, consistently oriented surfaces
 //! on random inputs.
-mod common;
-use common::*;
+mod extract_common;
+use extract_common::*;
 use medsurf::extract::cuberille::{cuberille, CuberilleOptions};
 use medsurf::extract::marching_cubes::{marching_cubes, McOptions};
 use medsurf::metrics::enclosed_volume;
