@@ -1,1 +1,0 @@
-//! Synthetic phantoms with analytic truth. STUB — to be implemented.

@@ -1,0 +1,502 @@
+//! Synthetic phantoms with analytic ground truth.
+//!
+//! A phantom is a grid plus an ordered list of labelled primitive solids (sphere,
+//! ellipsoid, torus, box, capsule, and generated "blobs"), defined in a readable TOML file
+//! (`phantoms/*.toml`, embedded in the binary; any other `.toml` path loads too — the
+//! format is documented in `docs/phantoms.md`).
+//!
+//! # Built-in phantoms and what they test
+//!
+//! | name | purpose |
+//! |------|---------|
+//! | `sphere` | r 20 mm, 1 mm isotropic: volume/area convergence, the basic Hausdorff bound |
+//! | `sphere-aniso` | 0.8 × 0.8 × 3 mm voxels: anisotropic spacing handling |
+//! | `sphere-oblique` | rotated (30° about a non-axis direction), anisotropic, far from the world origin: world placement, direction/axis-order bugs |
+//! | `torus` | genus 1 (Euler 0), tilted axis: topology preservation |
+//! | `two-spheres` | labels 1 and 2 whose surfaces are exactly 2 mm apart: multi-label, gaps |
+//! | `three-labels` | three boxes sharing faces: touching labels, sharp edges |
+//! | `vessel-tree` | a capsule union (a Y plus a second bifurcation, radii 1.5–4 mm, 0.5 mm voxels): thin tubular structures, union truth |
+//! | `blobs-256`, `blobs-512` | a few hundred random spheres/ellipsoids in 256³ / 512³ label volumes: benchmarks |
+//!
+//! # The truth contract
+//!
+//! - **Painting order.** Shapes are closed sets, applied in file order: a point's label is
+//!   the label of the *last* listed shape that contains it (0 if none). [`Phantom::voxelise`]
+//!   applies this to voxel centres, [`Phantom::exact_volume`] integrates exactly this region.
+//! - **Volume.** [`Phantom::exact_volume`] is analytic (sum of closed-form primitive
+//!   volumes) when the label's shapes are pairwise disjoint (disjoint bounding boxes) and
+//!   no later shape of another label overlaps them; otherwise it is computed by adaptive
+//!   quadrature of exact chord lengths (see `integrate.rs`) with relative error ≤
+//!   [`UNION_VOLUME_REL_TOL`] (measured ≤ 1.2e-6 in the tests).
+//! - **Signed distance.** [`Phantom::sdf`] of a label is the minimum of its shapes' exact
+//!   signed distances, i.e. the SDF of the *union of the label's own shapes* (overrides by
+//!   later shapes of other labels are ignored; the built-ins other than `blobs-*` have no
+//!   such overlaps). Outside the union (value > 0) it is the exact Euclidean distance to
+//!   the union. Inside (value < 0) its magnitude is the depth inside the deepest
+//!   containing shape, a *lower bound* on the true depth `t`: `−t ≤ sdf ≤ 0`; it equals
+//!   the true depth where that shape's nearest boundary point is not covered by another
+//!   shape of the label — in particular everywhere when the label is a single shape or
+//!   disjoint shapes. Every primitive's SDF is exact (the ellipsoid by Eberly's root
+//!   solve), so single-shape labels have an exact SDF everywhere.
+//! - **Surface samples.** [`Phantom::surface_samples`] returns points exactly on each
+//!   shape's boundary, dropping those strictly inside another shape of the same label: the
+//!   result lies on the boundary of the union (the truth → mesh direction of Hausdorff).
+//! - **World frame.** Everything is in LPS millimetres; the grid maps voxel-centre index
+//!   `(i, j, k)` to `origin + direction · diag(spacing) · (i, j, k)`.
+
+mod integrate;
+mod shapes;
+mod spec;
+
+pub use shapes::Shape;
+
+use crate::error::{Error, Result};
+use crate::volume::{Grid, LabelInfo, LabelMap, Volume};
+use glam::DVec3;
+use rayon::prelude::*;
+use std::collections::BTreeMap;
+
+/// Documented bound on the relative error of [`Phantom::exact_volume`] when it is not
+/// analytic (unions of overlapping shapes, painted overrides).
+pub const UNION_VOLUME_REL_TOL: f64 = 1e-5;
+
+/// Built-in definitions, embedded at compile time.
+const BUILTIN: &[(&str, &str)] = &[
+    ("sphere", include_str!("../../phantoms/sphere.toml")),
+    (
+        "sphere-aniso",
+        include_str!("../../phantoms/sphere-aniso.toml"),
+    ),
+    (
+        "sphere-oblique",
+        include_str!("../../phantoms/sphere-oblique.toml"),
+    ),
+    ("torus", include_str!("../../phantoms/torus.toml")),
+    (
+        "two-spheres",
+        include_str!("../../phantoms/two-spheres.toml"),
+    ),
+    (
+        "three-labels",
+        include_str!("../../phantoms/three-labels.toml"),
+    ),
+    (
+        "vessel-tree",
+        include_str!("../../phantoms/vessel-tree.toml"),
+    ),
+    ("blobs-256", include_str!("../../phantoms/blobs-256.toml")),
+    ("blobs-512", include_str!("../../phantoms/blobs-512.toml")),
+];
+
+/// How [`Phantom::exact_volume`] obtains a label's volume.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum VolumeMethod {
+    /// Closed-form sum over disjoint primitives (exact to rounding).
+    Analytic,
+    /// Adaptive quadrature of exact chord lengths (relative error ≤ [`UNION_VOLUME_REL_TOL`]).
+    Integrated,
+}
+
+/// Parameters of [`Phantom::intensity`] (the `[intensity]` table of a definition).
+#[derive(Debug, Clone, PartialEq)]
+pub struct IntensityParams {
+    /// Value of a voxel fully inside the label (default 1).
+    pub inside: f64,
+    /// Value of a voxel fully outside (default 0).
+    pub outside: f64,
+    /// Standard deviation of additive Gaussian noise (default 0 = none).
+    pub noise_sigma: f64,
+    /// Noise seed (default 0); the noise of a voxel depends only on the seed and its index.
+    pub seed: u64,
+    /// Sub-samples per axis for the partial-volume fraction (default 4 → 64 per voxel).
+    pub supersample: usize,
+}
+
+/// A phantom: a grid and labelled shapes with analytic truth (see the module docs).
+#[derive(Debug, Clone)]
+pub struct Phantom {
+    /// Name (the built-in name, or the `name` field of a file).
+    pub name: String,
+    /// One-line description of what the phantom is for.
+    pub description: String,
+    /// The voxel grid (world LPS mm).
+    pub grid: Grid,
+    /// Intensity-image parameters.
+    pub intensity_params: IntensityParams,
+    /// Label names and colours from the definition.
+    pub table: Vec<LabelInfo>,
+    /// The shapes in painting order, with their labels.
+    pub shapes: Vec<(u16, Shape)>,
+    by_label: BTreeMap<u16, Vec<usize>>,
+}
+
+/// Built-in phantoms as `(name, description)`, in a fixed order.
+pub fn list() -> Vec<(String, String)> {
+    BUILTIN
+        .iter()
+        .map(|(name, text)| {
+            let desc = spec::parse(text, name)
+                .map(|p| p.description)
+                .unwrap_or_default();
+            (name.to_string(), desc)
+        })
+        .collect()
+}
+
+/// Loads a built-in phantom by name, or a definition file by path (`.toml`).
+/// An unknown name is an [`Error::Phantom`] that lists the built-in names.
+pub fn load(name_or_path: &str) -> Result<Phantom> {
+    if let Some((_, text)) = BUILTIN.iter().find(|(n, _)| *n == name_or_path) {
+        return from_toml(text, name_or_path);
+    }
+    let path = std::path::Path::new(name_or_path);
+    if name_or_path.ends_with(".toml") || path.is_file() {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        return from_toml(&text, name_or_path);
+    }
+    let names: Vec<&str> = BUILTIN.iter().map(|(n, _)| *n).collect();
+    Err(Error::Phantom {
+        name: name_or_path.to_string(),
+        message: format!(
+            "unknown phantom; built-in phantoms: {} (or give a .toml path)",
+            names.join(", ")
+        ),
+    })
+}
+
+/// Parses a phantom definition from TOML text; `source` names it in error messages.
+pub fn from_toml(text: &str, source: &str) -> Result<Phantom> {
+    let p = spec::parse(text, source)?;
+    let mut by_label: BTreeMap<u16, Vec<usize>> = BTreeMap::new();
+    for (i, (l, _)) in p.shapes.iter().enumerate() {
+        by_label.entry(*l).or_default().push(i);
+    }
+    let ip = p.intensity;
+    Ok(Phantom {
+        name: p.name,
+        description: p.description,
+        grid: p.grid,
+        intensity_params: IntensityParams {
+            inside: ip.inside,
+            outside: ip.outside,
+            noise_sigma: ip.noise_sigma,
+            seed: ip.seed,
+            supersample: ip.supersample,
+        },
+        table: p.table,
+        shapes: p.shapes,
+        by_label,
+    })
+}
+
+/// Inclusive voxel index ranges `[i0, i1, j0, j1, k0, k1]`; `None` when outside the grid.
+type IndexBox = Option<[usize; 6]>;
+
+impl Phantom {
+    /// Sorted distinct labels used by the shapes.
+    pub fn labels(&self) -> Vec<u16> {
+        self.by_label.keys().copied().collect()
+    }
+
+    /// Name of a label: from the definition's `[[labels]]` table, else `label_N`.
+    pub fn label_name(&self, label: u16) -> String {
+        self.table
+            .iter()
+            .find(|e| e.value == label)
+            .map(|e| e.name.clone())
+            .unwrap_or_else(|| format!("label_{label}"))
+    }
+
+    fn own(&self, label: u16) -> &[usize] {
+        self.by_label.get(&label).map_or(&[], |v| v.as_slice())
+    }
+
+    /// How [`Phantom::exact_volume`] computes this label's volume.
+    pub fn volume_method(&self, label: u16) -> VolumeMethod {
+        let own = self.own(label);
+        let boxes: Vec<_> = self.shapes.iter().map(|(_, s)| s.aabb()).collect();
+        let overlap = |a: usize, b: usize| {
+            let ((a0, a1), (b0, b1)) = (boxes[a], boxes[b]);
+            a1.x > b0.x && b1.x > a0.x && a1.y > b0.y && b1.y > a0.y && a1.z > b0.z && b1.z > a0.z
+        };
+        for (n, &i) in own.iter().enumerate() {
+            if own[n + 1..].iter().any(|&j| overlap(i, j)) {
+                return VolumeMethod::Integrated;
+            }
+            if (i + 1..self.shapes.len()).any(|j| self.shapes[j].0 != label && overlap(i, j)) {
+                return VolumeMethod::Integrated;
+            }
+        }
+        VolumeMethod::Analytic
+    }
+
+    /// Exact volume (mm³) of the region painted with `label` (see the module docs):
+    /// analytic for disjoint primitives, else adaptive quadrature of exact chords with
+    /// relative error ≤ [`UNION_VOLUME_REL_TOL`]. 0 for an absent label.
+    pub fn exact_volume(&self, label: u16) -> f64 {
+        match self.volume_method(label) {
+            VolumeMethod::Analytic => self
+                .own(label)
+                .iter()
+                .map(|&i| self.shapes[i].1.volume())
+                .sum(),
+            VolumeMethod::Integrated => self.integrated_volume(label),
+        }
+    }
+
+    /// The quadrature of [`Phantom::exact_volume`], forced even where a closed form exists
+    /// (for validating the integrator against formulas).
+    pub fn integrated_volume(&self, label: u16) -> f64 {
+        integrate::painted_volume(&self.shapes, label)
+    }
+
+    /// Analytic centroid of the label's solid when its volume is analytic (disjoint
+    /// primitives, each centrally symmetric: the volume-weighted mean of their centres);
+    /// `None` otherwise or for an absent label.
+    pub fn exact_centroid(&self, label: u16) -> Option<DVec3> {
+        let own = self.own(label);
+        if own.is_empty() || self.volume_method(label) != VolumeMethod::Analytic {
+            return None;
+        }
+        let (mut c, mut v) = (DVec3::ZERO, 0.0);
+        for &i in own {
+            let s = &self.shapes[i].1;
+            c += s.centroid() * s.volume();
+            v += s.volume();
+        }
+        Some(c / v)
+    }
+
+    /// Signed distance (mm, negative inside) from world point `p` to the union of the
+    /// label's shapes: exact outside, a bound inside where shapes overlap — precisely as
+    /// stated in the module docs. `+∞` for an absent label.
+    pub fn sdf(&self, label: u16, p: DVec3) -> f64 {
+        let own = self.own(label);
+        let mut best = f64::INFINITY;
+        // Cheap bounds first, exact values only for shapes that can beat the best bound.
+        let mut bounds: Vec<(f64, usize)> = Vec::with_capacity(own.len());
+        for &i in own {
+            let (lo, hi) = self.shapes[i].1.sdf_bounds(p);
+            best = best.min(hi);
+            bounds.push((lo, i));
+        }
+        for (lo, i) in bounds {
+            if lo < best {
+                best = best.min(self.shapes[i].1.sdf(p));
+            }
+        }
+        best
+    }
+
+    /// Points on the true boundary of the label (the union of its shapes), roughly
+    /// `spacing_mm` apart: each shape's surface samples, minus those strictly inside
+    /// (deeper than 1e-9 mm) another shape of the same label. Deterministic order.
+    pub fn surface_samples(&self, label: u16, spacing_mm: f64) -> Vec<DVec3> {
+        assert!(spacing_mm > 0.0, "spacing must be > 0");
+        let own = self.own(label);
+        let boxes: Vec<_> = own.iter().map(|&i| self.shapes[i].1.aabb()).collect();
+        let per: Vec<Vec<DVec3>> = own
+            .par_iter()
+            .enumerate()
+            .map(|(n, &i)| {
+                let mut pts = self.shapes[i].1.surface_samples(spacing_mm);
+                pts.retain(|&p| {
+                    own.iter().enumerate().all(|(m, &j)| {
+                        let (a, b) = boxes[m];
+                        m == n
+                            || !(p.cmpge(a).all() && p.cmple(b).all())
+                            || self.shapes[j].1.sdf(p) >= -1e-9
+                    })
+                });
+                pts
+            })
+            .collect();
+        per.into_iter().flatten().collect()
+    }
+
+    /// Index boxes of every shape's world bounding box, padded by `pad` voxels.
+    fn index_boxes(&self, pad: f64) -> Vec<IndexBox> {
+        let inv = self.grid.linear().inverse();
+        let o = self.grid.origin;
+        let d = self.grid.dims;
+        self.shapes
+            .iter()
+            .map(|(_, s)| {
+                let (mn, mx) = s.aabb();
+                let (mut lo, mut hi) =
+                    (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+                for c in 0..8 {
+                    let p = DVec3::new(
+                        if c & 1 == 0 { mn.x } else { mx.x },
+                        if c & 2 == 0 { mn.y } else { mx.y },
+                        if c & 4 == 0 { mn.z } else { mx.z },
+                    );
+                    let q = inv * (p - o);
+                    lo = lo.min(q);
+                    hi = hi.max(q);
+                }
+                let mut r = [0usize; 6];
+                for a in 0..3 {
+                    let l = (lo[a] - pad - 1e-9).ceil().max(0.0);
+                    let h = (hi[a] + pad + 1e-9).floor().min(d[a] as f64 - 1.0);
+                    if l > h {
+                        return None;
+                    }
+                    r[2 * a] = l as usize;
+                    r[2 * a + 1] = h as usize;
+                }
+                Some(r)
+            })
+            .collect()
+    }
+
+    /// The label map: each voxel gets the label of its centre under the painting rule
+    /// (later shapes override earlier ones; boundaries count as inside). Parallel over k
+    /// slices; each shape only visits the voxels of its bounding box in index space.
+    pub fn voxelise(&self) -> LabelMap {
+        let g = self.grid;
+        let [nx, ny, _] = g.dims;
+        let boxes = self.index_boxes(0.0);
+        let lin = g.linear();
+        let mut data = vec![0u16; g.len()];
+        data.par_chunks_mut(nx * ny)
+            .enumerate()
+            .for_each(|(k, slice)| {
+                for ((label, shape), b) in self.shapes.iter().zip(&boxes) {
+                    let Some(b) = b else { continue };
+                    if k < b[4] || k > b[5] {
+                        continue;
+                    }
+                    for j in b[2]..=b[3] {
+                        let row = g.origin + lin * DVec3::new(0.0, j as f64, k as f64);
+                        for i in b[0]..=b[1] {
+                            if shape.contains(row + lin.x_axis * i as f64) {
+                                slice[i + nx * j] = *label;
+                            }
+                        }
+                    }
+                }
+            });
+        let used = self.labels();
+        let table = self
+            .table
+            .iter()
+            .filter(|e| used.contains(&e.value))
+            .cloned()
+            .collect();
+        LabelMap {
+            volume: Volume::from_fortran_vec(g, data),
+            table,
+        }
+    }
+
+    /// A synthetic intensity image of one label: per voxel, the fraction of its
+    /// `supersample³` sub-points painted with `label` (partial volume), mapped to
+    /// `outside + fraction · (inside − outside)`, plus Gaussian noise (σ, seed) when
+    /// requested ([`IntensityParams`]). Voxels whose cell no shape boundary can cross
+    /// (every shape's |SDF| at the centre exceeds the voxel's half diagonal) are pure and
+    /// skip the sub-sampling. Deterministic and independent of thread count.
+    pub fn intensity(&self, label: u16) -> Volume<f32> {
+        let g = self.grid;
+        let [nx, ny, _] = g.dims;
+        let ip = &self.intensity_params;
+        let ss = ip.supersample.max(1);
+        let lm = self.voxelise();
+        let centre = lm.volume.as_fortran_slice();
+        let boxes = self.index_boxes(0.5);
+        let lin = g.linear();
+        let mut hvox = 0.0f64;
+        for c in 0..8 {
+            let v = DVec3::new(
+                if c & 1 == 0 { -0.5 } else { 0.5 },
+                if c & 2 == 0 { -0.5 } else { 0.5 },
+                if c & 4 == 0 { -0.5 } else { 0.5 },
+            );
+            hvox = hvox.max((lin * v).length());
+        }
+        let mut data = vec![0f32; g.len()];
+        data.par_chunks_mut(nx * ny)
+            .enumerate()
+            .for_each(|(k, out)| {
+                let cands: Vec<usize> = (0..self.shapes.len())
+                    .filter(|&s| boxes[s].is_some_and(|b| k >= b[4] && k <= b[5]))
+                    .collect();
+                let mut mixed = vec![false; nx * ny];
+                for &s in &cands {
+                    let b = boxes[s].expect("filtered");
+                    let shape = &self.shapes[s].1;
+                    for j in b[2]..=b[3] {
+                        for i in b[0]..=b[1] {
+                            let idx = i + nx * j;
+                            if mixed[idx] {
+                                continue;
+                            }
+                            let p = g.origin + lin * DVec3::new(i as f64, j as f64, k as f64);
+                            let (lo, hi) = shape.sdf_bounds(p);
+                            if lo > hvox || hi < -hvox {
+                                continue;
+                            }
+                            if shape.sdf(p).abs() <= hvox {
+                                mixed[idx] = true;
+                            }
+                        }
+                    }
+                }
+                let base = k * nx * ny;
+                for j in 0..ny {
+                    for i in 0..nx {
+                        let idx = i + nx * j;
+                        let frac = if mixed[idx] {
+                            let here: Vec<usize> = cands
+                                .iter()
+                                .copied()
+                                .filter(|&s| {
+                                    let b = boxes[s].expect("filtered");
+                                    i >= b[0] && i <= b[1] && j >= b[2] && j <= b[3]
+                                })
+                                .collect();
+                            let mut hits = 0usize;
+                            for c in 0..ss {
+                                for bb in 0..ss {
+                                    for a in 0..ss {
+                                        let off = DVec3::new(
+                                            (a as f64 + 0.5) / ss as f64 - 0.5,
+                                            (bb as f64 + 0.5) / ss as f64 - 0.5,
+                                            (c as f64 + 0.5) / ss as f64 - 0.5,
+                                        );
+                                        let p = g.origin
+                                            + lin
+                                                * (DVec3::new(i as f64, j as f64, k as f64) + off);
+                                        let l = here
+                                            .iter()
+                                            .rev()
+                                            .find(|&&s| self.shapes[s].1.contains(p))
+                                            .map_or(0, |&s| self.shapes[s].0);
+                                        hits += (l == label) as usize;
+                                    }
+                                }
+                            }
+                            hits as f64 / (ss * ss * ss) as f64
+                        } else {
+                            (centre[base + idx] == label) as u8 as f64
+                        };
+                        let mut v = ip.outside + frac * (ip.inside - ip.outside);
+                        if ip.noise_sigma > 0.0 {
+                            v += ip.noise_sigma * gaussian(ip.seed, (base + idx) as u64);
+                        }
+                        out[idx] = v as f32;
+                    }
+                }
+            });
+        Volume::from_fortran_vec(g, data)
+    }
+}
+
+/// Standard normal deviate depending only on `(seed, index)` (Box–Muller on SplitMix64).
+fn gaussian(seed: u64, index: u64) -> f64 {
+    let mut r = spec::SplitMix(seed ^ index.wrapping_mul(0xD129_0E2B_4C1A_5F37));
+    r.next_u64();
+    let u1 = 1.0 - r.unit();
+    let u2 = r.unit();
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+}
