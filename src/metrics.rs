@@ -226,7 +226,7 @@ pub fn closest_point_on_triangle(p: DVec3, a: DVec3, b: DVec3, c: DVec3) -> DVec
     let ac = c - a;
     let n2 = ab.cross(ac).length_squared();
     let scale = ab.length_squared().max(ac.length_squared());
-    if !(n2 > 1e-24 * scale * scale) {
+    if n2.is_nan() || n2 <= 1e-24 * scale * scale {
         // Degenerate: segment or point.
         let cands = [
             closest_point_on_segment(p, a, b),

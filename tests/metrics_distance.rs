@@ -313,7 +313,7 @@ fn min_distance_between_icospheres() {
     let brute = brute_min_distance(&a, &b);
     assert!((d - brute).abs() < 1e-9, "{d} vs {brute}");
     // The polyhedra are inscribed in spheres 2 mm apart: the gap is a bit more than 2.
-    assert!(d >= 2.0 - 1e-6 && d < 2.6, "{d}");
+    assert!((2.0 - 1e-6..2.6).contains(&d), "{d}");
     // Overlapping spheres: 0.
     let mut c = b0.clone();
     for p in &mut c.positions {

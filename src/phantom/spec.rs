@@ -197,7 +197,7 @@ fn rotation(
             let m = DMat3::from_cols(v3(columns[0]), v3(columns[1]), v3(columns[2]));
             for (i, c) in columns.iter().enumerate() {
                 let l = v3(*c).length();
-                if !((l - 1.0).abs() < 1e-6) {
+                if (l - 1.0).abs() >= 1e-6 || l.is_nan() {
                     return Err(err(format!(
                         "{what}: column {i} has length {l}; expected unit columns"
                     )));
@@ -294,7 +294,7 @@ pub(crate) fn parse(text: &str, source: &str) -> Result<Parsed> {
                     )));
                 }
                 let ax = v3(*axis);
-                if !(ax.length() > 0.0) {
+                if ax.length() <= 0.0 || !ax.is_finite() {
                     return Err(err(format!("{what}.axis must be non-zero")));
                 }
                 (
@@ -521,7 +521,11 @@ pub(crate) fn parse(text: &str, source: &str) -> Result<Parsed> {
         })
         .collect();
     let intensity = spec.intensity.clone().unwrap_or_default();
-    if intensity.supersample == 0 || intensity.supersample > 16 || !(intensity.noise_sigma >= 0.0) {
+    if intensity.supersample == 0
+        || intensity.supersample > 16
+        || intensity.noise_sigma.is_nan()
+        || intensity.noise_sigma < 0.0
+    {
         return Err(err(
             "intensity: need 1 ≤ supersample ≤ 16 and noise_sigma ≥ 0".into(),
         ));
