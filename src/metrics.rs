@@ -9,11 +9,26 @@ use glam::DVec3;
 use rayon::prelude::*;
 
 /// Enclosed volume by signed tetrahedra (f64), mm³.
+///
+/// The tetrahedra are taken from the centre of the mesh's bounding box rather than from
+/// the world origin: for a closed mesh the sum is the same, but a model lying 600 mm from
+/// the origin (patient coordinates) would otherwise lose digits to cancellation.
 pub fn enclosed_volume(mesh: &Mesh) -> f64 {
+    if mesh.positions.is_empty() {
+        return 0.0;
+    }
+    let (lo, hi) = mesh.positions.iter().fold(
+        (
+            glam::Vec3::splat(f32::INFINITY),
+            glam::Vec3::splat(f32::NEG_INFINITY),
+        ),
+        |(lo, hi), &p| (lo.min(p), hi.max(p)),
+    );
+    let o = ((lo + hi) * 0.5).as_dvec3();
     let mut v = 0.0;
     for f in 0..mesh.num_faces() {
         let [a, b, c] = mesh.tri(f);
-        v += a.dot(b.cross(c));
+        v += (a - o).dot((b - o).cross(c - o));
     }
     v / 6.0
 }

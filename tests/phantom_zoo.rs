@@ -19,6 +19,11 @@ const ZOO: &[(&str, i64)] = &[
     ("vessel-tree", 2),
 ];
 
+/// The spacing of f32 values at magnitude `x`.
+fn next_ulp(x: f32) -> f64 {
+    (f32::from_bits(x.to_bits() + 1) - x) as f64
+}
+
 fn half_voxel_diagonal(spacing: [f64; 3]) -> f64 {
     0.5 * (spacing[0].powi(2) + spacing[1].powi(2) + spacing[2].powi(2)).sqrt()
 }
@@ -29,16 +34,38 @@ fn cuberille_on_zoo_is_closed_manifold_and_exact() {
         let ph = phantom::load(name).unwrap();
         let lm = ph.voxelise();
         let vv = ph.grid.voxel_volume();
+        // The algorithm is exact: in index space (unit voxels at the origin, where every
+        // corner is exactly representable) the volume equals the voxel count to 1e-12.
+        // In world space positions are stored as f32 mm (DESIGN.md), so each coordinate
+        // carries up to half an ulp of rounding; to first order that moves the volume by
+        // at most sqrt(3)·ulp/2·area. Measured: torus 1.3e-8, sphere-oblique 4.1e-9
+        // relative, far below that bound.
         for (label, count) in lm.label_counts() {
-            let m = cuberille(&lm.mask_of(label), &CuberilleOptions::default());
+            let mask = lm.mask_of(label);
+            let m = cuberille(&mask, &CuberilleOptions::default());
             let t = metrics::topology(&m);
             assert!(t.closed() && t.manifold(), "{name}#{label}: {t:?}");
             assert_eq!(t.euler, euler, "{name}#{label}: {t:?}");
             let v = metrics::enclosed_volume(&m);
             let exact = count as f64 * vv;
+            let maxc = m
+                .positions
+                .iter()
+                .fold(0.0f32, |a, p| a.max(p.abs().max_element()));
+            let ulp = next_ulp(maxc);
+            let f32_bound = 3f64.sqrt() * 0.5 * ulp * metrics::area(&m);
+            let tol = (1e-9 * exact).max(f32_bound);
             assert!(
-                (v - exact).abs() <= 1e-9 * exact,
-                "{name}#{label}: {v} vs {exact}"
+                (v - exact).abs() <= tol,
+                "{name}#{label}: {v} vs {exact} (bound {tol})"
+            );
+            // The same mask in index space (unit voxels at the origin): exact.
+            let mut unit = mask.clone();
+            unit.grid = medsurf::volume::Grid::new(mask.grid.dims, [1.0; 3], glam::DVec3::ZERO);
+            let vi = metrics::enclosed_volume(&cuberille(&unit, &CuberilleOptions::default()));
+            assert!(
+                (vi - count as f64).abs() <= 1e-12 * count as f64,
+                "{name}#{label}: {vi} vs {count}"
             );
         }
     }
@@ -82,5 +109,9 @@ fn marching_cubes_on_zoo_is_closed_manifold_and_close_to_truth() {
     }
 }
 
-/// Measured bound on |MC volume − exact| / exact for binary masks over the zoo.
-const VOLUME_TOL: f64 = 0.05;
+/// Bound on |MC volume − exact| / exact for binary masks over the zoo. Marching cubes at
+/// iso 0.5 on a 0/1 mask cuts every convex voxel corner, so it shrinks; the shrinkage is
+/// larger for small or thin shapes. Measured (2026-12): sphere −0.14 %, sphere-aniso
+/// −0.31 %, sphere-oblique −0.29 %, torus −0.83 %, two-spheres −1.03 / −2.53 %,
+/// three-labels −0.95 / −0.91 / −1.22 %, vessel-tree −1.48 %.
+const VOLUME_TOL: f64 = 0.03;
