@@ -17,6 +17,7 @@ use crate::mesh::{Attribute, Mesh};
 use crate::metrics;
 use crate::phantom::{self, Phantom};
 use crate::volume::{LabelMap, Volume};
+use rayon::prelude::*;
 use serde::Serialize;
 use std::path::Path;
 use std::time::Instant;
@@ -345,9 +346,10 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
         )));
     }
     let chosen = select_labels(&present, &opts.labels, src)?;
+    let mut mask = Volume::<u8>::zeros(grid);
     for (label, count) in chosen {
         let t = Instant::now();
-        let mask = labels.mask_of(label);
+        labels.mask_into(label, &mut mask);
         timings.add("labels", t);
         let t = Instant::now();
         let mesh = match opts.method {
@@ -566,7 +568,7 @@ pub fn run(
     };
     let surfaces = ex
         .surfaces
-        .iter()
+        .par_iter()
         .zip(files)
         .map(|((l, n, m, c), f)| {
             let mut r = measure(*l, n, m, *c, ex.voxel_volume, ph);

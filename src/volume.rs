@@ -258,12 +258,29 @@ impl LabelMap {
         }
     }
 
-    /// Sorted distinct non-zero labels with their voxel counts.
+    /// Sorted distinct non-zero labels with their voxel counts (parallel over blocks).
     pub fn label_counts(&self) -> Vec<(u16, usize)> {
-        let mut counts = vec![0usize; 65536];
-        for &v in self.volume.as_fortran_slice() {
-            counts[v as usize] += 1;
-        }
+        use rayon::prelude::*;
+        let counts = self
+            .volume
+            .as_fortran_slice()
+            .par_chunks(1 << 20)
+            .fold(
+                || vec![0usize; 65536],
+                |mut c, block| {
+                    for &v in block {
+                        c[v as usize] += 1;
+                    }
+                    c
+                },
+            )
+            .reduce(
+                || vec![0usize; 65536],
+                |mut a, b| {
+                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                    a
+                },
+            );
         counts
             .iter()
             .enumerate()
@@ -284,13 +301,29 @@ impl LabelMap {
 
     /// A binary mask (1 where the label equals `label`) on the same grid.
     pub fn mask_of(&self, label: u16) -> Volume<u8> {
-        let vals = self
-            .volume
-            .as_fortran_slice()
-            .iter()
-            .map(|&v| (v == label) as u8)
-            .collect();
-        Volume::from_fortran_vec(self.volume.grid, vals)
+        let mut m = Volume::from_fortran_vec(self.volume.grid, vec![0u8; self.volume.grid.len()]);
+        self.mask_into(label, &mut m);
+        m
+    }
+
+    /// Fills `mask` (same grid) with 1 where the label equals `label`, else 0: reusing one
+    /// buffer across the labels of a big case saves an allocation and its page faults per
+    /// label.
+    pub fn mask_into(&self, label: u16, mask: &mut Volume<u8>) {
+        use rayon::prelude::*;
+        assert_eq!(mask.grid.dims, self.volume.grid.dims, "mask grid differs");
+        let src = self.volume.as_fortran_slice();
+        let dst = mask
+            .data
+            .as_slice_memory_order_mut()
+            .expect("contiguous mask");
+        dst.par_chunks_mut(1 << 20)
+            .zip(src.par_chunks(1 << 20))
+            .for_each(|(d, s)| {
+                for (d, &v) in d.iter_mut().zip(s) {
+                    *d = (v == label) as u8;
+                }
+            });
     }
 }
 
