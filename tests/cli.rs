@@ -230,3 +230,77 @@ fn bad_input_exits_2_with_a_message() {
     }
     assert!(!out.exists(), "no output on failure");
 }
+
+/// Malformed NIfTI files, made by damaging a valid one, each give exit 2 and a message
+/// naming the file and the problem; none panics and no output is written.
+#[test]
+fn malformed_nifti_exits_2_naming_the_problem() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = dir.path().join("good.nii");
+    assert!(
+        medsurf(&["phantom", "sphere", "-o", good.to_str().unwrap()])
+            .status
+            .success()
+    );
+    let bytes = std::fs::read(&good).unwrap();
+    let gz = dir.path().join("good.nii.gz");
+    assert!(medsurf(&["phantom", "sphere", "-o", gz.to_str().unwrap()])
+        .status
+        .success());
+    let gz_bytes = std::fs::read(&gz).unwrap();
+
+    let patch = |name: &str, f: &dyn Fn(&mut Vec<u8>)| {
+        let mut b = bytes.clone();
+        f(&mut b);
+        let p = dir.path().join(name);
+        std::fs::write(&p, b).unwrap();
+        p
+    };
+    let cases: Vec<(std::path::PathBuf, &str)> = vec![
+        (
+            {
+                let p = dir.path().join("truncated.nii.gz");
+                std::fs::write(&p, &gz_bytes[..gz_bytes.len() / 2]).unwrap();
+                p
+            },
+            "truncated",
+        ),
+        // vox_offset (f32 at byte 108) far past the end of the file.
+        (
+            patch("voxoffset.nii", &|b| {
+                b[108..112].copy_from_slice(&1.0e9f32.to_le_bytes())
+            }),
+            "vox_offset",
+        ),
+        // dim[1..=3] (i16 at bytes 42, 44, 46) = 32767³ ≈ 3.5e13 voxels.
+        (
+            patch("hugedims.nii", &|b| {
+                for o in [42, 44, 46] {
+                    b[o..o + 2].copy_from_slice(&32767i16.to_le_bytes());
+                }
+            }),
+            "dim",
+        ),
+        // srow_x[0] (f32 at byte 280) = NaN, with sform_code 1.
+        (
+            patch("nanaffine.nii", &|b| {
+                b[280..284].copy_from_slice(&f32::NAN.to_le_bytes())
+            }),
+            "srow",
+        ),
+    ];
+    for (path, needle) in cases {
+        let out = dir.path().join("x.vtp");
+        let o = medsurf(&["run", path.to_str().unwrap(), "-o", out.to_str().unwrap()]);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{}: {err}", path.display());
+        assert!(!err.contains("panicked"), "{}: {err}", path.display());
+        let fname = path.file_name().unwrap().to_str().unwrap();
+        assert!(err.contains(fname), "message does not name the file: {err}");
+        assert!(
+            err.to_lowercase().contains(needle),
+            "message does not mention {needle}: {err}"
+        );
+        assert!(!out.exists());
+    }
+}
