@@ -1,4 +1,6 @@
 //! Exact distance metrics: point–triangle, TriangleIndex, sampling, Hausdorff, min gap.
+mod io_support;
+
 use glam::{DVec3, Vec3};
 use medsurf::mesh::Mesh;
 use medsurf::metrics::*;
@@ -21,70 +23,13 @@ impl Rng {
     }
 }
 
-/// Icosphere: icosahedron subdivided `level` times, projected to radius `r` about `c`.
+/// Icosphere (the shared test mesh of `io_support`), radius `r` about `c`, attributes
+/// dropped.
 fn icosphere(level: usize, r: f64, c: DVec3) -> Mesh {
-    let t = (1.0 + 5f64.sqrt()) / 2.0;
-    let mut v: Vec<DVec3> = [
-        [-1.0, t, 0.0],
-        [1.0, t, 0.0],
-        [-1.0, -t, 0.0],
-        [1.0, -t, 0.0],
-        [0.0, -1.0, t],
-        [0.0, 1.0, t],
-        [0.0, -1.0, -t],
-        [0.0, 1.0, -t],
-        [t, 0.0, -1.0],
-        [t, 0.0, 1.0],
-        [-t, 0.0, -1.0],
-        [-t, 0.0, 1.0],
-    ]
-    .iter()
-    .map(|a| DVec3::from_array(*a).normalize())
-    .collect();
-    let mut f: Vec<[u32; 3]> = vec![
-        [0, 11, 5],
-        [0, 5, 1],
-        [0, 1, 7],
-        [0, 7, 10],
-        [0, 10, 11],
-        [1, 5, 9],
-        [5, 11, 4],
-        [11, 10, 2],
-        [10, 7, 6],
-        [7, 1, 8],
-        [3, 9, 4],
-        [3, 4, 2],
-        [3, 2, 6],
-        [3, 6, 8],
-        [3, 8, 9],
-        [4, 9, 5],
-        [2, 4, 11],
-        [6, 2, 10],
-        [8, 6, 7],
-        [9, 8, 1],
-    ];
-    for _ in 0..level {
-        let mut mid = std::collections::HashMap::new();
-        let mut nf = Vec::new();
-        let mut m = |a: u32, b: u32, v: &mut Vec<DVec3>| -> u32 {
-            *mid.entry((a.min(b), a.max(b))).or_insert_with(|| {
-                v.push(((v[a as usize] + v[b as usize]) * 0.5).normalize());
-                v.len() as u32 - 1
-            })
-        };
-        for &[a, b, cc] in &f {
-            let ab = m(a, b, &mut v);
-            let bc = m(b, cc, &mut v);
-            let ca = m(cc, a, &mut v);
-            nf.extend([[a, ab, ca], [b, bc, ab], [cc, ca, bc], [ab, bc, ca]]);
-        }
-        f = nf;
-    }
-    Mesh {
-        positions: v.iter().map(|p| (c + *p * r).as_vec3()).collect(),
-        triangles: f,
-        ..Default::default()
-    }
+    let mut m = io_support::icosphere(level as u32, r as f32, c.as_vec3());
+    m.point_data.clear();
+    m.cell_data.clear();
+    m
 }
 
 /// Independent brute-force closest distance: plane projection if inside, else edges.

@@ -339,25 +339,11 @@ pub fn cuberille(mask: &Volume<u8>, opts: &CuberilleOptions) -> Mesh {
             });
         }
     });
-    let mut vbase = Vec::with_capacity(counts.len() + 1);
-    let mut tbase = Vec::with_capacity(counts.len() + 1);
-    let (mut nv, mut nt) = (0u64, 0u64);
-    for c in &counts {
-        vbase.push(nv as u32);
-        tbase.push(nt as u32);
-        nv += c[0] as u64;
-        nt += c[1] as u64;
-        assert!(
-            nv < u32::MAX as u64,
-            "cuberille output exceeds u32 vertex ids"
-        );
-        assert!(
-            nt < u32::MAX as u64,
-            "cuberille output exceeds u32 triangle ids"
-        );
-    }
-    vbase.push(nv as u32);
-    tbase.push(nt as u32);
+    let (vbase, tbase) = super::row_bases(
+        counts.iter().map(|c| (c[0] as u64, c[1] as u64)),
+        "cuberille",
+    );
+    let (nv, nt) = (*vbase.last().unwrap() as u64, *tbase.last().unwrap() as u64);
     if nt == 0 {
         return Mesh::default();
     }

@@ -1,4 +1,4 @@
-//! Test meshes shared by the `io_*` tests.
+//! Test meshes shared by the `io_*` and `metrics_*` tests.
 #![allow(dead_code)]
 
 use glam::{DVec3, Vec3};
