@@ -5,7 +5,7 @@ use crate::error::{Error, Result};
 use crate::io::{self, Image, Space};
 use crate::metrics;
 use crate::phantom;
-use crate::pipeline::{self, LabelSelection, Method, RunOptions};
+use crate::pipeline::{self, LabelSelection, Method};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -50,21 +50,24 @@ struct RunArgs {
     /// (one .vtp block per label in a folder beside it).
     #[arg(short, long)]
     output: PathBuf,
-    /// Extractor.
-    #[arg(long, value_enum, default_value = "mc")]
-    method: MethodArg,
+    /// Named stage list (built-in: raw) or a preset .toml file; flags override it.
+    #[arg(long, default_value = pipeline::DEFAULT_PRESET)]
+    preset: String,
+    /// Extractor [preset default: mc].
+    #[arg(long, value_enum)]
+    method: Option<MethodArg>,
     /// Isovalue for intensity input: extract the surface where the samples cross VALUE.
     #[arg(long, allow_hyphen_values = true)]
     iso: Option<f32>,
     /// Make a mask from an intensity volume: LO (≥ LO) or LO:HI (LO ≤ v ≤ HI), e.g. 226:3071.
     #[arg(long, allow_hyphen_values = true)]
     threshold: Option<String>,
-    /// Labels to extract: all, or a comma list such as 1,3,7.
-    #[arg(long, default_value = "all")]
-    labels: String,
-    /// Frame of the written coordinates.
-    #[arg(long, value_enum, default_value = "lps")]
-    space: SpaceArg,
+    /// Labels to extract: all, or a comma list such as 1,3,7 [preset default: all].
+    #[arg(long)]
+    labels: Option<String>,
+    /// Frame of the written coordinates [preset default: lps].
+    #[arg(long, value_enum)]
+    space: Option<SpaceArg>,
     /// Write the case report (JSON) here.
     #[arg(long)]
     report: Option<PathBuf>,
@@ -177,21 +180,35 @@ fn parse_labels(s: &str) -> Result<LabelSelection> {
 }
 
 fn cmd_run(a: RunArgs) -> Result<()> {
-    let opts = RunOptions {
-        method: match a.method {
+    let mut opts = pipeline::load_preset(&a.preset)?;
+    if let Some(m) = a.method {
+        opts.method = match m {
             MethodArg::Cuberille => Method::Cuberille,
             MethodArg::Mc => Method::Mc,
-        },
-        iso: a.iso,
-        threshold: a.threshold.as_deref().map(parse_threshold).transpose()?,
-        labels: parse_labels(&a.labels)?,
-        space: match a.space {
+        };
+    }
+    if a.iso.is_some() {
+        opts.iso = a.iso;
+    }
+    if let Some(t) = a.threshold.as_deref() {
+        let (lo, hi) = parse_threshold(t)?;
+        opts.threshold = Some(pipeline::Threshold { lo, hi });
+    }
+    if let Some(l) = a.labels.as_deref() {
+        opts.labels = parse_labels(l)?;
+    }
+    if let Some(sp) = a.space {
+        opts.space = match sp {
             SpaceArg::Lps => Space::Lps,
             SpaceArg::Ras => Space::Ras,
-        },
-        compress: !a.no_compress,
-        measure_truth: !a.no_truth,
-    };
+        };
+    }
+    if a.no_compress {
+        opts.compress = false;
+    }
+    if a.no_truth {
+        opts.measure_truth = false;
+    }
     let pb = spinner(&format!("{} → {}", a.input, a.output.display()));
     let report = pipeline::run(&a.input, Some(&a.output), a.report.as_deref(), &opts);
     pb.finish_and_clear();

@@ -18,12 +18,12 @@ use crate::metrics;
 use crate::phantom::{self, Phantom};
 use crate::volume::{LabelMap, Volume};
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::time::Instant;
 
 /// Surface extraction method.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Method {
     /// Exposed voxel faces; exact voxel volume.
@@ -33,9 +33,9 @@ pub enum Method {
     Mc,
 }
 
-/// Which labels to extract.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Default)]
-#[serde(rename_all = "lowercase")]
+/// Which labels to extract. Written as `"all"` or a list `[1, 3]` in presets and reports.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(try_from = "LabelsRepr", into = "LabelsRepr")]
 pub enum LabelSelection {
     /// Every non-zero label present.
     #[default]
@@ -44,16 +44,62 @@ pub enum LabelSelection {
     List(Vec<u16>),
 }
 
-/// The effective configuration of a run; written into every report.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Serialize, Deserialize)]
+#[serde(untagged)]
+enum LabelsRepr {
+    Word(String),
+    List(Vec<u16>),
+}
+
+impl TryFrom<LabelsRepr> for LabelSelection {
+    type Error = String;
+    fn try_from(r: LabelsRepr) -> std::result::Result<Self, String> {
+        match r {
+            LabelsRepr::Word(w) if w == "all" => Ok(LabelSelection::All),
+            LabelsRepr::Word(w) => Err(format!(
+                "labels = \"{w}\": expected \"all\" or a list of labels"
+            )),
+            LabelsRepr::List(v) if !v.is_empty() && v.iter().all(|&l| l > 0) => {
+                Ok(LabelSelection::List(v))
+            }
+            LabelsRepr::List(_) => {
+                Err("labels: expected a non-empty list of labels 1..65535".into())
+            }
+        }
+    }
+}
+
+impl From<LabelSelection> for LabelsRepr {
+    fn from(l: LabelSelection) -> Self {
+        match l {
+            LabelSelection::All => LabelsRepr::Word("all".into()),
+            LabelSelection::List(v) => LabelsRepr::List(v),
+        }
+    }
+}
+
+/// An intensity window `lo ≤ v ≤ hi` (`hi` open when absent) making a mask.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Threshold {
+    /// Lower bound (inclusive).
+    pub lo: f32,
+    /// Upper bound (inclusive), none for open.
+    pub hi: Option<f32>,
+}
+
+/// The effective configuration of a run; written into every report, read from presets
+/// (TOML, every field optional: a missing field keeps its [`Default`]).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct RunOptions {
     /// Extractor.
     pub method: Method,
     /// Isovalue for scalar input: extract `{f = iso}` of the intensities (samples ≥ iso
     /// inside). `None` for label input (each label at 0.5 on its mask).
     pub iso: Option<f32>,
-    /// Threshold window `[lo, hi]` turning an intensity volume into a mask (label 1).
-    pub threshold: Option<(f32, Option<f32>)>,
+    /// Threshold window turning an intensity volume into a mask (label 1).
+    pub threshold: Option<Threshold>,
     /// Labels to extract.
     pub labels: LabelSelection,
     /// Frame of the written coordinates.
@@ -319,7 +365,7 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
     let t = Instant::now();
     let owned;
     let labels: &LabelMap = match (&input.image, opts.threshold) {
-        (img, Some((lo, hi))) => {
+        (img, Some(Threshold { lo, hi })) => {
             if !lo.is_finite() || hi.is_some_and(|h| !h.is_finite() || h < lo) {
                 return Err(Error::Usage(format!(
                     "--threshold {lo}:{hi:?}: expected finite LO ≤ HI"
@@ -610,4 +656,30 @@ pub fn write_report(path: &Path, report: &Report) -> Result<()> {
         w.write_all(text.as_bytes())?;
         w.write_all(b"\n")
     })
+}
+
+/// Built-in presets: `(name, TOML text)`. A preset sets any [`RunOptions`] field; flags on
+/// the command line override it.
+pub const PRESETS: &[(&str, &str)] = &[("raw", include_str!("../presets/raw.toml"))];
+
+/// The preset `run` uses when none is given.
+pub const DEFAULT_PRESET: &str = "raw";
+
+/// Loads a preset by built-in name or from a `.toml` path.
+pub fn load_preset(name_or_path: &str) -> Result<RunOptions> {
+    let (text, source) = match PRESETS.iter().find(|(n, _)| *n == name_or_path) {
+        Some((_, t)) => (t.to_string(), format!("preset {name_or_path}")),
+        None if name_or_path.ends_with(".toml") => (
+            std::fs::read_to_string(name_or_path).map_err(|e| Error::io(name_or_path, e))?,
+            name_or_path.to_string(),
+        ),
+        None => {
+            let names: Vec<&str> = PRESETS.iter().map(|(n, _)| *n).collect();
+            return Err(Error::Usage(format!(
+                "--preset {name_or_path}: unknown preset; built-in presets: {} (or a .toml file)",
+                names.join(", ")
+            )));
+        }
+    };
+    toml::from_str(&text).map_err(|e| Error::Usage(format!("{source}: {e}")))
 }

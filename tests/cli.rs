@@ -304,3 +304,58 @@ fn malformed_nifti_exits_2_naming_the_problem() {
         assert!(!out.exists());
     }
 }
+
+#[test]
+fn preset_file_sets_options_and_flags_override_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let preset = dir.path().join("mine.toml");
+    std::fs::write(&preset, "method = \"cuberille\"\nlabels = [2]\n").unwrap();
+    let out = dir.path().join("x.vtp");
+    let rep = dir.path().join("r.json");
+    let (o_s, r_s, p_s) = (
+        out.to_str().unwrap(),
+        rep.to_str().unwrap(),
+        preset.to_str().unwrap(),
+    );
+    let o = medsurf(&[
+        "run",
+        "phantom:two-spheres",
+        "-o",
+        o_s,
+        "--report",
+        r_s,
+        "--preset",
+        p_s,
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = report(&rep);
+    assert_eq!(r["config"]["method"], "cuberille");
+    assert_eq!(r["surfaces"].as_array().unwrap().len(), 1);
+    assert_eq!(r["surfaces"][0]["label"], 2);
+    let o = medsurf(&[
+        "run",
+        "phantom:two-spheres",
+        "-o",
+        o_s,
+        "--report",
+        r_s,
+        "--preset",
+        p_s,
+        "--method",
+        "mc",
+        "--labels",
+        "all",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = report(&rep);
+    assert_eq!(r["config"]["method"], "mc");
+    assert_eq!(r["surfaces"].as_array().unwrap().len(), 2);
+    // Unknown preset, unknown key: exit 2 naming the problem.
+    let o = medsurf(&["run", "phantom:sphere", "-o", o_s, "--preset", "nosuch"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("nosuch"));
+    std::fs::write(&preset, "smoothing = \"yes\"\n").unwrap();
+    let o = medsurf(&["run", "phantom:sphere", "-o", o_s, "--preset", p_s]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("smoothing"), "{}", stderr(&o));
+}
