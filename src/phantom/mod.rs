@@ -17,6 +17,7 @@
 //! | `three-labels` | three boxes sharing faces: touching labels, sharp edges |
 //! | `vessel-tree` | a capsule union (a Y plus a second bifurcation, radii 1.5–4 mm, 0.5 mm voxels): thin tubular structures, union truth |
 //! | `blobs-256`, `blobs-512` | a few hundred random spheres/ellipsoids in 256³ / 512³ label volumes: benchmarks |
+//! | `islands` | a main body plus detached spheres and edge-/corner-touching blocks: connected-component filtering (6/18/26) |
 //!
 //! # The truth contract
 //!
@@ -86,6 +87,7 @@ const BUILTIN: &[(&str, &str)] = &[
     ),
     ("blobs-256", include_str!("../../phantoms/blobs-256.toml")),
     ("blobs-512", include_str!("../../phantoms/blobs-512.toml")),
+    ("islands", include_str!("../../phantoms/islands.toml")),
 ];
 
 /// How [`Phantom::exact_volume`] obtains a label's volume.
