@@ -69,10 +69,13 @@ use std::sync::atomic::{AtomicU64, Ordering};
 pub enum Connectivity {
     /// Face neighbours only (6). The default: how both extractors treat the inside.
     #[default]
+    #[serde(rename = "6")]
     Six,
     /// Face and edge neighbours (18).
+    #[serde(rename = "18")]
     Eighteen,
     /// Face, edge and corner neighbours (26).
+    #[serde(rename = "26")]
     TwentySix,
 }
 
@@ -285,19 +288,24 @@ fn connect(par: &mut [u32], base: usize, id: u32, s: usize, e: usize, d: usize, 
     }
 }
 
-/// Calls `f(start, end_inclusive)` for every run of nonzero values in `row`.
+/// Calls `f(start, end_inclusive)` for every run of nonzero bytes in `row`; zeros are
+/// skipped eight at a time.
 #[inline]
-fn runs<T: Copy + PartialEq + Default>(row: &[T], mut f: impl FnMut(usize, usize)) {
-    let z = T::default();
+fn runs(row: &[u8], mut f: impl FnMut(usize, usize)) {
     let n = row.len();
     let mut i = 0;
     while i < n {
-        if row[i] == z {
+        while i + 8 <= n && u64::from_ne_bytes(row[i..i + 8].try_into().expect("8 bytes")) == 0 {
+            i += 8;
+        }
+        while i < n && row[i] == 0 {
             i += 1;
-            continue;
+        }
+        if i == n {
+            break;
         }
         let s = i;
-        while i < n && row[i] != z {
+        while i < n && row[i] != 0 {
             i += 1;
         }
         f(s, i - 1);
@@ -397,18 +405,9 @@ pub fn label_components(mask: &Volume<u8>, connectivity: Connectivity) -> Compon
         let (prev, cur) = labels.split_at_mut(k * slice);
         let prev = &prev[(k - 1) * slice..];
         for j in 0..ny {
-            let row = &cur[nx * j..nx * (j + 1)];
-            let mut s0 = 0;
-            while s0 < nx {
-                if row[s0] == 0 {
-                    s0 += 1;
-                    continue;
-                }
-                let id = row[s0] - 1;
-                let mut e = s0;
-                while e + 1 < nx && row[e + 1] != 0 {
-                    e += 1;
-                }
+            let r0 = nx * j;
+            runs(&data[k * slice + r0..k * slice + r0 + nx], |s0, e| {
+                let id = cur[r0 + s0] - 1;
                 for &(dj, dk, d) in back {
                     let jj = j as isize + dj;
                     if dk != -1 || jj < 0 || jj >= ny as isize {
@@ -417,8 +416,7 @@ pub fn label_components(mask: &Volume<u8>, connectivity: Connectivity) -> Compon
                     let q = nx * jj as usize;
                     connect(&mut par, 0, id, s0, e, d, &prev[q..q + nx]);
                 }
-                s0 = e + 1;
-            }
+            });
         }
     }
     // 4. Resolve: parents are smaller than children, roots are set minima.
@@ -434,25 +432,18 @@ pub fn label_components(mask: &Volume<u8>, connectivity: Connectivity) -> Compon
     }
     // 5. Relabel and count.
     let sizes: Vec<AtomicU64> = (0..ncomp).map(|_| AtomicU64::new(0)).collect();
-    labels.par_chunks_mut(slice).for_each(|sl| {
-        for row in sl.chunks_exact_mut(nx) {
-            let mut i = 0;
-            while i < nx {
-                let l = row[i];
-                if l == 0 {
-                    i += 1;
-                    continue;
-                }
-                let c = par[l as usize - 1];
-                let s = i;
-                while i < nx && row[i] == l {
-                    row[i] = c;
-                    i += 1;
-                }
-                sizes[c as usize - 1].fetch_add((i - s) as u64, Ordering::Relaxed);
+    labels
+        .par_chunks_mut(slice)
+        .zip(data.par_chunks(slice))
+        .for_each(|(sl, msl)| {
+            for (row, mrow) in sl.chunks_exact_mut(nx).zip(msl.chunks_exact(nx)) {
+                runs(mrow, |a, e| {
+                    let c = par[row[a] as usize - 1];
+                    row[a..=e].fill(c);
+                    sizes[c as usize - 1].fetch_add((e + 1 - a) as u64, Ordering::Relaxed);
+                });
             }
-        }
-    });
+        });
     ComponentLabels {
         labels: Volume::from_fortran_vec(grid, labels),
         sizes: sizes.into_iter().map(|a| a.into_inner()).collect(),
@@ -524,35 +515,47 @@ pub fn filter_mask_in_place(mask: &mut Volume<u8>, opts: &ComponentOptions) -> C
     let vv = mask.grid.voxel_volume();
     let items: Vec<(u64, f64)> = cl.sizes.iter().map(|&c| (c, c as f64 * vv)).collect();
     let (flags, infos) = decide(&items, &opts.keep);
-    if flags.iter().any(|&f| !f) {
-        let lab = cl.labels.as_fortran_slice();
-        let dst = mask
-            .data
-            .as_slice_memory_order_mut()
-            .expect("contiguous mask");
-        dst.par_chunks_mut(1 << 16)
-            .zip(lab.par_chunks(1 << 16))
-            .for_each(|(d, l)| {
-                for (d, &l) in d.iter_mut().zip(l) {
-                    if l != 0 && !flags[l as usize - 1] {
+    apply(mask, &cl.labels, &flags, false);
+    report(infos, &flags, &opts.keep, Some(opts.connectivity), "voxels")
+}
+
+/// Zeroes the voxels of dropped components; with `binarise`, kept voxels become 1.
+fn apply(mask: &mut Volume<u8>, labels: &Volume<u32>, flags: &[bool], binarise: bool) {
+    if !binarise && flags.iter().all(|&f| f) {
+        return;
+    }
+    let lab = labels.as_fortran_slice();
+    let dst = mask
+        .data
+        .as_slice_memory_order_mut()
+        .expect("contiguous mask");
+    dst.par_chunks_mut(1 << 16)
+        .zip(lab.par_chunks(1 << 16))
+        .for_each(|(d, l)| {
+            for (d, &l) in d.iter_mut().zip(l) {
+                if *d != 0 {
+                    if !flags[l as usize - 1] {
                         *d = 0;
+                    } else if binarise {
+                        *d = 1;
                     }
                 }
-            });
-    }
-    report(infos, &flags, &opts.keep, Some(opts.connectivity), "voxels")
+            }
+        });
 }
 
 /// The filtered copy of `mask` (kept voxels 1, everything else 0) and the report.
 pub fn filter_mask(mask: &Volume<u8>, opts: &ComponentOptions) -> (Volume<u8>, ComponentReport) {
+    let cl = label_components(mask, opts.connectivity);
+    let vv = mask.grid.voxel_volume();
+    let items: Vec<(u64, f64)> = cl.sizes.iter().map(|&c| (c, c as f64 * vv)).collect();
+    let (flags, infos) = decide(&items, &opts.keep);
     let mut out = mask.clone();
-    let r = filter_mask_in_place(&mut out, opts);
-    out.data
-        .as_slice_memory_order_mut()
-        .expect("contiguous mask")
-        .par_iter_mut()
-        .for_each(|v| *v = (*v != 0) as u8);
-    (out, r)
+    apply(&mut out, &cl.labels, &flags, true);
+    (
+        out,
+        report(infos, &flags, &opts.keep, Some(opts.connectivity), "voxels"),
+    )
 }
 
 /// Applies the filter to every label of `map` separately (each label's mask is its own
