@@ -65,6 +65,13 @@ struct RunArgs {
     /// Labels to extract: all, or a comma list such as 1,3,7 [preset default: all].
     #[arg(long)]
     labels: Option<String>,
+    /// Connected components to keep per label: all, largest, N (the N largest) or
+    /// min=MM3 (those of at least MM3 mm³) [preset default: all].
+    #[arg(long)]
+    keep: Option<String>,
+    /// Voxel connectivity of --keep: 6, 18 or 26 [preset default: 6].
+    #[arg(long)]
+    connectivity: Option<String>,
     /// Frame of the written coordinates [preset default: lps].
     #[arg(long, value_enum)]
     space: Option<SpaceArg>,
@@ -203,6 +210,16 @@ fn cmd_run(a: RunArgs) -> Result<()> {
             SpaceArg::Ras => Space::Ras,
         };
     }
+    if let Some(k) = a.keep.as_deref() {
+        opts.keep = k
+            .parse()
+            .map_err(|e: crate::components::ParseKeepError| Error::Usage(e.0))?;
+    }
+    if let Some(c) = a.connectivity.as_deref() {
+        opts.connectivity = c
+            .parse()
+            .map_err(|e: crate::components::ParseKeepError| Error::Usage(e.0))?;
+    }
     if a.no_compress {
         opts.compress = false;
     }
@@ -228,6 +245,14 @@ fn cmd_run(a: RunArgs) -> Result<()> {
                 " NON-MANIFOLD"
             },
         );
+        if let Some(c) = &s.components {
+            line += &format!(
+                "  | components: kept {}, dropped {} ({:.1} mm³)",
+                c.kept.len(),
+                c.dropped.len(),
+                c.dropped_volume_mm3
+            );
+        }
         if let Some(t) = &s.truth {
             line += &format!(
                 "  | truth: volume {:+.3} %, Hausdorff {:.3} mm, mean {:.3} mm",

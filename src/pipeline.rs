@@ -8,6 +8,7 @@
 //! Smoothing, component filtering and decimation are not stages yet; `run` therefore
 //! writes the raw extraction (the `raw` preset).
 
+use crate::components::{self, ComponentOptions, ComponentReport, Connectivity, KeepRule};
 use crate::error::{Error, Result};
 use crate::extract::cuberille::{cuberille, CuberilleOptions};
 use crate::extract::marching_cubes::{marching_cubes, McOptions};
@@ -104,6 +105,11 @@ pub struct RunOptions {
     pub labels: LabelSelection,
     /// Frame of the written coordinates.
     pub space: Space,
+    /// Connected-component filter per label: `all`, `largest`, `N` or `min=MM3`.
+    #[serde(with = "keep_str")]
+    pub keep: KeepRule,
+    /// Voxel connectivity of the component filter (6, 18 or 26).
+    pub connectivity: Connectivity,
     /// zlib-compress `.vtp` output.
     pub compress: bool,
     /// Also measure against the analytic truth when the input is a phantom.
@@ -118,6 +124,8 @@ impl Default for RunOptions {
             threshold: None,
             labels: LabelSelection::All,
             space: Space::Lps,
+            keep: KeepRule::All,
+            connectivity: Connectivity::Six,
             compress: true,
             measure_truth: true,
         }
@@ -241,6 +249,8 @@ pub struct SurfaceReport {
     pub topology: metrics::Topology,
     /// Accuracy against the analytic truth (phantom input only).
     pub truth: Option<TruthReport>,
+    /// Connected components kept and dropped (when `keep` is not `all`).
+    pub components: Option<ComponentReport>,
 }
 
 /// The case report (DESIGN.md contract).
@@ -264,11 +274,26 @@ pub struct Report {
     pub surfaces: Vec<SurfaceReport>,
 }
 
+/// One extracted surface.
+#[derive(Debug, Clone)]
+pub struct ExtractedSurface {
+    /// Label value.
+    pub label: u16,
+    /// Label name.
+    pub name: String,
+    /// The surface.
+    pub mesh: Mesh,
+    /// Voxels of the label after component filtering.
+    pub voxel_count: usize,
+    /// What the component filter kept and dropped (when `keep` is not `all`).
+    pub components: Option<ComponentReport>,
+}
+
 /// Result of [`extract_all`]: one mesh per label, with its report.
 #[derive(Debug, Clone)]
 pub struct Extracted {
-    /// `(label, name, mesh, voxel_count)`.
-    pub surfaces: Vec<(u16, String, Mesh, usize)>,
+    /// One per label.
+    pub surfaces: Vec<ExtractedSurface>,
     /// Voxel volume, mm³.
     pub voxel_volume: f64,
 }
@@ -357,7 +382,22 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
             }
         };
         timings.add("extract", t);
-        surfaces.push((1, format!("iso_{iso}"), mesh, count));
+        let (mesh, components) = match opts.keep {
+            KeepRule::All => (mesh, None),
+            keep => {
+                let t = Instant::now();
+                let (m, r) = components::filter_mesh(&mesh, &keep);
+                timings.add("components", t);
+                (m, Some(r))
+            }
+        };
+        surfaces.push(ExtractedSurface {
+            label: 1,
+            name: format!("iso_{iso}"),
+            mesh,
+            voxel_count: count,
+            components,
+        });
         return finish(surfaces, voxel_volume, src);
     }
 
@@ -397,23 +437,42 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
         let t = Instant::now();
         labels.mask_into(label, &mut mask);
         timings.add("labels", t);
+        let (voxel_count, components) = match opts.keep {
+            KeepRule::All => (count, None),
+            keep => {
+                let t = Instant::now();
+                let copts = ComponentOptions {
+                    connectivity: opts.connectivity,
+                    keep,
+                };
+                let r = components::filter_mask_in_place(&mut mask, &copts);
+                timings.add("components", t);
+                (r.kept_count as usize, Some(r))
+            }
+        };
         let t = Instant::now();
         let mesh = match opts.method {
             Method::Cuberille => cuberille(&mask, &CuberilleOptions::default()),
             Method::Mc => marching_cubes(&mask, &McOptions::default()),
         };
         timings.add("extract", t);
-        surfaces.push((label, labels.name_of(label), mesh, count));
+        surfaces.push(ExtractedSurface {
+            label,
+            name: labels.name_of(label),
+            mesh,
+            voxel_count,
+            components,
+        });
     }
     finish(surfaces, voxel_volume, src)
 }
 
-fn finish(
-    surfaces: Vec<(u16, String, Mesh, usize)>,
-    voxel_volume: f64,
-    src: &str,
-) -> Result<Extracted> {
-    if let Some((l, _, _, _)) = surfaces.iter().find(|s| s.2.num_faces() == 0) {
+fn finish(surfaces: Vec<ExtractedSurface>, voxel_volume: f64, src: &str) -> Result<Extracted> {
+    if let Some(l) = surfaces
+        .iter()
+        .find(|s| s.mesh.num_faces() == 0)
+        .map(|s| s.label)
+    {
         return Err(Error::Empty(format!(
             "{src}: label {l} produced an empty surface"
         )));
@@ -489,7 +548,7 @@ impl Format {
 /// with a `label` cell array. Returns the file written for each surface.
 pub fn write_surfaces(
     path: &Path,
-    surfaces: &[(u16, String, Mesh, usize)],
+    surfaces: &[ExtractedSurface],
     opts: &RunOptions,
 ) -> Result<Vec<String>> {
     let fmt = Format::from_path(path)?;
@@ -511,10 +570,10 @@ pub fn write_surfaces(
         Format::Vtm => {
             let blocks: Vec<(String, Mesh)> = surfaces
                 .iter()
-                .map(|(l, n, m, _)| (n.clone(), labelled(*l, m)))
+                .map(|s| (s.name.clone(), labelled(s.label, &s.mesh)))
                 .collect();
             io::vtk::write_vtm(path, &blocks, &vopts)?;
-            let names: Vec<&str> = surfaces.iter().map(|s| s.1.as_str()).collect();
+            let names: Vec<&str> = surfaces.iter().map(|s| s.name.as_str()).collect();
             let dir = path.parent().unwrap_or(Path::new(""));
             Ok(io::vtk::vtm_block_files(path, &names)
                 .iter()
@@ -523,8 +582,8 @@ pub fn write_surfaces(
         }
         _ => {
             let mut all = Mesh::default();
-            for (l, _, m, _) in surfaces {
-                all.append(&labelled(*l, m));
+            for s in surfaces {
+                all.append(&labelled(s.label, &s.mesh));
             }
             match fmt {
                 Format::Vtp => io::vtk::write_vtp(path, &all, &vopts)?,
@@ -578,6 +637,7 @@ pub fn measure(
         euler: topo.euler,
         topology: topo,
         truth,
+        components: None,
     }
 }
 
@@ -616,9 +676,17 @@ pub fn run(
         .surfaces
         .par_iter()
         .zip(files)
-        .map(|((l, n, m, c), f)| {
-            let mut r = measure(*l, n, m, *c, ex.voxel_volume, ph);
+        .map(|(x, f)| {
+            let mut r = measure(
+                x.label,
+                &x.name,
+                &x.mesh,
+                x.voxel_count,
+                ex.voxel_volume,
+                ph,
+            );
             r.file = f;
+            r.components = x.components.clone();
             r
         })
         .collect();
@@ -682,4 +750,20 @@ pub fn load_preset(name_or_path: &str) -> Result<RunOptions> {
         }
     };
     toml::from_str(&text).map_err(|e| Error::Usage(format!("{source}: {e}")))
+}
+
+/// `KeepRule` in presets and reports as its CLI syntax (`"largest"`, `"3"`, `"min=50"`).
+mod keep_str {
+    use crate::components::KeepRule;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(k: &KeepRule, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(k)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<KeepRule, D::Error> {
+        let text = String::deserialize(d)?;
+        text.parse()
+            .map_err(|e: crate::components::ParseKeepError| serde::de::Error::custom(e.0))
+    }
 }

@@ -359,3 +359,57 @@ fn preset_file_sets_options_and_flags_override_it() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("smoothing"), "{}", stderr(&o));
 }
+
+#[test]
+fn keep_largest_drops_the_islands_and_reports_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("i.vtp");
+    let rep = dir.path().join("i.json");
+    let (o_s, r_s) = (out.to_str().unwrap(), rep.to_str().unwrap());
+    let o = medsurf(&[
+        "run",
+        "phantom:islands",
+        "-o",
+        o_s,
+        "--report",
+        r_s,
+        "--keep",
+        "largest",
+        "--labels",
+        "1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = &report(&rep)["surfaces"][0];
+    let c = &s["components"];
+    assert_eq!(c["kept"].as_array().unwrap().len(), 1);
+    assert_eq!(c["dropped"].as_array().unwrap().len(), 7, "{c}");
+    assert_eq!(s["voxel_count"], c["kept_count"]);
+    assert_eq!(s["topology"]["components"], 1);
+    // 26-connectivity joins the edge- and corner-touching blocks to the body.
+    let o = medsurf(&[
+        "run",
+        "phantom:islands",
+        "-o",
+        o_s,
+        "--report",
+        r_s,
+        "--keep",
+        "largest",
+        "--labels",
+        "1",
+        "--connectivity",
+        "26",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        report(&rep)["surfaces"][0]["components"]["dropped"]
+            .as_array()
+            .unwrap()
+            .len(),
+        5
+    );
+    for bad in [["--keep", "biggest"], ["--connectivity", "8"]] {
+        let o = medsurf(&["run", "phantom:islands", "-o", o_s, bad[0], bad[1]]);
+        assert_eq!(o.status.code(), Some(2), "{bad:?}");
+    }
+}
