@@ -2,6 +2,7 @@
 //! algorithms.
 
 pub mod atomic;
+pub mod dicom;
 pub mod nifti;
 pub mod stl;
 pub mod vtk;

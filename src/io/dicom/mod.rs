@@ -1,0 +1,646 @@
+//! DICOM reader and writer: single-frame CT/MR series and DICOM SEG.
+//!
+//! # Geometry (PS3.3 C.7.6.2, Image Plane module)
+//!
+//! Every slice carries ImagePositionPatient (IPP, the LPS world position in mm of the
+//! *centre* of its first transmitted pixel), ImageOrientationPatient (IOP, the direction
+//! cosines of the first row — the direction in which the column index grows — then of the
+//! first column — the direction in which the row index grows) and PixelSpacing, given as
+//! **(row spacing, column spacing)**, i.e. (distance between rows, distance between
+//! columns). medsurf's grid ([`crate::volume::Grid`]) maps this as:
+//!
+//! - index `i` = column index (runs along a row): direction = IOP\[0..3\],
+//!   spacing = PixelSpacing\[1\];
+//! - index `j` = row index: direction = IOP\[3..6\], spacing = PixelSpacing\[0\];
+//! - index `k` = slice in sorted order: direction = the normal `n = row × column`,
+//!   spacing = the step between sorted slice positions;
+//! - origin = IPP of the first sorted slice.
+//!
+//! # Sorting rule and refusals
+//!
+//! Files are found recursively under a folder (anything without the `DICM` magic at byte
+//! 128 is skipped, as are DICOMDIRs), headers are read up to PixelData only, and grouped
+//! by SeriesInstanceUID. Several series → an error listing each UID with its
+//! SeriesDescription and file count, unless [`DicomReadOptions::series_uid`] picks one.
+//! Slices are sorted by `d = IPP · n` (never by InstanceNumber or file name). The slice
+//! step comes from those positions, **never** from SliceThickness or
+//! SpacingBetweenSlices (only a single-slice series falls back to SliceThickness, else
+//! 1 mm, and says so in [`DicomInfo::spacing_source`]). Refused, each with an
+//! [`Error::Header`] naming the file and the tag:
+//!
+//! - a missing IPP, IOP, PixelSpacing, Rows or Columns; IOP rows not unit/orthogonal;
+//! - IOP, PixelSpacing, Rows or Columns differing between slices of the series;
+//! - two slices at the same position (duplicate);
+//! - a gap larger than 1.5 × the median step (missing slice);
+//! - any step differing from the mean step by more than
+//!   [`DicomReadOptions::spacing_tolerance`] (relative) — non-uniform spacing;
+//! - gantry tilt: slice positions that move within the plane from slice to slice (the
+//!   stack axis is not the normal). Refused by default with a message that says so; with
+//!   [`DicomReadOptions::allow_tilt`] the exact sheared grid is built instead (k direction
+//!   = the unit step vector between slice positions, k spacing = its length), no
+//!   resampling — [`crate::volume::Grid`] allows a sheared direction matrix.
+//!
+//! # Pixel data
+//!
+//! Decoded with dicom-pixeldata's pure-Rust codecs (native, deflate, RLE lossless,
+//! JPEG baseline/extended/lossless); an unsupported transfer syntax (JPEG-LS,
+//! JPEG 2000, …) is an error naming it. Samples are interpreted from BitsAllocated /
+//! BitsStored / PixelRepresentation (signed values sign-extended, never read as `u16`),
+//! then `value = RescaleSlope · stored + RescaleIntercept` in f64 per slice (slope
+//! absent → 1, intercept absent → 0). If every value of the volume is a whole number in
+//! `0..=65535` the result is [`Image::Labels`] (a label-map series), else
+//! [`Image::Scalar`] (`f32`). Note that an unsigned MR series without rescale is such a
+//! whole-number series too and comes back as `Labels`; callers that want intensities can
+//! convert.
+//!
+//! # DICOM SEG (PS3.3 C.8.20)
+//!
+//! See [`seg`]: BINARY and FRACTIONAL segmentations, read into one mask per segment.
+//!
+//! # Not supported (yet)
+//!
+//! Enhanced (multi-frame) CT/MR images are refused naming NumberOfFrames; colour images
+//! (SamplesPerPixel ≠ 1) are refused naming SamplesPerPixel.
+
+pub mod seg;
+mod util;
+mod write;
+
+pub use seg::{read_seg, seg_to_labelmap, SegMask, SegmentInfo};
+pub use util::{cielab_to_rgb, new_uid, rgb_to_cielab};
+pub use write::{write_seg, write_series, Modality, SegWriteOptions, SeriesWriteOptions};
+
+use crate::error::{Error, Result};
+use crate::io::Image;
+use crate::volume::{Grid, LabelMap, Volume};
+use dicom_dictionary_std::{tags, uids};
+use dicom_object::{DefaultDicomObject, OpenFileOptions};
+use glam::{DMat3, DVec3};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use util::{opt_f64, opt_str, opt_uint, req_f64s, req_uint, tag_name};
+
+/// Options for [`read`].
+#[derive(Debug, Clone)]
+pub struct DicomReadOptions {
+    /// Pick this SeriesInstanceUID when the input holds several series.
+    pub series_uid: Option<String>,
+    /// Relative tolerance on slice steps (fraction of the mean step). Default 0.01.
+    pub spacing_tolerance: f64,
+    /// Build the sheared grid for a gantry-tilted stack instead of refusing it.
+    pub allow_tilt: bool,
+}
+
+impl Default for DicomReadOptions {
+    fn default() -> Self {
+        DicomReadOptions {
+            series_uid: None,
+            spacing_tolerance: 0.01,
+            allow_tilt: false,
+        }
+    }
+}
+
+/// What was found and how the geometry was derived (for `medsurf info`).
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct DicomInfo {
+    /// `"series"` (single-frame slices) or `"seg"` (DICOM SEG).
+    pub kind: String,
+    /// SeriesInstanceUID.
+    pub series_uid: String,
+    /// SeriesDescription (empty when absent).
+    pub series_description: String,
+    /// Modality (CT, MR, SEG, …).
+    pub modality: String,
+    /// Transfer syntax UID (of the first file).
+    pub transfer_syntax: String,
+    /// Files read.
+    pub files: usize,
+    /// Frames (slices for a series; frames for a SEG).
+    pub frames: usize,
+    /// ImageOrientationPatient (row cosines, column cosines).
+    pub orientation: [f64; 6],
+    /// PixelSpacing as stored: (row spacing, column spacing).
+    pub pixel_spacing: [f64; 2],
+    /// Distance between slice centres (mm).
+    pub slice_step: f64,
+    /// How `slice_step` was derived.
+    pub spacing_source: String,
+    /// Gantry tilt: angle in degrees between the stack axis and the normal (0 if none).
+    pub tilt_degrees: f64,
+    /// Non-fatal observations.
+    pub warnings: Vec<String>,
+    /// Segments (SEG only).
+    pub segments: Vec<SegmentInfo>,
+}
+
+/// One file's header fields that matter for grouping and sorting.
+struct Header {
+    path: PathBuf,
+    series_uid: String,
+    description: String,
+    modality: String,
+    sop_class: String,
+    transfer_syntax: String,
+}
+
+const DICOMDIR_CLASS: &str = "1.2.840.10008.1.3.10";
+
+fn has_dicm_magic(path: &Path) -> bool {
+    use std::io::Read;
+    let mut b = [0u8; 132];
+    std::fs::File::open(path)
+        .and_then(|mut f| f.read_exact(&mut b))
+        .map(|_| &b[128..132] == b"DICM")
+        .unwrap_or(false)
+}
+
+fn collect_files(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+    let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    let mut entries: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).collect();
+    entries.sort();
+    for p in entries {
+        if p.is_dir() {
+            collect_files(&p, out)?;
+        } else if has_dicm_magic(&p) {
+            out.push(p);
+        }
+    }
+    Ok(())
+}
+
+pub(crate) fn open_header(path: &Path) -> Result<DefaultDicomObject> {
+    OpenFileOptions::new()
+        .read_until(tags::PIXEL_DATA)
+        .open_file(path)
+        .map_err(|e| Error::format(path, format!("not a readable DICOM file: {e}")))
+}
+
+pub(crate) fn open_full(path: &Path) -> Result<DefaultDicomObject> {
+    OpenFileOptions::new()
+        .open_file(path)
+        .map_err(|e| Error::format(path, format!("not a readable DICOM file: {e}")))
+}
+
+fn read_header(path: &Path) -> Result<(Header, DefaultDicomObject)> {
+    let obj = open_header(path)?;
+    let series_uid = opt_str(&obj, tags::SERIES_INSTANCE_UID).ok_or_else(|| {
+        Error::header(
+            path,
+            tag_name(tags::SERIES_INSTANCE_UID),
+            "missing (required)",
+        )
+    })?;
+    let h = Header {
+        path: path.to_path_buf(),
+        series_uid,
+        description: opt_str(&obj, tags::SERIES_DESCRIPTION).unwrap_or_default(),
+        modality: opt_str(&obj, tags::MODALITY).unwrap_or_default(),
+        sop_class: opt_str(&obj, tags::SOP_CLASS_UID).unwrap_or_default(),
+        transfer_syntax: obj
+            .meta()
+            .transfer_syntax()
+            .trim_end_matches('\0')
+            .to_string(),
+    };
+    Ok((h, obj))
+}
+
+/// Reads a DICOM input: a folder (searched recursively) or a single file, holding a
+/// single-frame CT/MR series or a DICOM SEG. A SEG becomes a label map through
+/// [`seg_to_labelmap`] (overlapping segments are an error there — use [`read_seg`] to get
+/// them as separate masks). See the module docs for the rules and refusals.
+pub fn read(path: &Path, opts: &DicomReadOptions) -> Result<(Image, DicomInfo)> {
+    let mut files = Vec::new();
+    if path.is_dir() {
+        collect_files(path, &mut files)?;
+        if files.is_empty() {
+            return Err(Error::format(
+                path,
+                "no DICOM file (with the DICM magic) found in this folder",
+            ));
+        }
+    } else {
+        if !path.exists() {
+            return Err(Error::io(
+                path,
+                std::io::Error::from(std::io::ErrorKind::NotFound),
+            ));
+        }
+        files.push(path.to_path_buf());
+    }
+    let mut groups: BTreeMap<String, Vec<(Header, DefaultDicomObject)>> = BTreeMap::new();
+    for f in &files {
+        let (h, obj) = read_header(f)?;
+        if h.sop_class == DICOMDIR_CLASS {
+            continue;
+        }
+        groups
+            .entry(h.series_uid.clone())
+            .or_default()
+            .push((h, obj));
+    }
+    let group = match &opts.series_uid {
+        Some(uid) => groups.remove(uid.trim()).ok_or_else(|| {
+            Error::Usage(format!(
+                "{}: series {uid} not found; present: {}",
+                path.display(),
+                list_series(&groups)
+            ))
+        })?,
+        None if groups.len() == 1 => groups.into_values().next().expect("one group"),
+        None if groups.is_empty() => {
+            return Err(Error::format(
+                path,
+                "no image series found (only DICOMDIR files)",
+            ));
+        }
+        None => {
+            return Err(Error::Usage(format!(
+                "{}: {} series found, pick one with --series UID: {}",
+                path.display(),
+                groups.len(),
+                list_series(&groups)
+            )));
+        }
+    };
+    let first = &group[0].0;
+    if first.sop_class == uids::SEGMENTATION_STORAGE || first.modality == "SEG" {
+        if group.len() != 1 {
+            return Err(Error::format(
+                &first.path,
+                format!(
+                    "series {} holds {} SEG files; expected one",
+                    first.series_uid,
+                    group.len()
+                ),
+            ));
+        }
+        let p = first.path.clone();
+        let (masks, info) = read_seg(&p)?;
+        let lm = seg_to_labelmap(&p, &masks)?;
+        return Ok((Image::Labels(lm), info));
+    }
+    read_series(group, opts)
+}
+
+fn list_series(groups: &BTreeMap<String, Vec<(Header, DefaultDicomObject)>>) -> String {
+    groups
+        .iter()
+        .map(|(uid, g)| {
+            let h = &g[0].0;
+            format!(
+                "{uid} ({} \"{}\", {} file{})",
+                h.modality,
+                h.description,
+                g.len(),
+                if g.len() == 1 { "" } else { "s" }
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+struct Slice {
+    path: PathBuf,
+    pos: DVec3,
+    d: f64,
+}
+
+fn read_series(
+    group: Vec<(Header, DefaultDicomObject)>,
+    opts: &DicomReadOptions,
+) -> Result<(Image, DicomInfo)> {
+    let (h0, o0) = &group[0];
+    let p0 = &h0.path;
+    let iop0 = req_f64s(p0, o0, tags::IMAGE_ORIENTATION_PATIENT, 6)?;
+    let ps0 = req_f64s(p0, o0, tags::PIXEL_SPACING, 2)?;
+    let rows = req_uint(p0, o0, tags::ROWS)?;
+    let cols = req_uint(p0, o0, tags::COLUMNS)?;
+    if rows == 0 || cols == 0 {
+        return Err(Error::header(
+            p0,
+            tag_name(tags::ROWS),
+            format!("{rows} rows × {cols} columns"),
+        ));
+    }
+    if ps0.iter().any(|&s| s <= 0.0) {
+        return Err(Error::header(
+            p0,
+            tag_name(tags::PIXEL_SPACING),
+            format!("{ps0:?}: expected > 0"),
+        ));
+    }
+    let row = DVec3::new(iop0[0], iop0[1], iop0[2]);
+    let col = DVec3::new(iop0[3], iop0[4], iop0[5]);
+    if (row.length() - 1.0).abs() > 1e-3
+        || (col.length() - 1.0).abs() > 1e-3
+        || row.dot(col).abs() > 1e-3
+    {
+        return Err(Error::header(
+            p0,
+            tag_name(tags::IMAGE_ORIENTATION_PATIENT),
+            format!("{iop0:?}: row and column cosines must be unit and orthogonal"),
+        ));
+    }
+    let row = row.normalize();
+    let col = col.normalize();
+    let normal = row.cross(col).normalize();
+    let mut slices = Vec::with_capacity(group.len());
+    for (h, o) in &group {
+        let p = &h.path;
+        if let Some(nf) = opt_uint(p, o, tags::NUMBER_OF_FRAMES)? {
+            if nf > 1 {
+                return Err(Error::header(
+                    p,
+                    tag_name(tags::NUMBER_OF_FRAMES),
+                    format!("{nf} frames: enhanced multi-frame images are not supported yet"),
+                ));
+            }
+        }
+        if let Some(spp) = opt_uint(p, o, tags::SAMPLES_PER_PIXEL)? {
+            if spp != 1 {
+                return Err(Error::header(
+                    p,
+                    tag_name(tags::SAMPLES_PER_PIXEL),
+                    format!("{spp}: only greyscale (1 sample per pixel) is supported"),
+                ));
+            }
+        }
+        let iop = req_f64s(p, o, tags::IMAGE_ORIENTATION_PATIENT, 6)?;
+        if iop.iter().zip(&iop0).any(|(a, b)| (a - b).abs() > 1e-4) {
+            return Err(Error::header(
+                p,
+                tag_name(tags::IMAGE_ORIENTATION_PATIENT),
+                format!("{iop:?} differs from {iop0:?} in {}: inconsistent orientation within the series", p0.display()),
+            ));
+        }
+        let ps = req_f64s(p, o, tags::PIXEL_SPACING, 2)?;
+        if ps
+            .iter()
+            .zip(&ps0)
+            .any(|(a, b)| (a - b).abs() > 1e-4 * b.abs().max(1.0))
+        {
+            return Err(Error::header(
+                p,
+                tag_name(tags::PIXEL_SPACING),
+                format!("{ps:?} differs from {ps0:?} in {}", p0.display()),
+            ));
+        }
+        let (r, c) = (req_uint(p, o, tags::ROWS)?, req_uint(p, o, tags::COLUMNS)?);
+        if (r, c) != (rows, cols) {
+            return Err(Error::header(
+                p,
+                tag_name(tags::ROWS),
+                format!(
+                    "{r}×{c} (rows×columns) differs from {rows}×{cols} in {}",
+                    p0.display()
+                ),
+            ));
+        }
+        let ipp = req_f64s(p, o, tags::IMAGE_POSITION_PATIENT, 3)?;
+        let pos = DVec3::new(ipp[0], ipp[1], ipp[2]);
+        slices.push(Slice {
+            path: p.clone(),
+            pos,
+            d: pos.dot(normal),
+        });
+    }
+    slices.sort_by(|a, b| a.d.total_cmp(&b.d).then_with(|| a.path.cmp(&b.path)));
+    let n = slices.len();
+    let mut info = DicomInfo {
+        kind: "series".into(),
+        series_uid: h0.series_uid.clone(),
+        series_description: h0.description.clone(),
+        modality: h0.modality.clone(),
+        transfer_syntax: h0.transfer_syntax.clone(),
+        files: n,
+        frames: n,
+        orientation: iop0.clone().try_into().expect("6 values"),
+        pixel_spacing: [ps0[0], ps0[1]],
+        ..Default::default()
+    };
+    let ipp_tag = tag_name(tags::IMAGE_POSITION_PATIENT);
+    let (kdir, kspacing) = if n == 1 {
+        let t = opt_f64(p0, o0, tags::SLICE_THICKNESS)?.filter(|t| *t > 0.0);
+        info.spacing_source = match t {
+            Some(_) => "single slice: SliceThickness".into(),
+            None => "single slice: no SliceThickness, 1 mm assumed".into(),
+        };
+        (normal, t.unwrap_or(1.0))
+    } else {
+        let steps: Vec<f64> = slices.windows(2).map(|w| w[1].d - w[0].d).collect();
+        let mut sorted = steps.clone();
+        sorted.sort_by(f64::total_cmp);
+        let median = sorted[sorted.len() / 2];
+        let scale = ps0[0].min(ps0[1]);
+        for (s, w) in steps.iter().zip(slices.windows(2)) {
+            if *s < 1e-3 * scale.max(median) {
+                return Err(Error::header(
+                    &w[1].path,
+                    &ipp_tag,
+                    format!(
+                        "duplicate slice position {:?}: same as {} (distance along the normal {s:.6} mm)",
+                        w[1].pos.to_array(),
+                        w[0].path.display()
+                    ),
+                ));
+            }
+        }
+        for (s, w) in steps.iter().zip(slices.windows(2)) {
+            if *s > 1.5 * median {
+                return Err(Error::header(
+                    &w[1].path,
+                    &ipp_tag,
+                    format!(
+                        "gap of {s:.4} mm after {} where the median step is {median:.4} mm: missing slice(s)",
+                        w[0].path.display()
+                    ),
+                ));
+            }
+        }
+        let first = slices[0].pos;
+        let last = slices[n - 1].pos;
+        let kvec = (last - first) / (n - 1) as f64;
+        let mean = kvec.dot(normal);
+        let tol = opts.spacing_tolerance * mean;
+        for (s, w) in steps.iter().zip(slices.windows(2)) {
+            if (s - mean).abs() > tol {
+                return Err(Error::header(
+                    &w[1].path,
+                    &ipp_tag,
+                    format!(
+                        "non-uniform slice spacing: step {s:.4} mm after {} vs mean {mean:.4} mm (tolerance {:.1}%)",
+                        w[0].path.display(),
+                        opts.spacing_tolerance * 100.0
+                    ),
+                ));
+            }
+        }
+        // In-plane drift of the positions: gantry tilt (or scattered positions).
+        let inplane = kvec - normal * mean;
+        for (s, sl) in slices.iter().enumerate() {
+            let dev = sl.pos - (first + kvec * s as f64);
+            let dev_n = dev.dot(normal);
+            let dev_p = (dev - normal * dev_n).length();
+            if dev_p > 1e-3 * scale.max(1.0) {
+                return Err(Error::header(
+                    &sl.path,
+                    &ipp_tag,
+                    format!("slice positions do not lie on a line (off by {dev_p:.4} mm in-plane)"),
+                ));
+            }
+        }
+        let tilt = inplane.length().atan2(mean).to_degrees();
+        info.tilt_degrees = tilt;
+        if inplane.length() > 1e-4 * mean.max(1.0) && inplane.length() > 1e-4 {
+            if !opts.allow_tilt {
+                return Err(Error::header(
+                    &slices[n - 1].path,
+                    &ipp_tag,
+                    format!(
+                        "gantry tilt of {tilt:.3}°: slice positions move {:.4} mm in-plane per slice \
+                         (stack axis is not the normal row × column); refused — allow tilt to build \
+                         the sheared grid",
+                        inplane.length()
+                    ),
+                ));
+            }
+            info.warnings.push(format!(
+                "gantry tilt {tilt:.3}°: sheared grid (k along the slice-position step, not the normal)"
+            ));
+            info.spacing_source = "ImagePositionPatient step vector (tilted stack)".into();
+            (kvec.normalize(), kvec.length())
+        } else {
+            info.spacing_source = "ImagePositionPatient projected on the normal".into();
+            (normal, mean)
+        }
+    };
+    info.slice_step = kspacing;
+    let grid = Grid {
+        dims: [cols as usize, rows as usize, n],
+        spacing: [ps0[1], ps0[0], kspacing],
+        origin: slices[0].pos,
+        direction: DMat3::from_cols(row, col, kdir),
+    };
+    grid.validate().map_err(|source| Error::Grid {
+        path: p0.clone(),
+        source,
+    })?;
+    drop(group);
+    let plane = grid.dims[0] * grid.dims[1];
+    let mut data = vec![0f32; grid.len()];
+    let mut integral = true;
+    for (s, out) in slices.iter().zip(data.chunks_mut(plane)) {
+        integral &= read_slice_pixels(&s.path, rows as u32, cols as u32, out)?;
+    }
+    let image = if integral {
+        let v: Vec<u16> = data.iter().map(|&x| x as u16).collect();
+        Image::Labels(LabelMap::new(Volume::from_fortran_vec(grid, v)))
+    } else {
+        Image::Scalar(Volume::from_fortran_vec(grid, data))
+    };
+    Ok((image, info))
+}
+
+/// Names of transfer syntaxes the pure-Rust codec set cannot decode, for messages.
+fn ts_name(uid: &str) -> &'static str {
+    match uid {
+        "1.2.840.10008.1.2.4.80" => "JPEG-LS Lossless",
+        "1.2.840.10008.1.2.4.81" => "JPEG-LS Near-Lossless",
+        "1.2.840.10008.1.2.4.90" => "JPEG 2000 Lossless",
+        "1.2.840.10008.1.2.4.91" => "JPEG 2000",
+        "1.2.840.10008.1.2.4.201" | "1.2.840.10008.1.2.4.202" | "1.2.840.10008.1.2.4.203" => {
+            "High-Throughput JPEG 2000"
+        }
+        "1.2.840.10008.1.2.4.100"
+        | "1.2.840.10008.1.2.4.101"
+        | "1.2.840.10008.1.2.4.102"
+        | "1.2.840.10008.1.2.4.103"
+        | "1.2.840.10008.1.2.4.104"
+        | "1.2.840.10008.1.2.4.105"
+        | "1.2.840.10008.1.2.4.106"
+        | "1.2.840.10008.1.2.4.107"
+        | "1.2.840.10008.1.2.4.108" => "MPEG/HEVC video",
+        "1.2.840.10008.1.2.4.110" | "1.2.840.10008.1.2.4.111" | "1.2.840.10008.1.2.4.112" => {
+            "JPEG XL"
+        }
+        _ => "unknown",
+    }
+}
+
+/// Decodes one slice into `out` (rows × cols, i fastest) with rescale; returns whether
+/// every value is a whole number in 0..=65535.
+fn read_slice_pixels(path: &Path, rows: u32, cols: u32, out: &mut [f32]) -> Result<bool> {
+    use dicom_pixeldata::PixelDecoder;
+    let obj = open_full(path)?;
+    let ts = obj
+        .meta()
+        .transfer_syntax()
+        .trim_end_matches('\0')
+        .to_string();
+    if obj.element_opt(tags::PIXEL_DATA).ok().flatten().is_none() {
+        return Err(Error::header(path, tag_name(tags::PIXEL_DATA), "missing"));
+    }
+    let slope = opt_f64(path, &obj, tags::RESCALE_SLOPE)?.unwrap_or(1.0);
+    let slope = if slope == 0.0 { 1.0 } else { slope };
+    let inter = opt_f64(path, &obj, tags::RESCALE_INTERCEPT)?.unwrap_or(0.0);
+    let bits_alloc = req_uint(path, &obj, tags::BITS_ALLOCATED)?;
+    let bits_stored = opt_uint(path, &obj, tags::BITS_STORED)?.unwrap_or(bits_alloc);
+    let signed = opt_uint(path, &obj, tags::PIXEL_REPRESENTATION)?.unwrap_or(0) == 1;
+    if !matches!(bits_alloc, 8 | 16 | 32) || bits_stored == 0 || bits_stored > bits_alloc {
+        return Err(Error::header(
+            path,
+            tag_name(tags::BITS_ALLOCATED),
+            format!("BitsAllocated {bits_alloc} / BitsStored {bits_stored}: expected 8, 16 or 32"),
+        ));
+    }
+    let decoded = obj.decode_pixel_data().map_err(|e| {
+        Error::header(
+            path,
+            "TransferSyntaxUID (0002,0010)",
+            format!(
+                "cannot decode pixel data in transfer syntax {ts} ({}): {e}",
+                ts_name(&ts)
+            ),
+        )
+    })?;
+    if decoded.rows() != rows || decoded.columns() != cols {
+        return Err(Error::format(
+            path,
+            "decoded frame size differs from Rows/Columns",
+        ));
+    }
+    let bytes = decoded.data();
+    let bpp = (bits_alloc / 8) as usize;
+    let n = (rows as usize) * (cols as usize);
+    if bytes.len() < n * bpp {
+        return Err(Error::header(
+            path,
+            tag_name(tags::PIXEL_DATA),
+            format!(
+                "{} bytes, expected {} ({rows}×{cols}×{bpp})",
+                bytes.len(),
+                n * bpp
+            ),
+        ));
+    }
+    let shift = 64 - bits_stored as u32;
+    let mut integral = true;
+    for (o, b) in out.iter_mut().zip(bytes.chunks_exact(bpp)) {
+        let raw: u64 = match bpp {
+            1 => b[0] as u64,
+            2 => u16::from_le_bytes([b[0], b[1]]) as u64,
+            _ => u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as u64,
+        };
+        let stored = if signed {
+            ((raw << shift) as i64 >> shift) as f64
+        } else {
+            ((raw << shift) >> shift) as f64
+        };
+        let v = slope * stored + inter;
+        integral &= v.fract() == 0.0 && (0.0..=65535.0).contains(&v);
+        *o = v as f32;
+    }
+    Ok(integral)
+}
