@@ -96,7 +96,13 @@ pub fn edit_frame(path: &Path, frame: usize, f: impl FnOnce(&mut InMemDicomObjec
 }
 
 /// Replaces a one-item sequence `seq` inside `item` with one holding `tag = value`.
-pub fn set_in_seq(item: &mut InMemDicomObject, seq: Tag, tag: Tag, vr: VR, value: &str) {
+pub fn set_in_seq(
+    item: &mut InMemDicomObject,
+    seq: Tag,
+    tag: Tag,
+    vr: VR,
+    value: impl Into<PrimitiveValue>,
+) {
     let mut inner = item
         .element_opt(seq)
         .ok()
@@ -104,7 +110,7 @@ pub fn set_in_seq(item: &mut InMemDicomObject, seq: Tag, tag: Tag, vr: VR, value
         .and_then(|e| e.items())
         .and_then(|i| i.first().cloned())
         .unwrap_or_else(InMemDicomObject::new_empty);
-    inner.put(DataElement::new(tag, vr, PrimitiveValue::from(value)));
+    inner.put(DataElement::new(tag, vr, value.into()));
     item.put(DataElement::new(
         seq,
         VR::SQ,
