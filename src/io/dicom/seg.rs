@@ -61,7 +61,7 @@ pub struct SegMask {
     pub mask: Volume<u8>,
 }
 
-fn seq_item<'a>(obj: &'a InMemDicomObject, tag: dicom_core::Tag) -> Option<&'a InMemDicomObject> {
+fn seq_item(obj: &InMemDicomObject, tag: dicom_core::Tag) -> Option<&InMemDicomObject> {
     items(obj, tag).first()
 }
 

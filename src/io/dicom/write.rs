@@ -89,6 +89,7 @@ fn plane_cosines(grid: &Grid, what: &Path) -> Result<(DVec3, DVec3)> {
     Ok((r, c))
 }
 
+#[allow(clippy::too_many_arguments)]
 fn common(
     obj: &mut InMemDicomObject,
     sop_class: &str,
