@@ -221,3 +221,14 @@ fn tilted_stack_is_refused_by_default_and_sheared_on_request() {
     );
     assert_eq!(back.as_fortran_slice(), vol.as_fortran_slice());
 }
+
+#[test]
+fn explicit_file_list_reads_like_a_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let vol = ramp(oblique_grid([4, 3, 5]));
+    let mut files = dicom::write_series(dir.path(), &vol, &hu_opts()).unwrap();
+    files.reverse();
+    let (img, info) = dicom::read_files(dir.path(), &files, &DicomReadOptions::default()).unwrap();
+    assert_eq!(info.files, 5);
+    assert_eq!(scalar(img).as_fortran_slice(), vol.as_fortran_slice());
+}

@@ -229,8 +229,25 @@ pub fn read(path: &Path, opts: &DicomReadOptions) -> Result<(Image, DicomInfo)> 
         }
         files.push(path.to_path_buf());
     }
+    read_files(path, &files, opts)
+}
+
+/// Like [`read`], for an explicit list of files (`input` names the whole input in
+/// messages). Files are taken as given (no DICM-magic filtering).
+pub fn read_files(
+    input: &Path,
+    files: &[PathBuf],
+    opts: &DicomReadOptions,
+) -> Result<(Image, DicomInfo)> {
+    let path = input;
+    if files.is_empty() {
+        return Err(Error::Usage(format!(
+            "{}: no DICOM file given",
+            path.display()
+        )));
+    }
     let mut groups: BTreeMap<String, Vec<(Header, DefaultDicomObject)>> = BTreeMap::new();
-    for f in &files {
+    for f in files {
         let (h, obj) = read_header(f)?;
         if h.sop_class == DICOMDIR_CLASS {
             continue;
