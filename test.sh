@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 
-if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c "import vtk, pyvista, nibabel" 2>/dev/null; then
+if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c "import vtk, pyvista, nibabel, pydicom, skimage" 2>/dev/null; then
     echo "== setting up .venv (Python VTK, pyvista, nibabel, scikit-image)"
     python3 -m venv .venv
     .venv/bin/pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt

@@ -44,8 +44,12 @@ enum SpaceArg {
 
 #[derive(Debug, Args)]
 struct RunArgs {
-    /// Input: a .nii / .nii.gz file, or phantom:NAME (see `medsurf phantom --list`).
+    /// Input: a .nii / .nii.gz file, a DICOM file (SEG) or folder of slices, or
+    /// phantom:NAME (see `medsurf phantom --list`).
     input: String,
+    /// DICOM SeriesInstanceUID to use when the folder holds several series.
+    #[arg(long)]
+    series: Option<String>,
     /// Output file: .vtp (XML PolyData), .vtk (legacy 4.2 binary), .stl (binary) or .vtm
     /// (one .vtp block per label in a folder beside it).
     #[arg(short, long)]
@@ -86,13 +90,23 @@ struct RunArgs {
     no_truth: bool,
 }
 
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum PhantomFormat {
+    Nifti,
+    Dicom,
+}
+
 #[derive(Debug, Args)]
 struct PhantomArgs {
     /// Phantom name (or a phantom .toml file).
     name: Option<String>,
-    /// Output NIfTI file (.nii or .nii.gz).
+    /// Output: a NIfTI file (.nii or .nii.gz), or a folder for --format dicom.
     #[arg(short, long)]
     output: Option<PathBuf>,
+    /// nifti (one file) or dicom (a folder: `series/` with one CT slice per file, plus
+    /// `seg.dcm`, a DICOM SEG of the labels, in the same frame of reference).
+    #[arg(long, value_enum, default_value = "nifti")]
+    format: PhantomFormat,
     /// List the built-in phantoms.
     #[arg(long)]
     list: bool,
@@ -103,8 +117,11 @@ struct PhantomArgs {
 
 #[derive(Debug, Args)]
 struct InfoArgs {
-    /// Input: a .nii / .nii.gz file, or phantom:NAME.
+    /// Input: a .nii / .nii.gz file, a DICOM file or folder, or phantom:NAME.
     input: String,
+    /// DICOM SeriesInstanceUID to use when the folder holds several series.
+    #[arg(long)]
+    series: Option<String>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -196,6 +213,9 @@ fn cmd_run(a: RunArgs) -> Result<()> {
     }
     if a.iso.is_some() {
         opts.iso = a.iso;
+    }
+    if a.series.is_some() {
+        opts.series_uid = a.series.clone();
     }
     if let Some(t) = a.threshold.as_deref() {
         let (lo, hi) = parse_threshold(t)?;
@@ -289,9 +309,10 @@ fn cmd_phantom(a: PhantomArgs) -> Result<()> {
         .output
         .ok_or_else(|| Error::Usage("phantom: give -o FILE.nii.gz".into()))?;
     let lower = out.to_string_lossy().to_ascii_lowercase();
-    if !(lower.ends_with(".nii") || lower.ends_with(".nii.gz")) {
+    let nifti_name = lower.ends_with(".nii") || lower.ends_with(".nii.gz");
+    if matches!(a.format, PhantomFormat::Nifti) != nifti_name {
         return Err(Error::Usage(format!(
-            "{}: phantom output must be .nii or .nii.gz",
+            "{}: with --format nifti the output must be .nii or .nii.gz; with --format dicom, a folder",
             out.display()
         )));
     }
@@ -302,24 +323,61 @@ fn cmd_phantom(a: PhantomArgs) -> Result<()> {
             std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
         }
     }
-    match a.intensity {
-        Some(l) => {
-            if !ph.labels().contains(&l) {
-                return Err(Error::Usage(format!(
-                    "phantom {}: has no label {l}",
-                    ph.name
-                )));
-            }
-            io::nifti::write_scalar(&out, &ph.intensity(l))?
+    if let Some(l) = a.intensity {
+        if !ph.labels().contains(&l) {
+            return Err(Error::Usage(format!(
+                "phantom {}: has no label {l}",
+                ph.name
+            )));
         }
-        None => io::nifti::write_labels(&out, &ph.voxelise().volume)?,
+    }
+    match (a.format, a.intensity) {
+        (PhantomFormat::Nifti, Some(l)) => io::nifti::write_scalar(&out, &ph.intensity(l))?,
+        (PhantomFormat::Nifti, None) => io::nifti::write_labels(&out, &ph.voxelise().volume)?,
+        (PhantomFormat::Dicom, intensity) => {
+            use io::dicom::{
+                new_uid, write_seg, write_series, SegWriteOptions, SeriesWriteOptions,
+            };
+            let (study, frame) = (new_uid(), new_uid());
+            let series = match intensity {
+                Some(l) => ph.intensity(l),
+                None => {
+                    let lm = ph.voxelise();
+                    let vals = lm
+                        .volume
+                        .as_fortran_slice()
+                        .iter()
+                        .map(|&v| v as f32)
+                        .collect();
+                    crate::volume::Volume::from_fortran_vec(lm.volume.grid, vals)
+                }
+            };
+            let sopts = SeriesWriteOptions {
+                study_uid: Some(study.clone()),
+                frame_of_reference_uid: Some(frame.clone()),
+                description: format!("medsurf phantom {}", ph.name),
+                ..Default::default()
+            };
+            let sdir = out.join("series");
+            std::fs::create_dir_all(&sdir).map_err(|e| Error::io(&sdir, e))?;
+            write_series(&sdir, &series, &sopts)?;
+            if intensity.is_none() {
+                let segopts = SegWriteOptions {
+                    study_uid: Some(study),
+                    frame_of_reference_uid: Some(frame),
+                    description: format!("medsurf phantom {} labels", ph.name),
+                    ..Default::default()
+                };
+                write_seg(&out.join("seg.dcm"), &ph.voxelise(), &segopts)?;
+            }
+        }
     }
     eprintln!("wrote phantom {} to {}", ph.name, out.display());
     Ok(())
 }
 
 fn cmd_info(a: InfoArgs) -> Result<()> {
-    let input = pipeline::load_input(&a.input)?;
+    let input = pipeline::load_input(&a.input, a.series.as_deref())?;
     let grid = pipeline::grid_json(input.image.grid());
     let (kind, labels) = match &input.image {
         Image::Labels(l) => (

@@ -103,6 +103,8 @@ pub struct RunOptions {
     pub threshold: Option<Threshold>,
     /// Labels to extract.
     pub labels: LabelSelection,
+    /// DICOM SeriesInstanceUID to read when a folder holds several series.
+    pub series_uid: Option<String>,
     /// Frame of the written coordinates.
     pub space: Space,
     /// Connected-component filter per label: `all`, `largest`, `N` or `min=MM3`.
@@ -123,6 +125,7 @@ impl Default for RunOptions {
             iso: None,
             threshold: None,
             labels: LabelSelection::All,
+            series_uid: None,
             space: Space::Lps,
             keep: KeepRule::All,
             connectivity: Connectivity::Six,
@@ -130,6 +133,16 @@ impl Default for RunOptions {
             measure_truth: true,
         }
     }
+}
+
+/// True when `path` is a file with the DICOM Part 10 preamble (`DICM` at byte 128).
+fn is_dicom_file(path: &Path) -> bool {
+    use std::io::Read;
+    let mut buf = [0u8; 132];
+    std::fs::File::open(path)
+        .and_then(|mut f| f.read_exact(&mut buf))
+        .is_ok()
+        && &buf[128..132] == b"DICM"
 }
 
 /// A loaded input: the image plus where it came from.
@@ -147,7 +160,9 @@ pub struct Input {
 
 /// Loads `INPUT`: a `.nii`/`.nii.gz` path, or `phantom:NAME` (a built-in phantom or a
 /// phantom `.toml` path), voxelised on the fly.
-pub fn load_input(source: &str) -> Result<Input> {
+///
+/// `series_uid` picks one series when a DICOM folder holds several.
+pub fn load_input(source: &str, series_uid: Option<&str>) -> Result<Input> {
     if let Some(name) = source.strip_prefix("phantom:") {
         let ph = phantom::load(name)?;
         let labels = ph.voxelise();
@@ -164,15 +179,35 @@ pub fn load_input(source: &str) -> Result<Input> {
         });
     }
     let path = Path::new(source);
-    if path.is_dir() {
-        return Err(Error::Usage(format!(
-            "{source}: is a folder; DICOM series input is not supported yet (NIfTI .nii/.nii.gz or phantom:NAME)"
-        )));
-    }
     let lower = source.to_ascii_lowercase();
-    if !(lower.ends_with(".nii") || lower.ends_with(".nii.gz")) {
+    let is_nifti = lower.ends_with(".nii") || lower.ends_with(".nii.gz");
+    if path.is_dir() || (!is_nifti && is_dicom_file(path)) {
+        let dopts = io::dicom::DicomReadOptions {
+            series_uid: series_uid.map(str::to_string),
+            ..Default::default()
+        };
+        let (image, info) = io::dicom::read(path, &dopts)?;
+        let mut details = serde_json::to_value(&info).unwrap_or_default();
+        if let Some(o) = details.as_object_mut() {
+            o.insert("format".into(), "dicom".into());
+        }
+        return Ok(Input {
+            image,
+            source: source.to_string(),
+            phantom: None,
+            details,
+        });
+    }
+    if !is_nifti {
+        if !path.exists() {
+            return Err(Error::io(
+                path,
+                std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or folder"),
+            ));
+        }
         return Err(Error::Usage(format!(
-            "{source}: unsupported input; expected a .nii or .nii.gz file, or phantom:NAME"
+            "{source}: unsupported input; expected a .nii/.nii.gz file, a DICOM file (SEG) or a folder of \
+             DICOM slices, or phantom:NAME"
         )));
     }
     let (image, info) = io::nifti::read(path)?;
@@ -654,7 +689,7 @@ pub fn run(
     }
     let mut timings = Timings::default();
     let t = Instant::now();
-    let input = load_input(source)?;
+    let input = load_input(source, opts.series_uid.as_deref())?;
     timings.add("load", t);
     let ex = extract_all(&input, opts, &mut timings)?;
     let files = match output {

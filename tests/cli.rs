@@ -413,3 +413,73 @@ fn keep_largest_drops_the_islands_and_reports_them() {
         assert_eq!(o.status.code(), Some(2), "{bad:?}");
     }
 }
+
+/// A phantom written as a DICOM series plus a DICOM SEG: both load through `run` and give
+/// the same surface, placed where the analytic truth is.
+#[test]
+fn dicom_phantom_series_and_seg_run_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().join("dcm");
+    let o = medsurf(&[
+        "phantom",
+        "sphere-oblique",
+        "-o",
+        d.to_str().unwrap(),
+        "--format",
+        "dicom",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut vols = Vec::new();
+    for input in [d.join("series"), d.join("seg.dcm")] {
+        let out = dir.path().join("x.vtp");
+        let rep = dir.path().join("x.json");
+        let o = medsurf(&[
+            "run",
+            input.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--report",
+            rep.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}: {}", input.display(), stderr(&o));
+        let s = &report(&rep)["surfaces"][0];
+        assert_eq!(s["closed"], true);
+        vols.push(s["volume_mm3"].as_f64().unwrap());
+        let o = medsurf(&[
+            "compare",
+            out.to_str().unwrap(),
+            "phantom:sphere-oblique",
+            "--json",
+        ]);
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert!(
+            j["hausdorff_mm"].as_f64().unwrap() < 0.944,
+            "{}: {j}",
+            input.display()
+        );
+    }
+    assert!((vols[0] - vols[1]).abs() < 1e-6 * vols[0], "{vols:?}");
+    // Two series in one folder: an error that lists them, unless --series picks one.
+    let o = medsurf(&[
+        "phantom",
+        "sphere",
+        "-o",
+        dir.path().join("dcm2").to_str().unwrap(),
+        "--format",
+        "dicom",
+    ]);
+    assert!(o.status.success());
+    std::fs::rename(dir.path().join("dcm2/series"), d.join("series/other")).unwrap();
+    let o = medsurf(&[
+        "run",
+        d.join("series").to_str().unwrap(),
+        "-o",
+        dir.path().join("y.vtp").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).to_lowercase().contains("series"),
+        "{}",
+        stderr(&o)
+    );
+}
