@@ -15,4 +15,5 @@ pub mod mesh;
 pub mod metrics;
 pub mod phantom;
 pub mod pipeline;
+pub mod smooth;
 pub mod volume;

@@ -1,0 +1,302 @@
+//! The constraint layer: context → per-vertex weight `w ∈ [0, 1]` and displacement
+//! bounds (see the module docs of [`crate::smooth`] for the contract).
+
+use super::{face_normals, Adjacency};
+use crate::mesh::{Mesh, Surface};
+use crate::metrics::TriangleIndex;
+use crate::volume::Grid;
+use glam::DVec3;
+use rayon::prelude::*;
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+
+/// Distance-aware constraint (Mönch et al.): keep the distance to neighbouring
+/// structures.
+#[derive(Debug, Clone)]
+pub struct DistanceAware<'a> {
+    /// Surfaces of the neighbouring structures (other labels), world LPS mm.
+    pub neighbours: Vec<&'a Mesh>,
+    /// Safety margin, mm: w = 0 within it of a neighbour, rising linearly to 1 at twice
+    /// it. Default 1.0 mm (the CLI's `--distance-aware` without a value).
+    pub margin_mm: f64,
+}
+
+impl<'a> DistanceAware<'a> {
+    /// The constraint against `neighbours` with the default margin.
+    pub fn new(neighbours: Vec<&'a Mesh>) -> Self {
+        DistanceAware {
+            neighbours,
+            margin_mm: 1.0,
+        }
+    }
+}
+
+/// Staircase-aware constraint (Mönch et al.): smooth where the slice stacking made
+/// steps, bound the motion along the slice normal.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StaircaseAware {
+    /// Unit slice normal, world (from [`Grid::slice_normal`]).
+    pub slice_normal: DVec3,
+    /// Slice spacing along the normal, mm ([`Grid::slice_spacing`]).
+    pub slice_spacing: f64,
+    /// A vertex is on a staircase when `max − min` of `o_f = 1 − |n_f·n|` over its
+    /// incident faces exceeds this. Default 0.5.
+    pub threshold: f64,
+    /// Edge-path distance (mm) over which w decays linearly from 1 to the floor.
+    /// Default: 6 × the slice spacing (measured on the R 40 thick-slice spheres: shorter
+    /// decays leave the terraces' flat tops and raise the normal error).
+    pub decay_mm: f64,
+    /// Weight far from staircases. Default 0.9 (a floor below ~0.8 leaves terrace tops
+    /// unsmoothed: mean normal angle > 3° on the thick-slice sphere).
+    pub floor: f64,
+    /// Bound of the displacement along the normal as a fraction of the slice spacing.
+    /// Default 0.5 (half the step height).
+    pub bound_fraction: f64,
+}
+
+impl StaircaseAware {
+    /// Defaults for a slice normal and spacing.
+    pub fn new(slice_normal: DVec3, slice_spacing: f64) -> Self {
+        StaircaseAware {
+            slice_normal: slice_normal.normalize(),
+            slice_spacing,
+            threshold: 0.5,
+            decay_mm: 6.0 * slice_spacing,
+            floor: 0.9,
+            bound_fraction: 0.5,
+        }
+    }
+
+    /// Defaults from a grid's slice geometry.
+    pub fn from_grid(grid: &Grid) -> Self {
+        Self::new(grid.slice_normal(), grid.slice_spacing())
+    }
+
+    /// Defaults from a surface's recorded slice geometry.
+    pub fn from_surface(s: &Surface) -> Self {
+        Self::new(s.slice_normal, s.slice_spacing)
+    }
+}
+
+/// Everything that constrains a smoothing run. `Default` is unconstrained.
+#[derive(Debug, Clone, Default)]
+pub struct Constraint<'a> {
+    /// Distance-aware constraint.
+    pub distance: Option<DistanceAware<'a>>,
+    /// Staircase-aware constraint.
+    pub staircase: Option<StaircaseAware>,
+    /// Extra per-vertex weights in [0, 1] (multiplied in), e.g. protected vertices = 0.
+    pub weights: Option<Vec<f64>>,
+    /// Isotropic displacement bound for every vertex, mm.
+    pub max_displacement_mm: Option<f64>,
+}
+
+/// Per-vertex staircase detection: `o_f` spread over incident faces > threshold.
+pub fn staircase_vertices(mesh: &Mesh, p: &[DVec3], n: DVec3, threshold: f64) -> Vec<bool> {
+    let fnrm = face_normals(&mesh.triangles, p);
+    let mut lo = vec![f64::INFINITY; p.len()];
+    let mut hi = vec![f64::NEG_INFINITY; p.len()];
+    for (t, fn_) in mesh.triangles.iter().zip(&fnrm) {
+        let o = 1.0 - fn_.dot(n).abs();
+        for &v in t {
+            lo[v as usize] = lo[v as usize].min(o);
+            hi[v as usize] = hi[v as usize].max(o);
+        }
+    }
+    lo.iter()
+        .zip(&hi)
+        .map(|(l, h)| h - l > threshold)
+        .collect()
+}
+
+/// Dijkstra edge-path distance (mm) from the `seeds`, up to `cutoff` (INFINITY beyond).
+pub fn edge_path_distance(adj: &Adjacency, p: &[DVec3], seeds: &[bool], cutoff: f64) -> Vec<f64> {
+    let mut d = vec![f64::INFINITY; p.len()];
+    let mut heap = BinaryHeap::new();
+    for (i, &s) in seeds.iter().enumerate() {
+        if s {
+            d[i] = 0.0;
+            heap.push(Reverse((0u64, i as u32)));
+        }
+    }
+    while let Some(Reverse((dk, i))) = heap.pop() {
+        let di = f64::from_bits(dk);
+        let i = i as usize;
+        if di > d[i] {
+            continue;
+        }
+        for &j in adj.of(i) {
+            let nd = di + (p[j as usize] - p[i]).length();
+            if nd < d[j as usize] && nd <= cutoff {
+                d[j as usize] = nd;
+                // Non-negative f64 bit patterns order like the values.
+                heap.push(Reverse((nd.to_bits(), j)));
+            }
+        }
+    }
+    d
+}
+
+pub(crate) struct Guard {
+    indices: Vec<TriangleIndex>,
+    d0: Vec<f64>,
+    allowed: Vec<f64>,
+}
+
+impl Guard {
+    fn dist(&self, q: DVec3) -> f64 {
+        self.indices
+            .iter()
+            .map(|ix| ix.distance(q))
+            .fold(f64::INFINITY, f64::min)
+    }
+}
+
+/// A constraint resolved on one mesh.
+pub(crate) struct Resolved {
+    pub w: Vec<f64>,
+    iso: Option<f64>,
+    dir: Option<(DVec3, f64)>,
+    guard: Option<Guard>,
+    pub guard_clamps: usize,
+    pub staircase_share: Option<f64>,
+}
+
+impl Resolved {
+    /// Clamps the displacement `q − o` to vertex i's bounds.
+    pub fn bound(&self, _i: usize, o: DVec3, q: DVec3) -> DVec3 {
+        let mut d = q - o;
+        if let Some((n, b)) = self.dir {
+            let a = d.dot(n);
+            d += (a.clamp(-b, b) - a) * n;
+        }
+        if let Some(r) = self.iso {
+            let l = d.length();
+            if l > r {
+                d *= r / l;
+            }
+        }
+        o + d
+    }
+
+    /// True when vertex i's displacement sits at one of its bounds.
+    pub fn at_bound(&self, _i: usize, o: DVec3, q: DVec3) -> bool {
+        let d = q - o;
+        let eps = 1e-4;
+        self.dir.is_some_and(|(n, b)| d.dot(n).abs() >= b - eps)
+            || self.iso.is_some_and(|r| d.length() >= r - eps)
+    }
+
+    /// Distance guard: returns `cand` if it keeps vertex i at least its allowed distance
+    /// from every neighbour, else the furthest point towards it from `prev` that does
+    /// (bisection; `prev` is valid by induction).
+    pub fn guard(&mut self, i: usize, orig: DVec3, prev: DVec3, cand: DVec3) -> DVec3 {
+        let Some(g) = &self.guard else { return cand };
+        // Triangle inequality: d(cand) ≥ d0 − |cand − orig|, so only moves longer than
+        // the slack can violate; those are checked exactly.
+        if (cand - orig).length() < g.d0[i] - g.allowed[i] {
+            return cand;
+        }
+        if g.dist(cand) >= g.allowed[i] {
+            return cand;
+        }
+        self.guard_clamps += 1;
+        let (mut lo, mut hi) = (0.0, 1.0);
+        for _ in 0..10 {
+            let mid = 0.5 * (lo + hi);
+            if g.dist(prev + mid * (cand - prev)) >= g.allowed[i] {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        prev + lo * (cand - prev)
+    }
+
+    pub fn min_distance_before(&self) -> Option<f64> {
+        self.guard
+            .as_ref()
+            .map(|g| g.d0.iter().cloned().fold(f64::INFINITY, f64::min))
+    }
+
+    pub fn min_distance_of(&self, p: &[DVec3]) -> Option<f64> {
+        self.guard.as_ref().map(|g| {
+            p.par_iter()
+                .map(|&q| g.dist(q))
+                .reduce(|| f64::INFINITY, f64::min)
+        })
+    }
+}
+
+impl Constraint<'_> {
+    pub(crate) fn resolve(&self, mesh: &Mesh, adj: &Adjacency, p: &[DVec3]) -> Resolved {
+        let n = p.len();
+        let mut w = match &self.weights {
+            Some(u) => {
+                assert_eq!(u.len(), n, "one weight per vertex");
+                u.iter().map(|x| x.clamp(0.0, 1.0)).collect()
+            }
+            None => vec![1.0; n],
+        };
+        let mut dir = None;
+        let mut staircase_share = None;
+        if let Some(s) = &self.staircase {
+            let nrm = s.slice_normal.normalize();
+            let seeds = staircase_vertices(mesh, p, nrm, s.threshold);
+            staircase_share = Some(seeds.iter().filter(|&&b| b).count() as f64 / n.max(1) as f64);
+            let d = edge_path_distance(adj, p, &seeds, s.decay_mm);
+            for (wi, di) in w.iter_mut().zip(&d) {
+                let ws = if di.is_finite() && s.decay_mm > 0.0 {
+                    (1.0 - di / s.decay_mm).max(s.floor)
+                } else if *di == 0.0 {
+                    1.0
+                } else {
+                    s.floor
+                };
+                *wi *= ws.clamp(0.0, 1.0);
+            }
+            dir = Some((nrm, s.bound_fraction * s.slice_spacing));
+        }
+        let mut guard = None;
+        if let Some(da) = &self.distance {
+            let indices: Vec<TriangleIndex> = da
+                .neighbours
+                .iter()
+                .filter(|m| m.num_faces() > 0)
+                .map(|m| TriangleIndex::new(m))
+                .collect();
+            if !indices.is_empty() {
+                let g0 = Guard {
+                    indices,
+                    d0: Vec::new(),
+                    allowed: Vec::new(),
+                };
+                let d0: Vec<f64> = p.par_iter().map(|&q| g0.dist(q)).collect();
+                let dmin = d0.iter().cloned().fold(f64::INFINITY, f64::min);
+                let m = da.margin_mm.max(0.0);
+                let allowed = d0.iter().map(|&d| d.min(dmin + m)).collect();
+                for (wi, &d) in w.iter_mut().zip(&d0) {
+                    let f = if m > 0.0 {
+                        ((d - m) / m).clamp(0.0, 1.0)
+                    } else {
+                        1.0
+                    };
+                    *wi *= f;
+                }
+                guard = Some(Guard {
+                    d0,
+                    allowed,
+                    ..g0
+                });
+            }
+        }
+        Resolved {
+            w,
+            iso: self.max_displacement_mm,
+            dir,
+            guard,
+            guard_clamps: 0,
+            staircase_share,
+        }
+    }
+}

@@ -1,0 +1,105 @@
+//! Windowed sinc smoothing (Taubin, Zhang & Golub 1996): a polynomial low-pass filter
+//! `f(k) = Σ_{i=0}^{N} w_i c_i T_i(1 − k/2)` of the umbrella Laplacian's frequency
+//! `k ∈ [0, 2]`, with `T_i` the Chebyshev polynomials, `c_i` the Fourier coefficients of
+//! the ideal low-pass step at `θ_PB = arccos(1 − k_PB/2)`, and a Hamming window `w_i`.
+//! As in VTK, the cut-off is shifted by σ (Newton) so the windowed filter is 1 at the
+//! pass band `k_PB`. Applied by the Chebyshev recurrence
+//! `T_{i+1} = 2(I − L/2)T_i − T_{i−1}`, `T_0 = p`, `T_1 = (I − L/2)p`.
+//!
+//! Departure from VTK: the coefficients are then rescaled so that `f(0) = Σ a_i = 1`
+//! exactly. A filter with `f(0) ≠ 1` scales the mesh about the coordinate origin, which
+//! is why VTK offers "normalize coordinates" (move into a unit cube around the centre
+//! first). With `f(0) = 1` the filter is translation invariant and, with uniform
+//! weights, scale invariant, so running it directly in world mm is equivalent and
+//! needs no normalisation.
+
+use super::laplace::{edge_weights, laplacian, LaplaceWeights};
+use super::Ctx;
+use glam::DVec3;
+use std::f64::consts::PI;
+
+/// Options of windowed sinc smoothing.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SincOptions {
+    /// Pass band k_PB ∈ (0, 2). Default 0.01 (3D Slicer's "smoothing 0.5").
+    pub pass_band: f64,
+    /// Filter degree N (VTK's "iterations"). Default 20.
+    pub iterations: usize,
+}
+
+impl Default for SincOptions {
+    fn default() -> Self {
+        SincOptions {
+            pass_band: 0.01,
+            iterations: 20,
+        }
+    }
+}
+
+/// Filter coefficients `w_i c_i`, i = 0..=N.
+pub fn coefficients(pass_band: f64, n: usize) -> Vec<f64> {
+    let theta = (1.0 - 0.5 * pass_band).clamp(-1.0, 1.0).acos();
+    let win: Vec<f64> = (0..=n)
+        .map(|i| 0.54 + 0.46 * (i as f64 * PI / (n as f64 + 1.0)).cos())
+        .collect();
+    let coef = |s: f64| -> Vec<f64> {
+        let t = theta + s;
+        (0..=n)
+            .map(|i| {
+                let c = if i == 0 {
+                    t / PI
+                } else {
+                    2.0 * (i as f64 * t).sin() / (i as f64 * PI)
+                };
+                c * win[i]
+            })
+            .collect()
+    };
+    // f(θ) = Σ a_i cos(iθ); find σ with f(θ_PB) = 1 (VTK's criterion).
+    let eval = |a: &[f64]| -> f64 {
+        a.iter()
+            .enumerate()
+            .map(|(i, ai)| ai * (i as f64 * theta).cos())
+            .sum()
+    };
+    let mut s = 0.0;
+    for _ in 0..100 {
+        let f = eval(&coef(s)) - 1.0;
+        if f.abs() < 1e-10 {
+            break;
+        }
+        let h = 1e-7;
+        let df = (eval(&coef(s + h)) - eval(&coef(s - h))) / (2.0 * h);
+        if df.abs() < 1e-14 {
+            break;
+        }
+        s -= f / df;
+    }
+    let a = coef(s);
+    // Normalise so f(0) = Σ a_i = 1: the filter keeps constants (translations) exactly.
+    let sum: f64 = a.iter().sum();
+    a.iter().map(|x| x / sum).collect()
+}
+
+pub(crate) fn run(ctx: &mut Ctx, p: &mut [DVec3], o: &SincOptions) -> usize {
+    let n = o.iterations.max(1);
+    let a = coefficients(o.pass_band, n);
+    let w = edge_weights(ctx.tris, &ctx.adj, p, LaplaceWeights::Uniform);
+    let x = |t: &[DVec3]| -> Vec<DVec3> {
+        // (I − L/2) t = t + Δt/2, with Δ = −L the umbrella operator.
+        let d = laplacian(&ctx.adj, &w, t);
+        t.iter().zip(&d).map(|(a, b)| *a + 0.5 * *b).collect()
+    };
+    let t0 = p.to_vec();
+    let mut t1 = x(&t0);
+    let mut acc: Vec<DVec3> = t0.iter().zip(&t1).map(|(u, v)| a[0] * *u + a[1] * *v).collect();
+    let mut tm = t0;
+    for ai in a.iter().skip(2) {
+        let xt = x(&t1);
+        let t2: Vec<DVec3> = xt.iter().zip(&tm).map(|(u, v)| 2.0 * *u - *v).collect();
+        acc.iter_mut().zip(&t2).for_each(|(s, t)| *s += *ai * *t);
+        tm = std::mem::replace(&mut t1, t2);
+    }
+    ctx.apply(p, &acc);
+    n
+}
