@@ -10,7 +10,11 @@ fn explore() {
     let ph = load(&which);
     let m0 = raw(&ph, 1);
     let vv = voxel_volume(&ph, 1);
-    eprintln!("{which}: {} faces raw {:?}", m0.num_faces(), fidelity(&ph, 1, &m0));
+    eprintln!(
+        "{which}: {} faces raw {:?}",
+        m0.num_faces(),
+        fidelity(&ph, 1, &m0)
+    );
     let st = if which.contains("aniso") || which.contains("oblique") {
         Some(StaircaseAware::from_grid(&ph.grid))
     } else {
@@ -18,20 +22,46 @@ fn explore() {
     };
     let methods = vec![
         Method::Laplace(LaplaceOptions::default()),
-        Method::Laplace(LaplaceOptions { weights: LaplaceWeights::Cotangent, ..Default::default() }),
+        Method::Laplace(LaplaceOptions {
+            weights: LaplaceWeights::Cotangent,
+            ..Default::default()
+        }),
         Method::Taubin(TaubinOptions::default()),
-        Method::Taubin(TaubinOptions { iterations: 50, ..Default::default() }),
+        Method::Taubin(TaubinOptions {
+            iterations: 50,
+            ..Default::default()
+        }),
         Method::Hc(HcOptions::default()),
         Method::WindowedSinc(SincOptions::default()),
-        Method::WindowedSinc(SincOptions { pass_band: 0.001, iterations: 40 }),
-        Method::WindowedSinc(SincOptions { pass_band: 0.05, iterations: 20 }),
+        Method::WindowedSinc(SincOptions {
+            pass_band: 0.001,
+            iterations: 40,
+        }),
+        Method::WindowedSinc(SincOptions {
+            pass_band: 0.05,
+            iterations: 20,
+        }),
     ];
     for m in methods {
-        for vc in [VolumeCorrection::Off, VolumeCorrection::ToOriginal, VolumeCorrection::ToValue(vv)] {
+        for vc in [
+            VolumeCorrection::Off,
+            VolumeCorrection::ToOriginal,
+            VolumeCorrection::ToValue(vv),
+        ] {
             for c in [None, st.clone()] {
                 let t = std::time::Instant::now();
-                let cons = Constraint { staircase: c.clone(), ..Default::default() };
-                let (out, s) = smooth(&m0, &SmoothOptions { method: m.clone(), volume_correction: vc }, &cons);
+                let cons = Constraint {
+                    staircase: c.clone(),
+                    ..Default::default()
+                };
+                let (out, s) = smooth(
+                    &m0,
+                    &SmoothOptions {
+                        method: m.clone(),
+                        volume_correction: vc,
+                    },
+                    &cons,
+                );
                 let f = fidelity(&ph, 1, &out);
                 eprintln!(
                     "{:?} vc={:?} st={} {:.3}s dv={:.3}% mean={:.3} p95={:.3} max={:.3} ang={:.2} flips={} inv={} share={:?}",
@@ -56,11 +86,17 @@ fn sweep_staircase() {
                 let mut s = StaircaseAware::from_grid(&ph.grid);
                 s.floor = floor;
                 s.decay_mm = dec * s.slice_spacing;
-                let cons = Constraint { staircase: Some(s), ..Default::default() };
+                let cons = Constraint {
+                    staircase: Some(s),
+                    ..Default::default()
+                };
                 let (out, _) = smooth(
                     &m0,
                     &SmoothOptions {
-                        method: Method::WindowedSinc(SincOptions { pass_band: pb, iterations: it }),
+                        method: Method::WindowedSinc(SincOptions {
+                            pass_band: pb,
+                            iterations: it,
+                        }),
                         volume_correction: VolumeCorrection::ToValue(vv),
                     },
                     &cons,

@@ -103,10 +103,7 @@ pub fn staircase_vertices(mesh: &Mesh, p: &[DVec3], n: DVec3, threshold: f64) ->
             hi[v as usize] = hi[v as usize].max(o);
         }
     }
-    lo.iter()
-        .zip(&hi)
-        .map(|(l, h)| h - l > threshold)
-        .collect()
+    lo.iter().zip(&hi).map(|(l, h)| h - l > threshold).collect()
 }
 
 /// Dijkstra edge-path distance (mm) from the `seeds`, up to `cutoff` (INFINITY beyond).
@@ -283,11 +280,7 @@ impl Constraint<'_> {
                     };
                     *wi *= f;
                 }
-                guard = Some(Guard {
-                    d0,
-                    allowed,
-                    ..g0
-                });
+                guard = Some(Guard { d0, allowed, ..g0 });
             }
         }
         Resolved {

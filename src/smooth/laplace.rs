@@ -96,7 +96,13 @@ pub fn laplacian(adj: &Adjacency, w: &[f64], p: &[DVec3]) -> Vec<DVec3> {
 }
 
 /// One weighted, bounded step `p ← p + factor·Δp`.
-pub(crate) fn step(ctx: &mut Ctx, p: &mut [DVec3], factor: f64, kind: LaplaceWeights, w: &mut Vec<f64>) {
+pub(crate) fn step(
+    ctx: &mut Ctx,
+    p: &mut [DVec3],
+    factor: f64,
+    kind: LaplaceWeights,
+    w: &mut Vec<f64>,
+) {
     if kind == LaplaceWeights::Cotangent {
         *w = edge_weights(ctx.tris, &ctx.adj, p, kind);
     }

@@ -289,7 +289,10 @@ pub fn inverted_faces(mesh: &Mesh) -> usize {
             }
         }
     }
-    fnrm.iter().zip(&acc).filter(|(n, a)| n.dot(**a) < 0.0).count()
+    fnrm.iter()
+        .zip(&acc)
+        .filter(|(n, a)| n.dot(**a) < 0.0)
+        .count()
 }
 
 /// Faces whose normal after smoothing points against their normal before (dot < 0).
@@ -355,7 +358,10 @@ pub fn smooth(mesh: &Mesh, opts: &SmoothOptions, constraint: &Constraint) -> (Me
         volume_correction::correct(&mut ctx, &mut p, v);
     }
     let mut out = mesh.clone();
-    out.positions = p.iter().map(|q| Vec3::new(q.x as f32, q.y as f32, q.z as f32)).collect();
+    out.positions = p
+        .iter()
+        .map(|q| Vec3::new(q.x as f32, q.y as f32, q.z as f32))
+        .collect();
     let disp: Vec<f64> = out
         .positions
         .iter()

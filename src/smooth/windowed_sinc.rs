@@ -92,7 +92,11 @@ pub(crate) fn run(ctx: &mut Ctx, p: &mut [DVec3], o: &SincOptions) -> usize {
     };
     let t0 = p.to_vec();
     let mut t1 = x(&t0);
-    let mut acc: Vec<DVec3> = t0.iter().zip(&t1).map(|(u, v)| a[0] * *u + a[1] * *v).collect();
+    let mut acc: Vec<DVec3> = t0
+        .iter()
+        .zip(&t1)
+        .map(|(u, v)| a[0] * *u + a[1] * *v)
+        .collect();
     let mut tm = t0;
     for ai in a.iter().skip(2) {
         let xt = x(&t1);
