@@ -8,6 +8,7 @@
 #![warn(missing_docs)]
 
 pub mod cli;
+pub mod decimate;
 pub mod error;
 pub mod extract;
 pub mod io;

@@ -1,0 +1,20 @@
+//! Mesh decimation.
+//!
+//! - [`qem`]: quadric-error-metric edge collapse after M. Garland and P. S. Heckbert,
+//!   "Surface Simplification Using Quadric Error Metrics", Proceedings of SIGGRAPH 97,
+//!   Computer Graphics Proceedings, Annual Conference Series, pp. 209–216, ACM, 1997.
+//!
+//! Vertex decimation after W. J. Schroeder, J. A. Zarge and W. E. Lorensen, "Decimation
+//! of Triangle Meshes", Computer Graphics (Proceedings of SIGGRAPH 92) 26(2), pp. 65–70,
+//! ACM, 1992, is not implemented yet (see `docs/decimate.md`).
+//!
+//! Contract (see [`qem::decimate_qem`]): the output never has a non-manifold edge or vertex
+//! the input did not have, never flips a face beyond the configured angle, keeps closed
+//! meshes closed with the Euler characteristic unchanged, keeps boundary outlines
+//! (penalty quadrics plus a pinch test), never moves or removes protected vertices, and
+//! stops at the face target or the error bound, whichever comes first, reporting the
+//! error reached. Output is deterministic (single-threaded, ties broken by vertex index).
+
+pub mod qem;
+
+pub use qem::{decimate_qem, QemOptions, QemStats, StopReason};

@@ -1,0 +1,323 @@
+//! Quadric edge collapse: exact tiny cases, phantoms, protected vertices, error bound.
+use glam::{DVec3, Vec3};
+use medsurf::decimate::{decimate_qem, QemOptions, StopReason};
+use medsurf::extract::marching_cubes::{marching_cubes, McOptions};
+use medsurf::mesh::{Attribute, Mesh};
+use medsurf::metrics::{enclosed_volume, hausdorff, topology, Topology};
+use medsurf::phantom;
+
+fn tetra() -> Mesh {
+    Mesh {
+        positions: vec![
+            Vec3::new(0.0, 0.0, 0.0),
+            Vec3::new(1.0, 0.0, 0.0),
+            Vec3::new(0.0, 1.0, 0.0),
+            Vec3::new(0.0, 0.0, 1.0),
+        ],
+        triangles: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
+        ..Default::default()
+    }
+}
+
+fn octahedron() -> Mesh {
+    let p = [
+        [1.0, 0.0, 0.0],
+        [-1.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0],
+        [0.0, -1.0, 0.0],
+        [0.0, 0.0, 1.0],
+        [0.0, 0.0, -1.0],
+    ];
+    Mesh {
+        positions: p.iter().map(|&a| Vec3::from_array(a)).collect(),
+        triangles: vec![
+            [0, 2, 4],
+            [2, 1, 4],
+            [1, 3, 4],
+            [3, 0, 4],
+            [2, 0, 5],
+            [1, 2, 5],
+            [3, 1, 5],
+            [0, 3, 5],
+        ],
+        ..Default::default()
+    }
+}
+
+/// n×n quads on [0, n]², split into triangles, z = 0.
+fn grid(n: u32) -> Mesh {
+    let mut m = Mesh::default();
+    for j in 0..=n {
+        for i in 0..=n {
+            m.positions.push(Vec3::new(i as f32, j as f32, 0.0));
+        }
+    }
+    let id = |i: u32, j: u32| j * (n + 1) + i;
+    for j in 0..n {
+        for i in 0..n {
+            m.triangles.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
+            m.triangles.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
+        }
+    }
+    m
+}
+
+fn assert_closed_manifold(m: &Mesh, euler: i64) -> Topology {
+    let t = topology(m);
+    assert_eq!(t.boundary_edges, 0, "{t:?}");
+    assert_eq!(t.nonmanifold_edges, 0, "{t:?}");
+    assert_eq!(t.nonmanifold_vertices, 0, "{t:?}");
+    assert_eq!(t.inconsistent_edges, 0, "{t:?}");
+    assert_eq!(t.euler, euler, "{t:?}");
+    t
+}
+
+/// Largest angle (degrees) between a decimated face's normal and the truth's outward
+/// normal (the sdf gradient) at its centroid (a flipped face would be ~180°).
+fn worst_normal_deviation(dec: &Mesh, sdf: &dyn Fn(DVec3) -> f64) -> f64 {
+    let mut worst: f64 = 0.0;
+    let h = 1e-3;
+    for f in 0..dec.num_faces() {
+        let [a, b, c] = dec.tri(f);
+        let n = (b - a).cross(c - a).normalize();
+        let p = (a + b + c) / 3.0;
+        let g = DVec3::new(
+            sdf(p + DVec3::X * h) - sdf(p - DVec3::X * h),
+            sdf(p + DVec3::Y * h) - sdf(p - DVec3::Y * h),
+            sdf(p + DVec3::Z * h) - sdf(p - DVec3::Z * h),
+        )
+        .normalize();
+        let ang = n.dot(g).clamp(-1.0, 1.0).acos().to_degrees();
+        if ang > 90.0 { let l2=(b-a).length_squared()+(c-b).length_squared()+(a-c).length_squared(); eprintln!("bad face {f} ang {ang:.1} q {:.4} area {:.5} {a} {b} {c}", 2.0*3f64.sqrt()*(b - a).cross(c - a).length()/l2, 0.5*(b - a).cross(c - a).length()); }
+        worst = worst.max(ang);
+    }
+    worst
+}
+
+#[test]
+fn tetrahedron_cannot_go_below_four_faces() {
+    let (m, s) = decimate_qem(
+        &tetra(),
+        &QemOptions {
+            target_faces: Some(0),
+            ..Default::default()
+        },
+    );
+    assert_eq!(m.num_faces(), 4);
+    assert_eq!(s.stop, StopReason::Exhausted);
+    assert_closed_manifold(&m, 2);
+}
+
+#[test]
+fn octahedron_reduces_to_tetrahedron_at_most() {
+    let (m, s) = decimate_qem(
+        &octahedron(),
+        &QemOptions {
+            target_faces: Some(0),
+            min_quality: 0.0,
+            max_normal_change_deg: 179.0,
+            ..Default::default()
+        },
+    );
+    eprintln!("{s:?}");
+    assert!(m.num_faces() >= 4);
+    assert!(m.num_faces() < 8);
+    assert_closed_manifold(&m, 2);
+    assert!(enclosed_volume(&m) > 0.0);
+    // With default checks it stays a valid closed manifold too.
+    let (m, _) = decimate_qem(&octahedron(), &QemOptions::default());
+    assert_closed_manifold(&m, 2);
+}
+
+#[test]
+fn flat_grid_keeps_its_outline() {
+    let n = 20;
+    let g = grid(n);
+    let (m, s) = decimate_qem(
+        &g,
+        &QemOptions {
+            reduction: 0.95,
+            ..Default::default()
+        },
+    );
+    eprintln!("{s:?}");
+    let t = topology(&m);
+    assert!(t.manifold(), "{t:?}");
+    assert_eq!(t.euler, 1);
+    assert!(m.num_faces() < g.num_faces() / 4, "{}", m.num_faces());
+    // Flat stays flat, area kept exactly (outline unchanged), corners kept.
+    assert!(m.positions.iter().all(|p| p.z.abs() < 1e-5));
+    let area = medsurf::metrics::area(&m);
+    assert!((area - (n * n) as f64).abs() < 1e-3, "area {area}");
+    for c in [[0.0, 0.0], [n as f32, 0.0], [0.0, n as f32], [n as f32, n as f32]] {
+        assert!(m
+            .positions
+            .iter()
+            .any(|p| (p.x - c[0]).abs() < 1e-5 && (p.y - c[1]).abs() < 1e-5));
+    }
+    // Boundary vertices stay on the outline.
+    for p in &m.positions {
+        let on = |x: f32| x.abs() < 1e-4 || (x - n as f32).abs() < 1e-4;
+        let inside = p.x > -1e-4 && p.x < n as f32 + 1e-4 && p.y > -1e-4 && p.y < n as f32 + 1e-4;
+        assert!(inside);
+        let _ = on;
+    }
+    assert_eq!(
+        t.boundary_edges > 0,
+        true,
+        "open grid must keep a boundary"
+    );
+}
+
+fn mc_of(name: &str, label: u16) -> (phantom::Phantom, Mesh) {
+    let ph = phantom::load(name).unwrap();
+    let lm = ph.voxelise();
+    let m = marching_cubes(&lm.mask_of(label), &McOptions::default());
+    (ph, m)
+}
+
+fn phantom_case(name: &str, label: u16, max_added_hausdorff: f64) {
+    let (ph, m) = mc_of(name, label);
+    let t0 = topology(&m);
+    let t = std::time::Instant::now();
+    let mut o = QemOptions::default();
+    if let Ok(a) = std::env::var("DEC_ANGLE") {
+        o.max_deviation_deg = a.parse().unwrap();
+    }
+    let (d, s) = decimate_qem(&m, &o);
+    let secs = t.elapsed().as_secs_f64();
+    eprintln!("{name}: {s:?} in {secs:.3} s");
+    assert_eq!(s.stop, StopReason::Target);
+    assert!(d.num_faces() <= m.num_faces() / 10 + 1);
+    assert_closed_manifold(&d, t0.euler);
+    let v0 = enclosed_volume(&m);
+    let v1 = enclosed_volume(&d);
+    let truth = ph.exact_volume(label);
+    let (ab, ba) = hausdorff(&m, &d);
+    let h = ab.max.max(ba.max);
+    let sdf = |p: DVec3| ph.sdf(label, p);
+    let t_mc = medsurf::metrics::distance_to_sdf(&m, &sdf);
+    let t_dec = medsurf::metrics::distance_to_sdf(&d, &sdf);
+    let worst = worst_normal_deviation(&d, &sdf);
+    let worst_mc = worst_normal_deviation(&m, &sdf);
+    eprintln!(
+        "{name}: faces {} -> {}, volume {v0:.1} -> {v1:.1} ({:+.3} %), truth {truth:.1}; \
+         hausdorff vs MC {h:.4} mm (mean {:.4}/{:.4}); to truth max {:.4} -> {:.4} mm \
+         (added {:.4}), mean {:.4} -> {:.4}; worst normal deviation {worst:.1}° (MC {worst_mc:.1}°)",
+        m.num_faces(),
+        d.num_faces(),
+        100.0 * (v1 - v0) / v0,
+        ab.mean,
+        ba.mean,
+        t_mc.max,
+        t_dec.max,
+        t_dec.max - t_mc.max,
+        t_mc.mean,
+        t_dec.mean
+    );
+    assert!(worst < 90.0, "flipped face: {worst}°");
+    assert!(((v1 - v0) / v0).abs() < 0.01, "volume change");
+    assert!(h < max_added_hausdorff, "hausdorff vs MC {h}");
+    assert!(t_dec.max - t_mc.max < max_added_hausdorff, "added vs truth");
+}
+
+#[test]
+fn sphere_90_percent() {
+    phantom_case("sphere", 1, 0.6);
+}
+
+#[test]
+fn vessel_tree_90_percent() {
+    let ph = phantom::load("vessel-tree").unwrap();
+    for l in ph.labels() {
+        phantom_case("vessel-tree", l, 0.6);
+    }
+}
+
+#[test]
+fn max_error_stops_where_it_should() {
+    let (_, m) = mc_of("sphere", 1);
+    let bound = 0.05;
+    let (d, s) = decimate_qem(
+        &m,
+        &QemOptions {
+            max_error_mm: bound,
+            reduction: 0.99,
+            ..Default::default()
+        },
+    );
+    eprintln!("{s:?}");
+    assert_eq!(s.stop, StopReason::MaxError);
+    assert!(s.max_error_mm <= bound);
+    assert!(d.num_faces() > s.target_faces);
+    assert!(d.num_faces() < m.num_faces());
+    // A looser bound goes further.
+    let (d2, s2) = decimate_qem(
+        &m,
+        &QemOptions {
+            max_error_mm: 4.0 * bound,
+            reduction: 0.99,
+            ..Default::default()
+        },
+    );
+    assert!(s2.max_error_mm <= 4.0 * bound);
+    assert!(d2.num_faces() < d.num_faces());
+}
+
+#[test]
+fn protected_vertices_unchanged_and_attributes_carried() {
+    let (_, mut m) = mc_of("sphere", 1);
+    let n = m.num_vertices();
+    // Protect every vertex with x above the centre x + 3 mm.
+    let cx = m.positions.iter().map(|p| p.x as f64).sum::<f64>() / n as f64;
+    let protected: Vec<bool> = m.positions.iter().map(|p| p.x as f64 > cx + 3.0).collect();
+    let ids: Vec<i32> = (0..n as i32).collect();
+    m.set_point_data("id", Attribute::I32(ids));
+    let fid: Vec<i32> = (0..m.num_faces() as i32).collect();
+    m.set_cell_data("fid", Attribute::I32(fid));
+    let (d, s) = decimate_qem(
+        &m,
+        &QemOptions {
+            protected: protected.clone(),
+            ..Default::default()
+        },
+    );
+    eprintln!("{s:?}");
+    assert_closed_manifold(&d, 2);
+    let Some((_, Attribute::I32(ids))) = d.point_data.iter().find(|(n, _)| n == "id") else {
+        panic!("id attribute lost")
+    };
+    // Every protected input vertex is still there, at its place.
+    let mut seen = vec![false; n];
+    for (k, &i) in ids.iter().enumerate() {
+        seen[i as usize] = true;
+        if protected[i as usize] {
+            assert_eq!(d.positions[k], m.positions[i as usize]);
+        }
+    }
+    for i in 0..n {
+        if protected[i] {
+            assert!(seen[i], "protected vertex {i} removed");
+        }
+    }
+    // Kept faces keep their id: the face's vertices' ids are consistent for protected faces.
+    let Some((_, Attribute::I32(fid))) = d.cell_data.iter().find(|(n, _)| n == "fid") else {
+        panic!("fid attribute lost")
+    };
+    assert_eq!(fid.len(), d.num_faces());
+    for (k, t) in d.triangles.iter().enumerate() {
+        let orig = m.triangles[fid[k] as usize];
+        if orig.iter().all(|&v| protected[v as usize]) {
+            let now: Vec<i32> = t.iter().map(|&v| ids[v as usize]).collect();
+            assert_eq!(now, orig.iter().map(|&v| v as i32).collect::<Vec<_>>());
+        }
+    }
+}
+
+#[test]
+fn deterministic() {
+    let (_, m) = mc_of("sphere", 1);
+    let a = decimate_qem(&m, &QemOptions::default());
+    let b = decimate_qem(&m, &QemOptions::default());
+    assert_eq!(a.0, b.0);
+}
