@@ -88,7 +88,6 @@ fn worst_normal_deviation(dec: &Mesh, sdf: &dyn Fn(DVec3) -> f64) -> f64 {
         )
         .normalize();
         let ang = n.dot(g).clamp(-1.0, 1.0).acos().to_degrees();
-        if ang > 90.0 { let l2=(b-a).length_squared()+(c-b).length_squared()+(a-c).length_squared(); eprintln!("bad face {f} ang {ang:.1} q {:.4} area {:.5} {a} {b} {c}", 2.0*3f64.sqrt()*(b - a).cross(c - a).length()/l2, 0.5*(b - a).cross(c - a).length()); }
         worst = worst.max(ang);
     }
     worst
@@ -149,7 +148,12 @@ fn flat_grid_keeps_its_outline() {
     assert!(m.positions.iter().all(|p| p.z.abs() < 1e-5));
     let area = medsurf::metrics::area(&m);
     assert!((area - (n * n) as f64).abs() < 1e-3, "area {area}");
-    for c in [[0.0, 0.0], [n as f32, 0.0], [0.0, n as f32], [n as f32, n as f32]] {
+    for c in [
+        [0.0, 0.0],
+        [n as f32, 0.0],
+        [0.0, n as f32],
+        [n as f32, n as f32],
+    ] {
         assert!(m
             .positions
             .iter()
@@ -162,11 +166,7 @@ fn flat_grid_keeps_its_outline() {
         assert!(inside);
         let _ = on;
     }
-    assert_eq!(
-        t.boundary_edges > 0,
-        true,
-        "open grid must keep a boundary"
-    );
+    assert_eq!(t.boundary_edges > 0, true, "open grid must keep a boundary");
 }
 
 fn mc_of(name: &str, label: u16) -> (phantom::Phantom, Mesh) {
@@ -176,7 +176,9 @@ fn mc_of(name: &str, label: u16) -> (phantom::Phantom, Mesh) {
     (ph, m)
 }
 
-fn phantom_case(name: &str, label: u16, max_added_hausdorff: f64) {
+/// Bounds: two-sided Hausdorff vs the undecimated MC mesh, and the increase of the max
+/// distance to the analytic truth, both mm (measured values in docs/decimate.md).
+fn phantom_case(name: &str, label: u16, max_vs_mc: f64, max_added_truth: f64) {
     let (ph, m) = mc_of(name, label);
     let t0 = topology(&m);
     let t = std::time::Instant::now();
@@ -215,22 +217,22 @@ fn phantom_case(name: &str, label: u16, max_added_hausdorff: f64) {
         t_mc.mean,
         t_dec.mean
     );
-    assert!(worst < 90.0, "flipped face: {worst}°");
+    assert!(worst < 75.0, "flipped face: {worst}°");
     assert!(((v1 - v0) / v0).abs() < 0.01, "volume change");
-    assert!(h < max_added_hausdorff, "hausdorff vs MC {h}");
-    assert!(t_dec.max - t_mc.max < max_added_hausdorff, "added vs truth");
+    assert!(h < max_vs_mc, "hausdorff vs MC {h}");
+    assert!(t_dec.max - t_mc.max < max_added_truth, "added vs truth");
 }
 
 #[test]
 fn sphere_90_percent() {
-    phantom_case("sphere", 1, 0.6);
+    phantom_case("sphere", 1, 0.75, 0.1);
 }
 
 #[test]
 fn vessel_tree_90_percent() {
     let ph = phantom::load("vessel-tree").unwrap();
     for l in ph.labels() {
-        phantom_case("vessel-tree", l, 0.6);
+        phantom_case("vessel-tree", l, 0.45, 0.1);
     }
 }
 
@@ -320,4 +322,30 @@ fn deterministic() {
     let a = decimate_qem(&m, &QemOptions::default());
     let b = decimate_qem(&m, &QemOptions::default());
     assert_eq!(a.0, b.0);
+}
+
+/// The ~0.86 M-triangle blob surface (blobs-256, all labels) at 90 %: run with
+/// `cargo test --release --test decimate_qem -- --ignored`.
+#[test]
+#[ignore]
+fn blobs_256_90_percent() {
+    let ph = phantom::load("blobs-256").unwrap();
+    let lm = ph.voxelise();
+    let mut m = Mesh::default();
+    for l in ph.labels() {
+        m.append(&marching_cubes(&lm.mask_of(l), &McOptions::default()));
+    }
+    let t0 = topology(&m);
+    let t = std::time::Instant::now();
+    let (d, s) = decimate_qem(&m, &QemOptions::default());
+    let secs = t.elapsed().as_secs_f64();
+    eprintln!(
+        "blobs-256: {s:?} in {secs:.3} s = {:.2} M input triangles/s",
+        m.num_faces() as f64 / secs / 1e6
+    );
+    let t1 = topology(&d);
+    eprintln!("{t1:?}");
+    assert_eq!(t1.nonmanifold_edges, 0);
+    assert_eq!(t1.boundary_edges, 0);
+    assert_eq!(t1.euler, t0.euler);
 }
