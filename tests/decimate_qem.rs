@@ -166,7 +166,7 @@ fn flat_grid_keeps_its_outline() {
         assert!(inside);
         let _ = on;
     }
-    assert_eq!(t.boundary_edges > 0, true, "open grid must keep a boundary");
+    assert!(t.boundary_edges > 0, "open grid must keep a boundary");
 }
 
 fn mc_of(name: &str, label: u16) -> (phantom::Phantom, Mesh) {
