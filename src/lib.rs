@@ -9,6 +9,7 @@
 
 pub mod cli;
 pub mod components;
+pub mod decimate;
 pub mod error;
 pub mod extract;
 pub mod io;
