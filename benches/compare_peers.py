@@ -104,7 +104,7 @@ def main():
             subprocess.run([a.medsurf, "phantom", f"blobs-{n}", "-o", str(nii)], check=True)
         tools = {
             "medsurf": lambda: [a.medsurf, "run", str(nii), "--method", "mc", "-o", str(work / "ms.vtp"),
-                                "--no-truth", "--report", str(work / "ms.json")],
+                                "--preset", "raw", "--no-truth", "--report", str(work / "ms.json")],
             "vtk-fe": lambda: [py, "-c", VTK_FE, str(nii), str(work / "vtk.vtp"), str(a.threads)],
         }
         if not a.skip_skimage:

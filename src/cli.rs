@@ -37,6 +37,20 @@ enum MethodArg {
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
+enum SmoothArg {
+    None,
+    Laplace,
+    Taubin,
+    Hc,
+    Sinc,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum DecimatorArg {
+    Qem,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
 enum SpaceArg {
     Lps,
     Ras,
@@ -54,7 +68,8 @@ struct RunArgs {
     /// (one .vtp block per label in a folder beside it).
     #[arg(short, long)]
     output: PathBuf,
-    /// Named stage list (built-in: raw) or a preset .toml file; flags override it.
+    /// Named stage list (raw, surgical-planning, preview, vessels) or a preset .toml
+    /// file; flags override it.
     #[arg(long, default_value = pipeline::DEFAULT_PRESET)]
     preset: String,
     /// Extractor [preset default: mc].
@@ -76,6 +91,46 @@ struct RunArgs {
     /// Voxel connectivity of --keep: 6, 18 or 26 [preset default: 6].
     #[arg(long)]
     connectivity: Option<String>,
+    /// Base smoother: none, laplace, taubin, hc or sinc [preset default].
+    #[arg(long, value_enum)]
+    smooth: Option<SmoothArg>,
+    /// Smoothing iterations (Chebyshev terms for sinc).
+    #[arg(long)]
+    iterations: Option<usize>,
+    /// Pass band of taubin / sinc.
+    #[arg(long)]
+    pass_band: Option<f64>,
+    /// Restore each label's voxel volume after smoothing.
+    #[arg(long, overrides_with = "no_volume_correction")]
+    volume_correction: bool,
+    /// Do not correct the volume after smoothing.
+    #[arg(long)]
+    no_volume_correction: bool,
+    /// Keep distances to neighbouring labels: smoothing weight 0 within MARGIN mm, and no
+    /// vertex ends closer to a neighbour than before (default margin 1 mm).
+    #[arg(long, num_args = 0..=1, default_missing_value = "1.0", require_equals = true)]
+    distance_aware: Option<f64>,
+    /// Turn the distance-aware constraint off.
+    #[arg(long)]
+    no_distance_aware: bool,
+    /// Staircase-aware smoothing along the slice normal (default: on for thick slices).
+    #[arg(long, overrides_with = "no_staircase_aware")]
+    staircase_aware: bool,
+    /// Turn the staircase-aware constraint off.
+    #[arg(long)]
+    no_staircase_aware: bool,
+    /// Decimate: remove this fraction of the faces (e.g. 0.9).
+    #[arg(long)]
+    decimate: Option<f64>,
+    /// Decimate to this many faces per label.
+    #[arg(long)]
+    target_faces: Option<usize>,
+    /// Decimation stops before its error would exceed this (mm).
+    #[arg(long)]
+    max_error: Option<f64>,
+    /// Decimator (quadric edge collapse).
+    #[arg(long, value_enum, default_value = "qem")]
+    decimator: DecimatorArg,
     /// Frame of the written coordinates [preset default: lps].
     #[arg(long, value_enum)]
     space: Option<SpaceArg>,
@@ -240,6 +295,78 @@ fn cmd_run(a: RunArgs) -> Result<()> {
             .parse()
             .map_err(|e: crate::components::ParseKeepError| Error::Usage(e.0))?;
     }
+    if let Some(sm) = a.smooth {
+        use pipeline::SmoothChoice as C;
+        opts.smooth = match sm {
+            SmoothArg::None => C::None,
+            SmoothArg::Laplace => C::Laplace,
+            SmoothArg::Taubin => C::Taubin,
+            SmoothArg::Hc => C::Hc,
+            SmoothArg::Sinc => C::Sinc,
+        };
+        if sm as u8 == SmoothArg::None as u8 {
+            opts.volume_correction = false;
+        }
+    }
+    if a.iterations.is_some() {
+        opts.iterations = a.iterations;
+    }
+    if let Some(p) = a.pass_band {
+        if !(p > 0.0 && p < 2.0) {
+            return Err(Error::Usage(format!(
+                "--pass-band {p}: expected a value in (0, 2)"
+            )));
+        }
+        opts.pass_band = Some(p);
+    }
+    if a.volume_correction {
+        opts.volume_correction = true;
+    }
+    if a.no_volume_correction {
+        opts.volume_correction = false;
+    }
+    if let Some(m) = a.distance_aware {
+        if !(m.is_finite() && m >= 0.0) {
+            return Err(Error::Usage(format!(
+                "--distance-aware={m}: expected a margin ≥ 0 mm"
+            )));
+        }
+        opts.distance_aware = Some(m);
+    }
+    if a.no_distance_aware {
+        opts.distance_aware = None;
+    }
+    if a.staircase_aware {
+        opts.staircase_aware = Some(true);
+    }
+    if a.no_staircase_aware {
+        opts.staircase_aware = Some(false);
+    }
+    if let Some(r) = a.decimate {
+        if !(r > 0.0 && r < 1.0) {
+            return Err(Error::Usage(format!(
+                "--decimate {r}: expected a fraction of faces to remove in (0, 1)"
+            )));
+        }
+        opts.decimate = Some(r);
+    }
+    if let Some(n) = a.target_faces {
+        if n < 4 {
+            return Err(Error::Usage(format!(
+                "--target-faces {n}: expected at least 4"
+            )));
+        }
+        opts.target_faces = Some(n);
+    }
+    if let Some(e) = a.max_error {
+        if !(e.is_finite() && e > 0.0) {
+            return Err(Error::Usage(format!(
+                "--max-error {e}: expected a distance > 0 mm"
+            )));
+        }
+        opts.max_error_mm = Some(e);
+    }
+    let DecimatorArg::Qem = a.decimator;
     if a.no_compress {
         opts.compress = false;
     }
@@ -272,6 +399,9 @@ fn cmd_run(a: RunArgs) -> Result<()> {
                 c.dropped.len(),
                 c.dropped_volume_mm3
             );
+        }
+        if let Some(h) = s.hausdorff_to_extracted_mm {
+            line += &format!("  | moved ≤ {h:.3} mm from extraction");
         }
         if let Some(t) = &s.truth {
             line += &format!(

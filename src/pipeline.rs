@@ -9,6 +9,7 @@
 //! writes the raw extraction (the `raw` preset).
 
 use crate::components::{self, ComponentOptions, ComponentReport, Connectivity, KeepRule};
+use crate::decimate::{decimate_qem, QemOptions, QemStats};
 use crate::error::{Error, Result};
 use crate::extract::cuberille::{cuberille, CuberilleOptions};
 use crate::extract::marching_cubes::{marching_cubes, McOptions};
@@ -17,6 +18,7 @@ use crate::io::{self, Image, Space};
 use crate::mesh::{Attribute, Mesh};
 use crate::metrics;
 use crate::phantom::{self, Phantom};
+use crate::smooth::{self as smoothing, SmoothStats};
 use crate::volume::{LabelMap, Volume};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -79,6 +81,23 @@ impl From<LabelSelection> for LabelsRepr {
     }
 }
 
+/// The base smoother, by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum SmoothChoice {
+    /// No smoothing.
+    #[default]
+    None,
+    /// Laplace, uniform weights.
+    Laplace,
+    /// Taubin λ/μ.
+    Taubin,
+    /// Laplace + HC.
+    Hc,
+    /// Windowed sinc.
+    Sinc,
+}
+
 /// An intensity window `lo ≤ v ≤ hi` (`hi` open when absent) making a mask.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -112,6 +131,27 @@ pub struct RunOptions {
     pub keep: KeepRule,
     /// Voxel connectivity of the component filter (6, 18 or 26).
     pub connectivity: Connectivity,
+    /// Base smoother: `none`, `laplace`, `taubin`, `hc` or `sinc`.
+    pub smooth: SmoothChoice,
+    /// Smoothing iterations (Chebyshev terms for `sinc`); `None`: the smoother's default.
+    pub iterations: Option<usize>,
+    /// Pass band (`taubin`, `sinc`); `None`: the smoother's default.
+    pub pass_band: Option<f64>,
+    /// Restore the label's voxel volume (count × voxel volume) after smoothing.
+    pub volume_correction: bool,
+    /// Distance-aware constraint: safety margin in mm to the other labels (multi-label
+    /// cases); `None` off.
+    pub distance_aware: Option<f64>,
+    /// Staircase-aware constraint: `Some(true)` on, `Some(false)` off, `None` automatic
+    /// (on when the slice spacing exceeds 1.5× the in-plane spacing).
+    pub staircase_aware: Option<bool>,
+    /// Decimation: fraction of faces to remove (e.g. 0.9); `None` off unless
+    /// `target_faces` or `max_error_mm` is set.
+    pub decimate: Option<f64>,
+    /// Decimation: faces to keep per label.
+    pub target_faces: Option<usize>,
+    /// Decimation: stop before the error would exceed this, mm.
+    pub max_error_mm: Option<f64>,
     /// zlib-compress `.vtp` output.
     pub compress: bool,
     /// Also measure against the analytic truth when the input is a phantom.
@@ -129,6 +169,15 @@ impl Default for RunOptions {
             space: Space::Lps,
             keep: KeepRule::All,
             connectivity: Connectivity::Six,
+            smooth: SmoothChoice::None,
+            iterations: None,
+            pass_band: None,
+            volume_correction: false,
+            distance_aware: None,
+            staircase_aware: None,
+            decimate: None,
+            target_faces: None,
+            max_error_mm: None,
             compress: true,
             measure_truth: true,
         }
@@ -286,6 +335,13 @@ pub struct SurfaceReport {
     pub truth: Option<TruthReport>,
     /// Connected components kept and dropped (when `keep` is not `all`).
     pub components: Option<ComponentReport>,
+    /// What smoothing measured (when it ran).
+    pub smoothing: Option<SmoothStats>,
+    /// What decimation measured (when it ran).
+    pub decimation: Option<QemStats>,
+    /// Two-sided Hausdorff distance between the extracted and the final surface, mm
+    /// (when smoothing or decimation ran).
+    pub hausdorff_to_extracted_mm: Option<f64>,
 }
 
 /// The case report (DESIGN.md contract).
@@ -322,6 +378,12 @@ pub struct ExtractedSurface {
     pub voxel_count: usize,
     /// What the component filter kept and dropped (when `keep` is not `all`).
     pub components: Option<ComponentReport>,
+    /// Smoothing statistics, when it ran.
+    pub smoothing: Option<SmoothStats>,
+    /// Decimation statistics, when it ran.
+    pub decimation: Option<QemStats>,
+    /// Hausdorff distance extracted ↔ final, when a later stage changed the mesh.
+    pub hausdorff_to_extracted_mm: Option<f64>,
 }
 
 /// Result of [`extract_all`]: one mesh per label, with its report.
@@ -432,6 +494,9 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
             mesh,
             voxel_count: count,
             components,
+            smoothing: None,
+            decimation: None,
+            hausdorff_to_extracted_mm: None,
         });
         return finish(surfaces, voxel_volume, src);
     }
@@ -497,6 +562,9 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
             mesh,
             voxel_count,
             components,
+            smoothing: None,
+            decimation: None,
+            hausdorff_to_extracted_mm: None,
         });
     }
     finish(surfaces, voxel_volume, src)
@@ -673,6 +741,9 @@ pub fn measure(
         topology: topo,
         truth,
         components: None,
+        smoothing: None,
+        decimation: None,
+        hausdorff_to_extracted_mm: None,
     }
 }
 
@@ -691,7 +762,8 @@ pub fn run(
     let t = Instant::now();
     let input = load_input(source, opts.series_uid.as_deref())?;
     timings.add("load", t);
-    let ex = extract_all(&input, opts, &mut timings)?;
+    let mut ex = extract_all(&input, opts, &mut timings)?;
+    post_process(&mut ex, input.image.grid(), opts, &mut timings);
     let files = match output {
         Some(o) => {
             let t = Instant::now();
@@ -722,6 +794,9 @@ pub fn run(
             );
             r.file = f;
             r.components = x.components.clone();
+            r.smoothing = x.smoothing.clone();
+            r.decimation = x.decimation.clone();
+            r.hausdorff_to_extracted_mm = x.hausdorff_to_extracted_mm;
             r
         })
         .collect();
@@ -763,10 +838,18 @@ pub fn write_report(path: &Path, report: &Report) -> Result<()> {
 
 /// Built-in presets: `(name, TOML text)`. A preset sets any [`RunOptions`] field; flags on
 /// the command line override it.
-pub const PRESETS: &[(&str, &str)] = &[("raw", include_str!("../presets/raw.toml"))];
+pub const PRESETS: &[(&str, &str)] = &[
+    ("raw", include_str!("../presets/raw.toml")),
+    (
+        "surgical-planning",
+        include_str!("../presets/surgical-planning.toml"),
+    ),
+    ("preview", include_str!("../presets/preview.toml")),
+    ("vessels", include_str!("../presets/vessels.toml")),
+];
 
-/// The preset `run` uses when none is given.
-pub const DEFAULT_PRESET: &str = "raw";
+/// The preset `run` uses when none is given (DESIGN.md).
+pub const DEFAULT_PRESET: &str = "surgical-planning";
 
 /// Loads a preset by built-in name or from a `.toml` path.
 pub fn load_preset(name_or_path: &str) -> Result<RunOptions> {
@@ -801,4 +884,148 @@ mod keep_str {
         text.parse()
             .map_err(|e: crate::components::ParseKeepError| serde::de::Error::custom(e.0))
     }
+}
+
+/// Smoothing (with its constraints) and decimation, per surface, in place.
+///
+/// Distance-aware smoothing runs the labels one after another, each against the current
+/// (already smoothed) surfaces of the others, so the guard holds between final surfaces.
+/// Decimation protects the vertices inside the distance-aware margin.
+pub fn post_process(
+    ex: &mut Extracted,
+    grid: &crate::volume::Grid,
+    opts: &RunOptions,
+    timings: &mut Timings,
+) {
+    use smoothing::{
+        Constraint, DistanceAware, Method as M, SmoothOptions, StaircaseAware, VolumeCorrection,
+    };
+    let smoothing_on = opts.smooth != SmoothChoice::None || opts.volume_correction;
+    let decimating =
+        opts.decimate.is_some() || opts.target_faces.is_some() || opts.max_error_mm.is_some();
+    if !smoothing_on && !decimating {
+        return;
+    }
+    let originals: Vec<Mesh> = ex.surfaces.iter().map(|s| s.mesh.clone()).collect();
+    let multi = ex.surfaces.len() > 1;
+    if smoothing_on {
+        let t = Instant::now();
+        let method = match opts.smooth {
+            SmoothChoice::None => M::None,
+            SmoothChoice::Laplace => {
+                let mut o = smoothing::LaplaceOptions::default();
+                o.iterations = opts.iterations.unwrap_or(o.iterations);
+                M::Laplace(o)
+            }
+            SmoothChoice::Taubin => {
+                let mut o = smoothing::TaubinOptions::default();
+                o.iterations = opts.iterations.unwrap_or(o.iterations);
+                o.pass_band = opts.pass_band.unwrap_or(o.pass_band);
+                M::Taubin(o)
+            }
+            SmoothChoice::Hc => {
+                let mut o = smoothing::HcOptions::default();
+                o.iterations = opts.iterations.unwrap_or(o.iterations);
+                M::Hc(o)
+            }
+            SmoothChoice::Sinc => {
+                let mut o = smoothing::SincOptions::default();
+                o.iterations = opts.iterations.unwrap_or(o.iterations);
+                o.pass_band = opts.pass_band.unwrap_or(o.pass_band);
+                M::WindowedSinc(o)
+            }
+        };
+        let in_plane = grid.spacing[0].max(grid.spacing[1]);
+        let staircase = opts
+            .staircase_aware
+            .unwrap_or(grid.slice_spacing() > 1.5 * in_plane);
+        for i in 0..ex.surfaces.len() {
+            let mesh = std::mem::take(&mut ex.surfaces[i].mesh);
+            let volume_correction = if opts.volume_correction {
+                VolumeCorrection::ToValue(ex.surfaces[i].voxel_count as f64 * ex.voxel_volume)
+            } else {
+                VolumeCorrection::Off
+            };
+            let sopts = SmoothOptions {
+                method: method.clone(),
+                volume_correction,
+            };
+            let (smoothed, stats) = {
+                let neighbours: Vec<&Mesh> = ex
+                    .surfaces
+                    .iter()
+                    .enumerate()
+                    .filter(|(j, _)| *j != i)
+                    .map(|(_, s)| &s.mesh)
+                    .collect();
+                let mut c = Constraint::default();
+                if let (Some(margin), true) = (opts.distance_aware, multi) {
+                    let mut d = DistanceAware::new(neighbours);
+                    d.margin_mm = margin;
+                    c.distance = Some(d);
+                }
+                if staircase {
+                    c.staircase = Some(StaircaseAware::from_grid(grid));
+                }
+                smoothing::smooth(&mesh, &sopts, &c)
+            };
+            ex.surfaces[i].mesh = smoothed;
+            ex.surfaces[i].smoothing = Some(stats);
+        }
+        timings.add("smooth", t);
+    }
+    if decimating {
+        let t = Instant::now();
+        let protected: Vec<Vec<bool>> = (0..ex.surfaces.len())
+            .map(|i| match (opts.distance_aware, multi) {
+                (Some(margin), true) => {
+                    let others: Vec<metrics::TriangleIndex> = ex
+                        .surfaces
+                        .iter()
+                        .enumerate()
+                        .filter(|(j, _)| *j != i)
+                        .map(|(_, s)| metrics::TriangleIndex::new(&s.mesh))
+                        .collect();
+                    ex.surfaces[i]
+                        .mesh
+                        .positions
+                        .par_iter()
+                        .map(|p| others.iter().any(|o| o.distance(p.as_dvec3()) <= margin))
+                        .collect()
+                }
+                _ => Vec::new(),
+            })
+            .collect();
+        ex.surfaces
+            .par_iter_mut()
+            .zip(protected)
+            .for_each(|(s, protected)| {
+                let mut q = QemOptions {
+                    protected,
+                    ..Default::default()
+                };
+                if let Some(r) = opts.decimate {
+                    q.reduction = r;
+                } else if opts.target_faces.is_none() {
+                    q.reduction = 1.0;
+                }
+                q.target_faces = opts.target_faces;
+                if let Some(e) = opts.max_error_mm {
+                    q.max_error_mm = e;
+                }
+                let (m, stats) = decimate_qem(&s.mesh, &q);
+                s.mesh = m;
+                s.decimation = Some(stats);
+            });
+        timings.add("decimate", t);
+    }
+    let t = Instant::now();
+    ex.surfaces
+        .par_iter_mut()
+        .zip(originals.par_iter())
+        .for_each(|(s, o)| {
+            let (a, b) = metrics::hausdorff(&s.mesh, o);
+            s.hausdorff_to_extracted_mm = Some(a.max.max(b.max));
+        });
+    timings.add("measure", t);
 }

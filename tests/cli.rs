@@ -105,6 +105,8 @@ fn phantom_to_nifti_then_run_cuberille_keeps_voxel_volume() {
         out.to_str().unwrap(),
         "--method",
         "cuberille",
+        "--preset",
+        "raw",
         "--report",
         rep.to_str().unwrap(),
     ]);
@@ -482,4 +484,98 @@ fn dicom_phantom_series_and_seg_run_end_to_end() {
         "{}",
         stderr(&o)
     );
+}
+
+/// The default preset (surgical-planning) smooths with the distance-aware constraint:
+/// the minimum distance between the two labels does not shrink, surfaces stay closed
+/// and manifold, volumes are the voxel volumes, and the result is closer to the truth
+/// than the raw extraction.
+#[test]
+fn default_preset_smooths_and_keeps_the_gap() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("s.vtm");
+    let rep = dir.path().join("s.json");
+    let raw = dir.path().join("raw.json");
+    let (o_s, r_s) = (out.to_str().unwrap(), rep.to_str().unwrap());
+    let o = medsurf(&["run", "phantom:two-spheres", "-o", o_s, "--report", r_s]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = medsurf(&[
+        "run",
+        "phantom:two-spheres",
+        "-o",
+        o_s,
+        "--report",
+        raw.to_str().unwrap(),
+        "--preset",
+        "raw",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (r, r0) = (report(&rep), report(&raw));
+    assert_eq!(r["config"]["smooth"], "sinc");
+    for (s, s0) in r["surfaces"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(r0["surfaces"].as_array().unwrap())
+    {
+        assert_eq!(s["closed"], true);
+        assert_eq!(s["manifold"], true);
+        let sm = &s["smoothing"];
+        let (before, after) = (
+            sm["min_distance_before"].as_f64().unwrap(),
+            sm["min_distance_after"].as_f64().unwrap(),
+        );
+        assert!(after >= before - 1e-9, "gap shrank: {before} → {after}");
+        let (v, vv) = (
+            s["volume_mm3"].as_f64().unwrap(),
+            s["voxel_volume_mm3"].as_f64().unwrap(),
+        );
+        assert!((v - vv).abs() < 1e-3 * vv, "{v} vs {vv}");
+        let (m, m0) = (
+            s["truth"]["mesh_to_truth_mm"]["mean"].as_f64().unwrap(),
+            s0["truth"]["mesh_to_truth_mm"]["mean"].as_f64().unwrap(),
+        );
+        assert!(
+            m < m0,
+            "smoothing did not get closer to the truth: {m} vs raw {m0}"
+        );
+    }
+}
+
+#[test]
+fn decimate_flag_reduces_faces_and_keeps_the_mesh_closed() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("d.vtp");
+    let rep = dir.path().join("d.json");
+    let (o_s, r_s) = (out.to_str().unwrap(), rep.to_str().unwrap());
+    let o = medsurf(&[
+        "run",
+        "phantom:sphere",
+        "-o",
+        o_s,
+        "--report",
+        r_s,
+        "--decimate",
+        "0.9",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = &report(&rep)["surfaces"][0];
+    let d = &s["decimation"];
+    let (before, after) = (
+        d["faces_before"].as_u64().unwrap(),
+        d["faces_after"].as_u64().unwrap(),
+    );
+    assert!(after <= before / 10 + 2, "{before} → {after}");
+    assert_eq!(s["closed"], true);
+    assert_eq!(s["manifold"], true);
+    assert_eq!(s["euler"], 2);
+    for bad in [
+        ["--decimate", "1.5"],
+        ["--target-faces", "2"],
+        ["--max-error", "-1"],
+        ["--pass-band", "0"],
+    ] {
+        let o = medsurf(&["run", "phantom:sphere", "-o", o_s, bad[0], bad[1]]);
+        assert_eq!(o.status.code(), Some(2), "{bad:?}");
+    }
 }

@@ -156,7 +156,7 @@ impl SmoothOptions {
 }
 
 /// What a smoothing run measured.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct SmoothStats {
     /// Method name.
     pub method: String,
