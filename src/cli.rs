@@ -21,7 +21,7 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Extract surfaces from a segmentation and write them (VTK, STL) with a report.
-    Run(RunArgs),
+    Run(Box<RunArgs>),
     /// Write a built-in phantom as NIfTI, or list the phantoms.
     Phantom(PhantomArgs),
     /// Describe an input: grid, frame, labels, voxel counts.
@@ -207,7 +207,7 @@ pub fn main() -> ExitCode {
         }
     };
     let res = match cli.command {
-        Command::Run(a) => cmd_run(a),
+        Command::Run(a) => cmd_run(*a),
         Command::Phantom(a) => cmd_phantom(a),
         Command::Info(a) => cmd_info(a),
         Command::Compare(a) => cmd_compare(a),
