@@ -339,8 +339,8 @@ pub struct SurfaceReport {
     pub smoothing: Option<SmoothStats>,
     /// What decimation measured (when it ran).
     pub decimation: Option<QemStats>,
-    /// Two-sided Hausdorff distance between the extracted and the final surface, mm
-    /// (when smoothing or decimation ran).
+    /// Two-sided Hausdorff distance between the extracted and the final surface, mm,
+    /// from the vertices of each to the other surface (when smoothing or decimation ran).
     pub hausdorff_to_extracted_mm: Option<f64>,
 }
 
@@ -1024,7 +1024,11 @@ pub fn post_process(
         .par_iter_mut()
         .zip(originals.par_iter())
         .for_each(|(s, o)| {
-            let (a, b) = metrics::hausdorff(&s.mesh, o);
+            // Vertex-sampled both ways (exact point-to-triangle distances): cheap enough
+            // for million-triangle cases; dense-sample Hausdorff is `medsurf compare`'s job.
+            let pts = |m: &Mesh| m.positions.iter().map(|p| p.as_dvec3()).collect::<Vec<_>>();
+            let a = metrics::distance_points_to_mesh(&pts(&s.mesh), o);
+            let b = metrics::distance_points_to_mesh(&pts(o), &s.mesh);
             s.hausdorff_to_extracted_mm = Some(a.max.max(b.max));
         });
     timings.add("measure", t);
