@@ -5,6 +5,8 @@
 //! exists or pydicom/numpy are missing, the test fails when `CI=true` and otherwise prints
 //! a note and passes without checking.
 
+mod python_support;
+
 mod dicom_support;
 
 use dicom_support::*;
@@ -12,41 +14,11 @@ use glam::DVec3;
 use medsurf::io::dicom::{self, DicomReadOptions, SegWriteOptions, SeriesWriteOptions};
 use medsurf::io::Image;
 use medsurf::volume::{LabelMap, Volume};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::Command;
 
-fn skip(msg: String) -> Option<PathBuf> {
-    if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
-        panic!("{msg} (CI=true, so this is a failure)");
-    }
-    eprintln!("note: {msg}");
-    None
-}
-
 fn python() -> Option<PathBuf> {
-    let py = match std::env::var_os("MEDSURF_PYTHON") {
-        Some(p) => PathBuf::from(p),
-        None => {
-            let p = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
-            if !p.exists() {
-                return skip(format!(
-                    "skipping pydicom cross-check: no MEDSURF_PYTHON and no {p:?}"
-                ));
-            }
-            p
-        }
-    };
-    let ok = Command::new(&py)
-        .args(["-c", "import pydicom, numpy"])
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false);
-    if !ok {
-        return skip(format!(
-            "skipping pydicom cross-check: {py:?} cannot import pydicom and numpy"
-        ));
-    }
-    Some(py)
+    python_support::python_with(&["pydicom", "numpy"], "pydicom cross-check")
 }
 
 /// For each file: (IPP + i·Δc·row + j·Δr·col) for the last pixel, and the rescaled value

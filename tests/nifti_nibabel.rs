@@ -4,6 +4,8 @@
 //! exists or nibabel is missing, the tests fail when `CI=true` (test.sh installs it) and
 //! otherwise print a note and pass without checking.
 
+mod python_support;
+
 use glam::{DMat3, DMat4, DVec3, DVec4};
 use medsurf::io::nifti;
 use medsurf::io::Image;
@@ -11,39 +13,8 @@ use medsurf::volume::{Grid, Volume};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-/// Skips outside CI, fails in CI.
-fn skip(msg: String) -> Option<PathBuf> {
-    if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
-        panic!("{msg} (CI=true, so this is a failure)");
-    }
-    eprintln!("note: {msg}");
-    None
-}
-
 fn python() -> Option<PathBuf> {
-    let py = match std::env::var_os("MEDSURF_PYTHON") {
-        Some(p) => PathBuf::from(p),
-        None => {
-            let p = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
-            if !p.exists() {
-                return skip(format!(
-                    "skipping nibabel cross-check: no MEDSURF_PYTHON and no {p:?}"
-                ));
-            }
-            p
-        }
-    };
-    let ok = Command::new(&py)
-        .args(["-c", "import nibabel, numpy"])
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false);
-    if !ok {
-        return skip(format!(
-            "skipping nibabel cross-check: {py:?} cannot import nibabel and numpy"
-        ));
-    }
-    Some(py)
+    python_support::python_with(&["nibabel", "numpy"], "nibabel cross-check")
 }
 
 /// Runs a Python script with arguments and parses its stdout as JSON.
