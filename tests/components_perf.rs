@@ -6,7 +6,7 @@ use medsurf::volume::Volume;
 use std::time::Instant;
 
 #[test]
-#[ignore]
+#[ignore = "timing measurement in release, not a test; run with --release -- --ignored --nocapture"]
 fn labelling_speed_blobs_512() {
     let ph = phantom::load("blobs-512").unwrap();
     let lm = ph.voxelise();

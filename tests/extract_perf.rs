@@ -39,7 +39,7 @@ fn time<R>(f: impl Fn() -> R) -> (f64, R) {
 }
 
 #[test]
-#[ignore]
+#[ignore = "timing measurement on a 512³ mask in release, not a test; run with --release -- --ignored --nocapture"]
 fn perf_512() {
     let n = 512;
     let v = blob(n);

@@ -91,7 +91,7 @@ fn time<F: FnMut()>(label: &str, path: &std::path::Path, mut f: F) {
 }
 
 #[test]
-#[ignore]
+#[ignore = "timing measurement of the writers in release, not a test; run with --release -- --ignored --nocapture"]
 fn write_speed_1m_triangles() {
     let mut m = io_support::icosphere(8, 100.0, Vec3::new(1.0, 2.0, 3.0));
     m.point_data.clear();

@@ -9,7 +9,7 @@ use std::io::Write;
 use std::time::Instant;
 
 #[test]
-#[ignore]
+#[ignore = "timing measurement on a 512³ file in release, not a test; run with --release -- --ignored --nocapture"]
 fn large_label_map_timing() {
     let n = 512usize;
     let grid = Grid::new([n; 3], [0.8, 0.8, 1.0], DVec3::new(-200.0, -200.0, -250.0));

@@ -3,7 +3,7 @@
 use medsurf::phantom;
 
 #[test]
-#[ignore]
+#[ignore = "timing measurement in release, not a test; run with --release -- --ignored --nocapture"]
 fn voxelise_blobs_timings() {
     for name in ["blobs-256", "blobs-512"] {
         let ph = phantom::load(name).unwrap();

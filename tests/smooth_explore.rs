@@ -4,7 +4,7 @@ use medsurf::smooth::*;
 use smooth_common::*;
 
 #[test]
-#[ignore]
+#[ignore = "parameter sweeps that print tables for tuning, not assertions"]
 fn explore() {
     let which = std::env::var("PH").unwrap_or("sphere-r40".into());
     let ph = load(&which);
@@ -74,7 +74,7 @@ fn explore() {
 }
 
 #[test]
-#[ignore]
+#[ignore = "parameter sweeps that print tables for tuning, not assertions"]
 fn sweep_staircase() {
     let which = std::env::var("PH").unwrap_or("sphere-r40-aniso".into());
     let ph = load(&which);
