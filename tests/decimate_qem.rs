@@ -324,10 +324,9 @@ fn deterministic() {
     assert_eq!(a.0, b.0);
 }
 
-/// The ~0.86 M-triangle blob surface (blobs-256, all labels) at 90 %: run with
-/// `cargo test --release --test decimate_qem -- --ignored`.
+/// The ~0.86 M-triangle blob surface (blobs-256, all labels) at 90 %: 0 non-manifold
+/// edges (about 10 s in the test profile).
 #[test]
-#[ignore = "the 0.86 M-triangle blob surface takes ~10 s in the test profile; run with --release -- --ignored"]
 fn blobs_256_90_percent() {
     let ph = phantom::load("blobs-256").unwrap();
     let lm = ph.voxelise();
