@@ -609,16 +609,7 @@ fn cmd_compare(a: CompareArgs) -> Result<()> {
                 )))
             }
         };
-        let sdf = |q: glam::DVec3| ph.sdf(label, q);
-        let ab = metrics::distance_to_sdf(&ma, &sdf);
-        let spacing = ph
-            .grid
-            .spacing
-            .iter()
-            .cloned()
-            .fold(f64::INFINITY, f64::min)
-            * 0.5;
-        let ba = metrics::distance_points_to_mesh(&ph.surface_samples(label, spacing), &ma);
+        let (ab, ba) = pipeline::truth_distances(&ph, label, &ma);
         (ph.exact_volume(label), ab, ba)
     } else {
         let mb = read_surface(&a.b)?;

@@ -511,9 +511,7 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
                     "--threshold {lo}:{hi:?}: expected finite LO ≤ HI"
                 )));
             }
-            let mask = threshold_mask(img, lo, hi);
-            let vals = mask.as_fortran_slice().iter().map(|&m| m as u16).collect();
-            owned = LabelMap::new(Volume::from_fortran_vec(grid, vals));
+            owned = LabelMap::new(threshold_as::<u16>(img, lo, hi));
             &owned
         }
         (Image::Labels(l), None) => l,
@@ -592,26 +590,28 @@ fn count_nonzero(m: &Volume<u8>) -> usize {
 
 /// A mask of the samples in `[lo, hi]` (`hi` open when `None`).
 pub fn threshold_mask(img: &Image, lo: f32, hi: Option<f32>) -> Volume<u8> {
+    threshold_as(img, lo, hi)
+}
+
+/// The samples in `[lo, hi]` as 1, others 0, in the output type `O` (a `u8` mask or a
+/// `u16` label map, built in one parallel pass without an intermediate copy).
+fn threshold_as<O: From<bool> + Send>(img: &Image, lo: f32, hi: Option<f32>) -> Volume<O> {
     let hi = hi.unwrap_or(f32::INFINITY);
-    match img {
-        Image::Scalar(v) => {
-            let vals = v
-                .as_fortran_slice()
-                .iter()
-                .map(|&x| (x >= lo && x <= hi) as u8)
-                .collect();
-            Volume::from_fortran_vec(v.grid, vals)
-        }
-        Image::Labels(l) => {
-            let v = &l.volume;
-            let vals = v
-                .as_fortran_slice()
-                .iter()
-                .map(|&x| (x as f32 >= lo && x as f32 <= hi) as u8)
-                .collect();
-            Volume::from_fortran_vec(v.grid, vals)
-        }
-    }
+    let inside = |x: f32| O::from(x >= lo && x <= hi);
+    let vals: Vec<O> = match img {
+        Image::Scalar(v) => v
+            .as_fortran_slice()
+            .par_iter()
+            .map(|&x| inside(x))
+            .collect(),
+        Image::Labels(l) => l
+            .volume
+            .as_fortran_slice()
+            .par_iter()
+            .map(|&x| inside(x as f32))
+            .collect(),
+    };
+    Volume::from_fortran_vec(*img.grid(), vals)
 }
 
 /// Output format, from the file extension.
@@ -699,6 +699,21 @@ pub fn write_surfaces(
     }
 }
 
+/// Distances between a mesh and a phantom label's analytic surface, both ways:
+/// mesh → truth is |SDF| at mesh samples; truth → mesh starts from true-surface samples
+/// spaced half the smallest voxel spacing.
+pub fn truth_distances(
+    p: &Phantom,
+    label: u16,
+    mesh: &Mesh,
+) -> (metrics::DistanceStats, metrics::DistanceStats) {
+    let sdf = |q: glam::DVec3| p.sdf(label, q);
+    let m2t = metrics::distance_to_sdf(mesh, &sdf);
+    let spacing = p.grid.spacing.iter().cloned().fold(f64::INFINITY, f64::min) * 0.5;
+    let t2m = metrics::distance_points_to_mesh(&p.surface_samples(label, spacing), mesh);
+    (m2t, t2m)
+}
+
 /// Measures a surface (and its truth error when the input is a phantom).
 pub fn measure(
     label: u16,
@@ -712,11 +727,7 @@ pub fn measure(
     let volume = metrics::enclosed_volume(mesh);
     let truth = phantom.filter(|p| p.labels().contains(&label)).map(|p| {
         let exact = p.exact_volume(label);
-        let sdf = |q: glam::DVec3| p.sdf(label, q);
-        let m2t = metrics::distance_to_sdf(mesh, &sdf);
-        let spacing = p.grid.spacing.iter().cloned().fold(f64::INFINITY, f64::min) * 0.5;
-        let samples = p.surface_samples(label, spacing);
-        let t2m = metrics::distance_points_to_mesh(&samples, mesh);
+        let (m2t, t2m) = truth_distances(p, label, mesh);
         TruthReport {
             exact_volume_mm3: exact,
             volume_rel_error: (volume - exact) / exact,
