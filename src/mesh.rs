@@ -71,8 +71,13 @@ impl Mesh {
         ]
     }
 
-    /// Appends `other` (indices shifted), dropping attributes not present in both.
+    /// Appends `other` (indices shifted), dropping attributes not present in both. An
+    /// empty mesh (no vertex, no face) takes `other`'s attributes.
     pub fn append(&mut self, other: &Mesh) {
+        if self.positions.is_empty() && self.triangles.is_empty() {
+            *self = other.clone();
+            return;
+        }
         let off = self.positions.len() as u32;
         self.positions.extend_from_slice(&other.positions);
         self.triangles.extend(

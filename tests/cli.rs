@@ -91,6 +91,43 @@ fn multilabel_to_vtm_has_one_block_per_label() {
 }
 
 #[test]
+fn multilabel_to_one_vtp_carries_the_label_of_every_face() {
+    // One .vtp for several labels: the `label` cell array must survive the merge of the
+    // per-label meshes (it once was dropped when appending into an empty mesh).
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("two.vtp");
+    let rep = dir.path().join("two.json");
+    let o = medsurf(&[
+        "run",
+        "phantom:two-spheres",
+        "--preset",
+        "raw",
+        "-o",
+        out.to_str().unwrap(),
+        "--report",
+        rep.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = report(&rep);
+    let mesh = medsurf::io::vtk::read_mesh(&out).unwrap();
+    let labels = mesh
+        .cell_data
+        .iter()
+        .find(|(n, _)| n == "label")
+        .map(|(_, a)| a.clone())
+        .expect("label cell array");
+    let medsurf::mesh::Attribute::I32(v) = labels else {
+        panic!("label array is not Int32")
+    };
+    assert_eq!(v.len(), mesh.num_faces());
+    for s in r["surfaces"].as_array().unwrap() {
+        let l = s["label"].as_i64().unwrap() as i32;
+        let faces = s["faces"].as_u64().unwrap() as usize;
+        assert_eq!(v.iter().filter(|&&x| x == l).count(), faces, "label {l}");
+    }
+}
+
+#[test]
 fn phantom_to_nifti_then_run_cuberille_keeps_voxel_volume() {
     let dir = tempfile::tempdir().unwrap();
     let nii = dir.path().join("torus.nii.gz");
