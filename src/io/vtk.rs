@@ -702,9 +702,10 @@ pub fn write_vtm(path: &Path, blocks: &[(String, Mesh)], opts: &VtkWriteOptions)
 /// Polygons with more than three corners are fan-triangulated; vertices, lines and strips
 /// are ignored. `.stl` is binary STL; identical vertices are welded.
 ///
-/// `.vtp`: medsurf's own layout (appended raw data, compressed or not, `UInt32` or `UInt64`
-/// headers, inline ascii arrays) is parsed directly; other layouts (e.g. base64) go through
-/// vtkio's XML reader.
+/// `.vtp`: every layout VTK's XML writer produces is parsed directly — appended raw or
+/// base64, inline binary (base64) or ascii, zlib-compressed or not, `UInt32` or `UInt64`
+/// headers (tested against files written by VTK). Anything else (other compressors,
+/// big-endian) goes through vtkio's XML reader, whose panics become errors.
 pub fn read_mesh(path: &Path) -> Result<Mesh> {
     let ext = path
         .extension()
@@ -949,7 +950,10 @@ struct ArrayDesc {
     ncomp: usize,
     /// Appended offset, or `None` for inline ascii.
     offset: Option<usize>,
+    /// Inline text: ascii numbers, or base64 when `binary`.
     ascii: String,
+    /// Inline `format="binary"` (base64).
+    binary: bool,
 }
 
 /// Errors that make our own parser hand over to vtkio.
@@ -960,7 +964,11 @@ fn read_vtp(path: &Path) -> Result<(Mesh, Space)> {
     match parse_vtp(path, &data) {
         Ok(r) => r,
         Err(Unsupported(why)) => {
-            let vtk = vtkio::Vtk::import(path).map_err(|e| {
+            // vtkio panics on some malformed or unusual files: a panic is an error here.
+            let imported = std::panic::catch_unwind(|| vtkio::Vtk::import(path)).map_err(|_| {
+                Error::format(path, format!("{why}; vtkio's XML reader failed too"))
+            })?;
+            let vtk = imported.map_err(|e| {
                 Error::format(path, format!("{why}; vtkio's XML reader failed too: {e}"))
             })?;
             let space = space_from_text(&String::from_utf8_lossy(&data[..data.len().min(4096)]))
@@ -1003,17 +1011,16 @@ fn parse_vtp(path: &Path, data: &[u8]) -> ParseResult {
         Some("vtkZLibDataCompressor") => true,
         Some(c) => return Err(Unsupported(format!("compressor {c}"))),
     };
-    // Appended data start.
+    // Appended data start (raw bytes, or base64 text whose offsets count characters).
     let mut app_start = None;
+    let mut app_b64 = false;
     if let Some(a) = app_tag {
         let rest = &data[a..];
         let Some(gt) = rest.iter().position(|&c| c == b'>') else {
             return fmt("unterminated <AppendedData>".into());
         };
         let tag_text = String::from_utf8_lossy(&rest[..gt]);
-        if tag_text.contains("base64") {
-            return Err(Unsupported("base64 appended data".into()));
-        }
+        app_b64 = tag_text.contains("base64");
         let Some(us) = rest[gt..].iter().position(|&c| c == b'_') else {
             return fmt("appended data has no `_` marker".into());
         };
@@ -1063,7 +1070,7 @@ fn parse_vtp(path: &Path, data: &[u8]) -> ParseResult {
                     };
                     (Some(o), String::new())
                 }
-                "ascii" => {
+                "ascii" | "binary" => {
                     let end = xml[t.end..]
                         .find('<')
                         .map(|e| t.end + e)
@@ -1089,6 +1096,7 @@ fn parse_vtp(path: &Path, data: &[u8]) -> ParseResult {
                     .unwrap_or(1),
                 offset,
                 ascii,
+                binary: format == "binary",
             });
         }
         if !t.self_closing {
@@ -1101,6 +1109,11 @@ fn parse_vtp(path: &Path, data: &[u8]) -> ParseResult {
 
     let decode = |a: &ArrayDesc| -> Result<Nums> {
         match a.offset {
+            None if a.binary => {
+                let bytes =
+                    inline_binary_bytes(path, &a.name, a.ascii.as_bytes(), header64, compressed)?;
+                decode_binary(path, &a.vtk_type, &bytes)
+            }
             None => decode_ascii(path, a),
             Some(o) => {
                 let Some(s) = app_start else {
@@ -1112,7 +1125,31 @@ fn parse_vtp(path: &Path, data: &[u8]) -> ParseResult {
                         ),
                     ));
                 };
-                let bytes = appended_bytes(path, data, s + o, header64, compressed)?;
+                let bytes = if app_b64 {
+                    // This array's characters run to the next array's offset or to the
+                    // end of the base64 run.
+                    let start = s + o;
+                    let run_end = data
+                        .get(start..)
+                        .and_then(|r| {
+                            r.iter().position(|c| {
+                                !(c.is_ascii_alphanumeric() || matches!(c, b'+' | b'/' | b'='))
+                            })
+                        })
+                        .map_or(data.len(), |e| start + e);
+                    let end = arrays
+                        .iter()
+                        .filter_map(|b| b.offset)
+                        .filter(|&b| b > o)
+                        .min()
+                        .map_or(run_end, |b| (s + b).min(run_end));
+                    let text = data.get(start..end.max(start)).ok_or_else(|| {
+                        Error::format(path, format!("array `{}`: offset {o} past the end", a.name))
+                    })?;
+                    inline_binary_bytes(path, &a.name, text, header64, compressed)?
+                } else {
+                    appended_bytes(path, data, s + o, header64, compressed)?
+                };
                 decode_binary(path, &a.vtk_type, &bytes)
             }
         }
@@ -1220,6 +1257,64 @@ fn decode_ascii(path: &Path, a: &ArrayDesc) -> Result<Nums> {
             .collect::<Result<_>>()
             .map(Nums::I)
     }
+}
+
+/// Decodes an inline `format="binary"` array: base64 of the same header + payload as
+/// appended data. VTK encodes the header and the payload as two base64 strings (each
+/// padded); a single joint string is accepted too.
+fn inline_binary_bytes(
+    path: &Path,
+    name: &str,
+    text: &[u8],
+    header64: bool,
+    compressed: bool,
+) -> Result<Vec<u8>> {
+    use base64::Engine;
+    let b64 = base64::engine::general_purpose::STANDARD;
+    let text: Vec<u8> = text
+        .iter()
+        .copied()
+        .filter(|c| !c.is_ascii_whitespace())
+        .collect();
+    let bad = |m: String| Error::format(path, format!("array `{name}`: {m}"));
+    let hs = if header64 { 8 } else { 4 };
+    // The first word decodes the same way whether or not the header is encoded apart.
+    let first = text
+        .get(..12)
+        .ok_or_else(|| bad("base64 data too short".into()))?;
+    let first = b64
+        .decode(first)
+        .map_err(|e| bad(format!("bad base64: {e}")))?;
+    let word0 = if header64 {
+        u64::from_le_bytes(first[..8].try_into().expect("9 bytes")) as usize
+    } else {
+        u32::from_le_bytes(first[..4].try_into().expect("9 bytes")) as usize
+    };
+    let header_len = if compressed {
+        // Block count, bounded by what the text could hold.
+        if word0 > text.len() {
+            return Err(bad(format!("header claims {word0} blocks")));
+        }
+        hs * (3 + word0)
+    } else {
+        hs
+    };
+    let hc = header_len.div_ceil(3) * 4;
+    // Separate encodings: header chars then payload chars; else one joint string.
+    if let (Some(h), Some(d)) = (text.get(..hc), text.get(hc..)) {
+        if let (Ok(mut h), Ok(d)) = (b64.decode(h), b64.decode(d)) {
+            if h.len() == header_len {
+                h.extend_from_slice(&d);
+                if let Ok(out) = appended_bytes(path, &h, 0, header64, compressed) {
+                    return Ok(out);
+                }
+            }
+        }
+    }
+    let raw = b64
+        .decode(&text)
+        .map_err(|e| bad(format!("bad base64: {e}")))?;
+    appended_bytes(path, &raw, 0, header64, compressed)
 }
 
 /// Reads one appended array's payload (decompressed) starting at byte `at`.
