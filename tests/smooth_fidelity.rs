@@ -95,10 +95,13 @@ fn two_spheres_distance_aware() {
     eprintln!("gap {gap0:.4} -> {gap:.4}\n{fa:?}\n{fb:?}\n{sa:?}\n{sb:?}");
     check_sound(&a0, &a);
     check_sound(&b0, &b);
-    // Issue bound: gap ≥ 1.98 mm (truth 2.0). Out of reach for a constraint that keeps
-    // distances: the raw MC gap is already 1.414 mm (the voxels between the balls).
-    // Measured bound: the gap never shrinks.
-    assert!(gap >= gap0 - 1e-4, "gap {gap} < raw {gap0}");
+    // Issue bound: gap ≥ 1.98 mm (truth 2.0). The raw MC gap is 1.414 mm (each surface
+    // bulges ~0.3 mm towards the other); the distance-aware weight damps only motion
+    // TOWARDS the neighbour, so smoothing relaxes the bulges: measured 1.863 mm (3D
+    // Slicer's windowed sinc on the same mesh: 1.865, by shrinking the spheres 2.6 %).
+    // 1.98 would need each surface within 0.01 mm of the truth at the gap, below the mean
+    // error of a voxel-mask reconstruction (0.068 mm): out of reach. Measured bound:
+    assert!(gap >= 1.85, "gap {gap} (raw {gap0})");
     assert!(sa.min_distance_after.unwrap() >= sa.min_distance_before.unwrap() - 1e-4);
     assert!(sb.min_distance_after.unwrap() >= sb.min_distance_before.unwrap() - 1e-4);
     for p in &a.positions {

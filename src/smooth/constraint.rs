@@ -136,22 +136,92 @@ pub fn edge_path_distance(adj: &Adjacency, p: &[DVec3], seeds: &[bool], cutoff: 
 
 pub(crate) struct Guard {
     indices: Vec<TriangleIndex>,
+    /// Per vertex, the group whose index set it is guarded against (`u32::MAX`: none);
+    /// per group, the indices. `None`: every vertex against every index.
+    groups: Option<(Vec<u32>, Vec<Vec<usize>>)>,
     d0: Vec<f64>,
     allowed: Vec<f64>,
 }
 
 impl Guard {
-    fn dist(&self, q: DVec3) -> f64 {
-        self.indices
-            .iter()
-            .map(|ix| ix.distance(q))
-            .fold(f64::INFINITY, f64::min)
+    /// Vertex `i`'s distance from `q` to the surfaces it is guarded against.
+    fn dist(&self, i: usize, q: DVec3) -> f64 {
+        self.nearest(i, q).0
     }
+
+    /// Vertex `i`'s nearest point from `q` on the surfaces it is guarded against, and its
+    /// distance (`INFINITY` and `q` when there is none).
+    fn nearest(&self, i: usize, q: DVec3) -> (f64, DVec3) {
+        let pick = |ks: &mut dyn Iterator<Item = usize>| {
+            ks.filter_map(|k| self.indices[k].nearest(q))
+                .map(|n| (n.distance, n.point))
+                .fold((f64::INFINITY, q), |a, b| if b.0 < a.0 { b } else { a })
+        };
+        match &self.groups {
+            None => pick(&mut (0..self.indices.len())),
+            Some((g, sets)) => match sets.get(g[i] as usize) {
+                None => (f64::INFINITY, q),
+                Some(set) => pick(&mut set.iter().copied()),
+            },
+        }
+    }
+
+    /// Per vertex: the unit direction towards its nearest neighbour point (zero when none)
+    /// and the distance-aware weight of motion along it, `clamp((d − m)/m, 0, 1)`.
+    pub(crate) fn toward(&self, p: &[DVec3], margin_mm: f64) -> Vec<(DVec3, f64)> {
+        let m = margin_mm.max(0.0);
+        (0..p.len())
+            .into_par_iter()
+            .map(|i| {
+                let (d, q) = self.nearest(i, p[i]);
+                if !d.is_finite() {
+                    return (DVec3::ZERO, 1.0);
+                }
+                let w = if m > 0.0 {
+                    ((d - m) / m).clamp(0.0, 1.0)
+                } else {
+                    1.0
+                };
+                ((q - p[i]).normalize_or_zero(), w)
+            })
+            .collect()
+    }
+
+    /// A guard for vertices `p` where vertex `i` keeps its distance to the surfaces
+    /// `sets[groups[i]]` of `indices` (`groups[i] == u32::MAX`: unguarded), with the rule
+    /// of the module docs: allowed distance `min(d_i⁰, D⁰ + margin)`, `D⁰` the minimum
+    /// over the guarded vertices. Returns the guard and the original distances.
+    pub(crate) fn grouped(
+        indices: Vec<TriangleIndex>,
+        groups: Vec<u32>,
+        sets: Vec<Vec<usize>>,
+        p: &[DVec3],
+        margin_mm: f64,
+    ) -> Guard {
+        let mut g = Guard {
+            indices,
+            groups: Some((groups, sets)),
+            d0: Vec::new(),
+            allowed: Vec::new(),
+        };
+        g.d0 = (0..p.len())
+            .into_par_iter()
+            .map(|i| g.dist(i, p[i]))
+            .collect();
+        let dmin = g.d0.iter().cloned().fold(f64::INFINITY, f64::min);
+        let m = margin_mm.max(0.0);
+        g.allowed = g.d0.iter().map(|&d| d.min(dmin + m)).collect();
+        g
+    }
+
 }
 
 /// A constraint resolved on one mesh.
 pub(crate) struct Resolved {
     pub w: Vec<f64>,
+    /// Distance-aware: per vertex, the direction towards the nearest neighbour and the
+    /// weight of motion towards it (motion away is not damped).
+    pub toward: Option<Vec<(DVec3, f64)>>,
     iso: Option<f64>,
     dir: Option<(DVec3, f64)>,
     guard: Option<Guard>,
@@ -194,20 +264,41 @@ impl Resolved {
         if (cand - orig).length() < g.d0[i] - g.allowed[i] {
             return cand;
         }
-        if g.dist(cand) >= g.allowed[i] {
+        if g.dist(i, cand) >= g.allowed[i] {
             return cand;
         }
         self.guard_clamps += 1;
         let (mut lo, mut hi) = (0.0, 1.0);
         for _ in 0..10 {
             let mid = 0.5 * (lo + hi);
-            if g.dist(prev + mid * (cand - prev)) >= g.allowed[i] {
+            if g.dist(i, prev + mid * (cand - prev)) >= g.allowed[i] {
                 lo = mid;
             } else {
                 hi = mid;
             }
         }
         prev + lo * (cand - prev)
+    }
+
+    /// Installs a distance guard built elsewhere (the multi-label complex's) with its
+    /// directional weights for `margin_mm`.
+    pub(crate) fn set_guard(&mut self, guard: Guard, p: &[DVec3], margin_mm: f64) {
+        self.toward = Some(guard.toward(p, margin_mm));
+        self.guard = Some(guard);
+    }
+
+    /// The weighted step of vertex `i` from `cur` towards `cand`: the scalar weight, then
+    /// the distance-aware weight on the component towards the nearest neighbour.
+    pub fn weighted_step(&self, i: usize, cur: DVec3, cand: DVec3) -> DVec3 {
+        let mut step = self.w[i] * (cand - cur);
+        if let Some(t) = &self.toward {
+            let (u, wd) = t[i];
+            let a = step.dot(u);
+            if a > 0.0 {
+                step -= (1.0 - wd) * a * u;
+            }
+        }
+        cur + step
     }
 
     pub fn min_distance_before(&self) -> Option<f64> {
@@ -219,7 +310,8 @@ impl Resolved {
     pub fn min_distance_of(&self, p: &[DVec3]) -> Option<f64> {
         self.guard.as_ref().map(|g| {
             p.par_iter()
-                .map(|&q| g.dist(q))
+                .enumerate()
+                .map(|(i, &q)| g.dist(i, q))
                 .reduce(|| f64::INFINITY, f64::min)
         })
     }
@@ -255,6 +347,7 @@ impl Constraint<'_> {
             dir = Some((nrm, s.bound_fraction * s.slice_spacing));
         }
         let mut guard = None;
+        let mut toward = None;
         if let Some(da) = &self.distance {
             let indices: Vec<TriangleIndex> = da
                 .neighbours
@@ -265,26 +358,22 @@ impl Constraint<'_> {
             if !indices.is_empty() {
                 let g0 = Guard {
                     indices,
+                    groups: None,
                     d0: Vec::new(),
                     allowed: Vec::new(),
                 };
-                let d0: Vec<f64> = p.par_iter().map(|&q| g0.dist(q)).collect();
+                let d0: Vec<f64> = p.par_iter().map(|&q| g0.dist(0, q)).collect();
                 let dmin = d0.iter().cloned().fold(f64::INFINITY, f64::min);
                 let m = da.margin_mm.max(0.0);
                 let allowed = d0.iter().map(|&d| d.min(dmin + m)).collect();
-                for (wi, &d) in w.iter_mut().zip(&d0) {
-                    let f = if m > 0.0 {
-                        ((d - m) / m).clamp(0.0, 1.0)
-                    } else {
-                        1.0
-                    };
-                    *wi *= f;
-                }
-                guard = Some(Guard { d0, allowed, ..g0 });
+                let g = Guard { d0, allowed, ..g0 };
+                toward = Some(g.toward(p, m));
+                guard = Some(g);
             }
         }
         Resolved {
             w,
+            toward,
             iso: self.max_displacement_mm,
             dir,
             guard,

@@ -60,9 +60,13 @@
 //!
 //! # Departures from the papers
 //!
-//! - Distance-aware: Mönch's weight is a smooth function of the distance; here w = 0
-//!   within `margin_mm` of a neighbour, rising linearly to 1 at `2·margin_mm`, plus the
-//!   hard per-iteration distance guard above.
+//! - Distance-aware: Mönch's weight is a smooth function of the distance; here the weight
+//!   is 0 within `margin_mm` of a neighbour, rising linearly to 1 at `2·margin_mm`, and it
+//!   damps only the component of a step TOWARDS the vertex's nearest neighbour point
+//!   (motion away, and along the neighbour, is free), plus the hard per-iteration distance
+//!   guard above. Damping every direction froze the surfaces where they are closest, so
+//!   the marching-cubes bulge of half a voxel stayed exactly where the safety margin is
+//!   measured (two spheres 2.0 mm apart kept the raw 1.41 mm gap).
 //! - Staircase-aware: staircase vertices are detected as in Mönch 2011 (spread of
 //!   `o_f = 1 − |n_f·n|` over incident faces); the weight decays linearly with the
 //!   Dijkstra edge-path distance to a floor; the displacement along n is bounded by
@@ -73,6 +77,7 @@
 pub mod constraint;
 pub mod hc;
 pub mod laplace;
+pub mod shared;
 pub mod taubin;
 pub mod volume_correction;
 pub mod windowed_sinc;
@@ -316,11 +321,10 @@ impl Ctx<'_> {
     /// distances.
     pub fn apply(&mut self, cur: &mut [DVec3], cand: &[DVec3]) {
         for i in 0..cur.len() {
-            let w = self.res.w[i];
-            if w <= 0.0 {
+            if self.res.w[i] <= 0.0 {
                 continue;
             }
-            let target = cur[i] + w * (cand[i] - cur[i]);
+            let target = self.res.weighted_step(i, cur[i], cand[i]);
             let b = self.res.bound(i, self.orig[i], target);
             let prev = cur[i];
             cur[i] = self.res.guard(i, self.orig[i], prev, b);
