@@ -197,29 +197,51 @@ pub struct Adjacency {
 }
 
 impl Adjacency {
-    /// Builds the one-ring of every vertex from the triangles.
+    /// Builds the one-ring of every vertex from the triangles (counting sort into one
+    /// buffer, then sort and dedup per vertex; no per-vertex allocation).
     pub fn new(mesh: &Mesh) -> Self {
         let n = mesh.num_vertices();
-        let mut lists: Vec<Vec<u32>> = vec![Vec::new(); n];
+        let mut start = vec![0usize; n + 1];
+        for t in &mesh.triangles {
+            for &v in t {
+                start[v as usize + 1] += 2;
+            }
+        }
+        for i in 0..n {
+            start[i + 1] += start[i];
+        }
+        let mut fill = start.clone();
+        let mut raw = vec![0u32; start[n]];
         for t in &mesh.triangles {
             for e in 0..3 {
                 let (a, b) = (t[e], t[(e + 1) % 3]);
-                lists[a as usize].push(b);
-                lists[b as usize].push(a);
+                raw[fill[a as usize]] = b;
+                fill[a as usize] += 1;
+                raw[fill[b as usize]] = a;
+                fill[b as usize] += 1;
             }
         }
         let mut offsets = Vec::with_capacity(n + 1);
-        let mut neighbours = Vec::with_capacity(mesh.triangles.len() * 3);
         offsets.push(0);
-        for l in &mut lists {
-            l.sort_unstable();
-            l.dedup();
-            neighbours.extend_from_slice(l);
-            offsets.push(neighbours.len());
+        let mut w = 0usize;
+        for i in 0..n {
+            let seg = &mut raw[start[i]..start[i + 1]];
+            seg.sort_unstable();
+            let mut last = None;
+            for k in start[i]..start[i + 1] {
+                let v = raw[k];
+                if last != Some(v) {
+                    raw[w] = v;
+                    w += 1;
+                    last = Some(v);
+                }
+            }
+            offsets.push(w);
         }
+        raw.truncate(w);
         Adjacency {
             offsets,
-            neighbours,
+            neighbours: raw,
         }
     }
 

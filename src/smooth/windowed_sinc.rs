@@ -13,9 +13,9 @@
 //! weights, scale invariant, so running it directly in world mm is equivalent and
 //! needs no normalisation.
 
-use super::laplace::{edge_weights, laplacian, LaplaceWeights};
 use super::Ctx;
 use glam::DVec3;
+use rayon::prelude::*;
 use std::f64::consts::PI;
 
 /// Options of windowed sinc smoothing.
@@ -84,25 +84,48 @@ pub fn coefficients(pass_band: f64, n: usize) -> Vec<f64> {
 pub(crate) fn run(ctx: &mut Ctx, p: &mut [DVec3], o: &SincOptions) -> usize {
     let n = o.iterations.max(1);
     let a = coefficients(o.pass_band, n);
-    let w = edge_weights(ctx.tris, &ctx.adj, p, LaplaceWeights::Uniform);
-    let x = |t: &[DVec3]| -> Vec<DVec3> {
-        // (I − L/2) t = t + Δt/2, with Δ = −L the umbrella operator.
-        let d = laplacian(&ctx.adj, &w, t);
-        t.iter().zip(&d).map(|(a, b)| *a + 0.5 * *b).collect()
+    let adj = &ctx.adj;
+    // X t = (I − L/2) t = t + Δt/2 with Δ the umbrella operator (uniform weights: the
+    // mean of the one-ring minus the vertex; a vertex without neighbours stays).
+    let x_at = |t: &[DVec3], i: usize| -> DVec3 {
+        let nb = adj.of(i);
+        if nb.is_empty() {
+            return t[i];
+        }
+        let mut s = DVec3::ZERO;
+        for &j in nb {
+            s += t[j as usize];
+        }
+        let mean = s / nb.len() as f64;
+        t[i] + 0.5 * (mean - t[i])
     };
-    let t0 = p.to_vec();
-    let mut t1 = x(&t0);
-    let mut acc: Vec<DVec3> = t0
-        .iter()
+    // Chebyshev recurrence T_{k+1} = 2 X T_k − T_{k−1}, fused with the accumulation in one
+    // parallel pass per term; T_{k−1}'s buffer receives T_{k+1}.
+    let mut tm = p.to_vec();
+    let mut t1: Vec<DVec3> = (0..p.len())
+        .into_par_iter()
+        .with_min_len(4096)
+        .map(|i| x_at(&tm, i))
+        .collect();
+    let mut acc: Vec<DVec3> = tm
+        .par_iter()
         .zip(&t1)
         .map(|(u, v)| a[0] * *u + a[1] * *v)
         .collect();
-    let mut tm = t0;
-    for ai in a.iter().skip(2) {
-        let xt = x(&t1);
-        let t2: Vec<DVec3> = xt.iter().zip(&tm).map(|(u, v)| 2.0 * *u - *v).collect();
-        acc.iter_mut().zip(&t2).for_each(|(s, t)| *s += *ai * *t);
-        tm = std::mem::replace(&mut t1, t2);
+    for &ai in a.iter().skip(2) {
+        {
+            let t1r = &t1;
+            tm.par_iter_mut()
+                .zip(acc.par_iter_mut())
+                .enumerate()
+                .with_min_len(4096)
+                .for_each(|(i, (m, s))| {
+                    let t2 = 2.0 * x_at(t1r, i) - *m;
+                    *s += ai * t2;
+                    *m = t2;
+                });
+        }
+        std::mem::swap(&mut tm, &mut t1);
     }
     ctx.apply(p, &acc);
     n
