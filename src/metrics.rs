@@ -556,6 +556,45 @@ impl TriangleIndex {
         Some(best)
     }
 
+    /// The exact nearest point of the mesh to `p` when it is closer than `reach`; `None`
+    /// when no point of the mesh is (or the mesh is empty). Much cheaper than
+    /// [`TriangleIndex::nearest`] for points far from the mesh: only triangles whose
+    /// bounding ball comes within `reach` are looked at.
+    pub fn nearest_within(&self, p: DVec3, reach: f64) -> Option<Nearest> {
+        let balls = self.balls.as_ref()?;
+        if !(reach > 0.0) {
+            return None;
+        }
+        let mut best: Option<Nearest> = None;
+        let mut bound = reach;
+        balls.for_each_within(p, reach, |t| {
+            let lower = (p - self.centres[t as usize]).length() - self.radii[t as usize];
+            if lower < bound {
+                let [a, b, c] = self.tris[t as usize];
+                let q = closest_point_on_triangle(p, a, b, c);
+                let d = (q - p).length();
+                let better = match &best {
+                    None => d < bound,
+                    Some(n) => d < n.distance || (d == n.distance && (t as usize) < n.triangle),
+                };
+                if better {
+                    best = Some(Nearest {
+                        distance: d,
+                        triangle: t as usize,
+                        point: q,
+                    });
+                    bound = d;
+                }
+            }
+        });
+        best
+    }
+
+    /// `min(distance(p), reach)`: exact below `reach`, `reach` otherwise.
+    pub fn distance_within(&self, p: DVec3, reach: f64) -> f64 {
+        self.nearest_within(p, reach).map_or(reach, |n| n.distance)
+    }
+
     /// Exact distance from `p` to the mesh surface (`f64::INFINITY` for an empty mesh).
     pub fn distance(&self, p: DVec3) -> f64 {
         self.nearest(p).map_or(f64::INFINITY, |n| n.distance)
@@ -587,6 +626,25 @@ impl TriangleIndex {
 // ---------------------------------------------------------------------------------------
 // Sampling and one-sided / two-sided distances.
 // ---------------------------------------------------------------------------------------
+
+/// The smallest distance from any of `points` to the mesh of `index` (`INFINITY` when
+/// either is empty): exact, with a shared shrinking search radius so that points far from
+/// the mesh cost one empty range query each.
+pub fn min_points_distance(points: &[DVec3], index: &TriangleIndex) -> f64 {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    let Some(&first) = points.first() else {
+        return f64::INFINITY;
+    };
+    let best = AtomicU64::new(index.distance(first).to_bits());
+    points.par_iter().for_each(|&q| {
+        let r = f64::from_bits(best.load(Ordering::Relaxed));
+        if let Some(n) = index.nearest_within(q, r) {
+            // Non-negative f64 bit patterns order like the values.
+            best.fetch_min(n.distance.to_bits(), Ordering::Relaxed);
+        }
+    });
+    f64::from_bits(best.into_inner())
+}
 
 /// Upper bound on the number of sample points the automatic spacing aims for per mesh.
 pub const SAMPLE_BUDGET: usize = 1_000_000;

@@ -16,5 +16,6 @@
 //! error reached. Output is deterministic (single-threaded, ties broken by vertex index).
 
 pub mod qem;
+pub mod shared;
 
 pub use qem::{decimate_qem, QemOptions, QemStats, StopReason};

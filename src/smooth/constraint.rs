@@ -139,50 +139,133 @@ pub(crate) struct Guard {
     /// Per vertex, the group whose index set it is guarded against (`u32::MAX`: none);
     /// per group, the indices. `None`: every vertex against every index.
     groups: Option<(Vec<u32>, Vec<Vec<usize>>)>,
+    /// Original distances, exact below `reach` and `reach` (a lower bound) above it.
     d0: Vec<f64>,
     allowed: Vec<f64>,
 }
 
 impl Guard {
-    /// Vertex `i`'s distance from `q` to the surfaces it is guarded against.
-    fn dist(&self, i: usize, q: DVec3) -> f64 {
-        self.nearest(i, q).0
-    }
-
-    /// Vertex `i`'s nearest point from `q` on the surfaces it is guarded against, and its
-    /// distance (`INFINITY` and `q` when there is none).
-    fn nearest(&self, i: usize, q: DVec3) -> (f64, DVec3) {
-        let pick = |ks: &mut dyn Iterator<Item = usize>| {
-            ks.filter_map(|k| self.indices[k].nearest(q))
-                .map(|n| (n.distance, n.point))
-                .fold((f64::INFINITY, q), |a, b| if b.0 < a.0 { b } else { a })
-        };
+    /// The indices vertex `i` is guarded against.
+    fn set_of(&self, i: usize) -> &[usize] {
         match &self.groups {
-            None => pick(&mut (0..self.indices.len())),
-            Some((g, sets)) => match sets.get(g[i] as usize) {
-                None => (f64::INFINITY, q),
-                Some(set) => pick(&mut set.iter().copied()),
-            },
+            None => &[],
+            Some((g, sets)) => sets.get(g[i] as usize).map_or(&[], |s| s.as_slice()),
         }
     }
 
-    /// Per vertex: the unit direction towards its nearest neighbour point (zero when none)
-    /// and the distance-aware weight of motion along it, `clamp((d − m)/m, 0, 1)`.
+    /// Vertex `i`'s nearest point from `q` on the surfaces it is guarded against when
+    /// closer than `reach`.
+    fn nearest_within(&self, i: usize, q: DVec3, reach: f64) -> Option<(f64, DVec3)> {
+        let mut r = reach;
+        let mut best = None;
+        let mut visit = |k: usize| {
+            if let Some(n) = self.indices[k].nearest_within(q, r) {
+                r = n.distance;
+                best = Some((n.distance, n.point));
+            }
+        };
+        match &self.groups {
+            None => (0..self.indices.len()).for_each(&mut visit),
+            Some(_) => self.set_of(i).iter().for_each(|&k| visit(k)),
+        }
+        best
+    }
+
+    /// `min(d_i(q), reach)`: vertex `i`'s distance from `q` to its guarded surfaces, exact
+    /// below `reach`.
+    fn dist_within(&self, i: usize, q: DVec3, reach: f64) -> f64 {
+        self.nearest_within(i, q, reach).map_or(reach, |n| n.0)
+    }
+
+    /// The smallest distance over the vertices at `p`, with a shared shrinking reach (far
+    /// vertices then cost one empty range query each).
+    fn min_over(&self, p: &[DVec3]) -> f64 {
+        use std::sync::atomic::{AtomicU64, Ordering};
+        // Seed with one vertex's exact distance so no query starts unbounded.
+        let seed = (0..p.len())
+            .find(|&i| self.groups.is_none() || !self.set_of(i).is_empty())
+            .map_or(f64::INFINITY, |i| {
+                let ks: Vec<usize> = match &self.groups {
+                    None => (0..self.indices.len()).collect(),
+                    Some(_) => self.set_of(i).to_vec(),
+                };
+                ks.iter()
+                    .map(|&k| self.indices[k].distance(p[i]))
+                    .fold(f64::INFINITY, f64::min)
+            });
+        let best = AtomicU64::new(seed.to_bits());
+        (0..p.len()).into_par_iter().for_each(|i| {
+            let r = f64::from_bits(best.load(Ordering::Relaxed));
+            if let Some((d, _)) = self.nearest_within(i, p[i], r) {
+                // Non-negative f64 bit patterns order like the values.
+                best.fetch_min(d.to_bits(), Ordering::Relaxed);
+            }
+        });
+        f64::from_bits(best.into_inner())
+    }
+
+    /// Builds the guard: `D⁰` exactly first, then every `d_i⁰` exactly below
+    /// `max(D⁰ + margin, 2·margin)` — beyond it neither the weight (1 from 2·margin) nor the
+    /// allowed distance (`min(d_i⁰, D⁰ + margin)`) depends on the exact value, and the slack
+    /// test only needs a lower bound.
+    fn build(
+        indices: Vec<TriangleIndex>,
+        groups: Option<(Vec<u32>, Vec<Vec<usize>>)>,
+        p: &[DVec3],
+        margin_mm: f64,
+    ) -> Guard {
+        let mut g = Guard {
+            indices,
+            groups,
+            d0: Vec::new(),
+            allowed: Vec::new(),
+        };
+        let m = margin_mm.max(0.0);
+        let dmin = g.min_over(p);
+        let reach = if dmin.is_finite() {
+            (dmin + m).max(2.0 * m) * (1.0 + 1e-9) + 1e-9
+        } else {
+            f64::INFINITY
+        };
+        g.d0 = (0..p.len())
+            .into_par_iter()
+            .map(|i| {
+                let unguarded = g.groups.is_some() && g.set_of(i).is_empty();
+                if unguarded || !reach.is_finite() {
+                    f64::INFINITY
+                } else {
+                    g.dist_within(i, p[i], reach)
+                }
+            })
+            .collect();
+        g.allowed = g.d0.iter().map(|&d| d.min(dmin + m)).collect();
+        g
+    }
+
+    /// Original distance of every vertex (`INFINITY` when unguarded; values at or beyond
+    /// `max(D⁰ + margin, 2·margin)` are that bound).
+    pub(crate) fn distances(&self) -> &[f64] {
+        &self.d0
+    }
+
+    /// Per vertex: the unit direction towards its nearest neighbour point (zero when none
+    /// within `2·margin`) and the distance-aware weight of motion along it,
+    /// `clamp((d − m)/m, 0, 1)`.
     pub(crate) fn toward(&self, p: &[DVec3], margin_mm: f64) -> Vec<(DVec3, f64)> {
         let m = margin_mm.max(0.0);
         (0..p.len())
             .into_par_iter()
             .map(|i| {
-                let (d, q) = self.nearest(i, p[i]);
-                if !d.is_finite() {
+                if m <= 0.0 {
                     return (DVec3::ZERO, 1.0);
                 }
-                let w = if m > 0.0 {
-                    ((d - m) / m).clamp(0.0, 1.0)
-                } else {
-                    1.0
-                };
-                ((q - p[i]).normalize_or_zero(), w)
+                match self.nearest_within(i, p[i], 2.0 * m) {
+                    None => (DVec3::ZERO, 1.0),
+                    Some((d, q)) => (
+                        (q - p[i]).normalize_or_zero(),
+                        ((d - m) / m).clamp(0.0, 1.0),
+                    ),
+                }
             })
             .collect()
     }
@@ -190,7 +273,7 @@ impl Guard {
     /// A guard for vertices `p` where vertex `i` keeps its distance to the surfaces
     /// `sets[groups[i]]` of `indices` (`groups[i] == u32::MAX`: unguarded), with the rule
     /// of the module docs: allowed distance `min(d_i⁰, D⁰ + margin)`, `D⁰` the minimum
-    /// over the guarded vertices. Returns the guard and the original distances.
+    /// over the guarded vertices.
     pub(crate) fn grouped(
         indices: Vec<TriangleIndex>,
         groups: Vec<u32>,
@@ -198,22 +281,8 @@ impl Guard {
         p: &[DVec3],
         margin_mm: f64,
     ) -> Guard {
-        let mut g = Guard {
-            indices,
-            groups: Some((groups, sets)),
-            d0: Vec::new(),
-            allowed: Vec::new(),
-        };
-        g.d0 = (0..p.len())
-            .into_par_iter()
-            .map(|i| g.dist(i, p[i]))
-            .collect();
-        let dmin = g.d0.iter().cloned().fold(f64::INFINITY, f64::min);
-        let m = margin_mm.max(0.0);
-        g.allowed = g.d0.iter().map(|&d| d.min(dmin + m)).collect();
-        g
+        Guard::build(indices, Some((groups, sets)), p, margin_mm)
     }
-
 }
 
 /// A constraint resolved on one mesh.
@@ -264,14 +333,15 @@ impl Resolved {
         if (cand - orig).length() < g.d0[i] - g.allowed[i] {
             return cand;
         }
-        if g.dist(i, cand) >= g.allowed[i] {
+        let allowed = g.allowed[i];
+        if g.dist_within(i, cand, allowed) >= allowed {
             return cand;
         }
         self.guard_clamps += 1;
         let (mut lo, mut hi) = (0.0, 1.0);
         for _ in 0..10 {
             let mid = 0.5 * (lo + hi);
-            if g.dist(i, prev + mid * (cand - prev)) >= g.allowed[i] {
+            if g.dist_within(i, prev + mid * (cand - prev), allowed) >= allowed {
                 lo = mid;
             } else {
                 hi = mid;
@@ -308,12 +378,7 @@ impl Resolved {
     }
 
     pub fn min_distance_of(&self, p: &[DVec3]) -> Option<f64> {
-        self.guard.as_ref().map(|g| {
-            p.par_iter()
-                .enumerate()
-                .map(|(i, &q)| g.dist(i, q))
-                .reduce(|| f64::INFINITY, f64::min)
-        })
+        self.guard.as_ref().map(|g| g.min_over(p))
     }
 }
 
@@ -356,17 +421,8 @@ impl Constraint<'_> {
                 .map(|m| TriangleIndex::new(m))
                 .collect();
             if !indices.is_empty() {
-                let g0 = Guard {
-                    indices,
-                    groups: None,
-                    d0: Vec::new(),
-                    allowed: Vec::new(),
-                };
-                let d0: Vec<f64> = p.par_iter().map(|&q| g0.dist(0, q)).collect();
-                let dmin = d0.iter().cloned().fold(f64::INFINITY, f64::min);
                 let m = da.margin_mm.max(0.0);
-                let allowed = d0.iter().map(|&d| d.min(dmin + m)).collect();
-                let g = Guard { d0, allowed, ..g0 };
+                let g = Guard::build(indices, None, p, m);
                 toward = Some(g.toward(p, m));
                 guard = Some(g);
             }

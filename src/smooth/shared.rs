@@ -1,0 +1,587 @@
+//! Smoothing a multi-label complex whose touching labels share their interfaces.
+//!
+//! The input is the face soup of a [`crate::shared_surface::SharedSurface`]: every
+//! interface face once, with the two labels it separates (`[inside, outside]`, the face
+//! counter-clockwise seen from `outside`, 0 = background). Each vertex is moved ONCE for
+//! every label that holds it, so touching labels stay gap- and overlap-free by
+//! construction, and every label's surface keeps its connectivity (closed and 2-manifold
+//! stays so).
+//!
+//! # Method
+//!
+//! - The base smoothers of [`crate::smooth`] run unchanged on the complex, with one
+//!   change of the one-ring (as VTK's windowed sinc treats non-manifold edges as feature
+//!   edges): a vertex on a *junction edge* (an edge held by more than two faces, where
+//!   three or more labels meet) is smoothed only along the junction line, with its
+//!   junction-edge neighbours; a vertex where the junction lines branch or end (not
+//!   exactly two junction neighbours) is fixed.
+//! - Staircase-aware weights and bounds are resolved on the whole complex (`o_f` does not
+//!   depend on a face's orientation).
+//! - Distance-aware: the clinical distances are between labels that do NOT touch (a
+//!   tumour and a vessel that both lie in the liver); touching labels share their
+//!   interface and have distance 0 by construction. A vertex holding the labels `L(i)` is
+//!   guarded against the surfaces of every label `c ∉ L(i)` that does not touch some
+//!   non-background label of `L(i)`; the weight of motion towards the nearest such
+//!   surface falls to 0 within the margin and the guard of [`crate::smooth`] re-checks
+//!   every move.
+//! - Volume correction, per label: label `l` gets an offset `t_l` (background `t_0 = 0`);
+//!   a non-junction vertex on the interface `(a, b)` moves by `(t_a − t_b)·n_i` along its
+//!   area normal pointing from `a` into `b`. The volumes are linear in `t` to first order
+//!   with the (symmetric, interface-area) Jacobian `∂V_a/∂t_a = area(a)`,
+//!   `∂V_a/∂t_b = −area(a|b)`, solved by Newton steps (dense Gaussian elimination; the
+//!   number of labels is small). Junction vertices are not moved by it. Bounds and the
+//!   distance guard are re-applied.
+
+use super::constraint::{Constraint, Guard, StaircaseAware};
+use super::{face_normals, hc, laplace, taubin, windowed_sinc, Adjacency, Ctx, Method};
+use crate::mesh::Mesh;
+use crate::metrics::{min_points_distance, TriangleIndex};
+use glam::{DVec3, Vec3};
+use rayon::prelude::*;
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+
+/// What constrains a smoothing run on a complex. `Default` is unconstrained.
+#[derive(Debug, Clone, Default)]
+pub struct SharedConstraint {
+    /// Distance-aware safety margin, mm (see the module docs); `None` = off.
+    pub distance_margin_mm: Option<f64>,
+    /// Staircase-aware constraint.
+    pub staircase: Option<StaircaseAware>,
+    /// Extra per-vertex weights in [0, 1] (multiplied in).
+    pub weights: Option<Vec<f64>>,
+}
+
+/// Per-label volume correction of [`smooth_complex`].
+#[derive(Debug, Clone, PartialEq, Default)]
+pub enum LabelVolumes {
+    /// None.
+    Off,
+    /// Restore every label's volume before smoothing.
+    #[default]
+    ToOriginal,
+    /// Bring each listed label to this volume (mm³); unlisted labels keep theirs.
+    ToValues(Vec<(u16, f64)>),
+}
+
+/// One label's measurements.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct LabelSmoothStats {
+    /// The label.
+    pub label: u16,
+    /// Enclosed volume before, mm³.
+    pub volume_before: f64,
+    /// Enclosed volume after, mm³.
+    pub volume_after: f64,
+    /// Distance-aware: minimum distance from this label's surface to the labels it does
+    /// not touch, before / after, mm (`None` when off or there is no such label).
+    pub min_distance_before: Option<f64>,
+    /// See `min_distance_before`.
+    pub min_distance_after: Option<f64>,
+}
+
+/// What a run on a complex measured.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct ComplexSmoothStats {
+    /// Method name.
+    pub method: String,
+    /// Iterations run.
+    pub iterations: usize,
+    /// Largest displacement, mm.
+    pub max_displacement_mm: f64,
+    /// Mean displacement, mm.
+    pub mean_displacement_mm: f64,
+    /// Vertices on junction lines (smoothed along the line only).
+    pub junction_vertices: usize,
+    /// Vertices where junction lines branch or end (fixed).
+    pub fixed_vertices: usize,
+    /// Moves shortened by the distance guard.
+    pub guard_clamps: usize,
+    /// Staircase-aware: fraction of vertices on staircases.
+    pub staircase_share: Option<f64>,
+    /// Per label.
+    pub labels: Vec<LabelSmoothStats>,
+}
+
+/// Signed volume of every label from the complex (face `[inside, outside]` adds its
+/// signed tetrahedron to `inside` and subtracts it from `outside`), about `centre`.
+pub fn label_volumes(
+    tris: &[[u32; 3]],
+    face_labels: &[[u16; 2]],
+    p: &[DVec3],
+    centre: DVec3,
+) -> BTreeMap<u16, f64> {
+    let mut v: BTreeMap<u16, f64> = BTreeMap::new();
+    for (t, l) in tris.iter().zip(face_labels) {
+        let [a, b, c] = t.map(|i| p[i as usize] - centre);
+        let s = a.dot(b.cross(c)) / 6.0;
+        if l[0] != 0 {
+            *v.entry(l[0]).or_default() += s;
+        }
+        if l[1] != 0 {
+            *v.entry(l[1]).or_default() -= s;
+        }
+    }
+    v
+}
+
+/// Edge → number of faces, for every edge of `tris`.
+fn edge_face_counts(tris: &[[u32; 3]]) -> HashMap<(u32, u32), u32> {
+    let mut m: HashMap<(u32, u32), u32> = HashMap::with_capacity(tris.len() * 3 / 2 + 1);
+    for t in tris {
+        for e in 0..3 {
+            let (a, b) = (t[e], t[(e + 1) % 3]);
+            *m.entry((a.min(b), a.max(b))).or_default() += 1;
+        }
+    }
+    m
+}
+
+/// The complex's one-ring with junction vertices restricted to their junction lines;
+/// returns it with the junction flags and the fixed flags.
+fn complex_adjacency(n: usize, tris: &[[u32; 3]]) -> (Adjacency, Vec<bool>, Vec<bool>) {
+    let counts = edge_face_counts(tris);
+    let mut junction_nb: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for (&(a, b), &c) in &counts {
+        if c > 2 {
+            junction_nb[a as usize].push(b);
+            junction_nb[b as usize].push(a);
+        }
+    }
+    let junction: Vec<bool> = junction_nb.iter().map(|l| !l.is_empty()).collect();
+    let fixed: Vec<bool> = junction_nb
+        .iter()
+        .map(|l| !l.is_empty() && l.len() != 2)
+        .collect();
+    let full = Adjacency::new(&Mesh {
+        positions: vec![Vec3::ZERO; n],
+        triangles: tris.to_vec(),
+        ..Default::default()
+    });
+    let mut offsets = Vec::with_capacity(n + 1);
+    let mut neighbours = Vec::with_capacity(full.neighbours.len());
+    offsets.push(0);
+    for i in 0..n {
+        if fixed[i] {
+            // no neighbours: the Laplacian is zero
+        } else if junction[i] {
+            let mut l = junction_nb[i].clone();
+            l.sort_unstable();
+            neighbours.extend_from_slice(&l);
+        } else {
+            neighbours.extend_from_slice(full.of(i));
+        }
+        offsets.push(neighbours.len());
+    }
+    (
+        Adjacency {
+            offsets,
+            neighbours,
+        },
+        junction,
+        fixed,
+    )
+}
+
+/// Sorted label set of every vertex (labels of its incident faces, background included).
+fn vertex_label_sets(n: usize, tris: &[[u32; 3]], face_labels: &[[u16; 2]]) -> Vec<Vec<u16>> {
+    let mut sets: Vec<Vec<u16>> = vec![Vec::new(); n];
+    for (t, l) in tris.iter().zip(face_labels) {
+        for &v in t {
+            let s = &mut sets[v as usize];
+            for &x in l {
+                if !s.contains(&x) {
+                    s.push(x);
+                }
+            }
+        }
+    }
+    for s in &mut sets {
+        s.sort_unstable();
+    }
+    sets
+}
+
+/// The surface of one label (faces holding it), for distance queries.
+fn label_surface(p: &[DVec3], tris: &[[u32; 3]], face_labels: &[[u16; 2]], l: u16) -> Mesh {
+    let triangles: Vec<[u32; 3]> = tris
+        .iter()
+        .zip(face_labels)
+        .filter(|(_, fl)| fl[0] == l || fl[1] == l)
+        .map(|(t, _)| *t)
+        .collect();
+    let mut m = Mesh {
+        positions: p.iter().map(|q| q.as_vec3()).collect(),
+        triangles,
+        ..Default::default()
+    };
+    m.remove_unused_vertices();
+    m
+}
+
+/// Axis-aligned bounding box of a mesh's vertices.
+fn bbox(m: &Mesh) -> (DVec3, DVec3) {
+    m.positions.iter().fold(
+        (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
+        |(lo, hi), q| (lo.min(q.as_dvec3()), hi.max(q.as_dvec3())),
+    )
+}
+
+/// Distance between two boxes (0 when they overlap).
+fn box_gap(a: (DVec3, DVec3), b: (DVec3, DVec3)) -> f64 {
+    let d = (b.0 - a.1).max(a.0 - b.1).max(DVec3::ZERO);
+    d.length()
+}
+
+/// Dense Gaussian elimination with partial pivoting; `None` when singular.
+fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
+    let n = b.len();
+    for c in 0..n {
+        let piv = (c..n).max_by(|&i, &j| a[i][c].abs().total_cmp(&a[j][c].abs()))?;
+        if a[piv][c].abs() < 1e-300 {
+            return None;
+        }
+        a.swap(c, piv);
+        b.swap(c, piv);
+        let pivot_row = a[c].clone();
+        for r in c + 1..n {
+            let f = a[r][c] / pivot_row[c];
+            if f != 0.0 {
+                for (x, y) in a[r][c..].iter_mut().zip(&pivot_row[c..]) {
+                    *x -= f * y;
+                }
+                b[r] -= f * b[c];
+            }
+        }
+    }
+    let mut x = vec![0.0; n];
+    for r in (0..n).rev() {
+        let mut s = b[r];
+        for k in r + 1..n {
+            s -= a[r][k] * x[k];
+        }
+        x[r] = s / a[r][r];
+    }
+    Some(x)
+}
+
+/// Per-label volume correction (module docs).
+fn correct_volumes(
+    ctx: &mut Ctx,
+    p: &mut [DVec3],
+    face_labels: &[[u16; 2]],
+    junction: &[bool],
+    targets: &BTreeMap<u16, f64>,
+    centre: DVec3,
+) {
+    let labels: Vec<u16> = targets.keys().copied().collect();
+    let slot: HashMap<u16, usize> = labels.iter().enumerate().map(|(i, &l)| (l, i)).collect();
+    let k = labels.len();
+    if k == 0 {
+        return;
+    }
+    for _ in 0..4 {
+        let vols = label_volumes(ctx.tris, face_labels, p, centre);
+        let rhs: Vec<f64> = labels
+            .iter()
+            .map(|l| targets[l] - vols.get(l).copied().unwrap_or(0.0))
+            .collect();
+        let worst = labels
+            .iter()
+            .zip(&rhs)
+            .map(|(l, r)| (r / targets[l].abs().max(1e-12)).abs())
+            .fold(0.0, f64::max);
+        if worst < 1e-7 {
+            break;
+        }
+        // Per-vertex area normals oriented from the lower label into the higher one, the
+        // pair of every non-junction vertex, and the Jacobian.
+        let fnrm = face_normals(ctx.tris, p);
+        let mut nrm = vec![DVec3::ZERO; p.len()];
+        let mut pair = vec![[0u16; 2]; p.len()];
+        for (f, t) in ctx.tris.iter().enumerate() {
+            let [a, b, c] = t.map(|v| p[v as usize]);
+            let area = 0.5 * (b - a).cross(c - a).length();
+            let fl = face_labels[f];
+            let (lo, hi) = (fl[0].min(fl[1]), fl[0].max(fl[1]));
+            // Face normal points from inside (fl[0]) to outside (fl[1]).
+            let sgn = if fl[0] == lo { 1.0 } else { -1.0 };
+            for &v in t {
+                nrm[v as usize] += (sgn * area / 3.0) * fnrm[f];
+                pair[v as usize] = [lo, hi];
+            }
+        }
+        let mut jac = vec![vec![0.0; k]; k];
+        for i in 0..p.len() {
+            if junction[i] {
+                continue;
+            }
+            let a = nrm[i].length();
+            let [lo, hi] = pair[i];
+            let (sl, sh) = (slot.get(&lo).copied(), slot.get(&hi).copied());
+            if let Some(h) = sh {
+                jac[h][h] += a;
+            }
+            if let Some(l) = sl {
+                jac[l][l] += a;
+            }
+            if let (Some(l), Some(h)) = (sl, sh) {
+                jac[l][h] -= a;
+                jac[h][l] -= a;
+            }
+        }
+        let trace: f64 = (0..k).map(|i| jac[i][i]).sum();
+        for (i, row) in jac.iter_mut().enumerate() {
+            row[i] += 1e-9 * trace.max(1e-300);
+        }
+        let Some(t) = solve(jac, rhs) else { break };
+        for i in 0..p.len() {
+            if junction[i] || ctx.res.w[i] <= 0.0 {
+                continue;
+            }
+            let [lo, hi] = pair[i];
+            let tl = slot.get(&lo).map_or(0.0, |&s| t[s]);
+            let th = slot.get(&hi).map_or(0.0, |&s| t[s]);
+            let n = nrm[i].normalize_or_zero();
+            // Growing `hi` (t_hi > 0) pushes the interface towards `lo`, i.e. along −n.
+            let cand = p[i] + (tl - th) * n;
+            let b = ctx.res.bound(i, ctx.orig[i], cand);
+            let prev = p[i];
+            p[i] = ctx.res.guard(i, ctx.orig[i], prev, b);
+        }
+    }
+}
+
+/// The distance guard of the module docs: vertex `i` (labels `sets[i]`) against every
+/// label `c ∉ sets[i]` that does not touch some non-background label of `sets[i]`.
+fn nontouching_guard(
+    p: &[DVec3],
+    triangles: &[[u32; 3]],
+    face_labels: &[[u16; 2]],
+    labels: &[u16],
+    sets: &[Vec<u16>],
+    touching: &BTreeSet<(u16, u16)>,
+    margin: f64,
+) -> Guard {
+    let touches = |a: u16, b: u16| a == b || touching.contains(&(a.min(b), a.max(b)));
+    let label_meshes: Vec<Mesh> = labels
+        .par_iter()
+        .map(|&l| label_surface(p, triangles, face_labels, l))
+        .collect();
+    let indices: Vec<TriangleIndex> = label_meshes.par_iter().map(TriangleIndex::new).collect();
+    let mut group_of: HashMap<Vec<u16>, u32> = HashMap::new();
+    let mut group_sets: Vec<Vec<usize>> = Vec::new();
+    let mut groups = vec![u32::MAX; p.len()];
+    for (i, s) in sets.iter().enumerate() {
+        let g = *group_of.entry(s.clone()).or_insert_with(|| {
+            let guarded: Vec<usize> = labels
+                .iter()
+                .enumerate()
+                .filter(|(_, &c)| !s.contains(&c) && s.iter().any(|&a| a != 0 && !touches(a, c)))
+                .map(|(k, _)| k)
+                .collect();
+            group_sets.push(guarded);
+            (group_sets.len() - 1) as u32
+        });
+        if !group_sets[g as usize].is_empty() {
+            groups[i] = g;
+        }
+    }
+    Guard::grouped(indices, groups, group_sets, p, margin)
+}
+
+/// Labels in the complex and the touching pairs `(min, max)` (both non-zero).
+fn labels_and_touching(face_labels: &[[u16; 2]]) -> (Vec<u16>, BTreeSet<(u16, u16)>) {
+    let mut labels = BTreeSet::new();
+    let mut touching = BTreeSet::new();
+    for fl in face_labels {
+        for &l in fl {
+            if l != 0 {
+                labels.insert(l);
+            }
+        }
+        if fl[0] != 0 && fl[1] != 0 {
+            touching.insert((fl[0].min(fl[1]), fl[0].max(fl[1])));
+        }
+    }
+    (labels.into_iter().collect(), touching)
+}
+
+/// Per vertex, the distance to the surfaces of the labels it must keep its distance from
+/// (the distance-aware rule of the module docs; `INFINITY` for a vertex with none). The
+/// pipeline protects the vertices within the margin from decimation with it.
+pub fn nontouching_distances(
+    positions: &[Vec3],
+    triangles: &[[u32; 3]],
+    face_labels: &[[u16; 2]],
+) -> Vec<f64> {
+    let p: Vec<DVec3> = positions.iter().map(|q| q.as_dvec3()).collect();
+    let (labels, touching) = labels_and_touching(face_labels);
+    let sets = vertex_label_sets(p.len(), triangles, face_labels);
+    nontouching_guard(&p, triangles, face_labels, &labels, &sets, &touching, 0.0)
+        .distances()
+        .to_vec()
+}
+
+/// Smooths the complex `positions`/`triangles`/`face_labels` (module docs); returns the new
+/// positions (same count and order) and the measurements.
+pub fn smooth_complex(
+    positions: &[Vec3],
+    triangles: &[[u32; 3]],
+    face_labels: &[[u16; 2]],
+    method: &Method,
+    volumes: &LabelVolumes,
+    constraint: &SharedConstraint,
+) -> (Vec<Vec3>, ComplexSmoothStats) {
+    assert_eq!(
+        triangles.len(),
+        face_labels.len(),
+        "one label pair per face"
+    );
+    let n = positions.len();
+    let orig: Vec<DVec3> = positions.iter().map(|q| q.as_dvec3()).collect();
+    let centre = if n == 0 {
+        DVec3::ZERO
+    } else {
+        orig.iter().copied().sum::<DVec3>() / n as f64
+    };
+    let volume_before = label_volumes(triangles, face_labels, &orig, centre);
+    let (adj, junction, fixed) = complex_adjacency(n, triangles);
+    let all = Mesh {
+        positions: positions.to_vec(),
+        triangles: triangles.to_vec(),
+        ..Default::default()
+    };
+    let mut weights = constraint.weights.clone().unwrap_or_else(|| vec![1.0; n]);
+    assert_eq!(weights.len(), n, "one weight per vertex");
+    for (w, &f) in weights.iter_mut().zip(&fixed) {
+        if f {
+            *w = 0.0;
+        }
+    }
+    let c = Constraint {
+        staircase: constraint.staircase.clone(),
+        weights: Some(weights),
+        ..Default::default()
+    };
+    let mut res = c.resolve(&all, &adj, &orig);
+
+    // Distance-aware, per label set.
+    let sets = vertex_label_sets(n, triangles, face_labels);
+    let (labels, touching) = labels_and_touching(face_labels);
+    let touches = |a: u16, b: u16| a == b || touching.contains(&(a.min(b), a.max(b)));
+    if let Some(margin) = constraint.distance_margin_mm {
+        let guard = nontouching_guard(
+            &orig,
+            triangles,
+            face_labels,
+            &labels,
+            &sets,
+            &touching,
+            margin,
+        );
+        res.set_guard(guard, &orig, margin);
+    }
+
+    let mut ctx = Ctx {
+        tris: triangles,
+        adj,
+        orig: orig.clone(),
+        res,
+    };
+    let mut p = orig.clone();
+    let iterations = match method {
+        Method::None => 0,
+        Method::Laplace(o) => laplace::run(&mut ctx, &mut p, o),
+        Method::Taubin(o) => taubin::run(&mut ctx, &mut p, o),
+        Method::Hc(o) => hc::run(&mut ctx, &mut p, o),
+        Method::WindowedSinc(o) => windowed_sinc::run(&mut ctx, &mut p, o),
+    };
+    let targets: BTreeMap<u16, f64> = match volumes {
+        LabelVolumes::Off => BTreeMap::new(),
+        LabelVolumes::ToOriginal => volume_before.clone(),
+        LabelVolumes::ToValues(v) => {
+            let mut t = volume_before.clone();
+            for &(l, x) in v {
+                if t.contains_key(&l) {
+                    t.insert(l, x);
+                }
+            }
+            t
+        }
+    };
+    correct_volumes(&mut ctx, &mut p, face_labels, &junction, &targets, centre);
+
+    let out: Vec<Vec3> = p.iter().map(|q| q.as_vec3()).collect();
+    let after: Vec<DVec3> = out.iter().map(|q| q.as_dvec3()).collect();
+    let disp: Vec<f64> = after
+        .iter()
+        .zip(&orig)
+        .map(|(a, o)| (*a - *o).length())
+        .collect();
+    let volume_after = label_volumes(triangles, face_labels, &after, centre);
+
+    // Per label: minimum distance to the labels it does not touch (pairs pruned by
+    // bounding boxes: a pair whose boxes are further apart than the best so far cannot
+    // be nearer).
+    let min_dist = |pos: &[DVec3]| -> BTreeMap<u16, f64> {
+        let mut out = BTreeMap::new();
+        if constraint.distance_margin_mm.is_none() {
+            return out;
+        }
+        let meshes: Vec<Mesh> = labels
+            .par_iter()
+            .map(|&l| label_surface(pos, triangles, face_labels, l))
+            .collect();
+        let indices: Vec<TriangleIndex> = meshes.par_iter().map(TriangleIndex::new).collect();
+        let verts: Vec<Vec<DVec3>> = meshes
+            .iter()
+            .map(|m| m.positions.iter().map(|q| q.as_dvec3()).collect())
+            .collect();
+        let boxes: Vec<(DVec3, DVec3)> = meshes.iter().map(bbox).collect();
+        for (li, &l) in labels.iter().enumerate() {
+            let mut others: Vec<(f64, usize)> = (0..labels.len())
+                .filter(|&k| !touches(l, labels[k]))
+                .map(|k| (box_gap(boxes[li], boxes[k]), k))
+                .collect();
+            if others.is_empty() {
+                continue;
+            }
+            others.sort_by(|x, y| x.0.total_cmp(&y.0));
+            let mut best = f64::INFINITY;
+            for (gap, k) in others {
+                if gap > best {
+                    break;
+                }
+                // Vertex-to-surface both ways (as the separate route reports it).
+                best = best
+                    .min(min_points_distance(&verts[li], &indices[k]))
+                    .min(min_points_distance(&verts[k], &indices[li]));
+            }
+            out.insert(l, best);
+        }
+        out
+    };
+    let (md_before, md_after) = (min_dist(&orig), min_dist(&after));
+    let label_stats: Vec<LabelSmoothStats> = labels
+        .iter()
+        .map(|&l| LabelSmoothStats {
+            label: l,
+            volume_before: volume_before[&l],
+            volume_after: volume_after.get(&l).copied().unwrap_or(0.0),
+            min_distance_before: md_before.get(&l).copied(),
+            min_distance_after: md_after.get(&l).copied(),
+        })
+        .collect();
+    let stats = ComplexSmoothStats {
+        method: method.name().to_string(),
+        iterations,
+        max_displacement_mm: disp.iter().cloned().fold(0.0, f64::max),
+        mean_displacement_mm: disp.iter().sum::<f64>() / disp.len().max(1) as f64,
+        junction_vertices: junction.iter().filter(|&&j| j).count(),
+        fixed_vertices: fixed.iter().filter(|&&f| f).count(),
+        guard_clamps: ctx.res.guard_clamps,
+        staircase_share: ctx.res.staircase_share,
+        labels: label_stats,
+    };
+    (out, stats)
+}
