@@ -46,6 +46,13 @@ enum SmoothArg {
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
+enum MultiLabelArg {
+    Auto,
+    Shared,
+    Separate,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
 enum DecimatorArg {
     Qem,
 }
@@ -91,6 +98,16 @@ struct RunArgs {
     /// Voxel connectivity of --keep: 6, 18 or 26 [preset default: 6].
     #[arg(long)]
     connectivity: Option<String>,
+    /// Several labels: `shared` extracts one separating surface whose interfaces both
+    /// touching labels share (no gaps or overlaps, smoothed and decimated once);
+    /// `separate` extracts each label on its own; `auto` is shared when the method is mc
+    /// and two labels touch [preset default: auto; raw: separate].
+    #[arg(long, value_enum)]
+    multilabel: Option<MultiLabelArg>,
+    /// With shared interfaces and a .vtm output: also write the interface mesh (every
+    /// shared face once, cell arrays label_inside / label_outside) as block `interfaces`.
+    #[arg(long)]
+    interfaces: bool,
     /// Base smoother: none, laplace, taubin, hc or sinc [preset default].
     #[arg(long, value_enum)]
     smooth: Option<SmoothArg>,
@@ -294,6 +311,17 @@ fn cmd_run(a: RunArgs) -> Result<()> {
         opts.connectivity = c
             .parse()
             .map_err(|e: crate::components::ParseKeepError| Error::Usage(e.0))?;
+    }
+    if let Some(m) = a.multilabel {
+        use pipeline::MultiLabel as L;
+        opts.multilabel = match m {
+            MultiLabelArg::Auto => L::Auto,
+            MultiLabelArg::Shared => L::Shared,
+            MultiLabelArg::Separate => L::Separate,
+        };
+    }
+    if a.interfaces {
+        opts.interfaces = true;
     }
     if let Some(sm) = a.smooth {
         use pipeline::SmoothChoice as C;

@@ -18,6 +18,7 @@ use crate::io::{self, Image, Space};
 use crate::mesh::{Attribute, Mesh};
 use crate::metrics;
 use crate::phantom::{self, Phantom};
+use crate::shared_surface::SharedSurface;
 use crate::smooth::{self as smoothing, SmoothStats};
 use crate::volume::{LabelMap, Volume};
 use rayon::prelude::*;
@@ -98,6 +99,22 @@ pub enum SmoothChoice {
     Sinc,
 }
 
+/// How several labels are extracted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum MultiLabel {
+    /// `shared` when the method is marching cubes and two selected labels touch
+    /// (26-neighbourhood), else `separate`.
+    #[default]
+    Auto,
+    /// One separating surface for all labels (`extract::multilabel`): touching labels
+    /// share their interface vertices and faces; smoothing and decimation move them once.
+    Shared,
+    /// Each label extracted on its own by `method` (touching labels get two surfaces
+    /// that may cross or leave gaps at the interface).
+    Separate,
+}
+
 /// An intensity window `lo ≤ v ≤ hi` (`hi` open when absent) making a mask.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -131,6 +148,11 @@ pub struct RunOptions {
     pub keep: KeepRule,
     /// Voxel connectivity of the component filter (6, 18 or 26).
     pub connectivity: Connectivity,
+    /// Several labels: `auto`, `shared` (shared interfaces) or `separate`.
+    pub multilabel: MultiLabel,
+    /// Also write the interface mesh (every shared face once, with `label_inside` /
+    /// `label_outside` cell arrays) as a block `interfaces` of the `.vtm` output.
+    pub interfaces: bool,
     /// Base smoother: `none`, `laplace`, `taubin`, `hc` or `sinc`.
     pub smooth: SmoothChoice,
     /// Smoothing iterations (Chebyshev terms for `sinc`); `None`: the smoother's default.
@@ -169,6 +191,8 @@ impl Default for RunOptions {
             space: Space::Lps,
             keep: KeepRule::All,
             connectivity: Connectivity::Six,
+            multilabel: MultiLabel::Auto,
+            interfaces: false,
             smooth: SmoothChoice::None,
             iterations: None,
             pass_band: None,
@@ -393,6 +417,10 @@ pub struct Extracted {
     pub surfaces: Vec<ExtractedSurface>,
     /// Voxel volume, mm³.
     pub voxel_volume: f64,
+    /// The shared multi-label surface when the labels were extracted together
+    /// ([`MultiLabel::Shared`]); `surfaces[i].mesh` are its label meshes, rebuilt after
+    /// every stage that moves it.
+    pub shared: Option<SharedSurface>,
 }
 
 /// The grid as JSON (for reports and `info`).
@@ -530,6 +558,22 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
         )));
     }
     let chosen = select_labels(&present, &opts.labels, src)?;
+    let shared = match opts.multilabel {
+        MultiLabel::Separate => false,
+        MultiLabel::Shared => chosen.len() > 1,
+        MultiLabel::Auto => {
+            chosen.len() > 1 && opts.method == Method::Mc && {
+                let t = Instant::now();
+                let ls: Vec<u16> = chosen.iter().map(|c| c.0).collect();
+                let touch = labels_touch(labels, &ls);
+                timings.add("labels", t);
+                touch
+            }
+        }
+    };
+    if shared {
+        return extract_shared(labels, &chosen, opts, timings, src, voxel_volume);
+    }
     let mut mask = Volume::<u8>::zeros(grid);
     for (label, count) in chosen {
         let t = Instant::now();
@@ -568,6 +612,116 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
     finish(surfaces, voxel_volume, src)
 }
 
+/// True when two of `labels` are 26-neighbours somewhere in `map`.
+pub fn labels_touch(map: &LabelMap, labels: &[u16]) -> bool {
+    let mut sel = vec![false; 65536];
+    for &l in labels {
+        sel[l as usize] = true;
+    }
+    let [nx, ny, nz] = map.volume.grid.dims;
+    let d = map.volume.as_fortran_slice();
+    let at = |i: usize, j: usize, k: usize| d[i + nx * (j + ny * k)];
+    // Half of the 26 offsets (the other half is the same pair seen from the other side).
+    let mut offs = Vec::new();
+    for dk in -1i64..=1 {
+        for dj in -1i64..=1 {
+            for di in -1i64..=1 {
+                if (dk, dj, di) > (0, 0, 0) {
+                    offs.push((di, dj, dk));
+                }
+            }
+        }
+    }
+    (0..nz).into_par_iter().any(|k| {
+        for j in 0..ny {
+            for i in 0..nx {
+                let a = at(i, j, k);
+                if a == 0 || !sel[a as usize] {
+                    continue;
+                }
+                for &(di, dj, dk) in &offs {
+                    let (x, y, z) = (i as i64 + di, j as i64 + dj, k as i64 + dk);
+                    if x < 0 || y < 0 || x >= nx as i64 || y >= ny as i64 || z >= nz as i64 {
+                        continue;
+                    }
+                    let b = at(x as usize, y as usize, z as usize);
+                    if b != a && b != 0 && sel[b as usize] {
+                        return true;
+                    }
+                }
+            }
+        }
+        false
+    })
+}
+
+/// The shared route: component filtering per label on a copy of the map, then one
+/// separating surface for all chosen labels.
+fn extract_shared(
+    labels: &LabelMap,
+    chosen: &[(u16, usize)],
+    opts: &RunOptions,
+    timings: &mut Timings,
+    src: &str,
+    voxel_volume: f64,
+) -> Result<Extracted> {
+    use crate::extract::multilabel::{separating_surface, MultilabelOptions};
+    let owned;
+    let mut counts: Vec<(u16, usize, Option<ComponentReport>)> =
+        chosen.iter().map(|&(l, c)| (l, c, None)).collect();
+    let map = match opts.keep {
+        KeepRule::All => labels,
+        keep => {
+            let t = Instant::now();
+            let mut m = labels.clone();
+            let mut mask = Volume::<u8>::zeros(m.volume.grid);
+            for entry in &mut counts {
+                m.mask_into(entry.0, &mut mask);
+                let copts = ComponentOptions {
+                    connectivity: opts.connectivity,
+                    keep,
+                };
+                let r = components::filter_mask_in_place(&mut mask, &copts);
+                let label = entry.0;
+                m.volume
+                    .data
+                    .iter_mut()
+                    .zip(mask.data.iter())
+                    .for_each(|(v, &k)| {
+                        if *v == label && k == 0 {
+                            *v = 0;
+                        }
+                    });
+                entry.1 = r.kept_count as usize;
+                entry.2 = Some(r);
+            }
+            timings.add("components", t);
+            owned = m;
+            &owned
+        }
+    };
+    let t = Instant::now();
+    let ls: Vec<u16> = counts.iter().map(|c| c.0).collect();
+    let shared = separating_surface(map, &ls, &MultilabelOptions::default());
+    timings.add("extract", t);
+    let surfaces = counts
+        .into_iter()
+        .map(|(label, voxel_count, components)| ExtractedSurface {
+            label,
+            name: labels.name_of(label),
+            mesh: shared.label_mesh(label).0,
+            voxel_count,
+            components,
+            smoothing: None,
+            decimation: None,
+            hausdorff_to_extracted_mm: None,
+        })
+        .collect();
+    let mut ex = finish(surfaces, voxel_volume, src)?;
+    ex.shared = Some(shared);
+    Ok(ex)
+}
+
 fn finish(surfaces: Vec<ExtractedSurface>, voxel_volume: f64, src: &str) -> Result<Extracted> {
     if let Some(l) = surfaces
         .iter()
@@ -581,6 +735,7 @@ fn finish(surfaces: Vec<ExtractedSurface>, voxel_volume: f64, src: &str) -> Resu
     Ok(Extracted {
         surfaces,
         voxel_volume,
+        shared: None,
     })
 }
 
@@ -647,14 +802,24 @@ impl Format {
     }
 }
 
-/// Writes the surfaces: `.vtm` one block per label; otherwise all labels in one mesh
-/// with a `label` cell array. Returns the file written for each surface.
+/// Writes the surfaces: `.vtm` one block per label (plus a block `interfaces` with the
+/// shared interface mesh when `opts.interfaces` and the labels were extracted together);
+/// otherwise all labels in one mesh with a `label` cell array. Returns the file written
+/// for each surface.
 pub fn write_surfaces(
     path: &Path,
     surfaces: &[ExtractedSurface],
+    shared: Option<&SharedSurface>,
     opts: &RunOptions,
 ) -> Result<Vec<String>> {
     let fmt = Format::from_path(path)?;
+    if opts.interfaces && fmt != Format::Vtm {
+        return Err(Error::Usage(format!(
+            "{}: --interfaces writes the interface mesh as a block of a .vtm output; \
+             give an output ending in .vtm",
+            path.display()
+        )));
+    }
     if let Some(parent) = path.parent() {
         if !parent.as_os_str().is_empty() && !parent.exists() {
             std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
@@ -671,10 +836,13 @@ pub fn write_surfaces(
     };
     match fmt {
         Format::Vtm => {
-            let blocks: Vec<(String, Mesh)> = surfaces
+            let mut blocks: Vec<(String, Mesh)> = surfaces
                 .iter()
                 .map(|s| (s.name.clone(), labelled(s.label, &s.mesh)))
                 .collect();
+            if let (true, Some(sh)) = (opts.interfaces, shared) {
+                blocks.push(("interfaces".to_string(), sh.interface_mesh()));
+            }
             io::vtk::write_vtm(path, &blocks, &vopts)?;
             let names: Vec<&str> = surfaces.iter().map(|s| s.name.as_str()).collect();
             let dir = path.parent().unwrap_or(Path::new(""));
@@ -778,7 +946,7 @@ pub fn run(
     let files = match output {
         Some(o) => {
             let t = Instant::now();
-            let f = write_surfaces(o, &ex.surfaces, opts)?;
+            let f = write_surfaces(o, &ex.surfaces, ex.shared.as_ref(), opts)?;
             timings.add("write", t);
             f.into_iter().map(Some).collect()
         }
@@ -908,9 +1076,7 @@ pub fn post_process(
     opts: &RunOptions,
     timings: &mut Timings,
 ) {
-    use smoothing::{
-        Constraint, DistanceAware, Method as M, SmoothOptions, StaircaseAware, VolumeCorrection,
-    };
+    use smoothing::{Constraint, DistanceAware, SmoothOptions, StaircaseAware, VolumeCorrection};
     let smoothing_on = opts.smooth != SmoothChoice::None || opts.volume_correction;
     let decimating =
         opts.decimate.is_some() || opts.target_faces.is_some() || opts.max_error_mm.is_some();
@@ -919,37 +1085,18 @@ pub fn post_process(
     }
     let originals: Vec<Mesh> = ex.surfaces.iter().map(|s| s.mesh.clone()).collect();
     let multi = ex.surfaces.len() > 1;
+    let method = smooth_method(opts);
+    let in_plane = grid.spacing[0].max(grid.spacing[1]);
+    let staircase = opts
+        .staircase_aware
+        .unwrap_or(grid.slice_spacing() > 1.5 * in_plane);
+    if ex.shared.is_some() {
+        post_process_shared(ex, grid, opts, method, staircase, timings);
+        hausdorff_to_originals(ex, &originals, timings);
+        return;
+    }
     if smoothing_on {
         let t = Instant::now();
-        let method = match opts.smooth {
-            SmoothChoice::None => M::None,
-            SmoothChoice::Laplace => {
-                let mut o = smoothing::LaplaceOptions::default();
-                o.iterations = opts.iterations.unwrap_or(o.iterations);
-                M::Laplace(o)
-            }
-            SmoothChoice::Taubin => {
-                let mut o = smoothing::TaubinOptions::default();
-                o.iterations = opts.iterations.unwrap_or(o.iterations);
-                o.pass_band = opts.pass_band.unwrap_or(o.pass_band);
-                M::Taubin(o)
-            }
-            SmoothChoice::Hc => {
-                let mut o = smoothing::HcOptions::default();
-                o.iterations = opts.iterations.unwrap_or(o.iterations);
-                M::Hc(o)
-            }
-            SmoothChoice::Sinc => {
-                let mut o = smoothing::SincOptions::default();
-                o.iterations = opts.iterations.unwrap_or(o.iterations);
-                o.pass_band = opts.pass_band.unwrap_or(o.pass_band);
-                M::WindowedSinc(o)
-            }
-        };
-        let in_plane = grid.spacing[0].max(grid.spacing[1]);
-        let staircase = opts
-            .staircase_aware
-            .unwrap_or(grid.slice_spacing() > 1.5 * in_plane);
         for i in 0..ex.surfaces.len() {
             let mesh = std::mem::take(&mut ex.surfaces[i].mesh);
             let volume_correction = if opts.volume_correction {
@@ -1030,6 +1177,11 @@ pub fn post_process(
             });
         timings.add("decimate", t);
     }
+    hausdorff_to_originals(ex, &originals, timings);
+}
+
+/// `hausdorff_to_extracted_mm` of every surface against its extracted original.
+fn hausdorff_to_originals(ex: &mut Extracted, originals: &[Mesh], timings: &mut Timings) {
     let t = Instant::now();
     ex.surfaces
         .par_iter_mut()
@@ -1043,4 +1195,156 @@ pub fn post_process(
             s.hausdorff_to_extracted_mm = Some(a.max.max(b.max));
         });
     timings.add("measure", t);
+}
+
+/// The base smoother chosen by the options.
+fn smooth_method(opts: &RunOptions) -> smoothing::Method {
+    use smoothing::Method as M;
+    match opts.smooth {
+        SmoothChoice::None => M::None,
+        SmoothChoice::Laplace => {
+            let mut o = smoothing::LaplaceOptions::default();
+            o.iterations = opts.iterations.unwrap_or(o.iterations);
+            M::Laplace(o)
+        }
+        SmoothChoice::Taubin => {
+            let mut o = smoothing::TaubinOptions::default();
+            o.iterations = opts.iterations.unwrap_or(o.iterations);
+            o.pass_band = opts.pass_band.unwrap_or(o.pass_band);
+            M::Taubin(o)
+        }
+        SmoothChoice::Hc => {
+            let mut o = smoothing::HcOptions::default();
+            o.iterations = opts.iterations.unwrap_or(o.iterations);
+            M::Hc(o)
+        }
+        SmoothChoice::Sinc => {
+            let mut o = smoothing::SincOptions::default();
+            o.iterations = opts.iterations.unwrap_or(o.iterations);
+            o.pass_band = opts.pass_band.unwrap_or(o.pass_band);
+            M::WindowedSinc(o)
+        }
+    }
+}
+
+/// Smoothing and decimation of the shared multi-label surface: every shared vertex moves
+/// once for all its labels (`smooth::shared`), every interface patch is decimated once
+/// (`decimate::shared`); the label meshes are rebuilt from it.
+fn post_process_shared(
+    ex: &mut Extracted,
+    grid: &crate::volume::Grid,
+    opts: &RunOptions,
+    method: smoothing::Method,
+    staircase: bool,
+    timings: &mut Timings,
+) {
+    use crate::decimate::shared::decimate_complex;
+    use smoothing::shared::{
+        nontouching_distances, smooth_complex, LabelVolumes, SharedConstraint,
+    };
+    let Some(mut sh) = ex.shared.take() else {
+        return;
+    };
+    let smoothing_on = opts.smooth != SmoothChoice::None || opts.volume_correction;
+    let decimating =
+        opts.decimate.is_some() || opts.target_faces.is_some() || opts.max_error_mm.is_some();
+    if smoothing_on {
+        let t = Instant::now();
+        let volumes = if opts.volume_correction {
+            LabelVolumes::ToValues(
+                ex.surfaces
+                    .iter()
+                    .map(|s| (s.label, s.voxel_count as f64 * ex.voxel_volume))
+                    .collect(),
+            )
+        } else {
+            LabelVolumes::Off
+        };
+        let c = SharedConstraint {
+            distance_margin_mm: opts.distance_aware,
+            staircase: staircase.then(|| smoothing::StaircaseAware::from_grid(grid)),
+            weights: None,
+        };
+        let (p, st) = smooth_complex(
+            &sh.positions,
+            &sh.triangles,
+            &sh.face_labels,
+            &method,
+            &volumes,
+            &c,
+        );
+        sh.positions = p;
+        for s in &mut ex.surfaces {
+            let l = st.labels.iter().find(|x| x.label == s.label);
+            s.smoothing = Some(SmoothStats {
+                method: st.method.clone(),
+                iterations: st.iterations,
+                max_displacement_mm: st.max_displacement_mm,
+                mean_displacement_mm: st.mean_displacement_mm,
+                volume_before: l.map_or(0.0, |x| x.volume_before),
+                volume_after: l.map_or(0.0, |x| x.volume_after),
+                min_distance_before: l.and_then(|x| x.min_distance_before),
+                min_distance_after: l.and_then(|x| x.min_distance_after),
+                guard_clamps: st.guard_clamps,
+                staircase_share: st.staircase_share,
+                bounded_vertices: 0,
+            });
+        }
+        timings.add("smooth", t);
+    }
+    if decimating {
+        let t = Instant::now();
+        let protected: Vec<bool> = match opts.distance_aware {
+            Some(margin) => nontouching_distances(&sh.positions, &sh.triangles, &sh.face_labels)
+                .into_iter()
+                .map(|d| d <= margin)
+                .collect(),
+            None => Vec::new(),
+        };
+        let label_faces: usize = ex.surfaces.iter().map(|s| s.mesh.num_faces()).sum();
+        let mut q = QemOptions {
+            protected,
+            ..Default::default()
+        };
+        if let Some(r) = opts.decimate {
+            q.reduction = r;
+        } else if opts.target_faces.is_none() {
+            q.reduction = 1.0;
+        }
+        // A per-label face target as a target for the complex (whose faces are counted
+        // once although two labels hold each interface face).
+        q.target_faces = opts.target_faces.map(|tf| {
+            (tf as f64 * ex.surfaces.len() as f64 * sh.num_faces() as f64
+                / label_faces.max(1) as f64)
+                .round() as usize
+        });
+        if let Some(e) = opts.max_error_mm {
+            q.max_error_mm = e;
+        }
+        let before: Vec<usize> = ex.surfaces.iter().map(|s| s.mesh.num_faces()).collect();
+        let (d, st) = decimate_complex(&sh.positions, &sh.triangles, &sh.face_labels, &q);
+        sh.positions = d.positions;
+        sh.triangles = d.triangles;
+        sh.face_labels = d.face_labels;
+        for (s, fb) in ex.surfaces.iter_mut().zip(before) {
+            let fa = sh
+                .face_labels
+                .iter()
+                .filter(|l| l[0] == s.label || l[1] == s.label)
+                .count();
+            s.decimation = Some(QemStats {
+                faces_before: fb,
+                faces_after: fa,
+                target_faces: q.target_faces.unwrap_or(0),
+                max_error_mm: st.max_error_mm,
+                collapses: st.per_patch.iter().map(|(_, x)| x.collapses).sum(),
+                ..Default::default()
+            });
+        }
+        timings.add("decimate", t);
+    }
+    for s in &mut ex.surfaces {
+        s.mesh = sh.label_mesh(s.label).0;
+    }
+    ex.shared = Some(sh);
 }

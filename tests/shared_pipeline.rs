@@ -1,0 +1,172 @@
+//! The shared multi-label route end to end (`medsurf run` with `multilabel = shared`):
+//! extraction, smoothing and decimation move every shared vertex once for all its labels,
+//! so after each stage every label is still closed and 2-manifold, touching labels still
+//! share their interface exactly (no gap, no overlap), volumes are restored per label,
+//! and distances to labels that do not touch are kept.
+
+use medsurf::io::vtk::read_mesh;
+use medsurf::mesh::{Attribute, Mesh};
+use medsurf::metrics::{enclosed_volume, min_distance_between, topology};
+use medsurf::pipeline::{self, MultiLabel, RunOptions};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+fn i32s<'a>(m: &'a Mesh, name: &str) -> &'a [i32] {
+    match m.cell_data.iter().find(|(n, _)| n == name) {
+        Some((_, Attribute::I32(v))) => v,
+        _ => panic!("no I32 cell array {name}"),
+    }
+}
+
+/// Faces of `m` whose neighbour is `other`, as sorted triples of position bits.
+fn interface_faces(m: &Mesh, other: i32) -> Vec<[[u32; 3]; 3]> {
+    let nb = i32s(m, "neighbour_label");
+    let mut v: Vec<[[u32; 3]; 3]> = m
+        .triangles
+        .iter()
+        .zip(nb)
+        .filter(|(_, &n)| n == other)
+        .map(|(t, _)| {
+            let mut c = t.map(|i| {
+                let p = m.positions[i as usize];
+                [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()]
+            });
+            c.sort();
+            c
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+/// Runs `source` to a `.vtm` and returns the report and the label meshes read back.
+fn run(source: &str, opts: &RunOptions, dir: &Path) -> (pipeline::Report, BTreeMap<u16, Mesh>) {
+    let out = dir.join("case.vtm");
+    let report = pipeline::run(source, Some(&out), None, opts).unwrap();
+    let meshes = report
+        .surfaces
+        .iter()
+        .map(|s| {
+            let f = s.file.as_ref().expect("block file");
+            (s.label, read_mesh(Path::new(f)).unwrap())
+        })
+        .collect();
+    (report, meshes)
+}
+
+fn check_shared(report: &pipeline::Report, meshes: &BTreeMap<u16, Mesh>) {
+    for (l, m) in meshes {
+        let t = topology(m);
+        assert!(t.closed() && t.manifold(), "label {l}: {t:?}");
+    }
+    let labels: Vec<u16> = meshes.keys().copied().collect();
+    let mut shared_pairs = 0;
+    for (i, &a) in labels.iter().enumerate() {
+        for &b in &labels[i + 1..] {
+            let fa = interface_faces(&meshes[&a], b as i32);
+            let fb = interface_faces(&meshes[&b], a as i32);
+            assert_eq!(fa.len(), fb.len(), "interface {a}|{b}: face counts differ");
+            assert!(fa == fb, "interface {a}|{b}: faces differ");
+            if !fa.is_empty() {
+                shared_pairs += 1;
+            }
+        }
+    }
+    assert!(shared_pairs > 0, "no shared interface at all");
+    for s in &report.surfaces {
+        assert!(
+            s.closed && s.manifold,
+            "report says label {} not closed/manifold",
+            s.label
+        );
+    }
+}
+
+fn shared_opts() -> RunOptions {
+    let mut o = pipeline::load_preset("surgical-planning").unwrap();
+    o.multilabel = MultiLabel::Shared;
+    o
+}
+
+#[test]
+fn three_boxes_smoothed_share_their_interfaces_and_keep_volumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let (report, meshes) = run("phantom:three-labels", &shared_opts(), dir.path());
+    check_shared(&report, &meshes);
+    for s in &report.surfaces {
+        // Volume correction restores each label's voxel volume, all labels at once.
+        let rel = (s.volume_mm3 - s.voxel_volume_mm3) / s.voxel_volume_mm3;
+        assert!(rel.abs() < 1e-4, "label {}: volume off by {rel}", s.label);
+        let sm = s.smoothing.as_ref().expect("smoothing ran");
+        assert!(sm.max_displacement_mm > 0.1, "nothing moved");
+        // The boxes are 10–16 mm; their truth is sharp-edged, the mean error stays small.
+        let t = s.truth.as_ref().unwrap();
+        assert!(
+            t.mesh_to_truth_mm.mean < 0.1,
+            "label {}: mean {}",
+            s.label,
+            t.mesh_to_truth_mm.mean
+        );
+    }
+    // `auto` picks the shared route for these touching labels.
+    let auto = pipeline::load_preset("surgical-planning").unwrap();
+    let dir2 = tempfile::tempdir().unwrap();
+    let (_, m2) = run("phantom:three-labels", &auto, dir2.path());
+    assert_eq!(m2[&1].num_faces(), meshes[&1].num_faces());
+}
+
+#[test]
+fn decimated_shared_surfaces_stay_closed_manifold_and_shared() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut o = shared_opts();
+    o.decimate = Some(0.8);
+    let (report, meshes) = run("phantom:three-labels", &o, dir.path());
+    check_shared(&report, &meshes);
+    for s in &report.surfaces {
+        let d = s.decimation.as_ref().expect("decimation ran");
+        assert!(
+            (d.faces_after as f64) < 0.35 * d.faces_before as f64,
+            "label {}: {} -> {} faces",
+            s.label,
+            d.faces_before,
+            d.faces_after
+        );
+        let rel = (s.volume_mm3 - s.voxel_volume_mm3) / s.voxel_volume_mm3;
+        assert!(
+            rel.abs() < 0.01,
+            "label {}: volume off by {rel} after decimation",
+            s.label
+        );
+    }
+}
+
+#[test]
+fn raw_shared_extraction_is_exact_in_volume() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut o = pipeline::load_preset("raw").unwrap();
+    o.multilabel = MultiLabel::Shared;
+    let (report, meshes) = run("phantom:three-labels", &o, dir.path());
+    check_shared(&report, &meshes);
+    for (s, m) in report.surfaces.iter().zip(meshes.values()) {
+        let v = enclosed_volume(m);
+        assert!(((v - s.voxel_volume_mm3) / s.voxel_volume_mm3).abs() < 1e-5);
+    }
+}
+
+#[test]
+fn distance_to_labels_that_do_not_touch_is_kept() {
+    // two-spheres: 2.0 mm apart, so nothing is shared; the shared route must still guard
+    // their distance (it is measured between labels that do not touch).
+    let dir = tempfile::tempdir().unwrap();
+    let (report, meshes) = run("phantom:two-spheres", &shared_opts(), dir.path());
+    let gap = min_distance_between(&meshes[&1], &meshes[&2]);
+    for s in &report.surfaces {
+        let sm = s.smoothing.as_ref().unwrap();
+        let (b, a) = (
+            sm.min_distance_before.unwrap(),
+            sm.min_distance_after.unwrap(),
+        );
+        assert!(a >= b - 1e-4, "label {}: min distance {b} -> {a}", s.label);
+    }
+    assert!(gap >= 1.4, "gap {gap}");
+}
