@@ -1,0 +1,15 @@
+//! Tube/junction remeshing of vessel trees (after Sibbing et al. 2012), in stages:
+//!
+//! - [`skeleton`]: topology-preserving 3D thinning (Lee, Kashyap & Chu 1994) and spur
+//!   pruning.
+//! - [`distance_transform`]: exact anisotropic Euclidean distance transform
+//!   (Felzenszwalb & Huttenlocher 2012).
+//!
+//! D. Sibbing, H.-C. Ebke, K. I. Esser, L. Kobbelt, "Topology Aware Quad Dominant
+//! Meshing for Vascular Structures", MICCAI Workshop on Mesh Processing in Medical
+//! Image Analysis (MeshMed), LNCS 7599, pp. 147–158, Springer, 2012.
+//!
+//! See `docs/remesh.md` for what is built and measured.
+
+pub mod distance_transform;
+pub mod skeleton;
