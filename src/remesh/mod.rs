@@ -11,5 +11,6 @@
 //!
 //! See `docs/remesh.md` for what is built and measured.
 
+pub mod centreline;
 pub mod distance_transform;
 pub mod skeleton;
