@@ -12,5 +12,6 @@
 //! See `docs/remesh.md` for what is built and measured.
 
 pub mod centreline;
+pub mod decompose;
 pub mod distance_transform;
 pub mod skeleton;

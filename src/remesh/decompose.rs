@@ -1,0 +1,109 @@
+//! Decomposition of a vessel surface into tube and junction patches.
+//!
+//! After the decomposition step of D. Sibbing, H.-C. Ebke, K. I. Esser, L. Kobbelt,
+//! "Topology Aware Quad Dominant Meshing for Vascular Structures", MeshMed 2012: each
+//! junction node owns the part of the surface around it bounded by cross-section cuts at
+//! `cut_factor` × its radius along each incident branch; the rest of each branch's
+//! surface (including the cap at a vessel end) is that branch's tube patch.
+//!
+//! A face goes to the centreline point nearest to its centroid (nearest point on the
+//! branch polylines); when that point lies within `cut_factor · r` of arc length from a
+//! junction node at the end of its branch, the face belongs to that junction, else to the
+//! branch. Cuts are therefore the surface curves equidistant (in the nearest-point sense)
+//! from the cut point, close to planes perpendicular to the centreline.
+//!
+//! Contract: input a triangle surface in world mm (the smoothed surface) and the
+//! centreline graph of the same mask; output one region id per face: `b` for the tube
+//! patch of branch `b` (0 ≤ b < branches), `branches + j` for the `j`-th junction node
+//! (in node order). Cost: faces × polyline segments (brute force).
+
+use super::centreline::{CentrelineGraph, NodeKind};
+use crate::mesh::{Attribute, Mesh};
+use crate::metrics::closest_point_on_segment;
+
+/// Options of [`decompose`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct DecomposeOptions {
+    /// Cut distance from a junction node along each branch, in units of its radius.
+    pub cut_factor: f64,
+}
+
+impl Default for DecomposeOptions {
+    fn default() -> Self {
+        DecomposeOptions { cut_factor: 1.5 }
+    }
+}
+
+/// Result of [`decompose`].
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Decomposition {
+    /// Region id per face (see the module docs).
+    pub region: Vec<u32>,
+    /// Number of tube patches (= branches).
+    pub tubes: usize,
+    /// Node index of each junction patch (region `tubes + j` ↔ `junction_nodes[j]`).
+    pub junction_nodes: Vec<usize>,
+}
+
+impl Decomposition {
+    /// Writes the regions as the `region` cell array of `mesh`.
+    pub fn label(&self, mesh: &mut Mesh) {
+        let r = self.region.iter().map(|&x| x as i32).collect();
+        mesh.set_cell_data("region", Attribute::I32(r));
+    }
+}
+
+/// Splits `mesh` into tube and junction patches; see the module docs.
+pub fn decompose(mesh: &Mesh, graph: &CentrelineGraph, opts: &DecomposeOptions) -> Decomposition {
+    let tubes = graph.branches.len();
+    let mut junction_of = vec![u32::MAX; graph.nodes.len()];
+    let mut junction_nodes = Vec::new();
+    for (n, node) in graph.nodes.iter().enumerate() {
+        if node.kind == NodeKind::Junction {
+            junction_of[n] = (tubes + junction_nodes.len()) as u32;
+            junction_nodes.push(n);
+        }
+    }
+    // Segments with their branch, arc length at their start and length.
+    let mut segs = Vec::new();
+    for (b, br) in graph.branches.iter().enumerate() {
+        let total = br.length();
+        let mut s = 0.0;
+        for w in br.points.windows(2) {
+            let l = (w[1] - w[0]).length();
+            segs.push((b, w[0], w[1], s, l, total));
+            s += l;
+        }
+    }
+    let region = (0..mesh.num_faces())
+        .map(|f| {
+            let [a, b, c] = mesh.tri(f);
+            let x = (a + b + c) / 3.0;
+            let mut best = (f64::INFINITY, 0usize, 0.0f64, 0.0f64);
+            for &(br, p, q, s0, l, total) in &segs {
+                let y = closest_point_on_segment(x, p, q);
+                let d = (y - x).length_squared();
+                if d < best.0 {
+                    best = (d, br, s0 + (y - p).length().min(l), total);
+                }
+            }
+            let (_, br, s, total) = best;
+            if best.0.is_infinite() {
+                return 0;
+            }
+            let nodes = graph.branches[br].nodes;
+            for (end, arc) in [(0usize, s), (1, total - s)] {
+                let n = nodes[end];
+                if junction_of[n] != u32::MAX && arc < opts.cut_factor * graph.nodes[n].radius {
+                    return junction_of[n];
+                }
+            }
+            br as u32
+        })
+        .collect();
+    Decomposition {
+        region,
+        tubes,
+        junction_nodes,
+    }
+}
