@@ -17,6 +17,7 @@ pub mod mesh;
 pub mod metrics;
 pub mod phantom;
 pub mod pipeline;
+pub mod poly_mesh;
 pub mod remesh;
 pub mod smooth;
 pub mod volume;

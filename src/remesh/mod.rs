@@ -15,3 +15,4 @@ pub mod centreline;
 pub mod decompose;
 pub mod distance_transform;
 pub mod skeleton;
+pub mod tubes;

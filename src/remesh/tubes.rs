@@ -1,0 +1,191 @@
+//! Quad rings along the tube patches of a vessel tree.
+//!
+//! After the tube step of D. Sibbing, H.-C. Ebke, K. I. Esser, L. Kobbelt, "Topology
+//! Aware Quad Dominant Meshing for Vascular Structures", MeshMed 2012: rings of vertices
+//! in planes perpendicular to the centreline, the same vertex count along a branch
+//! (from its median circumference and the target edge length), ring spacing equal to the
+//! target edge so quads are near square, frames carried by parallel transport (double
+//! reflection, W. Wang, B. Jüttler, D. Zheng, Y. Liu, "Computation of Rotation Minimizing
+//! Frames", ACM TOG 27(1), 2008) so rings do not twist, and every vertex moved to the
+//! closest point of the branch's tube patch of the smoothed surface.
+//!
+//! Contract: input the smoothed triangle surface (world mm), its [`Decomposition`] and the
+//! centreline graph; output one open quad tube per branch (a [`PolyMesh`], faces CCW seen
+//! from outside, cell data `region` = branch id and `cell_type` = 4), spanning the tube
+//! patch between the junction cuts, stopping one radius short of a vessel end (where the
+//! cap begins). Junction patches and caps are not meshed here (not built yet).
+
+use super::centreline::{CentrelineGraph, NodeKind};
+use super::decompose::{DecomposeOptions, Decomposition};
+use crate::mesh::{Attribute, Mesh};
+use crate::metrics::closest_point_on_triangle;
+use crate::poly_mesh::PolyMesh;
+use glam::{DVec3, Vec3};
+
+/// Options of [`tube_rings`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct TubeOptions {
+    /// Target edge length in mm; `None` gives `2π · r_min / min_ring_vertices`, with
+    /// `r_min` the smallest branch radius.
+    pub target_edge_mm: Option<f64>,
+    /// Ring vertex count of the thinnest branch when the edge length is derived.
+    pub min_ring_vertices: usize,
+    /// The cuts used by the decomposition (rings start this far from junctions).
+    pub decompose: DecomposeOptions,
+}
+
+impl Default for TubeOptions {
+    fn default() -> Self {
+        TubeOptions {
+            target_edge_mm: None,
+            min_ring_vertices: 8,
+            decompose: DecomposeOptions::default(),
+        }
+    }
+}
+
+/// One branch's tube.
+#[derive(Debug, Clone)]
+pub struct Tube {
+    /// Branch id.
+    pub branch: usize,
+    /// Vertices per ring.
+    pub ring_vertices: usize,
+    /// Number of rings.
+    pub rings: usize,
+}
+
+/// Median of the interior radii of a branch.
+fn median_radius(r: &[f64]) -> f64 {
+    let mut v: Vec<f64> = if r.len() > 2 {
+        r[1..r.len() - 1].to_vec()
+    } else {
+        r.to_vec()
+    };
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Point and unit tangent at arc length `s` of a polyline.
+fn at_arc(pts: &[DVec3], s: f64) -> (DVec3, DVec3) {
+    let mut acc = 0.0;
+    for w in pts.windows(2) {
+        let l = (w[1] - w[0]).length();
+        if acc + l >= s && l > 0.0 {
+            let t = (s - acc) / l;
+            return (w[0] + (w[1] - w[0]) * t, (w[1] - w[0]) / l);
+        }
+        acc += l;
+    }
+    let n = pts.len();
+    (pts[n - 1], (pts[n - 1] - pts[n - 2]).normalize_or_zero())
+}
+
+/// Builds the quad tubes; see the module docs.
+pub fn tube_rings(
+    surface: &Mesh,
+    dec: &Decomposition,
+    graph: &CentrelineGraph,
+    opts: &TubeOptions,
+) -> (PolyMesh, Vec<Tube>) {
+    let radii: Vec<f64> = graph
+        .branches
+        .iter()
+        .map(|b| median_radius(&b.radii))
+        .collect();
+    let r_min = radii.iter().copied().fold(f64::INFINITY, f64::min);
+    let edge = opts
+        .target_edge_mm
+        .unwrap_or(2.0 * std::f64::consts::PI * r_min / opts.min_ring_vertices as f64);
+    let mut out = PolyMesh::default();
+    let mut region = Vec::new();
+    let mut tubes = Vec::new();
+    for (b, br) in graph.branches.iter().enumerate() {
+        let r = radii[b];
+        let total = br.length();
+        let cut = |n: usize| {
+            let node = &graph.nodes[br.nodes[n]];
+            match node.kind {
+                NodeKind::Junction => opts.decompose.cut_factor * node.radius,
+                NodeKind::End => r,
+            }
+        };
+        let (s0, s1) = (cut(0), total - cut(1));
+        if s1 - s0 < edge {
+            continue;
+        }
+        let n = ((2.0 * std::f64::consts::PI * r / edge).round() as usize).max(4);
+        let rings = ((s1 - s0) / edge).round().max(1.0) as usize + 1;
+        let tris: Vec<[DVec3; 3]> = (0..surface.num_faces())
+            .filter(|&f| dec.region[f] == b as u32)
+            .map(|f| surface.tri(f))
+            .collect();
+        if tris.is_empty() {
+            continue;
+        }
+        let base = out.positions.len() as u32;
+        // Parallel transport of the first ring's reference direction.
+        let (_, t0) = at_arc(&br.points, s0);
+        let helper = if t0.x.abs() < 0.9 { DVec3::X } else { DVec3::Y };
+        let mut u = t0.cross(helper).normalize();
+        let mut prev: Option<(DVec3, DVec3)> = None;
+        for i in 0..rings {
+            let s = s0 + (s1 - s0) * i as f64 / (rings - 1) as f64;
+            let (c, t) = at_arc(&br.points, s);
+            if let Some((pc, pt)) = prev {
+                // Double reflection (Wang et al. 2008).
+                let v1 = c - pc;
+                let c1 = v1.length_squared();
+                if c1 > 0.0 {
+                    let ul = u - (2.0 / c1) * v1.dot(u) * v1;
+                    let tl = pt - (2.0 / c1) * v1.dot(pt) * v1;
+                    let v2 = t - tl;
+                    let c2 = v2.length_squared();
+                    u = if c2 > 0.0 {
+                        ul - (2.0 / c2) * v2.dot(ul) * v2
+                    } else {
+                        ul
+                    };
+                }
+            }
+            u = (u - t * u.dot(t)).normalize();
+            let w = t.cross(u);
+            prev = Some((c, t));
+            for k in 0..n {
+                let th = 2.0 * std::f64::consts::PI * k as f64 / n as f64;
+                let guess = c + r * (th.cos() * u + th.sin() * w);
+                let mut best = (f64::INFINITY, guess);
+                for tri in &tris {
+                    let q = closest_point_on_triangle(guess, tri[0], tri[1], tri[2]);
+                    let d = (q - guess).length_squared();
+                    if d < best.0 {
+                        best = (d, q);
+                    }
+                }
+                out.positions
+                    .push(Vec3::new(best.1.x as f32, best.1.y as f32, best.1.z as f32));
+            }
+        }
+        for i in 0..rings - 1 {
+            for k in 0..n {
+                let a = base + (i * n + k) as u32;
+                let b1 = base + (i * n + (k + 1) % n) as u32;
+                let c = base + ((i + 1) * n + (k + 1) % n) as u32;
+                let d = base + ((i + 1) * n + k) as u32;
+                out.push_face(&[a, b1, c, d]);
+                region.push(b as i32);
+            }
+        }
+        tubes.push(Tube {
+            branch: b,
+            ring_vertices: n,
+            rings,
+        });
+    }
+    let nf = out.num_faces();
+    out.cell_data
+        .push(("region".into(), Attribute::I32(region)));
+    out.cell_data
+        .push(("cell_type".into(), Attribute::I32(vec![4; nf])));
+    (out, tubes)
+}
