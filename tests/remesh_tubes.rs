@@ -2,6 +2,8 @@
 //! 90°, vertices on the smoothed surface (close to the analytic one), outward orientation,
 //! each tube an annulus.
 
+mod python_support;
+
 use glam::DVec3;
 use medsurf::extract::marching_cubes::{marching_cubes, McOptions};
 use medsurf::mesh::Mesh;
@@ -109,4 +111,33 @@ fn vessel_tree_tubes_are_well_shaped_quad_annuli_on_the_surface() {
     assert!(t.manifold());
     assert_eq!(t.components, tubes.len());
     assert_eq!(t.euler, 0, "a union of annuli");
+
+    // The quads open in VTK with the `region` and `cell_type` arrays.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("tubes.vtp");
+    medsurf::io::vtk::write_poly_vtp(&path, &pm, &Default::default()).unwrap();
+    let Some(py) = python_support::python_with(&["vtk"], "VTK read of the quad tubes") else {
+        return;
+    };
+    let script = format!(
+        "import vtk\nr = vtk.vtkXMLPolyDataReader()\nr.SetFileName(r'{}')\nr.Update()\n\
+         d = r.GetOutput()\nreg = d.GetCellData().GetArray('region')\n\
+         ct = d.GetCellData().GetArray('cell_type')\n\
+         sizes = set(d.GetCell(i).GetNumberOfPoints() for i in range(d.GetNumberOfCells()))\n\
+         print(d.GetNumberOfCells(), reg.GetNumberOfTuples(), ct.GetNumberOfTuples(), \
+         int(reg.GetRange()[1]), sorted(sizes))\n",
+        path.display()
+    );
+    let out = std::process::Command::new(py)
+        .args(["-c", &script])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let got = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    let nf = pm.num_faces();
+    assert_eq!(got, format!("{nf} {nf} {nf} {} [4]", tubes.len() - 1));
 }

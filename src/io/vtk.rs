@@ -46,6 +46,7 @@ use crate::error::{Error, Result};
 use crate::io::atomic::write_atomic;
 use crate::io::Space;
 use crate::mesh::{Attribute, Mesh};
+use crate::poly_mesh::PolyMesh;
 use glam::Vec3;
 use rayon::prelude::*;
 use std::io::Write;
@@ -367,6 +368,80 @@ pub fn write_vtp(path: &Path, mesh: &Mesh, opts: &VtkWriteOptions) -> Result<()>
     arrays.push(points);
     arrays.push(conn);
     arrays.push(offs);
+    let np = mesh.positions.len();
+    write_vtp_arrays(path, np, mesh.triangles.len(), arrays, npd, ncd, opts)
+}
+
+/// Writes a [`PolyMesh`] (any polygon sizes: quads, triangles) as XML PolyData, like
+/// [`write_vtp`]: same frame handling, cell data per polygon. Atomic.
+pub fn write_poly_vtp(path: &Path, mesh: &PolyMesh, opts: &VtkWriteOptions) -> Result<()> {
+    let nv = mesh.positions.len();
+    let nf = mesh.num_faces();
+    let mut last = 0u32;
+    for (f, &o) in mesh.offsets.iter().enumerate() {
+        if o < last + 3 || o as usize > mesh.connectivity.len() {
+            return Err(Error::Usage(format!(
+                "{}: polygon {f} has end offset {o} after {last} (need ≥ 3 corners within {} indices)",
+                path.display(),
+                mesh.connectivity.len()
+            )));
+        }
+        last = o;
+    }
+    if let Some(&v) = mesh.connectivity.iter().find(|&&v| v as usize >= nv) {
+        return Err(Error::Usage(format!(
+            "{}: polygon vertex {v} out of range (mesh has {nv} vertices)",
+            path.display()
+        )));
+    }
+    if let Some((n, a)) = mesh.cell_data.iter().find(|(_, a)| a.len() != nf) {
+        return Err(Error::Usage(format!(
+            "{}: cell array `{n}` has {} values, expected {nf} (one per polygon)",
+            path.display(),
+            a.len()
+        )));
+    }
+    let space = opts.space;
+    let i64_array = |name: &str, v: &[u32]| RawArray {
+        name: name.into(),
+        vtk_type: "Int64",
+        ncomp: 1,
+        bytes: v.iter().flat_map(|&x| (x as i64).to_le_bytes()).collect(),
+    };
+    let mut arrays: Vec<RawArray> = mesh
+        .cell_data
+        .iter()
+        .map(|(n, a)| attr_array(n, a, space))
+        .collect();
+    arrays.push(RawArray {
+        name: "Points".into(),
+        vtk_type: "Float32",
+        ncomp: 3,
+        bytes: f32_bytes(
+            nv * 3,
+            mesh.positions
+                .iter()
+                .flat_map(|&p| space.from_lps(p).to_array()),
+        ),
+    });
+    arrays.push(i64_array("connectivity", &mesh.connectivity));
+    arrays.push(i64_array("offsets", &mesh.offsets));
+    let ncd = mesh.cell_data.len();
+    write_vtp_arrays(path, nv, nf, arrays, 0, ncd, opts)
+}
+
+/// The XML and appended-data part of [`write_vtp`]: `arrays` = point data (`npd`), cell
+/// data (`ncd`), then Points, connectivity, offsets.
+fn write_vtp_arrays(
+    path: &Path,
+    npoints: usize,
+    npolys: usize,
+    arrays: Vec<RawArray>,
+    npd: usize,
+    ncd: usize,
+    opts: &VtkWriteOptions,
+) -> Result<()> {
+    let space = opts.space;
     let encoded = encode_arrays(&arrays, opts.compress);
     let mut offsets = Vec::with_capacity(arrays.len());
     let mut at = 0usize;
@@ -392,8 +467,7 @@ pub fn write_vtp(path: &Path, mesh: &Mesh, opts: &VtkWriteOptions) -> Result<()>
     x.push_str("    </FieldData>\n");
     x.push_str(&format!(
         "    <Piece NumberOfPoints=\"{}\" NumberOfVerts=\"0\" NumberOfLines=\"0\" NumberOfStrips=\"0\" NumberOfPolys=\"{}\">\n",
-        mesh.positions.len(),
-        mesh.triangles.len()
+        npoints, npolys
     ));
     let da = |x: &mut String, a: &RawArray, off: usize, indent: &str| {
         x.push_str(&format!(
