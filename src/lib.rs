@@ -17,5 +17,6 @@ pub mod mesh;
 pub mod metrics;
 pub mod phantom;
 pub mod pipeline;
+pub mod shared_surface;
 pub mod smooth;
 pub mod volume;
