@@ -209,22 +209,19 @@ mod tests {
         // Label 2 above z = 0 (apex 3), label 1 below (apex 4). The shared face points
         // out of 2 (down, -z) into 1: CCW seen from below.
         let triangles = vec![
-            [0, 1, 2], // shared: seen from below (-z) (0,1,2) is clockwise? fixed below
-            [0, 3, 1],
-            [1, 3, 2],
-            [2, 3, 0],
-            [0, 4, 2],
-            [2, 4, 1],
-            [1, 4, 0],
+            [0, 2, 1], // shared: normal -z, out of 2 into 1
+            [0, 1, 3],
+            [1, 2, 3],
+            [2, 0, 3],
+            [1, 0, 4],
+            [2, 1, 4],
+            [0, 2, 4],
         ];
-        let mut s = SharedSurface {
+        SharedSurface {
             positions,
             triangles,
             face_labels: vec![[2, 1], [2, 0], [2, 0], [2, 0], [1, 0], [1, 0], [1, 0]],
-        };
-        // (0,1,2) has normal +z; the contract wants the normal out of 2 (downward).
-        s.triangles[0] = [0, 2, 1];
-        s
+        }
     }
 
     #[test]
