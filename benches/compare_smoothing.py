@@ -49,6 +49,9 @@ CASES = [
     ("vessel-tree", [1]),
 ]
 
+# medsurf presets run per case (the default everywhere, plus the one meant for the shape).
+PRESETS = {"vessel-tree": ["surgical-planning", "vessels"]}
+
 
 def phantom_ref(name):
     path = os.path.join(ROOT, "phantoms", name + ".toml")
@@ -173,15 +176,17 @@ def main():
                         dt_total += dt
                     times.append(dt_total)
                 results[kind] = (outs, statistics.median(times))
-            # medsurf end to end with its default preset.
-            times = []
-            for _ in range(args.repeat):
-                mp = os.path.join(tmp, f"{name}-medsurf.vtp")
-                mr = os.path.join(tmp, f"{name}-medsurf.json")
-                run([args.medsurf, "run", ph, "--preset", "surgical-planning", "--no-compress",
-                     "-o", mp, "--report", mr])
-                times.append(json.load(open(mr))["timings_s"].get("smooth", float("nan")))
-            results["medsurf"] = (split_labels(pv.read(mp), labels), statistics.median(times))
+            # medsurf end to end with its presets.
+            for preset in PRESETS.get(name, ["surgical-planning"]):
+                times = []
+                for _ in range(args.repeat):
+                    mp = os.path.join(tmp, f"{name}-{preset}.vtp")
+                    mr = os.path.join(tmp, f"{name}-{preset}.json")
+                    run([args.medsurf, "run", ph, "--preset", preset, "--no-compress",
+                         "-o", mp, "--report", mr])
+                    times.append(json.load(open(mr))["timings_s"].get("smooth", float("nan")))
+                key = "medsurf" if preset == "surgical-planning" else f"medsurf-{preset}"
+                results[key] = (split_labels(pv.read(mp), labels), statistics.median(times))
             for kind, (outs, dt) in results.items():
                 per = []
                 for l, s in outs.items():
