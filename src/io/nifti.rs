@@ -358,7 +358,38 @@ fn read_full<R: Read>(r: &mut R, buf: &mut [u8]) -> std::io::Result<usize> {
     Ok(n)
 }
 
-fn load<R: Read>(src: &Source, r: &mut R) -> Result<(Image, NiftiInfo)> {
+/// What [`probe`] reads from a header alone: enough to size the load.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct NiftiProbe {
+    /// Voxels per axis (validated: product ≤ [`MAX_VOXELS`]).
+    pub dims: [usize; 3],
+    /// Bytes per stored sample.
+    pub sample_bytes: usize,
+}
+
+/// Reads and validates only the header (and the geometry it describes), not the data: a
+/// cheap size probe, e.g. for planning memory in `batch`. Errors as [`read`] would give
+/// them for the header; the data size is checked against the file by [`read`] only.
+pub fn probe(path: &Path) -> Result<NiftiProbe> {
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    let mut br = BufReader::with_capacity(1 << 16, file);
+    let head = br.fill_buf().map_err(|e| Error::io(path, e))?;
+    let gz = head.len() >= 2 && head[0] == 0x1f && head[1] == 0x8b;
+    let src = Source { path, file_len, gz };
+    let (h, _, _) = if gz {
+        read_header(&src, &mut flate2::bufread::MultiGzDecoder::new(br))?
+    } else {
+        read_header(&src, &mut br)?
+    };
+    Ok(NiftiProbe {
+        dims: h.dims,
+        sample_bytes: h.datatype.size(),
+    })
+}
+
+/// Reads, parses and validates the header; returns it, its grid and its size in bytes.
+fn read_header<R: Read>(src: &Source, r: &mut R) -> Result<(Header, Grid, usize)> {
     let path = src.path;
     let mut raw = [0u8; NIFTI2_SIZE];
     let got = read_full(r, &mut raw[..NIFTI1_SIZE]).map_err(|e| src.read_err(e, "header"))?;
@@ -388,6 +419,12 @@ fn load<R: Read>(src: &Source, r: &mut R) -> Result<(Image, NiftiInfo)> {
     check_magic(path, &raw, version)?;
     let h = parse_header(path, &raw[..size], version, big_endian)?;
     let grid = geometry(path, &h)?;
+    Ok((h, grid, size))
+}
+
+fn load<R: Read>(src: &Source, r: &mut R) -> Result<(Image, NiftiInfo)> {
+    let path = src.path;
+    let (h, grid, size) = read_header(src, r)?;
 
     // Plausibility of the data size before anything is allocated.
     let nbytes = (h.voxels() as u64) * h.datatype.size() as u64; // both capped: no overflow

@@ -232,6 +232,49 @@ pub fn read(path: &Path, opts: &DicomReadOptions) -> Result<(Image, DicomInfo)> 
     read_files(path, &files, opts)
 }
 
+/// What [`probe`] reads from headers alone: enough to size the load.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DicomProbe {
+    /// DICOM files found (with the DICM magic).
+    pub files: usize,
+    /// Upper bound on the voxels the load produces: Rows × Columns × NumberOfFrames of the
+    /// first file, times the file count (a SEG's frames counted as slices).
+    pub voxels: u64,
+}
+
+/// Reads only the header of the first DICOM file of `path` (a folder, searched
+/// recursively, or a file) to bound the size of its load, e.g. for planning memory in
+/// `batch`. Nothing is allocated from the header; missing size tags are errors naming
+/// the tag, as [`read`] would give them.
+pub fn probe(path: &Path) -> Result<DicomProbe> {
+    let mut files = Vec::new();
+    if path.is_dir() {
+        collect_files(path, &mut files)?;
+    } else {
+        files.push(path.to_path_buf());
+    }
+    let Some(first) = files.first() else {
+        return Err(Error::format(
+            path,
+            "no DICOM file (with the DICM magic) found in this folder",
+        ));
+    };
+    let obj = open_header(first)?;
+    let rows = req_uint(first, &obj, tags::ROWS)?;
+    let cols = req_uint(first, &obj, tags::COLUMNS)?;
+    let frames = opt_uint(first, &obj, tags::NUMBER_OF_FRAMES)?
+        .unwrap_or(1)
+        .max(1);
+    let voxels = rows
+        .saturating_mul(cols)
+        .saturating_mul(frames)
+        .saturating_mul(files.len() as u64);
+    Ok(DicomProbe {
+        files: files.len(),
+        voxels,
+    })
+}
+
 /// Like [`read`], for an explicit list of files (`input` names the whole input in
 /// messages). Files are taken as given (no DICM-magic filtering).
 pub fn read_files(
