@@ -277,7 +277,13 @@ pub fn load_input(source: &str, series_uid: Option<&str>) -> Result<Input> {
 pub struct Timings(pub Vec<(String, f64)>);
 
 impl Timings {
-    fn add(&mut self, stage: &str, t: Instant) {
+    /// Adds the time since `t` to `stage` (told to the stage observer, if any).
+    pub fn add(&mut self, stage: &str, t: Instant) {
+        STAGE_OBSERVER.with(|o| {
+            if let Some(f) = o.borrow().as_ref() {
+                f(stage)
+            }
+        });
         let s = t.elapsed().as_secs_f64();
         if let Some(e) = self.0.iter_mut().find(|(n, _)| n == stage) {
             e.1 += s;
@@ -285,6 +291,27 @@ impl Timings {
             self.0.push((stage.to_string(), s));
         }
     }
+}
+
+thread_local! {
+    static STAGE_OBSERVER: std::cell::RefCell<Option<Box<dyn Fn(&str)>>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+/// Runs `f` with `observer` told the name of each stage as it finishes (on this thread:
+/// the stages of one [`run`] are timed on the thread that called it). For progress
+/// display in `batch`; the observer must be cheap.
+pub fn with_stage_observer<R>(observer: Box<dyn Fn(&str)>, f: impl FnOnce() -> R) -> R {
+    let prev = STAGE_OBSERVER.with(|o| o.replace(Some(observer)));
+    struct Restore(Option<Option<Box<dyn Fn(&str)>>>);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            let prev = self.0.take().flatten();
+            STAGE_OBSERVER.with(|o| *o.borrow_mut() = prev);
+        }
+    }
+    let _restore = Restore(Some(prev));
+    f()
 }
 
 /// Accuracy against a phantom's analytic truth.
@@ -773,7 +800,23 @@ pub fn run(
     let t = Instant::now();
     let input = load_input(source, opts.series_uid.as_deref())?;
     timings.add("load", t);
-    let mut ex = extract_all(&input, opts, &mut timings)?;
+    run_loaded(&input, output, report_path, opts, timings)
+}
+
+/// [`run`] after the load: `input` as [`load_input`] gave it (a caller may have edited
+/// it, e.g. renamed labels), `timings` holding the load stage.
+pub fn run_loaded(
+    input: &Input,
+    output: Option<&Path>,
+    report_path: Option<&Path>,
+    opts: &RunOptions,
+    mut timings: Timings,
+) -> Result<Report> {
+    let source = input.source.as_str();
+    if let Some(o) = output {
+        Format::from_path(o)?;
+    }
+    let mut ex = extract_all(input, opts, &mut timings)?;
     post_process(&mut ex, input.image.grid(), opts, &mut timings);
     let files = match output {
         Some(o) => {
