@@ -28,6 +28,47 @@ enum Command {
     Info(InfoArgs),
     /// Compare two surfaces (files, or `phantom:NAME` for the analytic truth).
     Compare(CompareArgs),
+    /// Convert a whole set (a folder or a CSV/TOML manifest), one output folder per case;
+    /// exit 1 when a case failed.
+    Batch(BatchArgs),
+}
+
+#[derive(Debug, Args)]
+struct BatchArgs {
+    /// The set: a folder (each .nii/.nii.gz, each DICOM series folder, each SEG file is a
+    /// case) or a manifest (.csv or .toml: id, input, labels, preset, overrides).
+    #[arg(required_unless_present = "merge_summaries")]
+    set: Option<PathBuf>,
+    /// Output folder: OUTDIR/ID/ID.FORMAT + OUTDIR/ID/report.json per case, and
+    /// OUTDIR/summary.json + summary.csv.
+    #[arg(short, long, required_unless_present = "merge_summaries")]
+    output: Option<PathBuf>,
+    /// Preset for cases without their own (built-in name or .toml file).
+    #[arg(long, default_value = pipeline::DEFAULT_PRESET)]
+    preset: String,
+    /// Model format.
+    #[arg(long, value_parser = ["vtm", "vtp", "vtk", "stl"], default_value = "vtm")]
+    format: String,
+    /// Cases at once (default: the number of cores), fewer when their estimated memory
+    /// does not fit.
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Memory for the running cases, e.g. 8G (default: 80 % of the available memory).
+    #[arg(long)]
+    max_memory: Option<String>,
+    /// Redo cases that are already done.
+    #[arg(long)]
+    force: bool,
+    /// Process every N-th case starting at K (0-based), e.g. 0/4; writes
+    /// summary.shard-K-of-N.json/.csv.
+    #[arg(long)]
+    shard: Option<String>,
+    /// Combine the shard summaries in OUTDIR into OUTDIR/summary.json + .csv, and exit.
+    #[arg(long, value_name = "OUTDIR", conflicts_with_all = ["set", "output", "shard"])]
+    merge_summaries: Option<PathBuf>,
+    /// No progress output.
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -211,9 +252,85 @@ pub fn main() -> ExitCode {
         Command::Phantom(a) => cmd_phantom(a),
         Command::Info(a) => cmd_info(a),
         Command::Compare(a) => cmd_compare(a),
+        Command::Batch(a) => return cmd_batch(a),
     };
     match res {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("medsurf: error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+/// `batch`: exit 0 when every case is done or skipped, 1 when one failed or was left by
+/// an interruption, 2 on bad usage (the set, the preset, the options).
+fn cmd_batch(a: BatchArgs) -> ExitCode {
+    use crate::batch;
+    let res = (|| -> Result<bool> {
+        if let Some(dir) = &a.merge_summaries {
+            let s = batch::summary::merge_summaries(dir)?;
+            println!(
+                "merged {} cases: {} done, {} skipped, {} failed, {} left → {}",
+                s.counts.total,
+                s.counts.done,
+                s.counts.skipped,
+                s.counts.failed,
+                s.counts.left,
+                dir.join("summary.json").display()
+            );
+            return Ok(s.counts.failed == 0 && s.counts.left == 0);
+        }
+        let (Some(set), Some(out)) = (&a.set, &a.output) else {
+            return Err(Error::Usage("batch: SET and -o OUTDIR are required".into()));
+        };
+        let opts = batch::BatchOptions {
+            run: pipeline::load_preset(&a.preset)?,
+            format: a.format.clone(),
+            jobs: a.jobs,
+            force: a.force,
+            shard: a
+                .shard
+                .as_deref()
+                .map(str::parse)
+                .transpose()
+                .map_err(Error::Usage)?,
+            max_memory: a
+                .max_memory
+                .as_deref()
+                .map(batch::memory::parse_size)
+                .transpose()
+                .map_err(Error::Usage)?,
+            quiet: a.quiet,
+        };
+        if a.jobs == Some(0) {
+            return Err(Error::Usage("--jobs 0: expected at least 1".into()));
+        }
+        batch::install_signal_handler();
+        let r = batch::run_batch(set, out, &opts)?;
+        let c = r.summary.counts;
+        println!(
+            "{} cases: {} done, {} skipped, {} failed, {} left → {}",
+            c.total,
+            c.done,
+            c.skipped,
+            c.failed,
+            c.left,
+            r.summary_json.display()
+        );
+        for k in &r.summary.cases {
+            if let Some(e) = &k.error {
+                println!("failed {}: {e}", k.id);
+            }
+        }
+        if r.summary.interrupted {
+            println!("interrupted: {} cases left", c.left);
+        }
+        Ok(r.all_ok())
+    })();
+    match res {
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::from(1),
         Err(e) => {
             eprintln!("medsurf: error: {e}");
             ExitCode::from(2)

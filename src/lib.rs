@@ -7,6 +7,7 @@
 //! `DESIGN.md` for the pipeline.
 #![warn(missing_docs)]
 
+pub mod batch;
 pub mod cli;
 pub mod components;
 pub mod decimate;
