@@ -178,7 +178,7 @@ fn corpus(dir: &Path) -> Vec<Bad> {
     set_uint(&odd, tags::ROWS, rows + 1);
     out.push(Bad {
         path: odd,
-        words: vec!["Rows"],
+        words: vec!["PixelData", "frames"],
     });
     let odd = c.join("seg_huge_frames.dcm");
     std::fs::copy(&seg, &odd).unwrap();

@@ -3,8 +3,10 @@
 //!
 //! Estimate = voxels × ([`BYTES_PER_VOXEL`] + stored sample size) + [`BASE_BYTES`]. The
 //! per-voxel figure covers the u16 label map, a per-label u8 mask, the extractor's
-//! per-slab tables and the meshes of a typical segmentation; it was measured as the
-//! peak RSS of `medsurf run` on phantoms (see docs/batch.md), rounded up. An input whose
+//! per-slab tables and the meshes of a typical segmentation. Measured: `medsurf run
+//! --preset raw` on blobs-256 (16.8 M uint8 voxels, 4 labels) peaks at 153 MB RSS, about
+//! 9.1 B/voxel all included (docs/batch.md); 12 B + the sample size leaves headroom for
+//! smoothing and decimation. An input whose
 //! header cannot be read is estimated at [`BASE_BYTES`]: its load fails early anyway.
 
 use crate::error::Result;
