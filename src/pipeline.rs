@@ -293,17 +293,20 @@ impl Timings {
     }
 }
 
+/// A stage observer (see [`with_stage_observer`]).
+pub type StageObserver = Box<dyn Fn(&str)>;
+
 thread_local! {
-    static STAGE_OBSERVER: std::cell::RefCell<Option<Box<dyn Fn(&str)>>> =
+    static STAGE_OBSERVER: std::cell::RefCell<Option<StageObserver>> =
         const { std::cell::RefCell::new(None) };
 }
 
 /// Runs `f` with `observer` told the name of each stage as it finishes (on this thread:
 /// the stages of one [`run`] are timed on the thread that called it). For progress
 /// display in `batch`; the observer must be cheap.
-pub fn with_stage_observer<R>(observer: Box<dyn Fn(&str)>, f: impl FnOnce() -> R) -> R {
+pub fn with_stage_observer<R>(observer: StageObserver, f: impl FnOnce() -> R) -> R {
     let prev = STAGE_OBSERVER.with(|o| o.replace(Some(observer)));
-    struct Restore(Option<Option<Box<dyn Fn(&str)>>>);
+    struct Restore(Option<Option<StageObserver>>);
     impl Drop for Restore {
         fn drop(&mut self) {
             let prev = self.0.take().flatten();
