@@ -348,3 +348,126 @@ fn blobs_256_90_percent() {
     assert_eq!(t1.boundary_edges, 0);
     assert_eq!(t1.euler, t0.euler);
 }
+
+/// Directed boundary edges as pairs of exact position bit patterns.
+fn boundary_loop(m: &Mesh) -> std::collections::BTreeSet<[[u32; 3]; 2]> {
+    use std::collections::HashMap;
+    let mut count: HashMap<(u32, u32), i32> = HashMap::new();
+    for t in &m.triangles {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            *count.entry((a.min(b), a.max(b))).or_default() += 1;
+        }
+    }
+    let bits = |i: u32| m.positions[i as usize].to_array().map(f32::to_bits);
+    let mut out = std::collections::BTreeSet::new();
+    for t in &m.triangles {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            if count[&(a.min(b), a.max(b))] == 1 {
+                out.insert([bits(a), bits(b)]);
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn sphere_patch_with_locked_boundary_keeps_its_loop_bit_identical() {
+    let (_, m) = mc_of("sphere", 1);
+    let cz = m.positions.iter().map(|p| p.z as f64).sum::<f64>() / m.num_vertices() as f64;
+    // The cap above the centre plane + 2 mm: an open disk.
+    let mut cap = Mesh {
+        positions: m.positions.clone(),
+        triangles: m
+            .triangles
+            .iter()
+            .copied()
+            .filter(|t| {
+                t.iter()
+                    .all(|&v| m.positions[v as usize].z as f64 > cz + 2.0)
+            })
+            .collect(),
+        ..Default::default()
+    };
+    cap.remove_unused_vertices();
+    let t0 = topology(&cap);
+    assert_eq!(t0.euler, 1, "{t0:?}");
+    assert!(t0.manifold() && t0.boundary_edges > 20, "{t0:?}");
+    let before = boundary_loop(&cap);
+    let (d, s) = decimate_qem(
+        &cap,
+        &QemOptions {
+            lock_boundary: true,
+            reduction: 0.8,
+            ..Default::default()
+        },
+    );
+    eprintln!("{s:?}");
+    let t1 = topology(&d);
+    assert!(t1.manifold(), "{t1:?}");
+    assert_eq!(t1.euler, 1);
+    assert_eq!(t1.nonmanifold_vertices, 0);
+    assert_eq!(t1.inconsistent_edges, 0);
+    assert!(d.num_faces() < cap.num_faces() / 2, "{}", d.num_faces());
+    assert_eq!(boundary_loop(&d), before);
+    // Without the lock the rim is simplified but stays a single loop.
+    let (d2, _) = decimate_qem(
+        &cap,
+        &QemOptions {
+            reduction: 0.8,
+            ..Default::default()
+        },
+    );
+    let t2 = topology(&d2);
+    assert!(t2.manifold() && t2.euler == 1, "{t2:?}");
+    assert!(boundary_loop(&d2).len() < before.len());
+}
+
+/// Two closed MC spheres glued at one vertex (a non-manifold "bowtie" vertex) and a
+/// fin (third face on an edge): those spots are kept as they are and no new one appears.
+#[test]
+fn non_manifold_input_spots_are_kept_and_none_created() {
+    let (_, s) = mc_of("sphere", 1);
+    let mut m = s.clone();
+    // Second copy translated so that its lowest-x vertex lands on the first's highest-x one.
+    let hi = (0..s.num_vertices())
+        .max_by(|&a, &b| s.positions[a].x.total_cmp(&s.positions[b].x))
+        .unwrap();
+    let lo = (0..s.num_vertices())
+        .min_by(|&a, &b| s.positions[a].x.total_cmp(&s.positions[b].x))
+        .unwrap();
+    let shift = s.positions[hi] - s.positions[lo];
+    let n = s.num_vertices() as u32;
+    m.positions.extend(s.positions.iter().map(|p| *p + shift));
+    m.triangles.extend(
+        s.triangles
+            .iter()
+            .map(|t| t.map(|v| if v as usize == lo { hi as u32 } else { v + n })),
+    );
+    let glue = s.positions[hi];
+    m.remove_unused_vertices();
+    // A fin on the first sphere: a new vertex and a face on an existing edge.
+    let [a, b, _] = m.triangles[0];
+    let apex = m.positions[a as usize] + Vec3::new(0.0, 0.0, 5.0);
+    m.positions.push(apex);
+    let apex_i = (m.positions.len() - 1) as u32;
+    m.triangles.push([a, b, apex_i]);
+    let t0 = topology(&m);
+    assert_eq!(t0.nonmanifold_edges, 1, "{t0:?}");
+    assert!(t0.nonmanifold_vertices >= 1, "{t0:?}");
+    let (d, st) = decimate_qem(&m, &QemOptions::default());
+    eprintln!("{st:?}");
+    assert!(st.locked_vertices >= 3);
+    assert!(d.num_faces() < m.num_faces() / 5);
+    let t1 = topology(&d);
+    assert_eq!(t1.nonmanifold_edges, t0.nonmanifold_edges, "{t1:?}");
+    assert_eq!(t1.nonmanifold_vertices, t0.nonmanifold_vertices, "{t1:?}");
+    assert_eq!(t1.boundary_edges, t0.boundary_edges, "{t1:?}");
+    assert_eq!(t1.inconsistent_edges, 0, "{t1:?}");
+    assert_eq!(t1.euler, t0.euler);
+    // The glue vertex and the fin's edge are where they were.
+    for p in [glue, m.positions[a as usize], m.positions[b as usize], apex] {
+        assert!(d.positions.contains(&p), "{p:?} moved");
+    }
+}

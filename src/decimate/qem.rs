@@ -14,7 +14,7 @@
 //!    taken instead.
 //! 3. Edges sit in a binary heap keyed by `Q(x)/W` (W = summed face area in `Q`, so the
 //!    key is the area-weighted mean squared distance to the merged original planes, in
-//!    mm²); stale entries are skipped lazily with per-vertex version stamps.
+//!    mm²); stale entries (cost no longer current) are skipped lazily.
 //! 4. The cheapest edge is collapsed unless one of the checks below refuses it; the
 //!    kept vertex is the lower index one (or the protected one) and moves to `x`.
 //!
@@ -26,8 +26,11 @@
 //!   vertices and one endpoint exists) or remove an isolated triangle is refused; an
 //!   interior edge between two boundary vertices is refused (it would pinch the
 //!   boundary). Together these keep a manifold manifold, closed meshes closed and χ
-//!   unchanged. Vertices on non-manifold input edges, or with more than two boundary
-//!   edges, are locked.
+//!   unchanged. Vertices of the input that are non-manifold (of a face on an edge with
+//!   more than two faces, with more than two boundary edges, or whose faces form more
+//!   than one fan) are locked like protected vertices: never moved or removed, so open meshes
+//!   and meshes with non-manifold spots decimate around them and no new ones appear.
+//!   With [`QemOptions::lock_boundary`] every boundary vertex is locked too.
 //! - **Flip**: every surviving face around the edge must keep its normal within
 //!   [`QemOptions::max_normal_change_deg`] of the old one and stay non-degenerate.
 //! - **Fold**: the surviving face's normal must also stay within
@@ -59,8 +62,6 @@
 
 use crate::mesh::{Attribute, Mesh};
 use glam::{DVec3, Vec3};
-use std::cmp::Ordering;
-use std::collections::BinaryHeap;
 
 /// Options of [`decimate_qem`]. `Default` is the only home of the defaults.
 #[derive(Debug, Clone, PartialEq)]
@@ -89,6 +90,10 @@ pub struct QemOptions {
     /// Vertices never moved or removed (indexed like `mesh.positions`; empty = none,
     /// shorter = the rest unprotected). Default empty.
     pub protected: Vec<bool>,
+    /// Never move or remove boundary vertices (open meshes, e.g. shared multi-label
+    /// interfaces cut along their rim): the boundary loops come out bit-identical.
+    /// Default false (boundaries are kept by the penalty quadrics but may be simplified).
+    pub lock_boundary: bool,
     /// Maximum number of heap rebuilds after it runs dry (retrying refused edges whose
     /// neighbourhood changed). Default 3.
     pub max_passes: usize,
@@ -105,6 +110,7 @@ impl Default for QemOptions {
             min_quality: 0.1,
             boundary_weight: 1000.0,
             protected: Vec::new(),
+            lock_boundary: false,
             max_passes: 3,
         }
     }
@@ -150,7 +156,8 @@ pub struct QemStats {
     pub rejected_quality: usize,
     /// Candidates refused because both ends are protected or locked.
     pub rejected_protected: usize,
-    /// Vertices locked because the input is non-manifold there.
+    /// Vertices locked because the input is non-manifold there (edge with > 2 faces,
+    /// > 2 boundary edges, or more than one fan of faces).
     pub locked_vertices: usize,
     /// Heap passes run (1 + rebuilds).
     pub passes: usize,
@@ -241,33 +248,91 @@ impl Quadric {
     }
 }
 
-#[derive(Debug, Clone, Copy)]
-struct Candidate {
-    cost: f64,
-    v0: u32,
-    v1: u32,
-    s0: u32,
-    s1: u32,
+/// Lazy min-priority queue of edge candidates: an 8-ary min-heap of packed `u128` keys
+/// `(cost as f64 bits, v0, v1)` (non-negative f64 bit patterns order like the values;
+/// ties go to the lower vertex indices, deterministically). Keys carry everything, so a
+/// pop touches only the heap (~log₈ n cache lines instead of log₂ n for a binary heap).
+/// Invalidation is lazy and needs no stamps: a popped entry is used only when both ends
+/// are alive and its cost equals the edge's recomputed cost (an entry whose quadrics
+/// changed but whose cost did not is still exact, so it may be used).
+#[derive(Default)]
+struct Queue {
+    heap: Vec<u128>,
 }
 
-impl PartialEq for Candidate {
-    fn eq(&self, o: &Self) -> bool {
-        self.cmp(o) == Ordering::Equal
+impl Queue {
+    const D: usize = 8;
+    fn key(cost: f64, u: u32, v: u32) -> u128 {
+        let c = if cost > 0.0 { cost } else { 0.0 }; // also maps −0 and NaN to +0
+        ((c.to_bits() as u128) << 64) | ((u as u128) << 32) | v as u128
     }
-}
-impl Eq for Candidate {}
-impl PartialOrd for Candidate {
-    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
-        Some(self.cmp(o))
+    fn sift_up(&mut self, mut i: usize) {
+        let k = self.heap[i];
+        while i > 0 {
+            let p = (i - 1) / Self::D;
+            if self.heap[p] <= k {
+                break;
+            }
+            self.heap[i] = self.heap[p];
+            i = p;
+        }
+        self.heap[i] = k;
     }
-}
-impl Ord for Candidate {
-    // Min-heap on (cost, v0, v1) inside std's max-heap.
-    fn cmp(&self, o: &Self) -> Ordering {
-        o.cost
-            .total_cmp(&self.cost)
-            .then(o.v0.cmp(&self.v0))
-            .then(o.v1.cmp(&self.v1))
+    fn sift_down(&mut self, mut i: usize) {
+        let n = self.heap.len();
+        let k = self.heap[i];
+        loop {
+            let c0 = Self::D * i + 1;
+            if c0 >= n {
+                break;
+            }
+            let end = (c0 + Self::D).min(n);
+            let mut best = c0;
+            let mut bk = self.heap[c0];
+            for c in c0 + 1..end {
+                let ck = self.heap[c];
+                if ck < bk {
+                    bk = ck;
+                    best = c;
+                }
+            }
+            if bk >= k {
+                break;
+            }
+            self.heap[i] = bk;
+            i = best;
+        }
+        self.heap[i] = k;
+    }
+    fn push(&mut self, key: u128) {
+        self.heap.push(key);
+        let i = self.heap.len() - 1;
+        self.sift_up(i);
+    }
+    /// Pops `(cost, v0, v1)`.
+    fn pop(&mut self) -> Option<(f64, u32, u32)> {
+        let last = self.heap.pop()?;
+        let top = if self.heap.is_empty() {
+            last
+        } else {
+            let top = self.heap[0];
+            self.heap[0] = last;
+            self.sift_down(0);
+            top
+        };
+        Some((
+            f64::from_bits((top >> 64) as u64),
+            (top >> 32) as u32,
+            top as u32,
+        ))
+    }
+    fn rebuild(&mut self, keys: Vec<u128>) {
+        self.heap = keys;
+        if self.heap.len() > 1 {
+            for i in (0..=(self.heap.len() - 2) / Self::D).rev() {
+                self.sift_down(i);
+            }
+        }
     }
 }
 
@@ -277,12 +342,11 @@ struct State<'a> {
     face_alive: Vec<bool>,
     vfaces: Vec<Vec<u32>>,
     quadric: Vec<Quadric>,
-    version: Vec<u32>,
     alive: Vec<bool>,
     boundary: Vec<bool>,
     /// Protected by the caller or locked (non-manifold input): never moved or removed.
     fixed: Vec<bool>,
-    heap: BinaryHeap<Candidate>,
+    queue: Queue,
     opts: &'a QemOptions,
     cos_max: f64,
     nb_u: Vec<u32>,
@@ -365,13 +429,7 @@ impl State<'_> {
             return;
         }
         let (_, cost) = self.placement(u, v);
-        self.heap.push(Candidate {
-            cost,
-            v0: u,
-            v1: v,
-            s0: self.version[u as usize],
-            s1: self.version[v as usize],
-        });
+        self.queue.push(Queue::key(cost, u, v));
     }
 
     fn neighbours(&self, u: u32, out: &mut Vec<u32>) {
@@ -534,8 +592,6 @@ impl State<'_> {
         let rv = self.refn[vi];
         self.refn[ui] += rv;
         self.alive[vi] = false;
-        self.version[ui] = self.version[ui].wrapping_add(1);
-        self.version[vi] = self.version[vi].wrapping_add(1);
         let mut nb = std::mem::take(&mut self.nb_u);
         self.neighbours(u, &mut nb);
         for &w in &nb {
@@ -546,9 +602,9 @@ impl State<'_> {
     }
 
     fn fill_heap(&mut self) {
-        self.heap.clear();
+        use rayon::prelude::*;
         let mut nb = Vec::new();
-        let mut cands = Vec::new();
+        let mut edges = Vec::new();
         for u in 0..self.pos.len() as u32 {
             if !self.alive[u as usize] {
                 continue;
@@ -556,18 +612,16 @@ impl State<'_> {
             self.neighbours(u, &mut nb);
             for &w in &nb {
                 if w > u && !(self.fixed[u as usize] && self.fixed[w as usize]) {
-                    let (_, cost) = self.placement(u, w);
-                    cands.push(Candidate {
-                        cost,
-                        v0: u,
-                        v1: w,
-                        s0: self.version[u as usize],
-                        s1: self.version[w as usize],
-                    });
+                    edges.push((u, w));
                 }
             }
         }
-        self.heap = BinaryHeap::from(cands);
+        let this = &*self;
+        let keys: Vec<u128> = edges
+            .par_iter()
+            .map(|&(u, w)| Queue::key(this.placement(u, w).1, u, w))
+            .collect();
+        self.queue.rebuild(keys);
     }
 }
 
@@ -641,21 +695,50 @@ pub fn decimate_qem(mesh: &Mesh, opts: &QemOptions) -> (Mesh, QemStats) {
         .collect();
     let mut boundary = vec![false; nv];
     let mut locked = vec![false; nv];
-    let mut counts: Vec<(u32, u32, u32)> = Vec::new(); // (neighbour, count, a face)
+    // (neighbour, faces on the edge, first face, second face) and a union-find over
+    // the vertex's faces (local indices) joined across its manifold edges: more than one
+    // fan = a non-manifold vertex.
+    let mut counts: Vec<(u32, u32, u32, u32)> = Vec::new();
+    let mut fan: Vec<usize> = Vec::new();
+    fn root(fan: &mut [usize], mut i: usize) -> usize {
+        while fan[i] != i {
+            fan[i] = fan[fan[i]];
+            i = fan[i];
+        }
+        i
+    }
     for u in 0..nv {
         counts.clear();
-        for &f in &vfaces[u] {
+        for (k, &f) in vfaces[u].iter().enumerate() {
             for &w in &mesh.triangles[f as usize] {
                 if w as usize != u {
                     match counts.iter_mut().find(|c| c.0 == w) {
-                        Some(c) => c.1 += 1,
-                        None => counts.push((w, 1, f)),
+                        Some(c) => {
+                            if c.1 == 1 {
+                                c.3 = k as u32;
+                            }
+                            c.1 += 1;
+                        }
+                        None => counts.push((w, 1, k as u32, u32::MAX)),
                     }
                 }
             }
         }
+        fan.clear();
+        fan.extend(0..vfaces[u].len());
+        for &(_, c, a, b) in &counts {
+            if c == 2 {
+                let (ra, rb) = (root(&mut fan, a as usize), root(&mut fan, b as usize));
+                fan[ra.max(rb)] = ra.min(rb);
+            }
+        }
+        let fans = (0..fan.len()).filter(|&i| fan[i] == i).count();
+        if fans > 1 {
+            locked[u] = true;
+        }
         let mut nbound = 0;
-        for &(w, c, f) in &counts {
+        for &(w, c, k, _) in &counts {
+            let f = vfaces[u][k as usize];
             if c == 1 {
                 nbound += 1;
                 boundary[u] = true;
@@ -678,8 +761,15 @@ pub fn decimate_qem(mesh: &Mesh, opts: &QemOptions) -> (Mesh, QemStats) {
                     }
                 }
             } else if c > 2 {
-                locked[u] = true;
-                locked[w as usize] = true;
+                // The edge and all its faces stay as they are.
+                for &g in &vfaces[u] {
+                    let t = mesh.triangles[g as usize];
+                    if t.contains(&w) {
+                        for x in t {
+                            locked[x as usize] = true;
+                        }
+                    }
+                }
             }
         }
         if nbound > 2 {
@@ -691,6 +781,9 @@ pub fn decimate_qem(mesh: &Mesh, opts: &QemOptions) -> (Mesh, QemStats) {
             stats.locked_vertices += 1;
             fixed[i] = true;
         }
+        if opts.lock_boundary && boundary[i] {
+            fixed[i] = true;
+        }
     }
     let alive: Vec<bool> = vfaces.iter().map(|l| !l.is_empty()).collect();
     let mut st = State {
@@ -699,11 +792,10 @@ pub fn decimate_qem(mesh: &Mesh, opts: &QemOptions) -> (Mesh, QemStats) {
         face_alive,
         vfaces,
         quadric,
-        version: vec![0; nv],
         alive,
         boundary,
         fixed,
-        heap: BinaryHeap::new(),
+        queue: Queue::default(),
         opts,
         cos_max: opts.max_normal_change_deg.to_radians().cos(),
         nb_u: Vec::with_capacity(32),
@@ -721,31 +813,29 @@ pub fn decimate_qem(mesh: &Mesh, opts: &QemOptions) -> (Mesh, QemStats) {
         stats.passes += 1;
         st.fill_heap();
         let mut progressed = false;
-        while let Some(c) = st.heap.pop() {
+        while let Some((queued, u, v)) = st.queue.pop() {
             if alive_faces <= target {
                 stop = StopReason::Target;
                 break 'passes;
             }
-            let (u, v) = (c.v0, c.v1);
-            if !st.alive[u as usize]
-                || !st.alive[v as usize]
-                || st.version[u as usize] != c.s0
-                || st.version[v as usize] != c.s1
-            {
+            if !st.alive[u as usize] || !st.alive[v as usize] {
                 continue;
-            }
-            if c.cost > max_err2 {
-                stop = StopReason::MaxError;
-                break 'passes;
             }
             // Keep the fixed end if any, else the lower index.
             let (keep, gone) = if st.fixed[v as usize] { (v, u) } else { (u, v) };
-            let (p, _) = st.placement(u, v);
+            let (p, cost) = st.placement(u, v);
+            if Queue::key(cost, u, v) != Queue::key(queued, u, v) {
+                continue; // stale: the edge's current cost was queued when it changed
+            }
+            if cost > max_err2 {
+                stop = StopReason::MaxError;
+                break 'passes;
+            }
             match st.check(keep, gone, p) {
                 Ok(()) => {
                     alive_faces -= st.collapse(keep, gone, p);
                     stats.collapses += 1;
-                    stats.max_error_mm = stats.max_error_mm.max(c.cost.sqrt());
+                    stats.max_error_mm = stats.max_error_mm.max(cost.sqrt());
                     progressed = true;
                 }
                 Err(Refusal::Link) => stats.rejected_link += 1,
