@@ -48,6 +48,7 @@ enum SmoothArg {
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum DecimatorArg {
     Qem,
+    Schroeder,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -128,9 +129,10 @@ struct RunArgs {
     /// Decimation stops before its error would exceed this (mm).
     #[arg(long)]
     max_error: Option<f64>,
-    /// Decimator (quadric edge collapse).
-    #[arg(long, value_enum, default_value = "qem")]
-    decimator: DecimatorArg,
+    /// Decimator: qem (quadric edge collapse) or schroeder (vertex decimation)
+    /// [preset default: qem].
+    #[arg(long, value_enum)]
+    decimator: Option<DecimatorArg>,
     /// Frame of the written coordinates [preset default: lps].
     #[arg(long, value_enum)]
     space: Option<SpaceArg>,
@@ -366,7 +368,12 @@ fn cmd_run(a: RunArgs) -> Result<()> {
         }
         opts.max_error_mm = Some(e);
     }
-    let DecimatorArg::Qem = a.decimator;
+    if let Some(d) = a.decimator {
+        opts.decimator = match d {
+            DecimatorArg::Qem => crate::pipeline::Decimator::Qem,
+            DecimatorArg::Schroeder => crate::pipeline::Decimator::Schroeder,
+        };
+    }
     if a.no_compress {
         opts.compress = false;
     }

@@ -9,7 +9,9 @@
 //! writes the raw extraction (the `raw` preset).
 
 use crate::components::{self, ComponentOptions, ComponentReport, Connectivity, KeepRule};
-use crate::decimate::{decimate_qem, QemOptions, QemStats};
+use crate::decimate::{
+    decimate_qem, decimate_schroeder, DecimationStats, QemOptions, SchroederOptions,
+};
 use crate::error::{Error, Result};
 use crate::extract::cuberille::{cuberille, CuberilleOptions};
 use crate::extract::marching_cubes::{marching_cubes, McOptions};
@@ -79,6 +81,17 @@ impl From<LabelSelection> for LabelsRepr {
             LabelSelection::List(v) => LabelsRepr::List(v),
         }
     }
+}
+
+/// The decimator, by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Decimator {
+    /// Quadric edge collapse (Garland & Heckbert 1997).
+    #[default]
+    Qem,
+    /// Vertex decimation (Schroeder, Zarge & Lorensen 1992).
+    Schroeder,
 }
 
 /// The base smoother, by name.
@@ -152,6 +165,8 @@ pub struct RunOptions {
     pub target_faces: Option<usize>,
     /// Decimation: stop before the error would exceed this, mm.
     pub max_error_mm: Option<f64>,
+    /// Decimation method.
+    pub decimator: Decimator,
     /// zlib-compress `.vtp` output.
     pub compress: bool,
     /// Also measure against the analytic truth when the input is a phantom.
@@ -178,6 +193,7 @@ impl Default for RunOptions {
             decimate: None,
             target_faces: None,
             max_error_mm: None,
+            decimator: Decimator::Qem,
             compress: true,
             measure_truth: true,
         }
@@ -338,7 +354,7 @@ pub struct SurfaceReport {
     /// What smoothing measured (when it ran).
     pub smoothing: Option<SmoothStats>,
     /// What decimation measured (when it ran).
-    pub decimation: Option<QemStats>,
+    pub decimation: Option<DecimationStats>,
     /// Two-sided Hausdorff distance between the extracted and the final surface, mm,
     /// from the vertices of each to the other surface (when smoothing or decimation ran).
     pub hausdorff_to_extracted_mm: Option<f64>,
@@ -381,7 +397,7 @@ pub struct ExtractedSurface {
     /// Smoothing statistics, when it ran.
     pub smoothing: Option<SmoothStats>,
     /// Decimation statistics, when it ran.
-    pub decimation: Option<QemStats>,
+    pub decimation: Option<DecimationStats>,
     /// Hausdorff distance extracted ↔ final, when a later stage changed the mesh.
     pub hausdorff_to_extracted_mm: Option<f64>,
 }
@@ -1011,20 +1027,36 @@ pub fn post_process(
             .par_iter_mut()
             .zip(protected)
             .for_each(|(s, protected)| {
-                let mut q = QemOptions {
-                    protected,
-                    ..Default::default()
+                let reduction = match (opts.decimate, opts.target_faces) {
+                    (Some(r), _) => Some(r),
+                    (None, None) => Some(1.0),
+                    (None, Some(_)) => None,
                 };
-                if let Some(r) = opts.decimate {
-                    q.reduction = r;
-                } else if opts.target_faces.is_none() {
-                    q.reduction = 1.0;
-                }
-                q.target_faces = opts.target_faces;
-                if let Some(e) = opts.max_error_mm {
-                    q.max_error_mm = e;
-                }
-                let (m, stats) = decimate_qem(&s.mesh, &q);
+                let max_error = opts.max_error_mm.unwrap_or(f64::INFINITY);
+                let (m, stats) = match opts.decimator {
+                    Decimator::Qem => {
+                        let mut q = QemOptions {
+                            protected,
+                            target_faces: opts.target_faces,
+                            max_error_mm: max_error,
+                            ..Default::default()
+                        };
+                        q.reduction = reduction.unwrap_or(q.reduction);
+                        let (m, st) = decimate_qem(&s.mesh, &q);
+                        (m, DecimationStats::Qem(st))
+                    }
+                    Decimator::Schroeder => {
+                        let mut q = SchroederOptions {
+                            protected,
+                            target_faces: opts.target_faces,
+                            max_error_mm: max_error,
+                            ..Default::default()
+                        };
+                        q.reduction = reduction.unwrap_or(q.reduction);
+                        let (m, st) = decimate_schroeder(&s.mesh, &q);
+                        (m, DecimationStats::Schroeder(st))
+                    }
+                };
                 s.mesh = m;
                 s.decimation = Some(stats);
             });

@@ -4,9 +4,9 @@
 //!   "Surface Simplification Using Quadric Error Metrics", Proceedings of SIGGRAPH 97,
 //!   Computer Graphics Proceedings, Annual Conference Series, pp. 209–216, ACM, 1997.
 //!
-//! Vertex decimation after W. J. Schroeder, J. A. Zarge and W. E. Lorensen, "Decimation
-//! of Triangle Meshes", Computer Graphics (Proceedings of SIGGRAPH 92) 26(2), pp. 65–70,
-//! ACM, 1992, is not implemented yet (see `docs/decimate.md`).
+//! - [`schroeder`]: vertex decimation after W. J. Schroeder, J. A. Zarge and
+//!   W. E. Lorensen, "Decimation of Triangle Meshes", Computer Graphics (Proceedings of
+//!   SIGGRAPH 92) 26(2), pp. 65–70, ACM, 1992 (vertices are removed, never moved).
 //!
 //! Contract (see [`qem::decimate_qem`]): the output never has a non-manifold edge or vertex
 //! the input did not have, never flips a face beyond the configured angle, keeps closed
@@ -16,5 +16,17 @@
 //! error reached. Output is deterministic (single-threaded, ties broken by vertex index).
 
 pub mod qem;
+pub mod schroeder;
 
 pub use qem::{decimate_qem, QemOptions, QemStats, StopReason};
+pub use schroeder::{decimate_schroeder, SchroederOptions, SchroederStats};
+
+/// Statistics of either decimator (reports serialise the inner struct as is).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(untagged)]
+pub enum DecimationStats {
+    /// From [`decimate_qem`].
+    Qem(QemStats),
+    /// From [`decimate_schroeder`].
+    Schroeder(SchroederStats),
+}

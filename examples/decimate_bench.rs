@@ -1,0 +1,86 @@
+//! Timing harness for the decimators (not a test: timings are printed, never asserted).
+//!
+//! `cargo run --release --example decimate_bench -- [qem|schroeder|none] [MESH.vtp|phantom:NAME] [RUNS] [OUT.vtp]`
+//!
+//! Decimates the mesh by 90 % `RUNS` times (default 3) and prints each run's time, the
+//! median and the median input throughput (M triangles/s). A `phantom:NAME` input is the
+//! raw marching-cubes surface of all labels of that phantom. With `OUT.vtp` the result
+//! of the last run is written (used by `benches/compare_decimate.py`); method `none`
+//! just writes the input mesh there.
+use medsurf::decimate::{decimate_qem, decimate_schroeder, QemOptions, SchroederOptions};
+use medsurf::extract::marching_cubes::{marching_cubes, McOptions};
+use medsurf::io::vtk::{read_mesh, write_vtp, VtkWriteOptions};
+use medsurf::mesh::Mesh;
+use medsurf::phantom;
+use std::path::Path;
+use std::time::Instant;
+
+fn load(src: &str) -> Mesh {
+    if let Some(name) = src.strip_prefix("phantom:") {
+        let ph = phantom::load(name).expect("phantom");
+        let lm = ph.voxelise();
+        let mut m = Mesh::default();
+        for l in ph.labels() {
+            m.append(&marching_cubes(&lm.mask_of(l), &McOptions::default()));
+        }
+        m
+    } else {
+        read_mesh(Path::new(src)).expect("mesh")
+    }
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let method = args.get(1).map(String::as_str).unwrap_or("qem");
+    let src = args
+        .get(2)
+        .map(String::as_str)
+        .unwrap_or("phantom:blobs-256");
+    let runs: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(3);
+    let out = args.get(4);
+    let m = load(src);
+    eprintln!(
+        "{src}: {} faces, {} vertices",
+        m.num_faces(),
+        m.num_vertices()
+    );
+    if method == "none" {
+        if let Some(o) = out {
+            write_vtp(Path::new(o), &m, &VtkWriteOptions::default()).expect("write");
+        }
+        return;
+    }
+    let mut times = Vec::new();
+    let mut last = None;
+    for _ in 0..runs {
+        let t = Instant::now();
+        let (d, faces) = match method {
+            "qem" => {
+                let (d, s) = decimate_qem(&m, &QemOptions::default());
+                eprintln!("{s:?}");
+                (d, s.faces_after)
+            }
+            "schroeder" => {
+                let (d, s) = decimate_schroeder(&m, &SchroederOptions::default());
+                eprintln!("{s:?}");
+                (d, s.faces_after)
+            }
+            other => panic!("unknown decimator {other}"),
+        };
+        let secs = t.elapsed().as_secs_f64();
+        eprintln!("run: {faces} faces in {secs:.3} s");
+        times.push(secs);
+        last = Some(d);
+    }
+    times.sort_by(f64::total_cmp);
+    let med = times[times.len() / 2];
+    println!(
+        "{method} {src}: {} -> {} faces, median {med:.3} s = {:.2} M input triangles/s",
+        m.num_faces(),
+        last.as_ref().map_or(0, |d| d.num_faces()),
+        m.num_faces() as f64 / med / 1e6
+    );
+    if let (Some(o), Some(d)) = (out, last) {
+        write_vtp(Path::new(o), &d, &VtkWriteOptions::default()).expect("write");
+    }
+}
