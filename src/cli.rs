@@ -64,6 +64,10 @@ struct RunArgs {
     /// DICOM SeriesInstanceUID to use when the folder holds several series.
     #[arg(long)]
     series: Option<String>,
+    /// Accept a gantry-tilted DICOM series: build the exact sheared grid (k along the
+    /// slice-position step) instead of refusing it.
+    #[arg(long)]
+    allow_tilt: bool,
     /// Output file: .vtp (XML PolyData), .vtk (legacy 4.2 binary), .stl (binary) or .vtm
     /// (one .vtp block per label in a folder beside it).
     #[arg(short, long)]
@@ -177,6 +181,9 @@ struct InfoArgs {
     /// DICOM SeriesInstanceUID to use when the folder holds several series.
     #[arg(long)]
     series: Option<String>,
+    /// Accept a gantry-tilted DICOM series (sheared grid) instead of refusing it.
+    #[arg(long)]
+    allow_tilt: bool,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -271,6 +278,9 @@ fn cmd_run(a: RunArgs) -> Result<()> {
     }
     if a.series.is_some() {
         opts.series_uid = a.series.clone();
+    }
+    if a.allow_tilt {
+        opts.allow_tilt = true;
     }
     if let Some(t) = a.threshold.as_deref() {
         let (lo, hi) = parse_threshold(t)?;
@@ -507,10 +517,33 @@ fn cmd_phantom(a: PhantomArgs) -> Result<()> {
 }
 
 fn cmd_info(a: InfoArgs) -> Result<()> {
-    let input = pipeline::load_input(&a.input, a.series.as_deref())?;
+    let dopts = io::dicom::DicomReadOptions {
+        series_uid: a.series.clone(),
+        allow_tilt: a.allow_tilt,
+        ..Default::default()
+    };
+    let input = pipeline::load_input_with(&a.input, &dopts)?;
     let grid = pipeline::grid_json(input.image.grid());
-    let (kind, labels) = match &input.image {
-        Image::Labels(l) => (
+    let vv = input.image.grid().voxel_volume();
+    let (kind, labels) = match (&input.image, &input.masks) {
+        // Overlapping SEG segments: count each segment's own mask.
+        (_, Some(masks)) => (
+            "masks",
+            masks
+                .iter()
+                .map(|m| {
+                    let c = m
+                        .mask
+                        .as_fortran_slice()
+                        .iter()
+                        .filter(|&&v| v != 0)
+                        .count();
+                    serde_json::json!({"label": m.info.number, "name": m.info.label, "voxels": c,
+                        "volume_mm3": c as f64 * vv})
+                })
+                .collect::<Vec<_>>(),
+        ),
+        (Image::Labels(l), None) => (
             "labels",
             l.label_counts()
                 .into_iter()
@@ -520,7 +553,7 @@ fn cmd_info(a: InfoArgs) -> Result<()> {
                 })
                 .collect::<Vec<_>>(),
         ),
-        Image::Scalar(_) => ("intensity", vec![]),
+        (Image::Scalar(_), None) => ("intensity", vec![]),
     };
     let mut j = serde_json::json!({
         "input": a.input, "details": input.details, "grid": grid, "kind": kind, "labels": labels,

@@ -124,6 +124,8 @@ pub struct RunOptions {
     pub labels: LabelSelection,
     /// DICOM SeriesInstanceUID to read when a folder holds several series.
     pub series_uid: Option<String>,
+    /// Accept a gantry-tilted DICOM series (sheared grid) instead of refusing it.
+    pub allow_tilt: bool,
     /// Frame of the written coordinates.
     pub space: Space,
     /// Connected-component filter per label: `all`, `largest`, `N` or `min=MM3`.
@@ -166,6 +168,7 @@ impl Default for RunOptions {
             threshold: None,
             labels: LabelSelection::All,
             series_uid: None,
+            allow_tilt: false,
             space: Space::Lps,
             keep: KeepRule::All,
             connectivity: Connectivity::Six,
@@ -205,6 +208,9 @@ pub struct Input {
     pub phantom: Option<Phantom>,
     /// Loader details (header fields) for reports and `info`.
     pub details: serde_json::Value,
+    /// One mask per segment when a DICOM SEG's segments overlap (then `image` is their
+    /// lossy union and [`extract_all`] extracts each mask on its own).
+    pub masks: Option<Vec<io::dicom::SegMask>>,
 }
 
 /// Loads `INPUT`: a `.nii`/`.nii.gz` path, or `phantom:NAME` (a built-in phantom or a
@@ -212,6 +218,15 @@ pub struct Input {
 ///
 /// `series_uid` picks one series when a DICOM folder holds several.
 pub fn load_input(source: &str, series_uid: Option<&str>) -> Result<Input> {
+    let dopts = io::dicom::DicomReadOptions {
+        series_uid: series_uid.map(str::to_string),
+        ..Default::default()
+    };
+    load_input_with(source, &dopts)
+}
+
+/// [`load_input`] with every DICOM reading option (series, tilt, spacing tolerance).
+pub fn load_input_with(source: &str, dopts: &io::dicom::DicomReadOptions) -> Result<Input> {
     if let Some(name) = source.strip_prefix("phantom:") {
         let ph = phantom::load(name)?;
         let labels = ph.voxelise();
@@ -225,17 +240,15 @@ pub fn load_input(source: &str, series_uid: Option<&str>) -> Result<Input> {
             source: source.to_string(),
             phantom: Some(ph),
             details,
+            masks: None,
         });
     }
     let path = Path::new(source);
     let lower = source.to_ascii_lowercase();
     let is_nifti = lower.ends_with(".nii") || lower.ends_with(".nii.gz");
     if path.is_dir() || (!is_nifti && is_dicom_file(path)) {
-        let dopts = io::dicom::DicomReadOptions {
-            series_uid: series_uid.map(str::to_string),
-            ..Default::default()
-        };
-        let (image, info) = io::dicom::read(path, &dopts)?;
+        let d = io::dicom::read_input(path, dopts)?;
+        let (image, info) = (d.image, d.info);
         let mut details = serde_json::to_value(&info).unwrap_or_default();
         if let Some(o) = details.as_object_mut() {
             o.insert("format".into(), "dicom".into());
@@ -245,6 +258,7 @@ pub fn load_input(source: &str, series_uid: Option<&str>) -> Result<Input> {
             source: source.to_string(),
             phantom: None,
             details,
+            masks: d.masks,
         });
     }
     if !is_nifti {
@@ -269,6 +283,7 @@ pub fn load_input(source: &str, series_uid: Option<&str>) -> Result<Input> {
         source: source.to_string(),
         phantom: None,
         details,
+        masks: None,
     })
 }
 
@@ -501,6 +516,25 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
         return finish(surfaces, voxel_volume, src);
     }
 
+    // Overlapping DICOM SEG segments: one mask each, extracted on its own.
+    if let (Some(masks), None) = (&input.masks, opts.threshold) {
+        let present: Vec<(u16, usize)> = masks
+            .iter()
+            .map(|m| (m.info.number, count_nonzero(&m.mask)))
+            .filter(|(_, c)| *c > 0)
+            .collect();
+        for (label, count) in select_labels(&present, &opts.labels, src)? {
+            let m = masks
+                .iter()
+                .find(|m| m.info.number == label)
+                .expect("selected from masks");
+            let mut mask = m.mask.clone();
+            let s = surface_of_mask(&mut mask, label, &m.info.label, count, opts, timings);
+            surfaces.push(s);
+        }
+        return finish(surfaces, voxel_volume, src);
+    }
+
     // Label route.
     let t = Instant::now();
     let owned;
@@ -535,37 +569,52 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
         let t = Instant::now();
         labels.mask_into(label, &mut mask);
         timings.add("labels", t);
-        let (voxel_count, components) = match opts.keep {
-            KeepRule::All => (count, None),
-            keep => {
-                let t = Instant::now();
-                let copts = ComponentOptions {
-                    connectivity: opts.connectivity,
-                    keep,
-                };
-                let r = components::filter_mask_in_place(&mut mask, &copts);
-                timings.add("components", t);
-                (r.kept_count as usize, Some(r))
-            }
-        };
-        let t = Instant::now();
-        let mesh = match opts.method {
-            Method::Cuberille => cuberille(&mask, &CuberilleOptions::default()),
-            Method::Mc => marching_cubes(&mask, &McOptions::default()),
-        };
-        timings.add("extract", t);
-        surfaces.push(ExtractedSurface {
-            label,
-            name: labels.name_of(label),
-            mesh,
-            voxel_count,
-            components,
-            smoothing: None,
-            decimation: None,
-            hausdorff_to_extracted_mm: None,
-        });
+        let name = labels.name_of(label);
+        surfaces.push(surface_of_mask(
+            &mut mask, label, &name, count, opts, timings,
+        ));
     }
     finish(surfaces, voxel_volume, src)
+}
+
+/// Component filter (when `keep` is not `all`) and extraction of one label's mask.
+fn surface_of_mask(
+    mask: &mut Volume<u8>,
+    label: u16,
+    name: &str,
+    count: usize,
+    opts: &RunOptions,
+    timings: &mut Timings,
+) -> ExtractedSurface {
+    let (voxel_count, components) = match opts.keep {
+        KeepRule::All => (count, None),
+        keep => {
+            let t = Instant::now();
+            let copts = ComponentOptions {
+                connectivity: opts.connectivity,
+                keep,
+            };
+            let r = components::filter_mask_in_place(mask, &copts);
+            timings.add("components", t);
+            (r.kept_count as usize, Some(r))
+        }
+    };
+    let t = Instant::now();
+    let mesh = match opts.method {
+        Method::Cuberille => cuberille(mask, &CuberilleOptions::default()),
+        Method::Mc => marching_cubes(mask, &McOptions::default()),
+    };
+    timings.add("extract", t);
+    ExtractedSurface {
+        label,
+        name: name.to_string(),
+        mesh,
+        voxel_count,
+        components,
+        smoothing: None,
+        decimation: None,
+        hausdorff_to_extracted_mm: None,
+    }
 }
 
 fn finish(surfaces: Vec<ExtractedSurface>, voxel_volume: f64, src: &str) -> Result<Extracted> {
@@ -771,7 +820,12 @@ pub fn run(
     }
     let mut timings = Timings::default();
     let t = Instant::now();
-    let input = load_input(source, opts.series_uid.as_deref())?;
+    let dopts = io::dicom::DicomReadOptions {
+        series_uid: opts.series_uid.clone(),
+        allow_tilt: opts.allow_tilt,
+        ..Default::default()
+    };
+    let input = load_input_with(source, &dopts)?;
     timings.add("load", t);
     let mut ex = extract_all(&input, opts, &mut timings)?;
     post_process(&mut ex, input.image.grid(), opts, &mut timings);

@@ -27,13 +27,13 @@
 //!   (label = segment number) and refuses overlap, naming the two segments.
 
 use super::util::{
-    cielab_to_rgb, items, opt_f64s, opt_str, opt_uint, req_f64s, req_uint, tag_name,
+    cielab_to_rgb, functional, items, opt_f64s, opt_str, opt_uint, req_f64s, req_uint, seq_item,
+    tag_name,
 };
 use super::{open_full, DicomInfo};
 use crate::error::{Error, Result};
 use crate::volume::{Grid, LabelInfo, LabelMap, Volume};
 use dicom_dictionary_std::tags;
-use dicom_object::InMemDicomObject;
 use glam::{DMat3, DVec3};
 use std::path::Path;
 
@@ -59,21 +59,6 @@ pub struct SegMask {
     pub info: SegmentInfo,
     /// Its voxels.
     pub mask: Volume<u8>,
-}
-
-fn seq_item(obj: &InMemDicomObject, tag: dicom_core::Tag) -> Option<&InMemDicomObject> {
-    items(obj, tag).first()
-}
-
-/// Looks `inner` up in the per-frame item's `outer` sequence, else in the shared one.
-fn functional<'a>(
-    frame: Option<&'a InMemDicomObject>,
-    shared: Option<&'a InMemDicomObject>,
-    outer: dicom_core::Tag,
-) -> Option<&'a InMemDicomObject> {
-    frame
-        .and_then(|f| seq_item(f, outer))
-        .or_else(|| shared.and_then(|s| seq_item(s, outer)))
 }
 
 /// Reads a DICOM SEG file into one mask per segment (see the module docs).
@@ -374,6 +359,7 @@ pub fn read_seg(path: &Path) -> Result<(Vec<SegMask>, DicomInfo)> {
         tilt_degrees: 0.0,
         warnings: Vec::new(),
         segments: segments.clone(),
+        source: path.display().to_string(),
     };
     let out = segments
         .into_iter()
@@ -386,27 +372,64 @@ pub fn read_seg(path: &Path) -> Result<(Vec<SegMask>, DicomInfo)> {
     Ok((out, info))
 }
 
-/// Merges SEG masks into one label map (label = SegmentNumber, name = SegmentLabel,
-/// colour from CIELab). Overlapping segments are an error naming both (and the voxel
-/// count), since one label per voxel cannot hold them: extract the masks separately.
-pub fn seg_to_labelmap(path: &Path, masks: &[SegMask]) -> Result<LabelMap> {
+/// Voxel counts of every overlapping pair of segments `(a, b)` (segment numbers,
+/// `a` listed first in `masks`); empty when no voxel is in two segments.
+pub fn seg_overlaps(masks: &[SegMask]) -> Vec<((u16, u16), usize)> {
+    let mut out = Vec::new();
+    for (x, a) in masks.iter().enumerate() {
+        for b in &masks[x + 1..] {
+            let n = a
+                .mask
+                .as_fortran_slice()
+                .iter()
+                .zip(b.mask.as_fortran_slice())
+                .filter(|(p, q)| **p != 0 && **q != 0)
+                .count();
+            if n > 0 {
+                out.push(((a.info.number, b.info.number), n));
+            }
+        }
+    }
+    out
+}
+
+/// All segments painted into one label map in SegmentSequence order (a later segment
+/// overwrites an earlier one where they overlap), with the label table. Lossy when
+/// segments overlap: for grids and summaries only; [`seg_to_labelmap`] refuses overlap.
+pub fn seg_union(path: &Path, masks: &[SegMask]) -> Result<LabelMap> {
     let Some(first) = masks.first() else {
         return Err(Error::Empty(format!("{}: no segment", path.display())));
     };
     let grid = first.mask.grid;
     let mut data = vec![0u16; grid.len()];
-    let mut overlaps: std::collections::BTreeMap<(u16, u16), usize> = Default::default();
     for m in masks {
         for (d, &v) in data.iter_mut().zip(m.mask.as_fortran_slice()) {
             if v != 0 {
-                if *d != 0 && *d != m.info.number {
-                    *overlaps.entry((*d, m.info.number)).or_default() += 1;
-                }
                 *d = m.info.number;
             }
         }
     }
-    if let Some(((a, b), n)) = overlaps.iter().next() {
+    let table = masks
+        .iter()
+        .map(|m| LabelInfo {
+            value: m.info.number,
+            name: m.info.label.clone(),
+            color: m.info.color,
+        })
+        .collect();
+    Ok(LabelMap {
+        volume: Volume::from_fortran_vec(grid, data),
+        table,
+    })
+}
+
+/// Merges SEG masks into one label map (label = SegmentNumber, name = SegmentLabel,
+/// colour from CIELab). Overlapping segments are an error naming both (and the voxel
+/// count), since one label per voxel cannot hold them: extract the masks separately
+/// ([`super::read_input`] does so).
+pub fn seg_to_labelmap(path: &Path, masks: &[SegMask]) -> Result<LabelMap> {
+    let overlaps = seg_overlaps(masks);
+    if let Some(((a, b), n)) = overlaps.first() {
         let name = |x: u16| {
             masks
                 .iter()
@@ -425,16 +448,5 @@ pub fn seg_to_labelmap(path: &Path, masks: &[SegMask]) -> Result<LabelMap> {
             ),
         ));
     }
-    let table = masks
-        .iter()
-        .map(|m| LabelInfo {
-            value: m.info.number,
-            name: m.info.label.clone(),
-            color: m.info.color,
-        })
-        .collect();
-    Ok(LabelMap {
-        volume: Volume::from_fortran_vec(grid, data),
-        table,
-    })
+    seg_union(path, masks)
 }

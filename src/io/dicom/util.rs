@@ -105,6 +105,23 @@ pub(crate) fn items(obj: &InMemDicomObject, tag: Tag) -> &[InMemDicomObject] {
         .unwrap_or(&[])
 }
 
+/// The first item of sequence `tag`, if any.
+pub(crate) fn seq_item(obj: &InMemDicomObject, tag: Tag) -> Option<&InMemDicomObject> {
+    items(obj, tag).first()
+}
+
+/// A functional group macro (PS3.3 C.7.6.16): the first item of sequence `outer` in the
+/// per-frame item `frame`, else in the shared item.
+pub(crate) fn functional<'a>(
+    frame: Option<&'a InMemDicomObject>,
+    shared: Option<&'a InMemDicomObject>,
+    outer: Tag,
+) -> Option<&'a InMemDicomObject> {
+    frame
+        .and_then(|f| seq_item(f, outer))
+        .or_else(|| shared.and_then(|s| seq_item(s, outer)))
+}
+
 /// Formats a decimal string (DS) value in at most 16 characters with as many
 /// significant digits as fit.
 pub(crate) fn ds(v: f64) -> String {

@@ -1,9 +1,10 @@
-//! Writers: a single-frame CT/MR series (one file per slice) and a BINARY DICOM SEG.
+//! Writers: a single-frame CT/MR series (one file per slice), an enhanced multi-frame
+//! CT/MR image (one file, functional groups) and a BINARY DICOM SEG.
 
 use super::util::{ds, ds_multi, new_uid, rgb_to_cielab};
 use crate::error::{Error, Result};
 use crate::io::atomic::write_atomic;
-use crate::volume::{Grid, LabelMap, Volume};
+use crate::volume::{Grid, LabelInfo, LabelMap, Volume};
 use dicom_core::value::{DataSetSequence, PrimitiveValue};
 use dicom_core::{DataElement, Length, Tag, VR};
 use dicom_dictionary_std::{tags, uids};
@@ -282,6 +283,183 @@ pub fn write_series(
     Ok(out)
 }
 
+/// Options for [`write_enhanced`].
+#[derive(Debug, Clone, Default)]
+pub struct EnhancedWriteOptions {
+    /// UIDs, modality, description, rescale; `shuffle_seed` permutes the **frame order**
+    /// (frame `f` of the file holds slice `perm[f]`).
+    pub series: SeriesWriteOptions,
+    /// Put PlaneOrientation, PixelMeasures and PixelValueTransformation in every
+    /// per-frame item instead of the shared item (both layouts are legal).
+    pub per_frame_groups: bool,
+}
+
+/// Stored int16 samples (little endian) of one slice.
+fn quantise(slice: &[f32], slope: f64, inter: f64) -> Result<Vec<u8>> {
+    let mut bytes = Vec::with_capacity(slice.len() * 2);
+    for &v in slice {
+        let s = ((v as f64 - inter) / slope).round();
+        if !(s >= i16::MIN as f64 && s <= i16::MAX as f64) {
+            return Err(Error::Usage(format!(
+                "value {v} does not fit int16 with slope {slope} and intercept {inter}"
+            )));
+        }
+        bytes.extend_from_slice(&(s as i16).to_le_bytes());
+    }
+    Ok(bytes)
+}
+
+/// Writes `vol` as one Enhanced CT (or MR) Image Storage file (PS3.3 A.38 / A.36):
+/// NumberOfFrames = k slices, per-frame PlanePositionSequence (world centre of voxel
+/// `(0, 0, k)`) and FrameContentSequence (InStackPositionNumber = k + 1), orientation,
+/// pixel measures (PixelSpacing row spacing first, SliceThickness, SpacingBetweenSlices)
+/// and rescale shared or per frame ([`EnhancedWriteOptions::per_frame_groups`]), frames
+/// stored in a permuted order when `series.shuffle_seed` is set. int16 samples as in
+/// [`write_series`]. Test data: no DimensionOrganizationSequence, no acquisition modules.
+pub fn write_enhanced(path: &Path, vol: &Volume<f32>, opts: &EnhancedWriteOptions) -> Result<()> {
+    let so = &opts.series;
+    let g = vol.grid;
+    g.validate().map_err(|source| Error::Grid {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let (row, col) = plane_cosines(&g, path)?;
+    let (slope, inter) = (so.rescale_slope, so.rescale_intercept);
+    if !(slope.is_finite() && slope != 0.0 && inter.is_finite()) {
+        return Err(Error::Usage(format!(
+            "rescale slope {slope} / intercept {inter}: expected a finite non-zero slope"
+        )));
+    }
+    let [nx, ny, nz] = g.dims;
+    if nx > 65535 || ny > 65535 {
+        return Err(Error::Usage(format!(
+            "slice {nx}×{ny} exceeds DICOM's 65535 rows/columns"
+        )));
+    }
+    let order: Vec<usize> = match so.shuffle_seed {
+        Some(s) => permutation(nz, s),
+        None => (0..nz).collect(),
+    };
+    let (sop_class, modality) = match so.modality {
+        Modality::Ct => (uids::ENHANCED_CT_IMAGE_STORAGE, "CT"),
+        Modality::Mr => (uids::ENHANCED_MR_IMAGE_STORAGE, "MR"),
+    };
+    let data = vol.as_fortran_slice();
+    let lin = g.linear();
+    let plane = nx * ny;
+    let mut orient = InMemDicomObject::new_empty();
+    orient.put(el(
+        tags::IMAGE_ORIENTATION_PATIENT,
+        VR::DS,
+        ds_multi(&[row.x, row.y, row.z, col.x, col.y, col.z]),
+    ));
+    let mut measures = InMemDicomObject::new_empty();
+    measures.put(el(
+        tags::PIXEL_SPACING,
+        VR::DS,
+        ds_multi(&[g.spacing[1], g.spacing[0]]),
+    ));
+    measures.put(el(tags::SLICE_THICKNESS, VR::DS, ds(g.slice_spacing())));
+    measures.put(el(
+        tags::SPACING_BETWEEN_SLICES,
+        VR::DS,
+        ds(g.slice_spacing()),
+    ));
+    let mut pvt = InMemDicomObject::new_empty();
+    pvt.put(el(tags::RESCALE_INTERCEPT, VR::DS, ds(inter)));
+    pvt.put(el(tags::RESCALE_SLOPE, VR::DS, ds(slope)));
+    pvt.put(el(
+        tags::RESCALE_TYPE,
+        VR::LO,
+        if so.modality == Modality::Ct {
+            "HU"
+        } else {
+            "US"
+        },
+    ));
+    let groups = vec![
+        seq(tags::PLANE_ORIENTATION_SEQUENCE, vec![orient]),
+        seq(tags::PIXEL_MEASURES_SEQUENCE, vec![measures]),
+        seq(tags::PIXEL_VALUE_TRANSFORMATION_SEQUENCE, vec![pvt]),
+    ];
+    let mut pixels = Vec::with_capacity(plane * nz * 2);
+    let mut frames = Vec::with_capacity(nz);
+    for &k in &order {
+        let bytes = quantise(&data[k * plane..(k + 1) * plane], slope, inter)?;
+        pixels.extend_from_slice(&bytes);
+        let pos = g.origin + lin.z_axis * k as f64;
+        let mut pp = InMemDicomObject::new_empty();
+        pp.put(el(
+            tags::IMAGE_POSITION_PATIENT,
+            VR::DS,
+            ds_multi(&pos.to_array()),
+        ));
+        let mut fc = InMemDicomObject::new_empty();
+        fc.put(DataElement::new(
+            tags::IN_STACK_POSITION_NUMBER,
+            VR::UL,
+            PrimitiveValue::U32([k as u32 + 1].into_iter().collect()),
+        ));
+        fc.put(DataElement::new(
+            tags::DIMENSION_INDEX_VALUES,
+            VR::UL,
+            PrimitiveValue::U32([k as u32 + 1].into_iter().collect()),
+        ));
+        let mut frame = InMemDicomObject::new_empty();
+        frame.put(seq(tags::FRAME_CONTENT_SEQUENCE, vec![fc]));
+        frame.put(seq(tags::PLANE_POSITION_SEQUENCE, vec![pp]));
+        if opts.per_frame_groups {
+            for e in &groups {
+                frame.put(e.clone());
+            }
+        }
+        frames.push(frame);
+    }
+    let mut obj = InMemDicomObject::new_empty();
+    common(
+        &mut obj,
+        sop_class,
+        &new_uid(),
+        modality,
+        &so.study_uid.clone().unwrap_or_else(new_uid),
+        &so.series_uid.clone().unwrap_or_else(new_uid),
+        &so.frame_of_reference_uid.clone().unwrap_or_else(new_uid),
+        &so.description,
+    );
+    obj.put(el(
+        tags::IMAGE_TYPE,
+        VR::CS,
+        "ORIGINAL\\PRIMARY\\VOLUME\\NONE",
+    ));
+    obj.put(el(tags::SERIES_NUMBER, VR::IS, "1"));
+    obj.put(el(tags::INSTANCE_NUMBER, VR::IS, "1"));
+    obj.put(el(tags::CONTENT_DATE, VR::DA, "20260101"));
+    obj.put(el(tags::CONTENT_TIME, VR::TM, "000000"));
+    obj.put(el(tags::NUMBER_OF_FRAMES, VR::IS, nz.to_string()));
+    obj.put(el_u16(tags::SAMPLES_PER_PIXEL, &[1]));
+    obj.put(el(tags::PHOTOMETRIC_INTERPRETATION, VR::CS, "MONOCHROME2"));
+    obj.put(el_u16(tags::ROWS, &[ny as u16]));
+    obj.put(el_u16(tags::COLUMNS, &[nx as u16]));
+    obj.put(el_u16(tags::BITS_ALLOCATED, &[16]));
+    obj.put(el_u16(tags::BITS_STORED, &[16]));
+    obj.put(el_u16(tags::HIGH_BIT, &[15]));
+    obj.put(el_u16(tags::PIXEL_REPRESENTATION, &[1]));
+    let mut shared = InMemDicomObject::new_empty();
+    if !opts.per_frame_groups {
+        for e in groups {
+            shared.put(e);
+        }
+    }
+    obj.put(seq(tags::SHARED_FUNCTIONAL_GROUPS_SEQUENCE, vec![shared]));
+    obj.put(seq(tags::PER_FRAME_FUNCTIONAL_GROUPS_SEQUENCE, frames));
+    obj.put(DataElement::new(
+        tags::PIXEL_DATA,
+        VR::OW,
+        PrimitiveValue::from(pixels),
+    ));
+    write_file(path, obj)
+}
+
 /// Options for [`write_seg`].
 #[derive(Debug, Clone)]
 pub struct SegWriteOptions {
@@ -321,7 +499,74 @@ pub fn write_seg(
     labels: &LabelMap,
     opts: &SegWriteOptions,
 ) -> Result<Vec<(u16, u16)>> {
-    let g = labels.volume.grid;
+    let present: Vec<u16> = labels.label_counts().into_iter().map(|(l, _)| l).collect();
+    if present.is_empty() {
+        return Err(Error::Empty(format!(
+            "{}: no non-zero label to write as a segment",
+            path.display()
+        )));
+    }
+    let segs: Vec<LabelInfo> = present
+        .iter()
+        .map(|&l| LabelInfo {
+            value: l,
+            name: labels.name_of(l),
+            color: labels
+                .table
+                .iter()
+                .find(|e| e.value == l)
+                .and_then(|e| e.color),
+        })
+        .collect();
+    let data = labels.volume.as_fortran_slice();
+    write_seg_with(
+        path,
+        &labels.volume.grid,
+        &segs,
+        &|si, n| data[n] == present[si],
+        opts,
+    )?;
+    Ok(present
+        .iter()
+        .enumerate()
+        .map(|(si, &l)| (l, (si + 1) as u16))
+        .collect())
+}
+
+/// Writes one segment per mask (SegmentNumber 1, 2, … in order; name and colour from
+/// its [`LabelInfo`], whose `value` is ignored), like [`write_seg`] — but the masks may
+/// **overlap**, as they may in a real SEG. All masks must share one grid.
+pub fn write_seg_masks(
+    path: &Path,
+    masks: &[(LabelInfo, &Volume<u8>)],
+    opts: &SegWriteOptions,
+) -> Result<()> {
+    let Some((_, first)) = masks.first() else {
+        return Err(Error::Empty(format!(
+            "{}: no mask to write",
+            path.display()
+        )));
+    };
+    if masks.iter().any(|(_, m)| m.grid != first.grid) {
+        return Err(Error::Usage(format!(
+            "{}: every mask of a SEG must be on the same grid",
+            path.display()
+        )));
+    }
+    let segs: Vec<LabelInfo> = masks.iter().map(|(i, _)| i.clone()).collect();
+    let data: Vec<&[u8]> = masks.iter().map(|(_, m)| m.as_fortran_slice()).collect();
+    write_seg_with(path, &first.grid, &segs, &|si, n| data[si][n] != 0, opts)
+}
+
+/// The SEG writer: segment `si` holds voxel `n` (Fortran index) when `inside(si, n)`.
+fn write_seg_with(
+    path: &Path,
+    grid: &Grid,
+    segs: &[LabelInfo],
+    inside: &dyn Fn(usize, usize) -> bool,
+    opts: &SegWriteOptions,
+) -> Result<()> {
+    let g = *grid;
     g.validate().map_err(|source| Error::Grid {
         path: path.to_path_buf(),
         source,
@@ -333,26 +578,15 @@ pub fn write_seg(
             "slice {nx}×{ny} exceeds DICOM's 65535 rows/columns"
         )));
     }
-    let present: Vec<u16> = labels.label_counts().into_iter().map(|(l, _)| l).collect();
-    if present.is_empty() {
-        return Err(Error::Empty(format!(
-            "{}: no non-zero label to write as a segment",
-            path.display()
-        )));
-    }
-    let data = labels.volume.as_fortran_slice();
     let lin = g.linear();
     let plane = nx * ny;
     let mut bits: Vec<u8> = Vec::new();
     let mut nbits = 0usize;
     let mut frames = Vec::new();
     let mut segments = Vec::new();
-    let mut mapping = Vec::new();
-    for (si, &label) in present.iter().enumerate() {
+    for (si, info) in segs.iter().enumerate() {
         let number = (si + 1) as u16;
-        mapping.push((label, number));
-        let info = labels.table.iter().find(|e| e.value == label);
-        let name = labels.name_of(label);
+        let name = info.name.clone();
         let mut seg = InMemDicomObject::new_empty();
         seg.put(el_u16(tags::SEGMENT_NUMBER, &[number]));
         seg.put(el(tags::SEGMENT_LABEL, VR::LO, name.clone()));
@@ -372,7 +606,7 @@ pub fn write_seg(
             tags::SEGMENTED_PROPERTY_TYPE_CODE_SEQUENCE,
             vec![code("85756007", "SCT", "Tissue")],
         ));
-        if let Some(c) = info.and_then(|e| e.color) {
+        if let Some(c) = info.color {
             seg.put(el_u16(
                 tags::RECOMMENDED_DISPLAY_CIE_LAB_VALUE,
                 &rgb_to_cielab(c),
@@ -380,14 +614,14 @@ pub fn write_seg(
         }
         segments.push(seg);
         for k in 0..nz {
-            let s = &data[k * plane..(k + 1) * plane];
-            let any = s.contains(&label);
+            let base = k * plane;
+            let any = (base..base + plane).any(|n| inside(si, n));
             if !any && opts.omit_empty_frames {
                 continue;
             }
             bits.resize((nbits + plane).div_ceil(8), 0);
-            for (p, &v) in s.iter().enumerate() {
-                if v == label {
+            for p in 0..plane {
+                if inside(si, base + p) {
                     let b = nbits + p;
                     bits[b / 8] |= 1 << (b % 8);
                 }
@@ -485,5 +719,5 @@ pub fn write_seg(
         PrimitiveValue::from(bits),
     ));
     write_file(path, obj)?;
-    Ok(mapping)
+    Ok(())
 }
