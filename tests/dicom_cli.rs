@@ -82,9 +82,10 @@ fn allow_tilt_builds_the_sheared_grid_and_places_the_ball_right() {
         .iter()
         .fold(DVec3::ZERO, |a, p| a + p.as_dvec3())
         / n;
-    let truth = DVec3::new(0.25, -0.4, 0.15); // sphere.toml centre
-                                              // Vertex centroid of a closed MC sphere: measured 0.01 mm off; an unsheared
-                                              // (normal-axis) grid would put it 20·sin 15° ≈ 5 mm away at the far cap.
+    // sphere.toml's centre. Vertex centroid of the closed MC sphere: measured 0.028 mm
+    // off. Reading the stack with k along the normal instead would shift slice k by
+    // k · 1.5 · sin 15° in-plane: ≈ 6 mm at the ball's centre (k ≈ 16).
+    let truth = DVec3::new(0.25, -0.4, 0.15);
     eprintln!("tilted ball: centroid error {:.4} mm", (c - truth).length());
     assert!((c - truth).length() < 0.1, "centroid {c} vs {truth}");
     let ok = medsurf(&["info", s, "--allow-tilt", "--json"]);
@@ -139,8 +140,11 @@ fn threshold_on_a_ct_series_with_negative_hu_matches_the_analytic_volume() {
     let ball = run(&series, "0:3071", "ball");
     let v = ball["voxel_volume_mm3"].as_f64().unwrap();
     // Half-level threshold of a partial-volume image on 1 mm voxels, r = 20 mm:
-    // measured within 0.1 %; bound 0.5 % (a 0.05 mm radius bias would give 0.75 %).
-    eprintln!("threshold ball: {v:.2} mm³ vs exact {exact:.2} ({:+.5})", (v - exact) / exact);
+    // measured +0.11 %; bound 0.5 % (a 0.05 mm radius bias would give 0.75 %).
+    eprintln!(
+        "threshold ball: {v:.2} mm³ vs exact {exact:.2} ({:+.5})",
+        (v - exact) / exact
+    );
     assert!(((v - exact) / exact).abs() < 0.005, "{v} vs {exact}");
     assert!(((ball["volume_mm3"].as_f64().unwrap() - v) / v).abs() < 1e-9);
     // A window wholly in negative HU: the complement (air around the ball).

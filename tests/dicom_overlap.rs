@@ -74,10 +74,13 @@ fn two_overlapping_balls_give_two_closed_surfaces_of_the_right_volume() {
         // Each surface holds all its own voxels (nothing overwritten by the other).
         let n = mask.as_fortran_slice().iter().filter(|&&v| v != 0).count();
         assert_eq!(s.voxel_count, n, "{name}");
-        // Binary-mask MC on r = 10 voxels: measured −0.5 % (two-sided 1.5 % bound, the
-        // same order as the voxel count's own error against the ball).
+        // Binary-mask MC on r = 10 voxels: measured −0.25 % for both balls; bound 1.5 %
+        // (a 0.05 mm radius bias alone gives 1.5 %).
         let rel = (s.volume_mm3 - exact) / exact;
-        eprintln!("{name}: MC volume {:.2} mm³, exact {exact:.2}, rel {rel:+.5}", s.volume_mm3);
+        eprintln!(
+            "{name}: MC volume {:.2} mm³, exact {exact:.2}, rel {rel:+.5}",
+            s.volume_mm3
+        );
         assert!(
             rel.abs() < 0.015,
             "{name}: volume {} vs {exact} ({rel:+.4})",
