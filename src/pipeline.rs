@@ -13,6 +13,9 @@ use crate::decimate::{decimate_qem, QemOptions, QemStats};
 use crate::error::{Error, Result};
 use crate::extract::cuberille::{cuberille, CuberilleOptions};
 use crate::extract::marching_cubes::{marching_cubes, McOptions};
+use crate::extract::precise_marching_cubes::{
+    mask_to_field, precise_marching_cubes, PmcOptions, DEFAULT_MASK_SIGMA_MM,
+};
 use crate::io::vtk::VtkWriteOptions;
 use crate::io::{self, Image, Space};
 use crate::mesh::{Attribute, Mesh};
@@ -34,6 +37,9 @@ pub enum Method {
     /// Topologically consistent marching cubes.
     #[default]
     Mc,
+    /// Precise marching cubes: refined to within `pmc_epsilon` of the trilinear
+    /// isosurface; masks are Gaussian pre-filtered (`pmc_sigma_mm`) and taken at 0.5.
+    Pmc,
 }
 
 /// Which labels to extract. Written as `"all"` or a list `[1, 3]` in presets and reports.
@@ -156,6 +162,10 @@ pub struct RunOptions {
     pub compress: bool,
     /// Also measure against the analytic truth when the input is a phantom.
     pub measure_truth: bool,
+    /// `pmc`: largest distance of the triangles to the trilinear isosurface, voxel units.
+    pub pmc_epsilon: f64,
+    /// `pmc` on masks: σ (mm) of the Gaussian pre-filter (`mask_to_field`).
+    pub pmc_sigma_mm: f64,
 }
 
 impl Default for RunOptions {
@@ -180,6 +190,8 @@ impl Default for RunOptions {
             max_error_mm: None,
             compress: true,
             measure_truth: true,
+            pmc_epsilon: PmcOptions::default().epsilon,
+            pmc_sigma_mm: DEFAULT_MASK_SIGMA_MM,
         }
     }
 }
@@ -443,6 +455,25 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
     let voxel_volume = grid.voxel_volume();
     let src = &input.source;
     let mut surfaces = Vec::new();
+    if opts.method == Method::Pmc {
+        if !(opts.pmc_epsilon.is_finite() && opts.pmc_epsilon > 0.0) {
+            return Err(Error::Usage(format!(
+                "--pmc-epsilon {}: expected a finite value > 0 (voxel units)",
+                opts.pmc_epsilon
+            )));
+        }
+        if !(opts.pmc_sigma_mm.is_finite() && opts.pmc_sigma_mm >= 0.0) {
+            return Err(Error::Usage(format!(
+                "--pmc-sigma {}: expected a finite value >= 0 (mm)",
+                opts.pmc_sigma_mm
+            )));
+        }
+    }
+    let pmc_opts = |iso: f64| PmcOptions {
+        iso,
+        epsilon: opts.pmc_epsilon,
+        ..Default::default()
+    };
 
     // Scalar route: an isosurface of the intensities.
     if let Some(iso) = opts.iso {
@@ -462,10 +493,18 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
                 marching_cubes(v, &McOptions { iso }),
                 v.as_fortran_slice().iter().filter(|&&x| x >= iso).count(),
             ),
-            (Image::Labels(l), Method::Mc) => {
+            (Image::Scalar(v), Method::Pmc) => (
+                precise_marching_cubes(v, &pmc_opts(iso as f64)),
+                v.as_fortran_slice().iter().filter(|&&x| x >= iso).count(),
+            ),
+            (Image::Labels(l), m @ (Method::Mc | Method::Pmc)) => {
                 let v = &l.volume;
                 (
-                    marching_cubes(v, &McOptions { iso }),
+                    if m == Method::Mc {
+                        marching_cubes(v, &McOptions { iso })
+                    } else {
+                        precise_marching_cubes(v, &pmc_opts(iso as f64))
+                    },
                     v.as_fortran_slice()
                         .iter()
                         .filter(|&&x| x as f32 >= iso)
@@ -552,6 +591,9 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
         let mesh = match opts.method {
             Method::Cuberille => cuberille(&mask, &CuberilleOptions::default()),
             Method::Mc => marching_cubes(&mask, &McOptions::default()),
+            Method::Pmc => {
+                precise_marching_cubes(&mask_to_field(&mask, opts.pmc_sigma_mm), &pmc_opts(0.5))
+            }
         };
         timings.add("extract", t);
         surfaces.push(ExtractedSurface {
