@@ -562,7 +562,7 @@ impl TriangleIndex {
     /// bounding ball comes within `reach` are looked at.
     pub fn nearest_within(&self, p: DVec3, reach: f64) -> Option<Nearest> {
         let balls = self.balls.as_ref()?;
-        if !(reach > 0.0) {
+        if reach.is_nan() || reach <= 0.0 {
             return None;
         }
         let mut best: Option<Nearest> = None;

@@ -123,7 +123,9 @@ fn decimated_shared_surfaces_stay_closed_manifold_and_shared() {
     let (report, meshes) = run("phantom:three-labels", &o, dir.path());
     check_shared(&report, &meshes);
     for s in &report.surfaces {
-        let d = s.decimation.as_ref().expect("decimation ran");
+        let Some(medsurf::decimate::DecimationStats::Qem(d)) = s.decimation.as_ref() else {
+            panic!("label {}: no QEM decimation stats", s.label)
+        };
         assert!(
             (d.faces_after as f64) < 0.35 * d.faces_before as f64,
             "label {}: {} -> {} faces",
