@@ -1,11 +1,13 @@
-//! Multi-label separating surface (Nielson & Franke 1997): every label's surface is closed,
-//! 2-manifold and outward-oriented for any label pattern; its volume is exactly the voxel
-//! volume; interfaces are shared (same vertex ids, opposite orientation); distance to the
-//! analytic truth within the bound derived in `docs/multilabel.md`.
+//! Multi-label separating surface (Nielson & Franke 1997 and the hybrid with marching
+//! tetrahedra): every label's surface is closed, 2-manifold and outward-oriented for any
+//! label pattern; its volume is exactly the voxel volume (dual cells) or within the cut
+//! tetrahedra's volume of it (hybrid); interfaces are shared (same vertex ids, opposite
+//! orientation); flat interfaces are planar (hybrid); distance to the analytic truth within
+//! the bound derived in `docs/multilabel.md`.
 
 use glam::{DMat3, DVec3};
 use medsurf::extract::marching_cubes::{marching_cubes, McOptions};
-use medsurf::extract::multilabel::{separating_surface, MultilabelOptions};
+use medsurf::extract::multilabel::{separating_surface, MultilabelMethod, MultilabelOptions};
 use medsurf::metrics;
 use medsurf::phantom;
 use medsurf::shared_surface::SharedSurface;
@@ -33,10 +35,77 @@ fn counts(map: &LabelMap) -> HashMap<u16, usize> {
     map.label_counts().into_iter().collect()
 }
 
+fn opts(method: MultilabelMethod) -> MultilabelOptions {
+    MultilabelOptions { method }
+}
+
+/// The 6 Kuhn tetrahedra of the unit cube as corner codes (bit 0 = +x, 1 = +y, 2 = +z).
+fn kuhn_tets() -> Vec<[u8; 4]> {
+    [
+        [0, 1, 2],
+        [0, 2, 1],
+        [1, 0, 2],
+        [1, 2, 0],
+        [2, 0, 1],
+        [2, 1, 0],
+    ]
+    .iter()
+    .map(|p| [0u8, 1 << p[0], (1 << p[0]) | (1 << p[1]), 7])
+    .collect()
+}
+
+/// Per label, the number of lattice tetrahedra (padded lattice, background outside) with
+/// some but not all corners in the label: the hybrid and dual-cell regions of a label
+/// differ only inside these, each of volume 1/6 voxel.
+fn cut_tets(map: &LabelMap) -> HashMap<u16, usize> {
+    let [nx, ny, nz] = map.volume.grid.dims;
+    let d = map.volume.as_fortran_slice();
+    let at = |i: isize, j: isize, k: isize| -> u16 {
+        if i < 0 || j < 0 || k < 0 || i >= nx as isize || j >= ny as isize || k >= nz as isize {
+            0
+        } else {
+            d[i as usize + nx * (j as usize + ny * k as usize)]
+        }
+    };
+    let tets = kuhn_tets();
+    let mut out: HashMap<u16, usize> = HashMap::new();
+    for k in -1..nz as isize {
+        for j in -1..ny as isize {
+            for i in -1..nx as isize {
+                let l: [u16; 8] = std::array::from_fn(|c| {
+                    at(
+                        i + (c & 1) as isize,
+                        j + ((c >> 1) & 1) as isize,
+                        k + (c >> 2) as isize,
+                    )
+                });
+                if l.iter().all(|&v| v == l[0]) {
+                    continue;
+                }
+                for t in &tets {
+                    let lab = t.map(|c| l[c as usize]);
+                    let mut seen: Vec<u16> = lab.to_vec();
+                    seen.sort();
+                    seen.dedup();
+                    for v in seen {
+                        *out.entry(v).or_default() += 1;
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
 /// Checks every claim of the contract on one extraction; returns the per-label meshes.
-fn check_contract(map: &LabelMap, s: &SharedSurface) -> Result<(), TestCaseError> {
+fn check_contract(
+    map: &LabelMap,
+    s: &SharedSurface,
+    method: MultilabelMethod,
+) -> Result<(), TestCaseError> {
     let vv = map.volume.grid.voxel_volume();
     let c = counts(map);
+    let cut = cut_tets(map);
     let labels: Vec<u16> = c
         .keys()
         .copied()
@@ -53,7 +122,8 @@ fn check_contract(map: &LabelMap, s: &SharedSurface) -> Result<(), TestCaseError
         }
     }
     prop_assert!(used.iter().all(|&u| u), "unreferenced shared vertex");
-    // Per label: closed, 2-manifold, consistently oriented, exact volume.
+    // Per label: closed, 2-manifold, consistently oriented, volume exact (dual cells) or
+    // within the volume of the label's cut tetrahedra of it (hybrid).
     let mut faces_of: HashMap<(u16, u16), BTreeSet<[u32; 3]>> = HashMap::new();
     let mut verts_of: HashMap<u16, BTreeSet<u32>> = HashMap::new();
     for &l in &labels {
@@ -62,7 +132,10 @@ fn check_contract(map: &LabelMap, s: &SharedSurface) -> Result<(), TestCaseError
         prop_assert!(t.closed() && t.manifold(), "label {}: {:?}", l, t);
         let v = metrics::enclosed_volume(&m);
         let want = c[&l] as f64 * vv;
-        let tol = (1e-9 * want).max(f32_volume_bound(&m));
+        let mut tol = (1e-9 * want).max(f32_volume_bound(&m));
+        if method == MultilabelMethod::Hybrid {
+            tol += cut[&l] as f64 * vv / 6.0;
+        }
         prop_assert!(
             (v - want).abs() <= tol,
             "label {}: volume {} vs {} voxels × {} = {} (tol {})",
@@ -154,9 +227,11 @@ proptest! {
     #![proptest_config(ProptestConfig { cases: 400, ..ProptestConfig::default() })]
 
     #[test]
-    fn every_label_closed_manifold_exact_volume_shared(map in label_map()) {
-        let s = separating_surface(&map, &[], &MultilabelOptions::default());
-        check_contract(&map, &s)?;
+    fn every_label_closed_manifold_volume_shared(map in label_map()) {
+        for method in [MultilabelMethod::Hybrid, MultilabelMethod::DualCells] {
+            let s = separating_surface(&map, &[], &opts(method));
+            check_contract(&map, &s, method)?;
+        }
     }
 
     /// Only listed labels are extracted; the others become background.
@@ -169,7 +244,7 @@ proptest! {
                 *v = 0;
             }
         }
-        check_contract(&m, &s)?;
+        check_contract(&m, &s, MultilabelMethod::Hybrid)?;
         prop_assert_eq!(s, separating_surface(&m, &[], &MultilabelOptions::default()));
     }
 }
@@ -193,33 +268,118 @@ proptest! {
     }
 }
 
-/// The cell of one voxel is its barycentric dual cell: volume exactly 1 voxel, and the
-/// vertices are distinct (no duplicated shared vertex).
+/// One voxel. Dual cells: its barycentric dual cell, volume exactly 1 voxel. Hybrid: every
+/// one of its 24 tetrahedra is split 1–3, one midpoint triangle each: a closed polyhedron
+/// on the 14 edge midpoints enclosing 24 × (1/6)(1/2)³ = 1/2 voxel. Vertices distinct.
 #[test]
-fn single_voxel_cell_is_one_voxel_and_a_sphere() {
+fn single_voxel_cell() {
     let g = Grid::new([3, 3, 3], [1.0; 3], DVec3::ZERO);
     let mut data = vec![0u16; 27];
     data[13] = 5;
     let map = LabelMap::new(Volume::from_fortran_vec(g, data));
-    let s = separating_surface(&map, &[], &MultilabelOptions::default());
-    let (m, _) = s.label_mesh(5);
-    let t = metrics::topology(&m);
-    assert!(t.closed() && t.manifold() && t.euler == 2, "{t:?}");
-    assert!((metrics::enclosed_volume(&m) - 1.0).abs() < 1e-6);
     // In the Freudenthal triangulation a lattice point has 14 edges (7 directions, both
     // ways), 24 tetrahedra and 36 faces (3 per tetrahedron at the point, each shared by
-    // 2): one vertex each; 2 triangles per (cut edge, tetrahedron), 3 cut edges per
-    // tetrahedron.
-    assert_eq!(m.num_vertices(), 14 + 36 + 24);
-    assert_eq!(m.num_faces(), 24 * 3 * 2);
-    let mut pos: Vec<[u32; 3]> = s
-        .positions
-        .iter()
-        .map(|p| p.to_array().map(f32::to_bits))
-        .collect();
-    pos.sort();
-    pos.dedup();
-    assert_eq!(pos.len(), s.num_vertices(), "duplicated vertex positions");
+    // 2): one vertex each; dual cells: 2 triangles per (cut edge, tetrahedron), 3 cut edges
+    // per tetrahedron.
+    for (method, nv, nf, vol) in [
+        (MultilabelMethod::DualCells, 14 + 36 + 24, 24 * 3 * 2, 1.0),
+        (MultilabelMethod::Hybrid, 14, 24, 0.5),
+    ] {
+        let s = separating_surface(&map, &[], &opts(method));
+        let (m, _) = s.label_mesh(5);
+        let t = metrics::topology(&m);
+        assert!(
+            t.closed() && t.manifold() && t.euler == 2,
+            "{method:?}: {t:?}"
+        );
+        assert!(
+            (metrics::enclosed_volume(&m) - vol).abs() < 1e-6,
+            "{method:?}"
+        );
+        assert_eq!(m.num_vertices(), nv, "{method:?}");
+        assert_eq!(m.num_faces(), nf, "{method:?}");
+        let mut pos: Vec<[u32; 3]> = s
+            .positions
+            .iter()
+            .map(|p| p.to_array().map(f32::to_bits))
+            .collect();
+        pos.sort();
+        pos.dedup();
+        assert_eq!(pos.len(), s.num_vertices(), "duplicated vertex positions");
+    }
+}
+
+/// Two labels split by the lattice plane i = 2.5 (a voxel-face plane): away from the
+/// volume border (where background makes triple lines) the interface is exactly planar
+/// with the hybrid, 8 triangles per lattice square; dual cells are corrugated.
+#[test]
+fn flat_interface_is_planar() {
+    let (nx, ny, nz) = (6usize, 7, 5);
+    let mut data = vec![0u16; nx * ny * nz];
+    for k in 0..nz {
+        for j in 0..ny {
+            for i in 0..nx {
+                data[i + nx * (j + ny * k)] = if i < 3 { 1 } else { 2 };
+            }
+        }
+    }
+    let mut rot = Grid::new([nx, ny, nz], [0.7, 1.1, 1.9], DVec3::new(3.0, -2.0, 5.0));
+    rot.direction = rotation(DVec3::new(0.3, 1.0, -0.4), 0.9);
+    for g in [Grid::new([nx, ny, nz], [1.0; 3], DVec3::ZERO), rot] {
+        let map = LabelMap::new(Volume::from_fortran_vec(g, data.clone()));
+        let p0 = g.to_world(DVec3::new(2.5, 0.0, 0.0));
+        let n = (g.to_world(DVec3::new(2.5, 1.0, 0.0)) - p0)
+            .cross(g.to_world(DVec3::new(2.5, 0.0, 1.0)) - p0)
+            .normalize();
+        let dist = |p: glam::Vec3| (p.as_dvec3() - p0).dot(n).abs();
+        // Faces inside the volume's y and z range (beyond it, background makes triple
+        // lines with cone vertices off the plane).
+        let w2i = g.world_to_index();
+        let interior = |p: glam::Vec3| {
+            let x = w2i.transform_point3(p.as_dvec3());
+            let e = 1e-3;
+            x.y >= -e && x.y <= (ny - 1) as f64 + e && x.z >= -e && x.z <= (nz - 1) as f64 + e
+        };
+        let maxc = (0..8)
+            .map(|c| {
+                let q = DVec3::new((c & 1) as f64, ((c >> 1) & 1) as f64, (c >> 2) as f64);
+                g.to_world(q * DVec3::new(nx as f64, ny as f64, nz as f64))
+                    .abs()
+                    .max_element()
+            })
+            .fold(0.0, f64::max);
+        let tol = 1e-6f64.max(4.0 * next_ulp(maxc as f32));
+        for (method, planar) in [
+            (MultilabelMethod::Hybrid, true),
+            (MultilabelMethod::DualCells, false),
+        ] {
+            let s = separating_surface(&map, &[], &opts(method));
+            let mut worst: f64 = 0.0;
+            let mut faces = 0;
+            for (t, l) in s.triangles.iter().zip(&s.face_labels) {
+                if *l != [2, 1] || !t.iter().all(|&v| interior(s.positions[v as usize])) {
+                    continue;
+                }
+                faces += 1;
+                for &v in t {
+                    worst = worst.max(dist(s.positions[v as usize]));
+                }
+            }
+            assert!(faces > 0);
+            eprintln!(
+                "flat interface {method:?}: {faces} interior faces, max off-plane {worst:.2e}"
+            );
+            if planar {
+                assert!(worst <= tol, "{method:?}: {worst} > {tol}");
+                // (ny - 1) × (nz - 1) lattice squares in the plane, each cut by its cube's 6
+                // tetrahedra: 4 split 1–3 (1 triangle), 2 split 2–2 (2 triangles).
+                assert_eq!(faces, 8 * (ny - 1) * (nz - 1), "{method:?}");
+            } else {
+                let min_sp = g.spacing.iter().cloned().fold(f64::INFINITY, f64::min);
+                assert!(worst > 0.1 * min_sp, "{method:?}: dual cells are flat?");
+            }
+        }
+    }
 }
 
 /// Three labels meeting along a line (and four at a point): junction vertices exist and
@@ -264,37 +424,90 @@ fn triple_lines_are_junctions() {
     assert_eq!(p.iter().map(|x| x.1.len()).sum::<usize>(), s.num_faces());
 }
 
-/// The bound on mesh → truth distance: a point x on the sub-face of lattice edge (v_a, v_b)
-/// is within max(|x − v_a|, |x − v_b|) of the true boundary, because the boundary crosses
-/// the segment v_a v_b (v_a's centre is in label a, v_b's is not). The function is convex,
-/// so its maximum over a sub-face is at a corner; this is the maximum over all sub-faces of
-/// the Kuhn cube with the grid's linear map (computed here independently of the extractor).
+/// The bound on mesh → truth distance: a point x on a triangle whose plane passes through
+/// the midpoint of a lattice edge (v_a, v_b) with v_a in the label and v_b not is within
+/// max(|x − v_a|, |x − v_b|) of the true boundary, because the boundary crosses the segment
+/// v_a v_b. The function is convex, so over a convex piece its maximum is at a corner;
+/// several such edges may serve a triangle, and each piece of a subdivided triangle may use
+/// the edge best for it. This is the maximum over
+/// every triangle either method can emit in the Kuhn cube (dual-cell sub-faces
+/// `(m_e, c_f, c_t)`, face-segment cones `(m_op1, m_op2, c_t)`, marching-tetrahedra
+/// triangles of 1–3 and 2–2 splits), with the grid's linear map,
+/// computed here independently of the extractor.
 fn sub_face_bound(grid: &Grid) -> f64 {
     let lin = grid.linear();
     let c = |b: u8| DVec3::new((b & 1) as f64, ((b >> 1) & 1) as f64, ((b >> 2) & 1) as f64);
+    // Over a convex piece, the best single edge; over a triangle, the worst of its pieces
+    // after 4 levels of midpoint subdivision (each point lies in some piece).
+    let piece_bound = |xs: &[DVec3; 3], edges: &[(DVec3, DVec3)]| -> f64 {
+        edges
+            .iter()
+            .map(|&(a, b)| {
+                xs.iter()
+                    .map(|&x| (lin * (x - a)).length().max((lin * (x - b)).length()))
+                    .fold(0.0, f64::max)
+            })
+            .fold(f64::INFINITY, f64::min)
+    };
+    let tri_bound = |xs: &[DVec3], edges: &[(DVec3, DVec3)]| -> f64 {
+        let mut pieces = vec![[xs[0], xs[1], xs[2]]];
+        for _ in 0..4 {
+            pieces = pieces
+                .iter()
+                .flat_map(|&[a, b, c]| {
+                    let (ab, bc, ca) = ((a + b) / 2.0, (b + c) / 2.0, (c + a) / 2.0);
+                    [[a, ab, ca], [ab, b, bc], [ca, bc, c], [ab, bc, ca]]
+                })
+                .collect();
+        }
+        pieces
+            .iter()
+            .map(|p| piece_bound(p, edges))
+            .fold(0.0, f64::max)
+    };
     let mut best: f64 = 0.0;
-    for p in [
-        [0, 1, 2],
-        [0, 2, 1],
-        [1, 0, 2],
-        [1, 2, 0],
-        [2, 0, 1],
-        [2, 1, 0],
-    ] {
-        let t = [0u8, 1 << p[0], (1 << p[0]) | (1 << p[1]), 7];
-        let ct = t.iter().map(|&b| c(b)).sum::<DVec3>() / 4.0;
+    for t in kuhn_tets() {
+        let v = t.map(c);
+        let ct = v.iter().sum::<DVec3>() / 4.0;
+        let mid = |i: usize, j: usize| (v[i] + v[j]) / 2.0;
         for i in 0..4 {
             for j in i + 1..4 {
-                let (a, b) = (c(t[i]), c(t[j]));
-                let me = (a + b) / 2.0;
                 for k in (0..4).filter(|&k| k != i && k != j) {
-                    let cf = (0..4).filter(|&m| m != k).map(|m| c(t[m])).sum::<DVec3>() / 3.0;
-                    for x in [me, cf, ct] {
-                        best = best
-                            .max((lin * (x - a)).length())
-                            .max((lin * (x - b)).length());
-                    }
+                    let cf = (0..4).filter(|&m| m != k).map(|m| v[m]).sum::<DVec3>() / 3.0;
+                    best = best.max(tri_bound(&[mid(i, j), cf, ct], &[(v[i], v[j])]));
                 }
+            }
+        }
+        for o in 0..4 {
+            let r: Vec<usize> = (0..4).filter(|&i| i != o).collect();
+            // 1–3 split at o.
+            let xs: Vec<DVec3> = r.iter().map(|&q| mid(o, q)).collect();
+            let es: Vec<(DVec3, DVec3)> = r.iter().map(|&q| (v[o], v[q])).collect();
+            best = best.max(tri_bound(&xs, &es));
+            // Face segments around o on the 3 faces containing o.
+            for a in 0..3 {
+                for b in a + 1..3 {
+                    let (p1, p2) = (r[a], r[b]);
+                    best = best.max(tri_bound(
+                        &[mid(o, p1), mid(o, p2), ct],
+                        &[(v[o], v[p1]), (v[o], v[p2])],
+                    ));
+                }
+            }
+        }
+        // 2–2 splits {0, a} | {b1, b2}: the quad's diagonal m(0 b1)–m(a b2), as emitted.
+        for a in 1..4 {
+            let bs: Vec<usize> = (1..4).filter(|&q| q != a).collect();
+            let (a1, a2, b1, b2) = (0, a, bs[0], bs[1]);
+            let es = [
+                (v[a1], v[b1]),
+                (v[a1], v[b2]),
+                (v[a2], v[b1]),
+                (v[a2], v[b2]),
+            ];
+            let q = [mid(a1, b1), mid(a1, b2), mid(a2, b2), mid(a2, b1)];
+            for s in [0, 2] {
+                best = best.max(tri_bound(&[q[s], q[(s + 1) % 4], q[(s + 2) % 4]], &es));
             }
         }
     }
@@ -306,7 +519,9 @@ fn three_labels_phantom_against_truth() {
     let ph = phantom::load("three-labels").unwrap();
     let map = ph.voxelise();
     let s = separating_surface(&map, &[], &MultilabelOptions::default());
-    check_contract(&map, &s).unwrap();
+    check_contract(&map, &s, MultilabelMethod::Hybrid).unwrap();
+    let d = separating_surface(&map, &[], &opts(MultilabelMethod::DualCells));
+    check_contract(&map, &d, MultilabelMethod::DualCells).unwrap();
     let bound = sub_face_bound(&ph.grid);
     let vv = ph.grid.voxel_volume();
     let c = counts(&map);
@@ -325,13 +540,15 @@ fn three_labels_phantom_against_truth() {
             "#{label}: {t:?}"
         );
         // The boxes' faces lie midway between voxel centres, so the voxel count is the
-        // exact volume: the surface volume equals the analytic one to f32 rounding.
+        // exact volume (the dual cells' volume); the hybrid cuts the box edges and corners.
         let v = metrics::enclosed_volume(&m);
         let exact = ph.exact_volume(label);
         assert!((c[&label] as f64 * vv - exact).abs() < 1e-9 * exact);
+        let dm = d.label_mesh(label).0;
         assert!(
-            (v - exact).abs() <= f32_volume_bound(&m),
-            "#{label}: {v} vs {exact}"
+            (metrics::enclosed_volume(&dm) - exact).abs() <= f32_volume_bound(&dm),
+            "#{label}: dual cells {} vs {exact}",
+            metrics::enclosed_volume(&dm)
         );
         let sdf = |p: DVec3| ph.sdf(label, p);
         let m2t = metrics::distance_to_sdf(&m, &sdf);
@@ -342,8 +559,8 @@ fn three_labels_phantom_against_truth() {
         let mc_t2m =
             metrics::distance_points_to_mesh(&ph.surface_samples(label, 0.5 * min_sp), &mc);
         eprintln!(
-            "three-labels#{label}: separating: {} faces, mesh→truth mean {:.3} max {:.3}, truth→mesh max {:.3} (bound {bound:.3}); MC: {} faces, volume {:+.3e}, mesh→truth mean {:.3} max {:.3}, truth→mesh max {:.3}",
-            m.num_faces(), m2t.mean, m2t.max, t2m.max, mc.num_faces(),
+            "three-labels#{label}: hybrid: {} faces (dual cells {}), volume {:+.3e}, mesh→truth mean {:.3} max {:.3}, truth→mesh max {:.3} (bound {bound:.3}); MC: {} faces, volume {:+.3e}, mesh→truth mean {:.3} max {:.3}, truth→mesh max {:.3}",
+            m.num_faces(), dm.num_faces(), (v - exact) / exact, m2t.mean, m2t.max, t2m.max, mc.num_faces(),
             (metrics::enclosed_volume(&mc) - exact) / exact, mc_m2t.mean, mc_m2t.max, mc_t2m.max
         );
         assert!(
@@ -358,8 +575,9 @@ fn three_labels_phantom_against_truth() {
         assert!(t2m.max <= diag, "#{label}: truth→mesh {} > {diag}", t2m.max);
     }
     eprintln!(
-        "three-labels: shared faces {} vs MC faces (sum over labels) {mc_faces}",
-        s.num_faces()
+        "three-labels: shared faces {} (dual cells {}) vs MC faces (sum over labels) {mc_faces}",
+        s.num_faces(),
+        d.num_faces()
     );
 }
 
@@ -400,6 +618,7 @@ fn blobs_256_phantom() {
     assert_eq!(s.labels(), labels);
     let junctions = s.junction_vertices().iter().filter(|&&b| b).count();
     assert!(junctions > 0, "blobs have triple lines");
+    let cut = cut_tets(&map);
     let mut mc_faces = 0;
     let mut sum_v = 0.0;
     let every_16th = |m: &medsurf::mesh::Mesh| {
@@ -415,9 +634,10 @@ fn blobs_256_phantom() {
         assert!(t.closed() && t.manifold(), "#{label}: {t:?}");
         let v = metrics::enclosed_volume(&m);
         let want = c[&label] as f64 * vv;
+        let tol = f32_volume_bound(&m) + cut[&label] as f64 * vv / 6.0;
         assert!(
-            (v - want).abs() <= f32_volume_bound(&m),
-            "#{label}: {v} vs {want}"
+            (v - want).abs() <= tol,
+            "#{label}: {v} vs {want} (tol {tol})"
         );
         let exact = ph.exact_volume(label);
         sum_v += v;
@@ -431,8 +651,8 @@ fn blobs_256_phantom() {
         let mc_sub = faces_where(&every_16th(&mc), far);
         let mc_m2t = metrics::distance_to_sdf(&mc_sub, &sdf);
         eprintln!(
-            "blobs-256#{label}: {} faces ({} vertices), volume {:+.3e} vs exact (MC {:+.3e}); {} faces measured: mesh→truth mean {:.3} p95 {:.3} max {:.3} (bound {bound:.3}); MC {} faces ({} measured): mean {:.3} p95 {:.3} max {:.3}",
-            m.num_faces(), back.len(), (v - exact) / exact,
+            "blobs-256#{label}: {} faces ({} vertices), volume {:+.3e} vs exact, {:+.3e} vs voxels (MC {:+.3e}); {} faces measured: mesh→truth mean {:.3} p95 {:.3} max {:.3} (bound {bound:.3}); MC {} faces ({} measured): mean {:.3} p95 {:.3} max {:.3}",
+            m.num_faces(), back.len(), (v - exact) / exact, (v - want) / want,
             (metrics::enclosed_volume(&mc) - exact) / exact,
             sub.num_faces(), m2t.mean, m2t.p95, m2t.max,
             mc.num_faces(), mc_sub.num_faces(), mc_m2t.mean, mc_m2t.p95, mc_m2t.max
@@ -447,14 +667,23 @@ fn blobs_256_phantom() {
             m2t.max
         );
         // Volume vs the analytic truth: the voxel count's error (centre sampling), measured
-        // below 0.2 % for these blobs (radii 4–14 voxels); MC on the same masks shrinks more.
+        // below 0.2 % for these blobs (radii 4–14 voxels); the hybrid's midpoint triangles
+        // cut convex corners like MC, but less than MC does on the same masks.
         assert!(
-            ((v - exact) / exact).abs() < 2e-3,
-            "#{label}: {v} vs exact {exact}"
+            ((want - exact) / exact).abs() < 2e-3,
+            "#{label}: voxels {want} vs exact {exact}"
+        );
+        let mc_v = metrics::enclosed_volume(&mc);
+        assert!(
+            (v - exact).abs() < (mc_v - exact).abs(),
+            "#{label}: {v} vs exact {exact}, MC {mc_v}"
         );
     }
     let total: usize = c.values().sum();
-    assert!((sum_v - total as f64 * vv).abs() <= 1e-6 * total as f64 * vv);
+    eprintln!(
+        "blobs-256: total volume {:+.3e} vs voxels",
+        (sum_v - total as f64 * vv) / (total as f64 * vv)
+    );
     eprintln!(
         "blobs-256: separating surface {} faces, {} vertices, {junctions} junction vertices; MC faces (sum over labels) {mc_faces}, ratio {:.1}",
         s.num_faces(),
@@ -499,7 +728,9 @@ fn voronoi_many_labels() {
     let map = LabelMap::new(Volume::from_fortran_vec(g, data));
     let s = separating_surface(&map, &[], &MultilabelOptions::default());
     assert!(s.labels().len() >= 50, "{} labels", s.labels().len());
-    check_contract(&map, &s).unwrap();
+    check_contract(&map, &s, MultilabelMethod::Hybrid).unwrap();
+    let d = separating_surface(&map, &[], &opts(MultilabelMethod::DualCells));
+    check_contract(&map, &d, MultilabelMethod::DualCells).unwrap();
     let j = s.junction_vertices().iter().filter(|&&b| b).count();
     eprintln!(
         "voronoi: {} labels, {} faces, {} vertices, {j} junction vertices, {} interface patches",
@@ -519,6 +750,9 @@ fn blobs_256_timing() {
     let map = ph.voxelise();
     for _ in 0..2 {
         let t0 = std::time::Instant::now();
+        let d = separating_surface(&map, &[], &opts(MultilabelMethod::DualCells));
+        let t_dual = t0.elapsed().as_secs_f64();
+        let t0 = std::time::Instant::now();
         let s = separating_surface(&map, &[], &MultilabelOptions::default());
         let t_sep = t0.elapsed().as_secs_f64();
         let t0 = std::time::Instant::now();
@@ -528,10 +762,11 @@ fn blobs_256_timing() {
         }
         let t_mc = t0.elapsed().as_secs_f64();
         eprintln!(
-            "blobs-256 ({} threads): separating surface {t_sep:.2} s, {} faces, {} vertices; MC (4 masks) {t_mc:.2} s, {mc_faces} faces",
+            "blobs-256 ({} threads): hybrid {t_sep:.2} s, {} faces, {} vertices; dual cells {t_dual:.2} s, {} faces; MC (4 masks) {t_mc:.2} s, {mc_faces} faces",
             rayon::current_num_threads(),
             s.num_faces(),
-            s.num_vertices()
+            s.num_vertices(),
+            d.num_faces()
         );
     }
 }

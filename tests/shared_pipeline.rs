@@ -4,6 +4,7 @@
 //! share their interface exactly (no gap, no overlap), volumes are restored per label,
 //! and distances to labels that do not touch are kept.
 
+use medsurf::extract::multilabel::{separating_surface, MultilabelOptions};
 use medsurf::io::vtk::read_mesh;
 use medsurf::mesh::{Attribute, Mesh};
 use medsurf::metrics::{enclosed_volume, min_distance_between, topology};
@@ -140,16 +141,22 @@ fn decimated_shared_surfaces_stay_closed_manifold_and_shared() {
     }
 }
 
+/// The raw shared route writes the separating surface unchanged (its volume and size
+/// are the extractor's, checked in `tests/multilabel.rs`).
 #[test]
-fn raw_shared_extraction_is_exact_in_volume() {
+fn raw_shared_extraction_is_the_separating_surface() {
     let dir = tempfile::tempdir().unwrap();
     let mut o = pipeline::load_preset("raw").unwrap();
     o.multilabel = MultiLabel::Shared;
     let (report, meshes) = run("phantom:three-labels", &o, dir.path());
     check_shared(&report, &meshes);
+    let map = medsurf::phantom::load("three-labels").unwrap().voxelise();
+    let shared = separating_surface(&map, &[], &MultilabelOptions::default());
     for (s, m) in report.surfaces.iter().zip(meshes.values()) {
-        let v = enclosed_volume(m);
-        assert!(((v - s.voxel_volume_mm3) / s.voxel_volume_mm3).abs() < 1e-5);
+        let (want, _) = shared.label_mesh(s.label);
+        assert_eq!(m.num_faces(), want.num_faces(), "label {}", s.label);
+        let (v, w) = (enclosed_volume(m), enclosed_volume(&want));
+        assert!(((v - w) / w).abs() < 1e-6, "label {}: {v} vs {w}", s.label);
     }
 }
 

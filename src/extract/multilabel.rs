@@ -9,6 +9,9 @@
 //! - H. Freudenthal, "Simplizialzerlegungen von beschränkter Flachheit", Annals of
 //!   Mathematics 1942 (also H. W. Kuhn 1960) — the 6-tetrahedron split of the cube around
 //!   one main diagonal, consistent across the lattice.
+//! - A. Doi, A. Koide, "An efficient method of triangulating equi-valued surfaces by using
+//!   tetrahedral cells", IEICE Transactions E74-D(1), 1991 — marching tetrahedra, used
+//!   (with edge midpoints) by the default hybrid where only 2 labels meet.
 //!
 //! # Method
 //! Voxel centres are lattice points; the lattice is padded by one background (0) voxel on
@@ -19,48 +22,64 @@
 //! vectors `p → p+d` for the 7 non-empty axis subsets `d`, its faces `p, p+A, p+A+B` for the
 //! 12 ordered pairs of disjoint non-empty subsets, its tetrahedra the 6 chains above: every
 //! simplex has a unique *base* lattice point (its smallest corner) and lies in the cube at
-//! that point. The barycentric subdivision of a tetrahedron gives each corner the 6 of its
-//! 24 sub-tetrahedra that touch it; a voxel's region is the union over the 24 tetrahedra
-//! around its centre, i.e. its barycentric dual cell. For each tetrahedron edge
-//! `e = (v1, v2)` whose corners have different labels, the two sub-faces
-//! `(m_e, c_f, c_t)` (edge midpoint, face centroid, tetrahedron centroid) for the two
-//! faces `f ⊃ e` are emitted, oriented from `v1`'s label into `v2`'s.
+//! that point.
 //!
-//! Why this is right (each claim is checked by `tests/multilabel.rs`):
-//! - **Volume.** All 24 sub-tetrahedra of a barycentric subdivision have equal volume, so
-//!   a corner owns 1/4 of each of its tetrahedra; a lattice point is a corner of 24
-//!   tetrahedra of volume 1/6 voxel, so its cell has exactly one voxel's volume, and a
-//!   label's surface encloses exactly `count × voxel volume` (the affine index→world map
-//!   scales all volumes alike).
-//! - **Closed, 2-manifold, any label pattern.** A label's surface is the boundary of the
-//!   union of its voxels' cells. Restricted to one tetrahedron with 1 (or 2) of its corners
-//!   in the label, the faces form one disk: a fan around `c_t` with a 6-cycle (8-cycle)
-//!   boundary alternating edge midpoints and face centroids. On a tetrahedron face the disk
-//!   leaves one arc `m_e1 – c_f – m_e2`, which depends only on that face's labels, so the
-//!   two tetrahedra at a face agree; around a cut edge every tetrahedron is cut, so the
-//!   wedges at `m_e` close into one fan. Triple (and quadruple) lines need no special case:
-//!   each label sees only "mine or not mine". Interface edges where 3+ labels meet have 3+
-//!   faces in the *shared* surface but exactly 2 in each label's surface.
+//! [`MultilabelMethod::DualCells`] (pure Nielson–Franke): the barycentric subdivision of a
+//! tetrahedron gives each corner the 6 of its 24 sub-tetrahedra that touch it; a voxel's
+//! region is its barycentric dual cell. For each tetrahedron edge `e = (v1, v2)` with
+//! different labels, the two sub-faces `(m_e, c_f, c_t)` (edge midpoint, face centroid,
+//! tetrahedron centroid) for the two faces `f ⊃ e` are emitted. All sub-tetrahedra have
+//! equal volume, so every label encloses exactly `count × voxel volume`.
+//!
+//! [`MultilabelMethod::Hybrid`] (default) keeps that complex only where 3+ labels meet:
+//! - a tetrahedron with 2 labels gets marching tetrahedra on the edge midpoints: a 1–3 split
+//!   the triangle of the odd corner's 3 edge midpoints, a 2–2 split `{A1, A2} | {B1, B2}`
+//!   the quad `m(A1B1), m(A1B2), m(A2B2), m(A2B1)` as 2 triangles (no centroid);
+//! - a tetrahedron with 3+ labels gets a cone from `c_t` over the curves on its 4 faces: a
+//!   face with 2 labels (odd corner `o`) contributes the segment `m(o,p1) – m(o,p2)`, a face
+//!   with 3 labels the three segments `m_xy – c_f`; each segment between labels `u | v`
+//!   gives the triangle `(segment, c_t)` between `u | v`.
+//!
+//! This is the dual-cell complex with the interior vertices of single-interface discs
+//! (`c_f` of 2-label faces, `c_t` of 2-label tetrahedra) removed and the discs
+//! re-triangulated on the same boundary, so each label's surface stays closed and
+//! 2-manifold: on a face, the curve depends only on that face's labels (neighbours agree);
+//! in a tetrahedron with 3+ labels every label's part of the tetrahedron boundary is
+//! connected (all corners are pairwise adjacent), so the cone over its boundary curve is one
+//! disc. A flat interface on a lattice plane between voxel layers has all its vertices on
+//! that plane (8 triangles per lattice square, MC has 2, dual cells 40). The volume is no
+//! longer the voxel count: it differs only inside the label's cut tetrahedra (the
+//! midpoint triangles cut convex corners, about half as much as marching cubes).
+//!
+//! Orientation (both methods): each triangle's plane passes through the midpoint of an
+//! edge whose corners carry the two labels it separates and does not contain that edge,
+//! so the corners are strictly on opposite sides; the winding is chosen from the sign of
+//! `n · (corner_small − corner_large)` in index space (normal out of the larger label) and
+//! flipped for left-handed grids.
+//!
+//! Checked by `tests/multilabel.rs` (proptest on 400 random maps for both methods: every
+//! label closed, 2-manifold, shared faces identical, volume exact (dual cells) or within
+//! the cut tetrahedra's volume (hybrid); planarity of a flat interface; phantoms).
 //!
 //! # Contract
 //! - Input: a label map; labels not in `labels` count as background (an empty list keeps
 //!   every non-zero label). Output: a [`SharedSurface`] in world LPS mm (`f32`), every
 //!   face stored once with `[inside, outside]`, `inside > outside`, normal out of `inside`
 //!   (the winding is flipped when the grid is left-handed, so this holds in world).
-//! - Vertices: one per cut lattice edge (midpoint), per tetrahedron face with mixed labels
-//!   (centroid), per tetrahedron with mixed labels (centroid), each mapped by
-//!   [`crate::volume::Grid::to_world`] in `f64` and shared by every face and label using
-//!   it.
+//! - Vertices: one per cut lattice edge (midpoint); a face centroid per tetrahedron face
+//!   with 3 labels (dual cells: with 2+) and a tetrahedron centroid per tetrahedron with
+//!   3+ labels (dual cells: 2+); each mapped by [`crate::volume::Grid::to_world`] in `f64`
+//!   and shared by every face and label using it.
 //! - Deterministic and identical for any number of rayon threads: vertices are numbered in
 //!   (k, j, i) order of their base cube, then by a fixed element order inside the cube.
-//! - Size: the surface is much finer than marching cubes (a flat interface between voxel
-//!   planes gets 40 triangles per voxel face instead of 2; measured ratios in
-//!   `docs/multilabel.md`); it is meant to be smoothed and decimated per interface.
+//! - Size: hybrid ~3–3.7× marching cubes on the same labels, dual cells ~15× (measured in
+//!   `docs/multilabel.md`); meant to be smoothed and decimated per interface.
 //!
 //! # Implementation
 //! Two passes over z-layers of cubes in parallel. Pass 1 reads each cube's 8 labels and,
 //! for non-uniform cubes, records the bit mask of its *owned* active elements (7 edges, 12
-//! faces, 6 tetrahedra with this base point) and counts the triangles its tetrahedra emit;
+//! faces, 6 tetrahedra with this base point) and counts the triangles its tetrahedra emit
+//! (one function, `tet_triangles`, lists a tetrahedron's triangles for both passes);
 //! rows keep sparse `(i, mask, first vertex)` entries. Prefix sums over rows give every
 //! row's first vertex and triangle. Pass 2 writes positions and triangles into disjoint
 //! slices; an element's vertex id is its base row's first vertex plus the entry's offset
@@ -74,27 +93,48 @@ use glam::{DVec3, Vec3};
 use rayon::prelude::*;
 use std::sync::OnceLock;
 
-/// Options of [`separating_surface`]. There is nothing to tune yet: the method has no
-/// parameter (the split diagonal is fixed to `(0,0,0)–(1,1,1)` of every cube, which only
-/// changes which of two equivalent triangulations a voxel pattern gets).
+/// Which surface [`separating_surface`] builds (see the module docs).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum MultilabelMethod {
+    /// Marching tetrahedra with edge-midpoint vertices in tetrahedra with 2 labels, the
+    /// Nielson–Franke cone (face and tetrahedron centroids) only where 3+ labels meet:
+    /// ~4× fewer triangles than [`MultilabelMethod::DualCells`], flat on lattice planes.
+    #[default]
+    Hybrid,
+    /// Pure Nielson–Franke: the boundaries of the barycentric dual cells (exact voxel
+    /// volume, ~15× the triangles of marching cubes, corrugated on flat interfaces).
+    DualCells,
+}
+
+/// Options of [`separating_surface`]. The split diagonal is fixed to `(0,0,0)–(1,1,1)` of
+/// every cube (it only changes which of two equivalent triangulations a pattern gets).
 #[derive(Debug, Clone, Default)]
-pub struct MultilabelOptions {}
+pub struct MultilabelOptions {
+    /// Surface construction; default [`MultilabelMethod::Hybrid`].
+    pub method: MultilabelMethod,
+}
 
 /// Number of owned element kinds per lattice point: 7 edges, 12 faces, 6 tetrahedra.
 const EDGE_BITS: u32 = 0;
 const FACE_BITS: u32 = 7;
 const TET_BITS: u32 = 19;
 
-/// One tetrahedron edge's work: its corners (cube corner codes, bit 0 = +x, 1 = +y,
-/// 2 = +z), the owner corner and kind bit of its midpoint, and for each of its two faces
-/// the owner corner and kind bit of the centroid plus whether `(m_e, c_f, c_t)` has its
-/// normal pointing from `a` to `b` in index space.
-#[derive(Debug, Clone, Copy)]
-struct EdgeWork {
-    a: u8,
-    b: u8,
-    edge_bit: u8,
-    faces: [(u8, u8, bool); 2],
+/// A vertex element: the cube corner owning it and its kind bit there.
+#[derive(Debug, Clone, Copy, Default)]
+struct Elem {
+    owner: u8,
+    bit: u8,
+}
+
+/// One Kuhn tetrahedron of the cube: its corners (cube corner codes, bit 0 = +x, 1 = +y,
+/// 2 = +z, increasing along the chain), the midpoint element of each edge `(i, j)`, the
+/// centroid element of the face opposite each corner, and its own centroid element.
+#[derive(Debug, Clone, Copy, Default)]
+struct Tet {
+    c: [u8; 4],
+    edge: [[Elem; 4]; 4],
+    face: [Elem; 4],
+    centroid: Elem,
 }
 
 struct Tables {
@@ -102,12 +142,19 @@ struct Tables {
     offset: [DVec3; 25],
     /// Corners `(base, +A, +A+B)` of each face kind.
     face_corners: [[u8; 3]; 12],
-    /// Per tetrahedron, its 6 edges.
-    work: [[EdgeWork; 6]; 6],
+    tets: [Tet; 6],
 }
 
 fn corner_vec(c: u8) -> DVec3 {
     DVec3::new((c & 1) as f64, ((c >> 1) & 1) as f64, ((c >> 2) & 1) as f64)
+}
+
+impl Tables {
+    /// Cube-local index-space position of an element's vertex.
+    #[inline]
+    fn local(&self, e: Elem) -> DVec3 {
+        corner_vec(e.owner) + self.offset[e.bit as usize]
+    }
 }
 
 fn tables() -> &'static Tables {
@@ -141,56 +188,149 @@ fn tables() -> &'static Tables {
             [2, 0, 1],
             [2, 1, 0],
         ];
-        let mut tets = [[0u8; 4]; 6];
+        let mut tets = [Tet::default(); 6];
         for (q, p) in perms.iter().enumerate() {
             let c1 = 1u8 << p[0];
             let c2 = c1 | 1 << p[1];
-            tets[q] = [0, c1, c2, 7];
-            offset[TET_BITS as usize + q] =
-                tets[q].iter().map(|&c| corner_vec(c)).sum::<DVec3>() / 4.0;
-        }
-        let dummy = EdgeWork {
-            a: 0,
-            b: 0,
-            edge_bit: 0,
-            faces: [(0, 0, false); 2],
-        };
-        let mut work = [[dummy; 6]; 6];
-        for (q, t) in tets.iter().enumerate() {
-            let ct = offset[TET_BITS as usize + q];
-            let mut w = 0;
+            let c = [0, c1, c2, 7];
+            offset[TET_BITS as usize + q] = c.iter().map(|&c| corner_vec(c)).sum::<DVec3>() / 4.0;
+            let t = &mut tets[q];
+            t.c = c;
+            t.centroid = Elem {
+                owner: 0,
+                bit: (TET_BITS + q as u32) as u8,
+            };
             for i in 0..4 {
                 for j in i + 1..4 {
-                    let (a, b) = (t[i], t[j]);
-                    let d = a ^ b; // chains increase, so b = a | d
-                    let me = corner_vec(a) + corner_vec(d) * 0.5;
-                    let mut faces = [(0u8, 0u8, false); 2];
-                    for (s, k) in (0..4).filter(|&k| k != i && k != j).enumerate() {
-                        let u: Vec<u8> = (0..4).filter(|&m| m != k).map(|m| t[m]).collect();
-                        let kind = face_index[((u[1] ^ u[0]) | (u[2] ^ u[1]) << 3) as usize];
-                        assert!(kind != u8::MAX);
-                        let cf = u.iter().map(|&c| corner_vec(c)).sum::<DVec3>() / 3.0;
-                        let nrm = (cf - me).cross(ct - me);
-                        let dot = nrm.dot(corner_vec(b) - corner_vec(a));
-                        assert!(dot.abs() > 1e-9, "degenerate sub-face");
-                        faces[s] = (u[0], FACE_BITS as u8 + kind, dot > 0.0);
-                    }
-                    work[q][w] = EdgeWork {
-                        a,
-                        b,
-                        edge_bit: (EDGE_BITS + d as u32 - 1) as u8,
-                        faces,
+                    // Chains increase, so c[j] = c[i] | d: the edge's base is c[i].
+                    let d = c[i] ^ c[j];
+                    let e = Elem {
+                        owner: c[i],
+                        bit: (EDGE_BITS + d as u32 - 1) as u8,
                     };
-                    w += 1;
+                    t.edge[i][j] = e;
+                    t.edge[j][i] = e;
                 }
+                let u: Vec<u8> = (0..4).filter(|&m| m != i).map(|m| c[m]).collect();
+                let kind = face_index[((u[1] ^ u[0]) | (u[2] ^ u[1]) << 3) as usize];
+                assert!(kind != u8::MAX);
+                t.face[i] = Elem {
+                    owner: u[0],
+                    bit: FACE_BITS as u8 + kind,
+                };
             }
         }
         Tables {
             offset,
             face_corners,
-            work,
+            tets,
         }
     })
+}
+
+/// Number of distinct values among `v`.
+#[inline]
+fn distinct(v: &[u16]) -> usize {
+    (0..v.len()).filter(|&i| !v[..i].contains(&v[i])).count()
+}
+
+/// The triangles of one tetrahedron with corner labels `lab` (see the module docs), each
+/// as its 3 vertex elements (unoriented) and two tetrahedron corners `(u, v)` with
+/// different labels whose edge midpoint lies on the triangle's plane (the labels it
+/// separates; they orient it). The single source of the triangle list for both passes.
+#[inline]
+fn tet_triangles(
+    t: &Tet,
+    lab: [u16; 4],
+    method: MultilabelMethod,
+    mut out: impl FnMut([Elem; 3], usize, usize),
+) {
+    let n = distinct(&lab);
+    if n == 1 {
+        return;
+    }
+    let m = |i: usize, j: usize| t.edge[i][j];
+    if n == 2 && method == MultilabelMethod::Hybrid {
+        // Marching tetrahedra on the midpoints.
+        let same: Vec<usize> = (0..4).filter(|&i| lab[i] == lab[0]).collect();
+        let other: Vec<usize> = (0..4).filter(|&i| lab[i] != lab[0]).collect();
+        let odd = match (same.len(), other.len()) {
+            (1, _) => Some(0),
+            (_, 1) => Some(other[0]),
+            _ => None,
+        };
+        match odd {
+            Some(o) => {
+                let r: Vec<usize> = (0..4).filter(|&i| i != o).collect();
+                out([m(o, r[0]), m(o, r[1]), m(o, r[2])], o, r[0]);
+            }
+            None => {
+                let (a1, a2, b1, b2) = (same[0], same[1], other[0], other[1]);
+                out([m(a1, b1), m(a1, b2), m(a2, b2)], a1, b1);
+                out([m(a1, b1), m(a2, b2), m(a2, b1)], a1, b1);
+            }
+        }
+        return;
+    }
+    // Cone from the tetrahedron centroid over the curves on its 4 faces.
+    for k in 0..4 {
+        let f: [usize; 3] = match k {
+            0 => [1, 2, 3],
+            1 => [0, 2, 3],
+            2 => [0, 1, 3],
+            _ => [0, 1, 2],
+        };
+        let fl = f.map(|i| lab[i]);
+        let nf = distinct(&fl);
+        if nf == 1 {
+            continue;
+        }
+        if nf == 2 && method == MultilabelMethod::Hybrid {
+            let o = if fl[0] != fl[1] && fl[0] != fl[2] {
+                0
+            } else if fl[1] != fl[0] {
+                1
+            } else {
+                2
+            };
+            let (o, p1, p2) = (f[o], f[(o + 1) % 3], f[(o + 2) % 3]);
+            out([m(o, p1), m(o, p2), t.centroid], o, p1);
+        } else {
+            for (x, y) in [(f[0], f[1]), (f[1], f[2]), (f[0], f[2])] {
+                if lab[x] != lab[y] {
+                    out([m(x, y), t.face[k], t.centroid], x, y);
+                }
+            }
+        }
+    }
+}
+
+/// Owned active mask and triangle count of a cube with corner labels `l`.
+#[inline]
+fn classify(t: &Tables, l: &[u16; 8], method: MultilabelMethod) -> (u32, u32) {
+    let dual = method == MultilabelMethod::DualCells;
+    let mut mask = 0u32;
+    for d in 1..8 {
+        if l[0] != l[d] {
+            mask |= 1 << (EDGE_BITS + d as u32 - 1);
+        }
+    }
+    for (f, c) in t.face_corners.iter().enumerate() {
+        let n = distinct(&c.map(|c| l[c as usize]));
+        if n == 3 || (dual && n == 2) {
+            mask |= 1 << (FACE_BITS + f as u32);
+        }
+    }
+    let mut tris = 0;
+    for (q, tet) in t.tets.iter().enumerate() {
+        let lab = tet.c.map(|c| l[c as usize]);
+        let n = distinct(&lab);
+        if n >= 3 || (dual && n == 2) {
+            mask |= 1 << (TET_BITS + q as u32);
+        }
+        tet_triangles(tet, lab, method, |_, _, _| tris += 1);
+    }
+    (mask, tris)
 }
 
 /// Sparse per-row record of a non-uniform cube.
@@ -250,43 +390,15 @@ fn corners(rows: &[Vec<u16>; 4], i: usize) -> [u16; 8] {
     l
 }
 
-/// Owned active mask and triangle count of a cube with corner labels `l`.
-#[inline]
-fn classify(t: &Tables, l: &[u16; 8]) -> (u32, u32) {
-    let mut mask = 0u32;
-    for d in 1..8 {
-        if l[0] != l[d] {
-            mask |= 1 << (EDGE_BITS + d as u32 - 1);
-        }
-    }
-    for (f, c) in t.face_corners.iter().enumerate() {
-        let (a, b, cc) = (l[c[0] as usize], l[c[1] as usize], l[c[2] as usize]);
-        if !(a == b && b == cc) {
-            mask |= 1 << (FACE_BITS + f as u32);
-        }
-    }
-    let mut tris = 0;
-    for (q, w) in t.work.iter().enumerate() {
-        let cut = w
-            .iter()
-            .filter(|e| l[e.a as usize] != l[e.b as usize])
-            .count() as u32;
-        if cut > 0 {
-            mask |= 1 << (TET_BITS + q as u32);
-            tris += 2 * cut;
-        }
-    }
-    (mask, tris)
-}
-
 /// The separating surface of `map` (see the module docs): one closed 2-manifold surface per
 /// label, interfaces shared. `labels` lists the labels to extract (others count as
 /// background 0); an empty list means every non-zero label.
 pub fn separating_surface(
     map: &LabelMap,
     labels: &[u16],
-    _opts: &MultilabelOptions,
+    opts: &MultilabelOptions,
 ) -> SharedSurface {
+    let method = opts.method;
     let grid = map.volume.grid;
     let [nx, ny, nz] = grid.dims;
     let keep: Vec<u16> = if labels.is_empty() {
@@ -328,7 +440,7 @@ pub fn separating_surface(
                     if l.iter().all(|&v| v == l[0]) {
                         continue;
                     }
-                    let (mask, tris) = classify(t, &l);
+                    let (mask, tris) = classify(t, &l, method);
                     row.push(Entry {
                         i: i as u32,
                         mask,
@@ -436,29 +548,26 @@ pub fn separating_surface(
                         k + (c >> 2) as isize,
                     );
                 }
-                for (q, w) in t.work.iter().enumerate() {
-                    if e.mask & (1 << (TET_BITS + q as u32)) == 0 {
-                        continue;
-                    }
-                    let ct = id(0, (TET_BITS + q as u32) as u8);
-                    for ew in w {
-                        let (la, lb) = (l[ew.a as usize], l[ew.b as usize]);
-                        if la == lb {
-                            continue;
-                        }
-                        let me = id(ew.a, ew.edge_bit);
-                        for &(fc, fbit, a_to_b) in &ew.faces {
-                            let cf = id(fc, fbit);
-                            // Normal from a's label into b's; canonical inside = larger.
-                            let mut fwd = a_to_b == (la > lb);
-                            if flip {
-                                fwd = !fwd;
-                            }
-                            tris[to] = if fwd { [me, cf, ct] } else { [me, ct, cf] };
-                            fls[to] = [la.max(lb), la.min(lb)];
-                            to += 1;
-                        }
-                    }
+                for tet in &t.tets {
+                    let lab = tet.c.map(|c| l[c as usize]);
+                    tet_triangles(tet, lab, method, |el, u, v| {
+                        let p = el.map(|e| t.local(e));
+                        let nrm = (p[1] - p[0]).cross(p[2] - p[0]);
+                        let (lu, lv) = (lab[u], lab[v]);
+                        let (cu, cv) = (corner_vec(tet.c[u]), corner_vec(tet.c[v]));
+                        // Normal out of the larger label (canonical inside).
+                        let out_dir = if lu > lv { cv - cu } else { cu - cv };
+                        let dot = nrm.dot(out_dir);
+                        debug_assert!(dot.abs() > 1e-9, "degenerate triangle");
+                        let ids = el.map(|e| id(e.owner, e.bit));
+                        tris[to] = if (dot > 0.0) != flip {
+                            ids
+                        } else {
+                            [ids[0], ids[2], ids[1]]
+                        };
+                        fls[to] = [lu.max(lv), lu.min(lv)];
+                        to += 1;
+                    });
                 }
             }
             debug_assert_eq!(vo as u32, vbase[r + 1] - v0);
