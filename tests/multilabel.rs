@@ -606,7 +606,7 @@ fn faces_where(m: &medsurf::mesh::Mesh, keep: impl Fn(DVec3) -> bool) -> medsurf
 /// 300 shapes is slow to evaluate at millions of points), for this surface and for
 /// marching cubes on the label's mask.
 #[test]
-#[ignore = "slow: about 5 min on the shared 2-core machine (12.7 M faces, exact quadrature volumes and SDFs of 300 shapes); run with --ignored before changing the extractor"]
+#[ignore = "slow: about 5 min on the shared 2-core machine (2.6 M faces, exact quadrature volumes and SDFs of 300 shapes); run with --ignored before changing the extractor"]
 fn blobs_256_phantom() {
     let ph = phantom::load("blobs-256").unwrap();
     let map = ph.voxelise();
