@@ -665,7 +665,7 @@ fn extract_shared(
     src: &str,
     voxel_volume: f64,
 ) -> Result<Extracted> {
-    use crate::extract::multilabel::{separating_surface, MultilabelOptions};
+    use crate::extract::multilabel::{separating_surface, MultilabelMethod, MultilabelOptions};
     let owned;
     let mut counts: Vec<(u16, usize, Option<ComponentReport>)> =
         chosen.iter().map(|&(l, c)| (l, c, None)).collect();
@@ -702,7 +702,17 @@ fn extract_shared(
     };
     let t = Instant::now();
     let ls: Vec<u16> = counts.iter().map(|c| c.0).collect();
-    let shared = separating_surface(map, &ls, &MultilabelOptions::default());
+    // The smoothing/decimation presets were tuned on the dual-cell surface; with the
+    // coarser hybrid the same smoothing rounds box edges more (three-labels mesh→truth mean
+    // 0.17 mm vs < 0.1 mm in tests/shared_pipeline.rs), so the route keeps DualCells until
+    // the presets are retuned.
+    let shared = separating_surface(
+        map,
+        &ls,
+        &MultilabelOptions {
+            method: MultilabelMethod::DualCells,
+        },
+    );
     timings.add("extract", t);
     let surfaces = counts
         .into_iter()

@@ -4,7 +4,7 @@
 //! share their interface exactly (no gap, no overlap), volumes are restored per label,
 //! and distances to labels that do not touch are kept.
 
-use medsurf::extract::multilabel::{separating_surface, MultilabelOptions};
+use medsurf::extract::multilabel::{separating_surface, MultilabelMethod, MultilabelOptions};
 use medsurf::io::vtk::read_mesh;
 use medsurf::mesh::{Attribute, Mesh};
 use medsurf::metrics::{enclosed_volume, min_distance_between, topology};
@@ -151,7 +151,11 @@ fn raw_shared_extraction_is_the_separating_surface() {
     let (report, meshes) = run("phantom:three-labels", &o, dir.path());
     check_shared(&report, &meshes);
     let map = medsurf::phantom::load("three-labels").unwrap().voxelise();
-    let shared = separating_surface(&map, &[], &MultilabelOptions::default());
+    // The pipeline's shared route uses the dual cells (see `extract_shared` in `src/pipeline.rs`).
+    let o = MultilabelOptions {
+        method: MultilabelMethod::DualCells,
+    };
+    let shared = separating_surface(&map, &[], &o);
     for (s, m) in report.surfaces.iter().zip(meshes.values()) {
         let (want, _) = shared.label_mesh(s.label);
         assert_eq!(m.num_faces(), want.num_faces(), "label {}", s.label);
