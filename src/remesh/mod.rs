@@ -11,6 +11,7 @@
 //!
 //! See `docs/remesh.md` for what is built and measured.
 
+pub mod assemble;
 pub mod centreline;
 pub mod decompose;
 pub mod distance_transform;

@@ -1,0 +1,558 @@
+//! Junction patches, end caps and assembly of one closed quad-dominant vessel mesh.
+//!
+//! After the junction and assembly steps of D. Sibbing, H.-C. Ebke, K. I. Esser,
+//! L. Kobbelt, "Topology Aware Quad Dominant Meshing for Vascular Structures", MeshMed
+//! 2012, in a simplified form:
+//!
+//! - **Junctions**: the junction patch of the smoothed triangle surface (from
+//!   [`decompose`]) is kept as it is, and each of its boundary loops is joined to the end
+//!   ring of the matching tube by a triangle strip zipped by normalised arc length (the
+//!   classic contour-stitching greedy: advance on the loop whose next vertex has the
+//!   smaller arc-length parameter). Sibbing et al. re-mesh the junction into quads; that
+//!   is not done here, so junctions are triangles.
+//! - **Caps**: each tube end ring at a vessel end is closed by concentric rings of quads
+//!   (same vertex count as the ring, polar angle in equal steps from the ring plane to the
+//!   tip) and a centre vertex with a fan of quads (a triangle left over for odd counts);
+//!   every cap vertex is moved to the closest point of the branch's patch of the smoothed
+//!   surface (the vessel's rounded end).
+//! - **Assembly**: one [`PolyMesh`] (tube, junction and cap vertices are disjoint sets, the
+//!   strips share the ring and loop vertices, so the result is welded by construction);
+//!   checked closed, 2-manifold, consistently oriented and enclosing a positive volume
+//!   (outward). Any failure is returned as a reason, and [`remesh_tubes`] then falls back
+//!   to the triangle surface.
+//!
+//! Contract: world mm, faces CCW seen from outside. Cell data `region`: branch id `b` for
+//! tubes, `branches + j` for junction `j` (as in [`Decomposition`]), `branches +
+//! junctions + c` for cap `c`; `cell_type`: 3 or 4 (VTK triangle / quad), by face size.
+//!
+//! [`decompose`]: super::decompose::decompose
+
+use super::centreline::{centreline_graph, CentrelineGraph, CentrelineOptions, NodeKind};
+use super::decompose::{decompose, Decomposition};
+use super::distance_transform::distance_to_background;
+use super::skeleton::{prune_spurs, skeletonize, PruneOptions};
+use super::tubes::{tube_rings, TubeOptions};
+use crate::mesh::{Attribute, Mesh};
+use crate::metrics::{self, closest_point_on_triangle};
+use crate::poly_mesh::PolyMesh;
+use crate::volume::Volume;
+use glam::{DVec3, Vec3};
+use std::collections::HashMap;
+
+/// Options of [`remesh_tubes`].
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct TubeMeshOptions {
+    /// Spur pruning of the skeleton.
+    pub prune: PruneOptions,
+    /// Centreline graph.
+    pub centreline: CentrelineOptions,
+    /// Tubes (and the decomposition cuts they use).
+    pub tubes: TubeOptions,
+}
+
+/// What [`remesh_tubes`] produced.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct TubeMeshReport {
+    /// Faces of the output.
+    pub faces: usize,
+    /// Quads of the output.
+    pub quads: usize,
+    /// Closed (no boundary edge).
+    pub closed: bool,
+    /// Every edge in exactly two faces, every vertex one fan.
+    pub manifold: bool,
+    /// Every interior edge traversed in opposite directions by its two faces.
+    pub oriented: bool,
+    /// Tubes, junctions and caps meshed (0 on fallback).
+    pub tubes: usize,
+    /// Junctions meshed.
+    pub junctions: usize,
+    /// Caps meshed.
+    pub caps: usize,
+    /// Why the triangle surface was kept instead, if it was.
+    pub fallback: Option<String>,
+}
+
+impl TubeMeshReport {
+    /// Fraction of quads among the faces.
+    pub fn quad_share(&self) -> f64 {
+        if self.faces == 0 {
+            0.0
+        } else {
+            self.quads as f64 / self.faces as f64
+        }
+    }
+}
+
+/// Counts of the assembled parts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Parts {
+    /// Tubes.
+    pub tubes: usize,
+    /// Junctions.
+    pub junctions: usize,
+    /// Caps.
+    pub caps: usize,
+}
+
+/// The full chain for one binary mask and its smoothed surface: skeleton, pruning,
+/// centreline graph, decomposition, tubes, junctions, caps; on any failure the triangle
+/// surface as a [`PolyMesh`] with the reason in the report. Never drops the surface.
+pub fn remesh_tubes(
+    mask: &Volume<u8>,
+    surface: &Mesh,
+    opts: &TubeMeshOptions,
+) -> (PolyMesh, TubeMeshReport) {
+    let dist = distance_to_background(mask);
+    let mut skel = skeletonize(mask);
+    prune_spurs(&mut skel, &dist, &opts.prune);
+    let graph = centreline_graph(&skel, &dist, &opts.centreline);
+    let dec = decompose(surface, &graph, &opts.tubes.decompose);
+    let (pm, parts, fallback) = match assemble(surface, &dec, &graph, &opts.tubes) {
+        Ok((pm, parts)) => (pm, parts, None),
+        Err(reason) => (triangles_as_poly(surface), Parts::default(), Some(reason)),
+    };
+    let topo = metrics::topology(&triangulate(&pm));
+    let report = TubeMeshReport {
+        faces: pm.num_faces(),
+        quads: (0..pm.num_faces())
+            .filter(|&f| pm.face(f).len() == 4)
+            .count(),
+        closed: topo.closed(),
+        manifold: topo.manifold(),
+        oriented: topo.inconsistent_edges == 0,
+        tubes: parts.tubes,
+        junctions: parts.junctions,
+        caps: parts.caps,
+        fallback,
+    };
+    (pm, report)
+}
+
+/// The triangle surface as a polygon mesh (`region` 0, `cell_type` 3).
+pub fn triangles_as_poly(mesh: &Mesh) -> PolyMesh {
+    let mut pm = PolyMesh {
+        positions: mesh.positions.clone(),
+        ..Default::default()
+    };
+    for t in &mesh.triangles {
+        pm.push_face(t);
+    }
+    let nf = pm.num_faces();
+    pm.cell_data
+        .push(("region".into(), Attribute::I32(vec![0; nf])));
+    pm.cell_data
+        .push(("cell_type".into(), Attribute::I32(vec![3; nf])));
+    pm
+}
+
+/// Fan triangulation of every polygon (quads split along the diagonal from their first
+/// vertex); cell data is repeated per triangle.
+pub fn triangulate(pm: &PolyMesh) -> Mesh {
+    let mut m = Mesh {
+        positions: pm.positions.clone(),
+        ..Default::default()
+    };
+    let mut src = Vec::new();
+    for f in 0..pm.num_faces() {
+        let v = pm.face(f);
+        for i in 1..v.len().saturating_sub(1) {
+            m.triangles.push([v[0], v[i], v[i + 1]]);
+            src.push(f);
+        }
+    }
+    for (name, a) in &pm.cell_data {
+        let b = match a {
+            Attribute::I32(x) => Attribute::I32(src.iter().map(|&f| x[f]).collect()),
+            Attribute::F32(x) => Attribute::F32(src.iter().map(|&f| x[f]).collect()),
+            Attribute::Vec3(x) => Attribute::Vec3(src.iter().map(|&f| x[f]).collect()),
+        };
+        m.set_cell_data(name, b);
+    }
+    m
+}
+
+fn v3(p: DVec3) -> Vec3 {
+    Vec3::new(p.x as f32, p.y as f32, p.z as f32)
+}
+
+fn centroid(pm: &PolyMesh, ids: &[u32]) -> DVec3 {
+    ids.iter()
+        .map(|&i| pm.positions[i as usize].as_dvec3())
+        .sum::<DVec3>()
+        / ids.len() as f64
+}
+
+/// Cumulative normalised arc-length parameter of a closed loop (entry i at vertex i,
+/// the closing vertex at 1).
+fn loop_params(pm: &PolyMesh, ids: &[u32]) -> Vec<f64> {
+    let n = ids.len();
+    let mut s = vec![0.0; n + 1];
+    for i in 0..n {
+        let a = pm.positions[ids[i] as usize].as_dvec3();
+        let b = pm.positions[ids[(i + 1) % n] as usize].as_dvec3();
+        s[i + 1] = s[i] + (b - a).length();
+    }
+    let total = s[n].max(f64::MIN_POSITIVE);
+    s.iter_mut().for_each(|x| *x /= total);
+    s
+}
+
+/// Zips loop `a` (traversed in the direction the strip uses its edges) with loop `b`
+/// (traversed in the opposite direction of the strip's use, i.e. same circulation as
+/// `a`) into a triangle strip; `b` is rotated to start at the vertex nearest `a[0]`.
+fn zip(pm: &mut PolyMesh, region: &mut Vec<i32>, id: i32, a: &[u32], b: &[u32]) {
+    let p0 = pm.positions[a[0] as usize];
+    let start = (0..b.len())
+        .min_by(|&x, &y| {
+            let dx = pm.positions[b[x] as usize].distance_squared(p0);
+            let dy = pm.positions[b[y] as usize].distance_squared(p0);
+            dx.total_cmp(&dy)
+        })
+        .unwrap_or(0);
+    let b: Vec<u32> = (0..b.len()).map(|k| b[(start + k) % b.len()]).collect();
+    let (sa, sb) = (loop_params(pm, a), loop_params(pm, &b));
+    let (n, m) = (a.len(), b.len());
+    let (mut i, mut j) = (0, 0);
+    while i < n || j < m {
+        let advance_a = if i == n {
+            false
+        } else if j == m {
+            true
+        } else {
+            sa[i + 1] <= sb[j + 1]
+        };
+        if advance_a {
+            pm.push_face(&[a[i], a[(i + 1) % n], b[j % m]]);
+            i += 1;
+        } else {
+            pm.push_face(&[b[(j + 1) % m], b[j % m], a[i % n]]);
+            j += 1;
+        }
+        region.push(id);
+    }
+}
+
+/// Boundary loops of a triangle patch, each in the direction its triangles use the
+/// edges. Errors when a vertex has two outgoing boundary edges.
+fn boundary_loops(tris: &[[u32; 3]]) -> Result<Vec<Vec<u32>>, String> {
+    let mut directed: HashMap<(u32, u32), usize> = HashMap::new();
+    for t in tris {
+        for k in 0..3 {
+            *directed.entry((t[k], t[(k + 1) % 3])).or_default() += 1;
+        }
+    }
+    if directed.values().any(|&c| c > 1) {
+        return Err("junction patch is not consistently oriented".into());
+    }
+    let mut next: HashMap<u32, u32> = HashMap::new();
+    for &(u, v) in directed.keys() {
+        if !directed.contains_key(&(v, u)) && next.insert(u, v).is_some() {
+            return Err(format!("junction patch boundary not simple at vertex {u}"));
+        }
+    }
+    let mut loops = Vec::new();
+    let mut starts: Vec<u32> = next.keys().copied().collect();
+    starts.sort_unstable();
+    let mut seen = std::collections::HashSet::new();
+    for s in starts {
+        if seen.contains(&s) {
+            continue;
+        }
+        let mut l = vec![s];
+        seen.insert(s);
+        let mut u = s;
+        loop {
+            let v = *next
+                .get(&u)
+                .ok_or_else(|| "junction patch boundary is open".to_string())?;
+            if v == s {
+                break;
+            }
+            if !seen.insert(v) {
+                return Err("junction patch boundary loops cross".into());
+            }
+            l.push(v);
+            u = v;
+        }
+        loops.push(l);
+    }
+    Ok(loops)
+}
+
+/// Tubes, junctions and caps joined into one closed mesh; see the module docs. `Err`
+/// carries the reason the vessel cannot be meshed this way.
+pub fn assemble(
+    surface: &Mesh,
+    dec: &Decomposition,
+    graph: &CentrelineGraph,
+    opts: &TubeOptions,
+) -> Result<(PolyMesh, Parts), String> {
+    if graph.loops > 0 {
+        return Err(format!(
+            "centreline graph has {} loop(s) (not a tree)",
+            graph.loops
+        ));
+    }
+    if graph.branches.is_empty() {
+        return Err("no centreline branch (not tubular)".into());
+    }
+    if let Some(b) = graph.branches.iter().position(|b| b.nodes[0] == b.nodes[1]) {
+        return Err(format!("branch {b} starts and ends at the same node"));
+    }
+    let (mut pm, tubes) = tube_rings(surface, dec, graph, opts);
+    if tubes.len() != graph.branches.len() {
+        let missing = (0..graph.branches.len())
+            .find(|b| !tubes.iter().any(|t| t.branch == *b))
+            .unwrap_or(0);
+        return Err(format!(
+            "branch {missing} too short for a tube between its cuts (not tubular)"
+        ));
+    }
+    let mut region = match pm.cell_data.iter().find(|(n, _)| n == "region") {
+        Some((_, Attribute::I32(r))) => r.clone(),
+        _ => return Err("tube mesh without region".into()),
+    };
+    pm.cell_data.clear();
+    // Ring vertex ids per (branch, end), in ring order (k increasing).
+    let mut base = 0u32;
+    let mut rings: Vec<[Vec<u32>; 2]> = Vec::new();
+    for t in &tubes {
+        let n = t.ring_vertices as u32;
+        let first: Vec<u32> = (0..n).map(|k| base + k).collect();
+        let last: Vec<u32> = (0..n)
+            .map(|k| base + (t.rings as u32 - 1) * n + k)
+            .collect();
+        rings.push([first, last]);
+        base += t.rings as u32 * n;
+    }
+    // The ring as the strip/cap uses its edges: at end 0 the tube uses k → k+1, so the
+    // neighbour uses k+1 → k (reversed order); at end 1 the tube uses k+1 → k.
+    let strip_order = |b: usize, end: usize| -> Vec<u32> {
+        let mut r = rings[b][end].clone();
+        if end == 0 {
+            r.reverse();
+        }
+        r
+    };
+    let nb = graph.branches.len();
+    let nj = dec.junction_nodes.len();
+    let mut remap: HashMap<u32, u32> = HashMap::new();
+    // Junctions.
+    for (j, &node) in dec.junction_nodes.iter().enumerate() {
+        let id = (nb + j) as u32;
+        let tris: Vec<[u32; 3]> = (0..surface.num_faces())
+            .filter(|&f| dec.region[f] == id)
+            .map(|f| surface.triangles[f])
+            .collect();
+        if tris.is_empty() {
+            return Err(format!("junction {j} has an empty patch"));
+        }
+        let loops = boundary_loops(&tris)?;
+        let ends: Vec<(usize, usize)> = graph.nodes[node]
+            .branches
+            .iter()
+            .flat_map(|&b| {
+                (0..2)
+                    .filter(move |&e| graph.branches[b].nodes[e] == node)
+                    .map(move |e| (b, e))
+            })
+            .collect();
+        if loops.len() != ends.len() {
+            return Err(format!(
+                "junction {j}: {} boundary loops for {} incident tubes",
+                loops.len(),
+                ends.len()
+            ));
+        }
+        for t in &tris {
+            let mut f = [0u32; 3];
+            for k in 0..3 {
+                f[k] = *remap.entry(t[k]).or_insert_with(|| {
+                    pm.positions.push(surface.positions[t[k] as usize]);
+                    (pm.positions.len() - 1) as u32
+                });
+            }
+            pm.push_face(&f);
+            region.push(id as i32);
+        }
+        let loops: Vec<Vec<u32>> = loops
+            .iter()
+            .map(|l| l.iter().map(|v| remap[v]).collect())
+            .collect();
+        // Match loops to rings by centroid distance (greedy over sorted pairs).
+        let mut pairs = Vec::new();
+        for (li, l) in loops.iter().enumerate() {
+            let cl = centroid(&pm, l);
+            for (ei, &(b, e)) in ends.iter().enumerate() {
+                let d = (centroid(&pm, &rings[b][e]) - cl).length();
+                pairs.push((d, li, ei));
+            }
+        }
+        pairs.sort_by(|x, y| x.0.total_cmp(&y.0));
+        let (mut lu, mut eu) = (vec![false; loops.len()], vec![false; ends.len()]);
+        for (d, li, ei) in pairs {
+            if lu[li] || eu[ei] {
+                continue;
+            }
+            let (b, e) = ends[ei];
+            let r = graph.nodes[node].radius;
+            if d > 2.0 * r {
+                return Err(format!(
+                    "junction {j}: boundary loop {d:.2} mm from the ring of branch {b}"
+                ));
+            }
+            lu[li] = true;
+            eu[ei] = true;
+            zip(
+                &mut pm,
+                &mut region,
+                id as i32,
+                &strip_order(b, e),
+                &loops[li],
+            );
+        }
+    }
+    // Caps.
+    let mut caps = 0;
+    for (b, br) in graph.branches.iter().enumerate() {
+        for end in 0..2 {
+            if graph.nodes[br.nodes[end]].kind != NodeKind::End {
+                continue;
+            }
+            let id = (nb + nj + caps) as i32;
+            cap(
+                &mut pm,
+                &mut region,
+                id,
+                surface,
+                dec,
+                b,
+                &strip_order(b, end),
+            )
+            .map_err(|e| format!("cap of branch {b}: {e}"))?;
+            caps += 1;
+        }
+    }
+    let nf = pm.num_faces();
+    let cell_type: Vec<i32> = (0..nf).map(|f| pm.face(f).len() as i32).collect();
+    pm.cell_data.push(("region".into(), Attribute::I32(region)));
+    pm.cell_data
+        .push(("cell_type".into(), Attribute::I32(cell_type)));
+    // Checks.
+    let tri = triangulate(&pm);
+    let topo = metrics::topology(&tri);
+    if !topo.closed() || !topo.manifold() || topo.inconsistent_edges > 0 {
+        return Err(format!(
+            "assembled mesh not closed/manifold/oriented: {} boundary, {} non-manifold edges, \
+             {} non-manifold vertices, {} inconsistent edges",
+            topo.boundary_edges,
+            topo.nonmanifold_edges,
+            topo.nonmanifold_vertices,
+            topo.inconsistent_edges
+        ));
+    }
+    if metrics::enclosed_volume(&tri) <= 0.0 {
+        return Err("assembled mesh faces inward".into());
+    }
+    Ok((
+        pm,
+        Parts {
+            tubes: tubes.len(),
+            junctions: nj,
+            caps,
+        },
+    ))
+}
+
+/// Closes the ring `ring` (in the order the cap uses its edges) with a quad disc on the
+/// cap of branch `b`'s patch.
+fn cap(
+    pm: &mut PolyMesh,
+    region: &mut Vec<i32>,
+    id: i32,
+    surface: &Mesh,
+    dec: &Decomposition,
+    b: usize,
+    ring: &[u32],
+) -> Result<(), String> {
+    let n = ring.len();
+    let pts: Vec<DVec3> = ring
+        .iter()
+        .map(|&i| pm.positions[i as usize].as_dvec3())
+        .collect();
+    let c = pts.iter().sum::<DVec3>() / n as f64;
+    // Ring normal (Newell), oriented by the cap's use of the ring: the cap's faces use
+    // the ring edges CCW seen from outside, i.e. from beyond the end, so the normal of
+    // the polygon in this order points out of the vessel end.
+    let mut nrm = DVec3::ZERO;
+    for k in 0..n {
+        let (p, q) = (pts[k] - c, pts[(k + 1) % n] - c);
+        nrm += p.cross(q);
+    }
+    let t = nrm.normalize_or_zero();
+    if t == DVec3::ZERO {
+        return Err("degenerate end ring".into());
+    }
+    let tris: Vec<[DVec3; 3]> = (0..surface.num_faces())
+        .filter(|&f| dec.region[f] == b as u32)
+        .map(|f| surface.tri(f))
+        .filter(|tr| tr.iter().any(|p| (*p - c).dot(t) > 0.0))
+        .collect();
+    let h = tris
+        .iter()
+        .flat_map(|tr| tr.iter().map(|p| (*p - c).dot(t)))
+        .fold(0.0f64, f64::max);
+    if tris.is_empty() || h <= 0.0 {
+        return Err("no surface beyond the end ring".into());
+    }
+    let project = |g: DVec3| -> DVec3 {
+        let mut best = (f64::INFINITY, g);
+        for tr in &tris {
+            let q = closest_point_on_triangle(g, tr[0], tr[1], tr[2]);
+            let d = (q - g).length_squared();
+            if d < best.0 {
+                best = (d, q);
+            }
+        }
+        best.1
+    };
+    let mean_r = pts.iter().map(|p| (*p - c).length()).sum::<f64>() / n as f64;
+    let edge = (0..n)
+        .map(|k| (pts[(k + 1) % n] - pts[k]).length())
+        .sum::<f64>()
+        / n as f64;
+    // Quarter-ellipse arc length ≈ π/2 · mean(r, h); one level per edge length.
+    let arc = std::f64::consts::FRAC_PI_2 * 0.5 * (mean_r + h);
+    let levels = ((arc / edge).round() as usize).max(1);
+    let mut prev: Vec<u32> = ring.to_vec();
+    for l in 1..levels {
+        let phi = std::f64::consts::FRAC_PI_2 * l as f64 / levels as f64;
+        let cur: Vec<u32> = pts
+            .iter()
+            .map(|p| {
+                let g = c + (*p - c) * phi.cos() + t * h * phi.sin();
+                pm.positions.push(v3(project(g)));
+                (pm.positions.len() - 1) as u32
+            })
+            .collect();
+        for k in 0..n {
+            pm.push_face(&[prev[k], prev[(k + 1) % n], cur[(k + 1) % n], cur[k]]);
+            region.push(id);
+        }
+        prev = cur;
+    }
+    pm.positions.push(v3(project(c + t * h)));
+    let centre = (pm.positions.len() - 1) as u32;
+    let mut k = 0;
+    while k + 1 < n {
+        pm.push_face(&[prev[k], prev[k + 1], prev[(k + 2) % n], centre]);
+        region.push(id);
+        k += 2;
+    }
+    if k < n {
+        pm.push_face(&[prev[k], prev[(k + 1) % n], centre]);
+        region.push(id);
+    }
+    Ok(())
+}
