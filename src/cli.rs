@@ -53,6 +53,12 @@ enum MultiLabelArg {
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
+enum RemeshArg {
+    None,
+    Tubes,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
 enum DecimatorArg {
     Qem,
 }
@@ -145,6 +151,11 @@ struct RunArgs {
     /// Decimation stops before its error would exceed this (mm).
     #[arg(long)]
     max_error: Option<f64>,
+    /// Remesh after smoothing/decimation: `tubes` gives vessel trees a quad-dominant
+    /// tube/junction mesh (triangle fallback, with the reason in the report, for shapes
+    /// that are not trees of tubes) [preset default: none].
+    #[arg(long, value_enum)]
+    remesh: Option<RemeshArg>,
     /// Decimator (quadric edge collapse).
     #[arg(long, value_enum, default_value = "qem")]
     decimator: DecimatorArg,
@@ -323,6 +334,12 @@ fn cmd_run(a: RunArgs) -> Result<()> {
     if a.interfaces {
         opts.interfaces = true;
     }
+    if let Some(r) = a.remesh {
+        opts.remesh = match r {
+            RemeshArg::None => pipeline::Remesh::None,
+            RemeshArg::Tubes => pipeline::Remesh::Tubes,
+        };
+    }
     if let Some(sm) = a.smooth {
         use pipeline::SmoothChoice as C;
         opts.smooth = match sm {
@@ -438,6 +455,24 @@ fn cmd_run(a: RunArgs) -> Result<()> {
                 t.hausdorff_mm,
                 t.mesh_to_truth_mm.mean
             );
+        }
+        if let Some(r) = &s.remesh {
+            line += &match &r.fallback {
+                None => format!(
+                    "  | remesh: {} faces, {:.1} % quads, {}",
+                    r.faces,
+                    100.0 * r.quad_share,
+                    if r.closed && r.manifold && r.oriented {
+                        "closed manifold oriented"
+                    } else {
+                        "NOT closed/manifold/oriented"
+                    }
+                ),
+                Some(why) => format!("  | remesh: kept triangles ({why})"),
+            };
+            if let Some(h) = r.hausdorff_to_truth_mm {
+                line += &format!(", Hausdorff to truth {h:.3} mm");
+            }
         }
         eprintln!("{line}");
     }

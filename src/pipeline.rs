@@ -26,6 +26,9 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::time::Instant;
 
+mod remesh_stage;
+pub use remesh_stage::{Remesh, RemeshReport};
+
 /// Surface extraction method.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
@@ -178,6 +181,8 @@ pub struct RunOptions {
     pub compress: bool,
     /// Also measure against the analytic truth when the input is a phantom.
     pub measure_truth: bool,
+    /// Remeshing after smoothing/decimation: `none` or `tubes` (vessel trees).
+    pub remesh: Remesh,
 }
 
 impl Default for RunOptions {
@@ -204,6 +209,7 @@ impl Default for RunOptions {
             max_error_mm: None,
             compress: true,
             measure_truth: true,
+            remesh: Remesh::None,
         }
     }
 }
@@ -366,6 +372,9 @@ pub struct SurfaceReport {
     /// Two-sided Hausdorff distance between the extracted and the final surface, mm,
     /// from the vertices of each to the other surface (when smoothing or decimation ran).
     pub hausdorff_to_extracted_mm: Option<f64>,
+    /// The remeshed surface (`--remesh tubes`); the fields above describe the triangle
+    /// surface it was built from.
+    pub remesh: Option<RemeshReport>,
 }
 
 /// The case report (DESIGN.md contract).
@@ -923,6 +932,7 @@ pub fn measure(
         smoothing: None,
         decimation: None,
         hausdorff_to_extracted_mm: None,
+        remesh: None,
     }
 }
 
@@ -943,10 +953,14 @@ pub fn run(
     timings.add("load", t);
     let mut ex = extract_all(&input, opts, &mut timings)?;
     post_process(&mut ex, input.image.grid(), opts, &mut timings);
+    let remeshed = remesh_stage::remesh_surfaces(&input, &ex.surfaces, opts, &mut timings);
     let files = match output {
         Some(o) => {
             let t = Instant::now();
-            let f = write_surfaces(o, &ex.surfaces, ex.shared.as_ref(), opts)?;
+            let f = match &remeshed {
+                Some(r) => remesh_stage::write_remeshed(o, &ex.surfaces, r, opts)?,
+                None => write_surfaces(o, &ex.surfaces, ex.shared.as_ref(), opts)?,
+            };
             timings.add("write", t);
             f.into_iter().map(Some).collect()
         }
@@ -962,7 +976,8 @@ pub fn run(
         .surfaces
         .par_iter()
         .zip(files)
-        .map(|(x, f)| {
+        .enumerate()
+        .map(|(i, (x, f))| {
             let mut r = measure(
                 x.label,
                 &x.name,
@@ -976,6 +991,7 @@ pub fn run(
             r.smoothing = x.smoothing.clone();
             r.decimation = x.decimation.clone();
             r.hausdorff_to_extracted_mm = x.hausdorff_to_extracted_mm;
+            r.remesh = remeshed.as_ref().map(|v| v[i].1.clone());
             r
         })
         .collect();

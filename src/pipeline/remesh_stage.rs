@@ -1,0 +1,215 @@
+//! Pipeline stage `--remesh tubes`: quad-dominant tube/junction remeshing of each
+//! surface after smoothing and decimation ([`crate::remesh::assemble::remesh_tubes`]),
+//! its report entry and its writers. Kept apart from the rest of the pipeline so the
+//! stage is called from one place in [`super::run`].
+//!
+//! Contract: one [`PolyMesh`] per surface, from the surface's binary mask (rebuilt from
+//! the input as extraction built it: label, threshold window or iso, then the component
+//! filter) and its final triangle mesh. A surface that cannot be remeshed keeps its
+//! triangles and the reason is reported; none is dropped. `.vtp` and `.vtm` keep the
+//! polygons (cell arrays `region`, `cell_type`, `label`); `.vtk` and `.stl` get them
+//! fan-triangulated (those writers take triangles).
+
+use super::{ExtractedSurface, Format, Input, RunOptions, Timings};
+use crate::components::{self, ComponentOptions, KeepRule};
+use crate::error::{Error, Result};
+use crate::io::{self, vtk::VtkWriteOptions, Image};
+use crate::mesh::{Attribute, Mesh};
+use crate::poly_mesh::PolyMesh;
+use crate::remesh::assemble::{remesh_tubes, triangulate, TubeMeshOptions, TubeMeshReport};
+use crate::volume::Volume;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use std::time::Instant;
+
+/// Remeshing after smoothing/decimation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Remesh {
+    /// Keep the triangle surface.
+    #[default]
+    None,
+    /// Tube/junction quad-dominant remeshing of vessel trees.
+    Tubes,
+}
+
+/// Report entry of a remeshed surface.
+#[derive(Debug, Clone, Serialize)]
+pub struct RemeshReport {
+    /// Faces of the remeshed surface.
+    pub faces: usize,
+    /// Quads among them.
+    pub quads: usize,
+    /// quads / faces.
+    pub quad_share: f64,
+    /// No boundary edge.
+    pub closed: bool,
+    /// 2-manifold.
+    pub manifold: bool,
+    /// Consistent winding.
+    pub oriented: bool,
+    /// Tubes, junctions, caps meshed.
+    pub tubes: usize,
+    /// Junctions meshed.
+    pub junctions: usize,
+    /// Caps meshed.
+    pub caps: usize,
+    /// Why the triangle surface was kept, if it was.
+    pub fallback: Option<String>,
+    /// Two-sided Hausdorff distance of the remeshed surface (fan-triangulated) to the
+    /// analytic truth, mm (phantom input with truth measurement only).
+    pub hausdorff_to_truth_mm: Option<f64>,
+}
+
+impl From<&TubeMeshReport> for RemeshReport {
+    fn from(r: &TubeMeshReport) -> Self {
+        RemeshReport {
+            faces: r.faces,
+            quads: r.quads,
+            quad_share: r.quad_share(),
+            closed: r.closed,
+            manifold: r.manifold,
+            oriented: r.oriented,
+            tubes: r.tubes,
+            junctions: r.junctions,
+            caps: r.caps,
+            fallback: r.fallback.clone(),
+            hausdorff_to_truth_mm: None,
+        }
+    }
+}
+
+/// The binary mask a surface was extracted from.
+fn surface_mask(input: &Input, s: &ExtractedSurface, opts: &RunOptions) -> Volume<u8> {
+    let mut mask = match (&input.image, opts.iso, opts.threshold) {
+        (img, Some(iso), _) => super::threshold_mask(img, iso, None),
+        (img, None, Some(t)) => super::threshold_mask(img, t.lo, t.hi),
+        (Image::Labels(l), None, None) => l.mask_of(s.label),
+        (img, None, None) => super::threshold_mask(img, 0.5, None),
+    };
+    if opts.keep != KeepRule::All {
+        let copts = ComponentOptions {
+            connectivity: opts.connectivity,
+            keep: opts.keep,
+        };
+        components::filter_mask_in_place(&mut mask, &copts);
+    }
+    mask
+}
+
+/// Remeshes every surface when `opts.remesh` asks for it (`None` otherwise).
+pub fn remesh_surfaces(
+    input: &Input,
+    surfaces: &[ExtractedSurface],
+    opts: &RunOptions,
+    timings: &mut Timings,
+) -> Option<Vec<(PolyMesh, RemeshReport)>> {
+    if opts.remesh == Remesh::None {
+        return None;
+    }
+    let t = Instant::now();
+    let out = surfaces
+        .iter()
+        .map(|s| {
+            let mask = surface_mask(input, s, opts);
+            let (pm, r) = remesh_tubes(&mask, &s.mesh, &TubeMeshOptions::default());
+            let mut rep = RemeshReport::from(&r);
+            if let (true, Some(p)) = (opts.measure_truth, &input.phantom) {
+                if p.labels().contains(&s.label) {
+                    let (m2t, t2m) = super::truth_distances(p, s.label, &triangulate(&pm));
+                    rep.hausdorff_to_truth_mm = Some(m2t.max.max(t2m.max));
+                }
+            }
+            (pm, rep)
+        })
+        .collect();
+    timings.add("remesh", t);
+    Some(out)
+}
+
+fn labelled(label: u16, pm: &PolyMesh) -> PolyMesh {
+    let mut pm = pm.clone();
+    pm.cell_data.retain(|(n, _)| n != "label");
+    let nf = pm.num_faces();
+    pm.cell_data
+        .push(("label".into(), Attribute::I32(vec![label as i32; nf])));
+    pm
+}
+
+fn append(all: &mut PolyMesh, pm: &PolyMesh) {
+    let base = all.positions.len() as u32;
+    all.positions.extend_from_slice(&pm.positions);
+    for f in 0..pm.num_faces() {
+        let v: Vec<u32> = pm.face(f).iter().map(|&i| i + base).collect();
+        all.push_face(&v);
+    }
+    for (name, a) in &pm.cell_data {
+        let Attribute::I32(x) = a else { continue };
+        match all.cell_data.iter_mut().find(|(n, _)| n == name) {
+            Some((_, Attribute::I32(y))) => y.extend_from_slice(x),
+            _ => all
+                .cell_data
+                .push((name.clone(), Attribute::I32(x.clone()))),
+        }
+    }
+}
+
+/// Writes the remeshed surfaces (see the module docs); returns the file per surface.
+pub fn write_remeshed(
+    path: &Path,
+    surfaces: &[ExtractedSurface],
+    remeshed: &[(PolyMesh, RemeshReport)],
+    opts: &RunOptions,
+) -> Result<Vec<String>> {
+    let fmt = Format::from_path(path)?;
+    if opts.interfaces {
+        return Err(Error::Usage(
+            "--interfaces and --remesh tubes exclude each other".into(),
+        ));
+    }
+    if let Some(parent) = path.parent() {
+        if !parent.as_os_str().is_empty() && !parent.exists() {
+            std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+        }
+    }
+    let vopts = VtkWriteOptions {
+        space: opts.space,
+        compress: opts.compress,
+    };
+    let polys: Vec<PolyMesh> = surfaces
+        .iter()
+        .zip(remeshed)
+        .map(|(s, (pm, _))| labelled(s.label, pm))
+        .collect();
+    if fmt == Format::Vtm {
+        // The multiblock index and triangle blocks, then each block rewritten with its
+        // polygons.
+        let blocks: Vec<(String, Mesh)> = surfaces
+            .iter()
+            .zip(&polys)
+            .map(|(s, pm)| (s.name.clone(), triangulate(pm)))
+            .collect();
+        io::vtk::write_vtm(path, &blocks, &vopts)?;
+        let names: Vec<&str> = surfaces.iter().map(|s| s.name.as_str()).collect();
+        let dir = path.parent().unwrap_or(Path::new(""));
+        let files: Vec<String> = io::vtk::vtm_block_files(path, &names)
+            .iter()
+            .map(|f| dir.join(f).display().to_string())
+            .collect();
+        for (f, pm) in files.iter().zip(&polys) {
+            io::vtk::write_poly_vtp(Path::new(f), pm, &vopts)?;
+        }
+        return Ok(files);
+    }
+    let mut all = PolyMesh::default();
+    for pm in &polys {
+        append(&mut all, pm);
+    }
+    match fmt {
+        Format::Vtp => io::vtk::write_poly_vtp(path, &all, &vopts)?,
+        Format::Vtk => io::vtk::write_legacy(path, &triangulate(&all), &vopts)?,
+        Format::Stl => io::stl::write_stl(path, &triangulate(&all), opts.space)?,
+        Format::Vtm => unreachable!(),
+    }
+    Ok(vec![path.display().to_string(); surfaces.len()])
+}
