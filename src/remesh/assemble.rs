@@ -434,6 +434,7 @@ pub fn assemble(
             caps += 1;
         }
     }
+    let (mut pm, region) = pair_triangles(&pm, &region, opts_pair_max_deviation());
     let nf = pm.num_faces();
     let cell_type: Vec<i32> = (0..nf).map(|f| pm.face(f).len() as i32).collect();
     pm.cell_data.push(("region".into(), Attribute::I32(region)));
@@ -555,4 +556,96 @@ fn cap(
         region.push(id);
     }
     Ok(())
+}
+
+/// Largest |corner angle − 90°| of a quad made by [`pair_triangles`], degrees.
+fn opts_pair_max_deviation() -> f64 {
+    45.0
+}
+
+/// Greedy triangle pairing into quads (a greedy stand-in for the perfect matching of
+/// J.-F. Remacle et al., "Blossom-Quad: A non-uniform quadrilateral mesh generator using
+/// a minimum-cost perfect-matching algorithm", IJNME 89(9), 2012): every edge shared by
+/// two triangles of the same region is a candidate; its cost is the largest |corner angle
+/// − 90°| of the merged quad (rejected above `max_dev` degrees, when the quad is not
+/// convex, or when the two triangles fold by more than 30°); candidates are taken in
+/// increasing cost while both triangles are free; a pair whose other diagonal is already
+/// an edge is skipped (its triangulation would be non-manifold). Merging (a, b, c) and (c, b, d) gives
+/// (a, b, d, c): orientation, closedness and manifoldness are kept.
+pub fn pair_triangles(pm: &PolyMesh, region: &[i32], max_dev: f64) -> (PolyMesh, Vec<i32>) {
+    let p = |i: u32| pm.positions[i as usize].as_dvec3();
+    let mut edge: HashMap<(u32, u32), usize> = HashMap::new();
+    let mut any_edge = std::collections::HashSet::new();
+    for f in 0..pm.num_faces() {
+        let v = pm.face(f);
+        for k in 0..v.len() {
+            any_edge.insert((v[k], v[(k + 1) % v.len()]));
+        }
+        if v.len() == 3 {
+            for k in 0..3 {
+                edge.insert((v[k], v[(k + 1) % 3]), f);
+            }
+        }
+    }
+    let mut cands = Vec::new();
+    for (&(b, c), &f) in &edge {
+        let Some(&g) = edge.get(&(c, b)) else {
+            continue;
+        };
+        if f >= g || region[f] != region[g] {
+            continue;
+        }
+        let fv = pm.face(f);
+        let gv = pm.face(g);
+        let a = *fv.iter().find(|&&x| x != b && x != c).unwrap();
+        let d = *gv.iter().find(|&&x| x != b && x != c).unwrap();
+        // a == d, or a–d already an edge: the quad's other diagonal would double it.
+        if a == d || any_edge.contains(&(a, d)) || any_edge.contains(&(d, a)) {
+            continue;
+        }
+        let nf = (p(b) - p(a)).cross(p(c) - p(a)).normalize_or_zero();
+        let ng = (p(b) - p(c)).cross(p(d) - p(c)).normalize_or_zero();
+        if nf.dot(ng) < 30f64.to_radians().cos() {
+            continue;
+        }
+        let q = [a, b, d, c];
+        let n = nf + ng;
+        let mut worst = 0.0f64;
+        let mut convex = true;
+        for k in 0..4 {
+            let (x, y, z) = (p(q[(k + 3) % 4]), p(q[k]), p(q[(k + 1) % 4]));
+            let (u, w) = (x - y, z - y);
+            worst = worst.max((u.angle_between(w).to_degrees() - 90.0).abs());
+            convex &= w.cross(u).dot(n) > 0.0;
+        }
+        if convex && worst <= max_dev {
+            cands.push((worst, f, g, q));
+        }
+    }
+    cands.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+    let mut merged: Vec<Option<[u32; 4]>> = vec![None; pm.num_faces()];
+    let mut used = vec![false; pm.num_faces()];
+    for (_, f, g, q) in cands {
+        if !used[f] && !used[g] {
+            used[f] = true;
+            used[g] = true;
+            merged[f] = Some(q);
+        }
+    }
+    let mut out = PolyMesh {
+        positions: pm.positions.clone(),
+        ..Default::default()
+    };
+    let mut reg = Vec::new();
+    for f in 0..pm.num_faces() {
+        if let Some(q) = merged[f] {
+            out.push_face(&q);
+        } else if used[f] {
+            continue;
+        } else {
+            out.push_face(pm.face(f));
+        }
+        reg.push(region[f]);
+    }
+    (out, reg)
 }
