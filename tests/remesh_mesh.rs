@@ -59,6 +59,9 @@ fn vessel_tree_remesh_is_closed_oriented_and_near_the_truth() {
             nq += 1;
         }
     }
+    // Issue 8: no quad corner below 30° or above 150°, mean |angle − 90°| ≤ 15°.
+    assert!(amin >= 30.0 && amax <= 150.0, "quad angles {amin}..{amax}");
+    assert!(dev / (4 * nq) as f64 <= 15.0);
     let (m2t, t2m) = truth_distances(&ph, 1, &tri);
     let (s2t, st2m) = truth_distances(&ph, 1, &surf);
     eprintln!(
@@ -100,4 +103,25 @@ fn blob_and_torus_fall_back_to_triangles_with_a_reason() {
         assert_eq!(rep.quads, 0);
         assert!(rep.closed && rep.manifold && rep.oriented);
     }
+}
+
+#[test]
+fn pipeline_remesh_tubes_writes_the_quad_mesh_and_reports_it() {
+    use medsurf::pipeline::{load_preset, run, Remesh};
+    let mut opts = load_preset("vessels").unwrap();
+    opts.remesh = Remesh::Tubes;
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("vt.vtp");
+    let rep = run("phantom:vessel-tree", Some(&out), None, &opts).unwrap();
+    let r = rep.surfaces[0].remesh.as_ref().expect("remesh report");
+    eprintln!("{r:?}");
+    assert_eq!(r.fallback, None);
+    assert!(r.closed && r.manifold && r.oriented && r.quads > 0);
+    let h = r.hausdorff_to_truth_mm.expect("phantom truth");
+    assert!(h <= 0.5, "{h}");
+    // Read back (polygons fan-triangulated by the reader): the same closed surface.
+    let back = medsurf::io::vtk::read_mesh(&out).unwrap();
+    let t = metrics::topology(&back);
+    assert!(t.closed() && t.manifold(), "{t:?}");
+    assert_eq!(back.num_faces(), r.faces + r.quads);
 }

@@ -12,7 +12,8 @@
 //!   is not done here, so junctions are triangles.
 //! - **Caps**: each tube end ring at a vessel end is closed by concentric rings of quads
 //!   (same vertex count as the ring, polar angle in equal steps from the ring plane to the
-//!   tip) and a centre vertex with a fan of quads (a triangle left over for odd counts);
+//!   tip) and a centre vertex with a triangle fan (paired into quads where they are well
+//!   shaped, see [`pair_triangles`]);
 //!   every cap vertex is moved to the closest point of the branch's patch of the smoothed
 //!   surface (the vessel's rounded end).
 //! - **Assembly**: one [`PolyMesh`] (tube, junction and cap vertices are disjoint sets, the
@@ -545,13 +546,10 @@ fn cap(
     }
     pm.positions.push(v3(project(c + t * h)));
     let centre = (pm.positions.len() - 1) as u32;
-    let mut k = 0;
-    while k + 1 < n {
-        pm.push_face(&[prev[k], prev[k + 1], prev[(k + 2) % n], centre]);
-        region.push(id);
-        k += 2;
-    }
-    if k < n {
+    // A triangle fan at the centre (quads of three ring vertices and the centre would
+    // have a corner near 180° on larger rings); the pairing pass merges the fan triangles
+    // whose quads are well shaped.
+    for k in 0..n {
         pm.push_face(&[prev[k], prev[(k + 1) % n], centre]);
         region.push(id);
     }
