@@ -4,6 +4,10 @@
 //!   pruning.
 //! - [`distance_transform`]: exact anisotropic Euclidean distance transform
 //!   (Felzenszwalb & Huttenlocher 2012).
+//! - [`centreline`]: centreline graph with radii; [`decompose`]: tube and junction
+//!   patches; [`tubes`]: quad rings along the tubes.
+//! - [`assemble`]: junctions, caps, triangle pairing and the closed quad-dominant mesh,
+//!   with the triangle fallback ([`assemble::remesh_tubes`] runs the whole chain).
 //!
 //! D. Sibbing, H.-C. Ebke, K. I. Esser, L. Kobbelt, "Topology Aware Quad Dominant
 //! Meshing for Vascular Structures", MICCAI Workshop on Mesh Processing in Medical

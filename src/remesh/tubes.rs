@@ -13,7 +13,7 @@
 //! centreline graph; output one open quad tube per branch (a [`PolyMesh`], faces CCW seen
 //! from outside, cell data `region` = branch id and `cell_type` = 4), spanning the tube
 //! patch between the junction cuts, stopping one radius short of a vessel end (where the
-//! cap begins). Junction patches and caps are not meshed here (not built yet).
+//! cap begins). Junction patches and caps are meshed by [`super::assemble`].
 
 use super::centreline::{CentrelineGraph, NodeKind};
 use super::decompose::{DecomposeOptions, Decomposition};
