@@ -24,7 +24,25 @@ fn vessels_smoothed(raw: &Mesh) -> Mesh {
 
 #[test]
 fn vessel_tree_remesh_is_closed_oriented_and_near_the_truth() {
-    let ph = phantom::load("vessel-tree").unwrap();
+    check_vessel_tree(phantom::load("vessel-tree").unwrap());
+}
+
+#[test]
+fn anisotropic_vessel_tree_remesh_is_closed_oriented_and_near_the_truth() {
+    // The same capsules on 0.5 × 0.5 × 0.8 mm voxels (thicker slices).
+    let mut ph = phantom::load("vessel-tree").unwrap();
+    let g = ph.grid;
+    let sp = [0.5, 0.5, 0.8];
+    let dims = [
+        g.dims[0],
+        g.dims[1],
+        ((g.dims[2] - 1) as f64 * g.spacing[2] / sp[2]).ceil() as usize + 1,
+    ];
+    ph.grid = medsurf::volume::Grid::new(dims, sp, g.origin);
+    check_vessel_tree(ph);
+}
+
+fn check_vessel_tree(ph: phantom::Phantom) {
     let mask = ph.voxelise().mask_of(1);
     let surf = vessels_smoothed(&marching_cubes(&mask, &McOptions::default()));
     let t0 = std::time::Instant::now();
