@@ -28,12 +28,54 @@ enum Command {
     Info(InfoArgs),
     /// Compare two surfaces (files, or `phantom:NAME` for the analytic truth).
     Compare(CompareArgs),
+    /// Convert a whole set (a folder or a CSV/TOML manifest), one output folder per case;
+    /// exit 1 when a case failed.
+    Batch(BatchArgs),
+}
+
+#[derive(Debug, Args)]
+struct BatchArgs {
+    /// The set: a folder (each .nii/.nii.gz, each DICOM series folder, each SEG file is a
+    /// case) or a manifest (.csv or .toml: id, input, labels, preset, overrides).
+    #[arg(required_unless_present = "merge_summaries")]
+    set: Option<PathBuf>,
+    /// Output folder: OUTDIR/ID/ID.FORMAT + OUTDIR/ID/report.json per case, and
+    /// OUTDIR/summary.json + summary.csv.
+    #[arg(short, long, required_unless_present = "merge_summaries")]
+    output: Option<PathBuf>,
+    /// Preset for cases without their own (built-in name or .toml file).
+    #[arg(long, default_value = pipeline::DEFAULT_PRESET)]
+    preset: String,
+    /// Model format.
+    #[arg(long, value_parser = ["vtm", "vtp", "vtk", "stl"], default_value = "vtm")]
+    format: String,
+    /// Cases at once (default: the number of cores), fewer when their estimated memory
+    /// does not fit.
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Memory for the running cases, e.g. 8G (default: 80 % of the available memory).
+    #[arg(long)]
+    max_memory: Option<String>,
+    /// Redo cases that are already done.
+    #[arg(long)]
+    force: bool,
+    /// Process every N-th case starting at K (0-based), e.g. 0/4; writes
+    /// summary.shard-K-of-N.json/.csv.
+    #[arg(long)]
+    shard: Option<String>,
+    /// Combine the shard summaries in OUTDIR into OUTDIR/summary.json + .csv, and exit.
+    #[arg(long, value_name = "OUTDIR", conflicts_with_all = ["set", "output", "shard"])]
+    merge_summaries: Option<PathBuf>,
+    /// No progress output.
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum MethodArg {
     Cuberille,
     Mc,
+    Pmc,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -61,6 +103,7 @@ enum RemeshArg {
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum DecimatorArg {
     Qem,
+    Schroeder,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -77,6 +120,10 @@ struct RunArgs {
     /// DICOM SeriesInstanceUID to use when the folder holds several series.
     #[arg(long)]
     series: Option<String>,
+    /// Accept a gantry-tilted DICOM series: build the exact sheared grid (k along the
+    /// slice-position step) instead of refusing it.
+    #[arg(long)]
+    allow_tilt: bool,
     /// Output file: .vtp (XML PolyData), .vtk (legacy 4.2 binary), .stl (binary) or .vtm
     /// (one .vtp block per label in a folder beside it).
     #[arg(short, long)]
@@ -94,6 +141,14 @@ struct RunArgs {
     /// Make a mask from an intensity volume: LO (≥ LO) or LO:HI (LO ≤ v ≤ HI), e.g. 226:3071.
     #[arg(long, allow_hyphen_values = true)]
     threshold: Option<String>,
+    /// --method pmc: largest distance of the triangles to the trilinear isosurface, in
+    /// voxels [default 0.01].
+    #[arg(long)]
+    pmc_epsilon: Option<f64>,
+    /// --method pmc on masks: σ in mm of the Gaussian pre-filter, surface at 0.5
+    /// [default 0.75].
+    #[arg(long)]
+    pmc_sigma: Option<f64>,
     /// Labels to extract: all, or a comma list such as 1,3,7 [preset default: all].
     #[arg(long)]
     labels: Option<String>,
@@ -156,9 +211,10 @@ struct RunArgs {
     /// that are not trees of tubes) [preset default: none].
     #[arg(long, value_enum)]
     remesh: Option<RemeshArg>,
-    /// Decimator (quadric edge collapse).
-    #[arg(long, value_enum, default_value = "qem")]
-    decimator: DecimatorArg,
+    /// Decimator: qem (quadric edge collapse) or schroeder (vertex decimation)
+    /// [preset default: qem].
+    #[arg(long, value_enum)]
+    decimator: Option<DecimatorArg>,
     /// Frame of the written coordinates [preset default: lps].
     #[arg(long, value_enum)]
     space: Option<SpaceArg>,
@@ -205,6 +261,9 @@ struct InfoArgs {
     /// DICOM SeriesInstanceUID to use when the folder holds several series.
     #[arg(long)]
     series: Option<String>,
+    /// Accept a gantry-tilted DICOM series (sheared grid) instead of refusing it.
+    #[arg(long)]
+    allow_tilt: bool,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -239,9 +298,85 @@ pub fn main() -> ExitCode {
         Command::Phantom(a) => cmd_phantom(a),
         Command::Info(a) => cmd_info(a),
         Command::Compare(a) => cmd_compare(a),
+        Command::Batch(a) => return cmd_batch(a),
     };
     match res {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("medsurf: error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+/// `batch`: exit 0 when every case is done or skipped, 1 when one failed or was left by
+/// an interruption, 2 on bad usage (the set, the preset, the options).
+fn cmd_batch(a: BatchArgs) -> ExitCode {
+    use crate::batch;
+    let res = (|| -> Result<bool> {
+        if let Some(dir) = &a.merge_summaries {
+            let s = batch::summary::merge_summaries(dir)?;
+            println!(
+                "merged {} cases: {} done, {} skipped, {} failed, {} left → {}",
+                s.counts.total,
+                s.counts.done,
+                s.counts.skipped,
+                s.counts.failed,
+                s.counts.left,
+                dir.join("summary.json").display()
+            );
+            return Ok(s.counts.failed == 0 && s.counts.left == 0);
+        }
+        let (Some(set), Some(out)) = (&a.set, &a.output) else {
+            return Err(Error::Usage("batch: SET and -o OUTDIR are required".into()));
+        };
+        let opts = batch::BatchOptions {
+            run: pipeline::load_preset(&a.preset)?,
+            format: a.format.clone(),
+            jobs: a.jobs,
+            force: a.force,
+            shard: a
+                .shard
+                .as_deref()
+                .map(str::parse)
+                .transpose()
+                .map_err(Error::Usage)?,
+            max_memory: a
+                .max_memory
+                .as_deref()
+                .map(batch::memory::parse_size)
+                .transpose()
+                .map_err(Error::Usage)?,
+            quiet: a.quiet,
+        };
+        if a.jobs == Some(0) {
+            return Err(Error::Usage("--jobs 0: expected at least 1".into()));
+        }
+        batch::install_signal_handler();
+        let r = batch::run_batch(set, out, &opts)?;
+        let c = r.summary.counts;
+        println!(
+            "{} cases: {} done, {} skipped, {} failed, {} left → {}",
+            c.total,
+            c.done,
+            c.skipped,
+            c.failed,
+            c.left,
+            r.summary_json.display()
+        );
+        for k in &r.summary.cases {
+            if let Some(e) = &k.error {
+                println!("failed {}: {e}", k.id);
+            }
+        }
+        if r.summary.interrupted {
+            println!("interrupted: {} cases left", c.left);
+        }
+        Ok(r.all_ok())
+    })();
+    match res {
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::from(1),
         Err(e) => {
             eprintln!("medsurf: error: {e}");
             ExitCode::from(2)
@@ -292,13 +427,23 @@ fn cmd_run(a: RunArgs) -> Result<()> {
         opts.method = match m {
             MethodArg::Cuberille => Method::Cuberille,
             MethodArg::Mc => Method::Mc,
+            MethodArg::Pmc => Method::Pmc,
         };
+    }
+    if let Some(e) = a.pmc_epsilon {
+        opts.pmc_epsilon = e;
+    }
+    if let Some(s) = a.pmc_sigma {
+        opts.pmc_sigma_mm = s;
     }
     if a.iso.is_some() {
         opts.iso = a.iso;
     }
     if a.series.is_some() {
         opts.series_uid = a.series.clone();
+    }
+    if a.allow_tilt {
+        opts.allow_tilt = true;
     }
     if let Some(t) = a.threshold.as_deref() {
         let (lo, hi) = parse_threshold(t)?;
@@ -411,7 +556,12 @@ fn cmd_run(a: RunArgs) -> Result<()> {
         }
         opts.max_error_mm = Some(e);
     }
-    let DecimatorArg::Qem = a.decimator;
+    if let Some(d) = a.decimator {
+        opts.decimator = match d {
+            DecimatorArg::Qem => crate::pipeline::Decimator::Qem,
+            DecimatorArg::Schroeder => crate::pipeline::Decimator::Schroeder,
+        };
+    }
     if a.no_compress {
         opts.compress = false;
     }
@@ -570,10 +720,33 @@ fn cmd_phantom(a: PhantomArgs) -> Result<()> {
 }
 
 fn cmd_info(a: InfoArgs) -> Result<()> {
-    let input = pipeline::load_input(&a.input, a.series.as_deref())?;
+    let dopts = io::dicom::DicomReadOptions {
+        series_uid: a.series.clone(),
+        allow_tilt: a.allow_tilt,
+        ..Default::default()
+    };
+    let input = pipeline::load_input_with(&a.input, &dopts)?;
     let grid = pipeline::grid_json(input.image.grid());
-    let (kind, labels) = match &input.image {
-        Image::Labels(l) => (
+    let vv = input.image.grid().voxel_volume();
+    let (kind, labels) = match (&input.image, &input.masks) {
+        // Overlapping SEG segments: count each segment's own mask.
+        (_, Some(masks)) => (
+            "masks",
+            masks
+                .iter()
+                .map(|m| {
+                    let c = m
+                        .mask
+                        .as_fortran_slice()
+                        .iter()
+                        .filter(|&&v| v != 0)
+                        .count();
+                    serde_json::json!({"label": m.info.number, "name": m.info.label, "voxels": c,
+                        "volume_mm3": c as f64 * vv})
+                })
+                .collect::<Vec<_>>(),
+        ),
+        (Image::Labels(l), None) => (
             "labels",
             l.label_counts()
                 .into_iter()
@@ -583,7 +756,7 @@ fn cmd_info(a: InfoArgs) -> Result<()> {
                 })
                 .collect::<Vec<_>>(),
         ),
-        Image::Scalar(_) => ("intensity", vec![]),
+        (Image::Scalar(_), None) => ("intensity", vec![]),
     };
     let mut j = serde_json::json!({
         "input": a.input, "details": input.details, "grid": grid, "kind": kind, "labels": labels,

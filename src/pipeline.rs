@@ -9,10 +9,15 @@
 //! writes the raw extraction (the `raw` preset).
 
 use crate::components::{self, ComponentOptions, ComponentReport, Connectivity, KeepRule};
-use crate::decimate::{decimate_qem, QemOptions, QemStats};
+use crate::decimate::{
+    decimate_qem, decimate_schroeder, DecimationStats, QemOptions, SchroederOptions,
+};
 use crate::error::{Error, Result};
 use crate::extract::cuberille::{cuberille, CuberilleOptions};
 use crate::extract::marching_cubes::{marching_cubes, McOptions};
+use crate::extract::precise_marching_cubes::{
+    mask_to_field, precise_marching_cubes, PmcOptions, DEFAULT_MASK_SIGMA_MM,
+};
 use crate::io::vtk::VtkWriteOptions;
 use crate::io::{self, Image, Space};
 use crate::mesh::{Attribute, Mesh};
@@ -38,6 +43,9 @@ pub enum Method {
     /// Topologically consistent marching cubes.
     #[default]
     Mc,
+    /// Precise marching cubes: refined to within `pmc_epsilon` of the trilinear
+    /// isosurface; masks are Gaussian pre-filtered (`pmc_sigma_mm`) and taken at 0.5.
+    Pmc,
 }
 
 /// Which labels to extract. Written as `"all"` or a list `[1, 3]` in presets and reports.
@@ -83,6 +91,17 @@ impl From<LabelSelection> for LabelsRepr {
             LabelSelection::List(v) => LabelsRepr::List(v),
         }
     }
+}
+
+/// The decimator, by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Decimator {
+    /// Quadric edge collapse (Garland & Heckbert 1997).
+    #[default]
+    Qem,
+    /// Vertex decimation (Schroeder, Zarge & Lorensen 1992).
+    Schroeder,
 }
 
 /// The base smoother, by name.
@@ -144,6 +163,8 @@ pub struct RunOptions {
     pub labels: LabelSelection,
     /// DICOM SeriesInstanceUID to read when a folder holds several series.
     pub series_uid: Option<String>,
+    /// Accept a gantry-tilted DICOM series (sheared grid) instead of refusing it.
+    pub allow_tilt: bool,
     /// Frame of the written coordinates.
     pub space: Space,
     /// Connected-component filter per label: `all`, `largest`, `N` or `min=MM3`.
@@ -177,10 +198,16 @@ pub struct RunOptions {
     pub target_faces: Option<usize>,
     /// Decimation: stop before the error would exceed this, mm.
     pub max_error_mm: Option<f64>,
+    /// Decimation method.
+    pub decimator: Decimator,
     /// zlib-compress `.vtp` output.
     pub compress: bool,
     /// Also measure against the analytic truth when the input is a phantom.
     pub measure_truth: bool,
+    /// `pmc`: largest distance of the triangles to the trilinear isosurface, voxel units.
+    pub pmc_epsilon: f64,
+    /// `pmc` on masks: σ (mm) of the Gaussian pre-filter (`mask_to_field`).
+    pub pmc_sigma_mm: f64,
     /// Remeshing after smoothing/decimation: `none` or `tubes` (vessel trees).
     pub remesh: Remesh,
 }
@@ -193,6 +220,7 @@ impl Default for RunOptions {
             threshold: None,
             labels: LabelSelection::All,
             series_uid: None,
+            allow_tilt: false,
             space: Space::Lps,
             keep: KeepRule::All,
             connectivity: Connectivity::Six,
@@ -207,8 +235,11 @@ impl Default for RunOptions {
             decimate: None,
             target_faces: None,
             max_error_mm: None,
+            decimator: Decimator::Qem,
             compress: true,
             measure_truth: true,
+            pmc_epsilon: PmcOptions::default().epsilon,
+            pmc_sigma_mm: DEFAULT_MASK_SIGMA_MM,
             remesh: Remesh::None,
         }
     }
@@ -235,6 +266,9 @@ pub struct Input {
     pub phantom: Option<Phantom>,
     /// Loader details (header fields) for reports and `info`.
     pub details: serde_json::Value,
+    /// One mask per segment when a DICOM SEG's segments overlap (then `image` is their
+    /// lossy union and [`extract_all`] extracts each mask on its own).
+    pub masks: Option<Vec<io::dicom::SegMask>>,
 }
 
 /// Loads `INPUT`: a `.nii`/`.nii.gz` path, or `phantom:NAME` (a built-in phantom or a
@@ -242,6 +276,15 @@ pub struct Input {
 ///
 /// `series_uid` picks one series when a DICOM folder holds several.
 pub fn load_input(source: &str, series_uid: Option<&str>) -> Result<Input> {
+    let dopts = io::dicom::DicomReadOptions {
+        series_uid: series_uid.map(str::to_string),
+        ..Default::default()
+    };
+    load_input_with(source, &dopts)
+}
+
+/// [`load_input`] with every DICOM reading option (series, tilt, spacing tolerance).
+pub fn load_input_with(source: &str, dopts: &io::dicom::DicomReadOptions) -> Result<Input> {
     if let Some(name) = source.strip_prefix("phantom:") {
         let ph = phantom::load(name)?;
         let labels = ph.voxelise();
@@ -255,17 +298,15 @@ pub fn load_input(source: &str, series_uid: Option<&str>) -> Result<Input> {
             source: source.to_string(),
             phantom: Some(ph),
             details,
+            masks: None,
         });
     }
     let path = Path::new(source);
     let lower = source.to_ascii_lowercase();
     let is_nifti = lower.ends_with(".nii") || lower.ends_with(".nii.gz");
     if path.is_dir() || (!is_nifti && is_dicom_file(path)) {
-        let dopts = io::dicom::DicomReadOptions {
-            series_uid: series_uid.map(str::to_string),
-            ..Default::default()
-        };
-        let (image, info) = io::dicom::read(path, &dopts)?;
+        let d = io::dicom::read_input(path, dopts)?;
+        let (image, info) = (d.image, d.info);
         let mut details = serde_json::to_value(&info).unwrap_or_default();
         if let Some(o) = details.as_object_mut() {
             o.insert("format".into(), "dicom".into());
@@ -275,6 +316,7 @@ pub fn load_input(source: &str, series_uid: Option<&str>) -> Result<Input> {
             source: source.to_string(),
             phantom: None,
             details,
+            masks: d.masks,
         });
     }
     if !is_nifti {
@@ -299,6 +341,7 @@ pub fn load_input(source: &str, series_uid: Option<&str>) -> Result<Input> {
         source: source.to_string(),
         phantom: None,
         details,
+        masks: None,
     })
 }
 
@@ -307,7 +350,13 @@ pub fn load_input(source: &str, series_uid: Option<&str>) -> Result<Input> {
 pub struct Timings(pub Vec<(String, f64)>);
 
 impl Timings {
-    fn add(&mut self, stage: &str, t: Instant) {
+    /// Adds the time since `t` to `stage` (told to the stage observer, if any).
+    pub fn add(&mut self, stage: &str, t: Instant) {
+        STAGE_OBSERVER.with(|o| {
+            if let Some(f) = o.borrow().as_ref() {
+                f(stage)
+            }
+        });
         let s = t.elapsed().as_secs_f64();
         if let Some(e) = self.0.iter_mut().find(|(n, _)| n == stage) {
             e.1 += s;
@@ -315,6 +364,30 @@ impl Timings {
             self.0.push((stage.to_string(), s));
         }
     }
+}
+
+/// A stage observer (see [`with_stage_observer`]).
+pub type StageObserver = Box<dyn Fn(&str)>;
+
+thread_local! {
+    static STAGE_OBSERVER: std::cell::RefCell<Option<StageObserver>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+/// Runs `f` with `observer` told the name of each stage as it finishes (on this thread:
+/// the stages of one [`run`] are timed on the thread that called it). For progress
+/// display in `batch`; the observer must be cheap.
+pub fn with_stage_observer<R>(observer: StageObserver, f: impl FnOnce() -> R) -> R {
+    let prev = STAGE_OBSERVER.with(|o| o.replace(Some(observer)));
+    struct Restore(Option<Option<StageObserver>>);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            let prev = self.0.take().flatten();
+            STAGE_OBSERVER.with(|o| *o.borrow_mut() = prev);
+        }
+    }
+    let _restore = Restore(Some(prev));
+    f()
 }
 
 /// Accuracy against a phantom's analytic truth.
@@ -368,7 +441,7 @@ pub struct SurfaceReport {
     /// What smoothing measured (when it ran).
     pub smoothing: Option<SmoothStats>,
     /// What decimation measured (when it ran).
-    pub decimation: Option<QemStats>,
+    pub decimation: Option<DecimationStats>,
     /// Two-sided Hausdorff distance between the extracted and the final surface, mm,
     /// from the vertices of each to the other surface (when smoothing or decimation ran).
     pub hausdorff_to_extracted_mm: Option<f64>,
@@ -414,7 +487,7 @@ pub struct ExtractedSurface {
     /// Smoothing statistics, when it ran.
     pub smoothing: Option<SmoothStats>,
     /// Decimation statistics, when it ran.
-    pub decimation: Option<QemStats>,
+    pub decimation: Option<DecimationStats>,
     /// Hausdorff distance extracted ↔ final, when a later stage changed the mesh.
     pub hausdorff_to_extracted_mm: Option<f64>,
 }
@@ -480,6 +553,25 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
     let voxel_volume = grid.voxel_volume();
     let src = &input.source;
     let mut surfaces = Vec::new();
+    if opts.method == Method::Pmc {
+        if !(opts.pmc_epsilon.is_finite() && opts.pmc_epsilon > 0.0) {
+            return Err(Error::Usage(format!(
+                "--pmc-epsilon {}: expected a finite value > 0 (voxel units)",
+                opts.pmc_epsilon
+            )));
+        }
+        if !(opts.pmc_sigma_mm.is_finite() && opts.pmc_sigma_mm >= 0.0) {
+            return Err(Error::Usage(format!(
+                "--pmc-sigma {}: expected a finite value >= 0 (mm)",
+                opts.pmc_sigma_mm
+            )));
+        }
+    }
+    let pmc_opts = |iso: f64| PmcOptions {
+        iso,
+        epsilon: opts.pmc_epsilon,
+        ..Default::default()
+    };
 
     // Scalar route: an isosurface of the intensities.
     if let Some(iso) = opts.iso {
@@ -499,10 +591,18 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
                 marching_cubes(v, &McOptions { iso }),
                 v.as_fortran_slice().iter().filter(|&&x| x >= iso).count(),
             ),
-            (Image::Labels(l), Method::Mc) => {
+            (Image::Scalar(v), Method::Pmc) => (
+                precise_marching_cubes(v, &pmc_opts(iso as f64)),
+                v.as_fortran_slice().iter().filter(|&&x| x >= iso).count(),
+            ),
+            (Image::Labels(l), m @ (Method::Mc | Method::Pmc)) => {
                 let v = &l.volume;
                 (
-                    marching_cubes(v, &McOptions { iso }),
+                    if m == Method::Mc {
+                        marching_cubes(v, &McOptions { iso })
+                    } else {
+                        precise_marching_cubes(v, &pmc_opts(iso as f64))
+                    },
                     v.as_fortran_slice()
                         .iter()
                         .filter(|&&x| x as f32 >= iso)
@@ -535,6 +635,25 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
             decimation: None,
             hausdorff_to_extracted_mm: None,
         });
+        return finish(surfaces, voxel_volume, src);
+    }
+
+    // Overlapping DICOM SEG segments: one mask each, extracted on its own.
+    if let (Some(masks), None) = (&input.masks, opts.threshold) {
+        let present: Vec<(u16, usize)> = masks
+            .iter()
+            .map(|m| (m.info.number, count_nonzero(&m.mask)))
+            .filter(|(_, c)| *c > 0)
+            .collect();
+        for (label, count) in select_labels(&present, &opts.labels, src)? {
+            let m = masks
+                .iter()
+                .find(|m| m.info.number == label)
+                .expect("selected from masks");
+            let mut mask = m.mask.clone();
+            let s = surface_of_mask(&mut mask, label, &m.info.label, count, opts, timings);
+            surfaces.push(s);
+        }
         return finish(surfaces, voxel_volume, src);
     }
 
@@ -588,35 +707,10 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
         let t = Instant::now();
         labels.mask_into(label, &mut mask);
         timings.add("labels", t);
-        let (voxel_count, components) = match opts.keep {
-            KeepRule::All => (count, None),
-            keep => {
-                let t = Instant::now();
-                let copts = ComponentOptions {
-                    connectivity: opts.connectivity,
-                    keep,
-                };
-                let r = components::filter_mask_in_place(&mut mask, &copts);
-                timings.add("components", t);
-                (r.kept_count as usize, Some(r))
-            }
-        };
-        let t = Instant::now();
-        let mesh = match opts.method {
-            Method::Cuberille => cuberille(&mask, &CuberilleOptions::default()),
-            Method::Mc => marching_cubes(&mask, &McOptions::default()),
-        };
-        timings.add("extract", t);
-        surfaces.push(ExtractedSurface {
-            label,
-            name: labels.name_of(label),
-            mesh,
-            voxel_count,
-            components,
-            smoothing: None,
-            decimation: None,
-            hausdorff_to_extracted_mm: None,
-        });
+        let name = labels.name_of(label);
+        surfaces.push(surface_of_mask(
+            &mut mask, label, &name, count, opts, timings,
+        ));
     }
     finish(surfaces, voxel_volume, src)
 }
@@ -729,6 +823,54 @@ fn extract_shared(
     let mut ex = finish(surfaces, voxel_volume, src)?;
     ex.shared = Some(shared);
     Ok(ex)
+}
+
+/// Component filter (when `keep` is not `all`) and extraction of one label's mask.
+fn surface_of_mask(
+    mask: &mut Volume<u8>,
+    label: u16,
+    name: &str,
+    count: usize,
+    opts: &RunOptions,
+    timings: &mut Timings,
+) -> ExtractedSurface {
+    let (voxel_count, components) = match opts.keep {
+        KeepRule::All => (count, None),
+        keep => {
+            let t = Instant::now();
+            let copts = ComponentOptions {
+                connectivity: opts.connectivity,
+                keep,
+            };
+            let r = components::filter_mask_in_place(mask, &copts);
+            timings.add("components", t);
+            (r.kept_count as usize, Some(r))
+        }
+    };
+    let t = Instant::now();
+    let mesh = match opts.method {
+        Method::Cuberille => cuberille(mask, &CuberilleOptions::default()),
+        Method::Mc => marching_cubes(mask, &McOptions::default()),
+        Method::Pmc => precise_marching_cubes(
+            &mask_to_field(mask, opts.pmc_sigma_mm),
+            &PmcOptions {
+                iso: 0.5,
+                epsilon: opts.pmc_epsilon,
+                ..Default::default()
+            },
+        ),
+    };
+    timings.add("extract", t);
+    ExtractedSurface {
+        label,
+        name: name.to_string(),
+        mesh,
+        voxel_count,
+        components,
+        smoothing: None,
+        decimation: None,
+        hausdorff_to_extracted_mm: None,
+    }
 }
 
 fn finish(surfaces: Vec<ExtractedSurface>, voxel_volume: f64, src: &str) -> Result<Extracted> {
@@ -949,11 +1091,32 @@ pub fn run(
     }
     let mut timings = Timings::default();
     let t = Instant::now();
-    let input = load_input(source, opts.series_uid.as_deref())?;
+    let dopts = io::dicom::DicomReadOptions {
+        series_uid: opts.series_uid.clone(),
+        allow_tilt: opts.allow_tilt,
+        ..Default::default()
+    };
+    let input = load_input_with(source, &dopts)?;
     timings.add("load", t);
-    let mut ex = extract_all(&input, opts, &mut timings)?;
+    run_loaded(&input, output, report_path, opts, timings)
+}
+
+/// [`run`] after the load: `input` as [`load_input`] gave it (a caller may have edited
+/// it, e.g. renamed labels), `timings` holding the load stage.
+pub fn run_loaded(
+    input: &Input,
+    output: Option<&Path>,
+    report_path: Option<&Path>,
+    opts: &RunOptions,
+    mut timings: Timings,
+) -> Result<Report> {
+    let source = input.source.as_str();
+    if let Some(o) = output {
+        Format::from_path(o)?;
+    }
+    let mut ex = extract_all(input, opts, &mut timings)?;
     post_process(&mut ex, input.image.grid(), opts, &mut timings);
-    let remeshed = remesh_stage::remesh_surfaces(&input, &ex.surfaces, opts, &mut timings);
+    let remeshed = remesh_stage::remesh_surfaces(input, &ex.surfaces, opts, &mut timings);
     let files = match output {
         Some(o) => {
             let t = Instant::now();
@@ -1174,20 +1337,36 @@ pub fn post_process(
             .par_iter_mut()
             .zip(protected)
             .for_each(|(s, protected)| {
-                let mut q = QemOptions {
-                    protected,
-                    ..Default::default()
+                let reduction = match (opts.decimate, opts.target_faces) {
+                    (Some(r), _) => Some(r),
+                    (None, None) => Some(1.0),
+                    (None, Some(_)) => None,
                 };
-                if let Some(r) = opts.decimate {
-                    q.reduction = r;
-                } else if opts.target_faces.is_none() {
-                    q.reduction = 1.0;
-                }
-                q.target_faces = opts.target_faces;
-                if let Some(e) = opts.max_error_mm {
-                    q.max_error_mm = e;
-                }
-                let (m, stats) = decimate_qem(&s.mesh, &q);
+                let max_error = opts.max_error_mm.unwrap_or(f64::INFINITY);
+                let (m, stats) = match opts.decimator {
+                    Decimator::Qem => {
+                        let mut q = QemOptions {
+                            protected,
+                            target_faces: opts.target_faces,
+                            max_error_mm: max_error,
+                            ..Default::default()
+                        };
+                        q.reduction = reduction.unwrap_or(q.reduction);
+                        let (m, st) = decimate_qem(&s.mesh, &q);
+                        (m, DecimationStats::Qem(st))
+                    }
+                    Decimator::Schroeder => {
+                        let mut q = SchroederOptions {
+                            protected,
+                            target_faces: opts.target_faces,
+                            max_error_mm: max_error,
+                            ..Default::default()
+                        };
+                        q.reduction = reduction.unwrap_or(q.reduction);
+                        let (m, st) = decimate_schroeder(&s.mesh, &q);
+                        (m, DecimationStats::Schroeder(st))
+                    }
+                };
                 s.mesh = m;
                 s.decimation = Some(stats);
             });
@@ -1348,14 +1527,14 @@ fn post_process_shared(
                 .iter()
                 .filter(|l| l[0] == s.label || l[1] == s.label)
                 .count();
-            s.decimation = Some(QemStats {
+            s.decimation = Some(DecimationStats::Qem(crate::decimate::QemStats {
                 faces_before: fb,
                 faces_after: fa,
                 target_faces: q.target_faces.unwrap_or(0),
                 max_error_mm: st.max_error_mm,
                 collapses: st.per_patch.iter().map(|(_, x)| x.collapses).sum(),
                 ..Default::default()
-            });
+            }));
         }
         timings.add("decimate", t);
     }

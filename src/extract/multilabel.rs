@@ -204,6 +204,9 @@ struct Entry {
     vcum: u32,
 }
 
+/// Pass-1 output of one z-layer of cubes: per row, its entries and (vertices, triangles).
+type LayerRows = (Vec<Vec<Entry>>, Vec<(u64, u64)>);
+
 /// Reads the (kept) labels of a padded lattice.
 struct Lattice<'a> {
     data: &'a [u16],
@@ -306,7 +309,7 @@ pub fn separating_surface(
     let row_len = nx + 2;
 
     // Pass 1: sparse rows and counts.
-    let per_layer: Vec<(Vec<Vec<Entry>>, Vec<(u64, u64)>)> = (0..cz)
+    let per_layer: Vec<LayerRows> = (0..cz)
         .into_par_iter()
         .map(|kk| {
             let k = kk as isize - 1;
