@@ -31,6 +31,9 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::time::Instant;
 
+mod remesh_stage;
+pub use remesh_stage::{Remesh, RemeshReport};
+
 /// Surface extraction method.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
@@ -205,6 +208,8 @@ pub struct RunOptions {
     pub pmc_epsilon: f64,
     /// `pmc` on masks: σ (mm) of the Gaussian pre-filter (`mask_to_field`).
     pub pmc_sigma_mm: f64,
+    /// Remeshing after smoothing/decimation: `none` or `tubes` (vessel trees).
+    pub remesh: Remesh,
 }
 
 impl Default for RunOptions {
@@ -235,6 +240,7 @@ impl Default for RunOptions {
             measure_truth: true,
             pmc_epsilon: PmcOptions::default().epsilon,
             pmc_sigma_mm: DEFAULT_MASK_SIGMA_MM,
+            remesh: Remesh::None,
         }
     }
 }
@@ -439,6 +445,9 @@ pub struct SurfaceReport {
     /// Two-sided Hausdorff distance between the extracted and the final surface, mm,
     /// from the vertices of each to the other surface (when smoothing or decimation ran).
     pub hausdorff_to_extracted_mm: Option<f64>,
+    /// The remeshed surface (`--remesh tubes`); the fields above describe the triangle
+    /// surface it was built from.
+    pub remesh: Option<RemeshReport>,
 }
 
 /// The case report (DESIGN.md contract).
@@ -1075,6 +1084,7 @@ pub fn measure(
         smoothing: None,
         decimation: None,
         hausdorff_to_extracted_mm: None,
+        remesh: None,
     }
 }
 
@@ -1116,10 +1126,14 @@ pub fn run_loaded(
     }
     let mut ex = extract_all(input, opts, &mut timings)?;
     post_process(&mut ex, input.image.grid(), opts, &mut timings);
+    let remeshed = remesh_stage::remesh_surfaces(input, &ex.surfaces, opts, &mut timings);
     let files = match output {
         Some(o) => {
             let t = Instant::now();
-            let f = write_surfaces(o, &ex.surfaces, ex.shared.as_ref(), opts)?;
+            let f = match &remeshed {
+                Some(r) => remesh_stage::write_remeshed(o, &ex.surfaces, r, opts)?,
+                None => write_surfaces(o, &ex.surfaces, ex.shared.as_ref(), opts)?,
+            };
             timings.add("write", t);
             f.into_iter().map(Some).collect()
         }
@@ -1135,7 +1149,8 @@ pub fn run_loaded(
         .surfaces
         .par_iter()
         .zip(files)
-        .map(|(x, f)| {
+        .enumerate()
+        .map(|(i, (x, f))| {
             let mut r = measure(
                 x.label,
                 &x.name,
@@ -1149,6 +1164,7 @@ pub fn run_loaded(
             r.smoothing = x.smoothing.clone();
             r.decimation = x.decimation.clone();
             r.hausdorff_to_extracted_mm = x.hausdorff_to_extracted_mm;
+            r.remesh = remeshed.as_ref().map(|v| v[i].1.clone());
             r
         })
         .collect();
