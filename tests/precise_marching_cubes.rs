@@ -205,9 +205,10 @@ fn noisy_ball(n: usize, amp: f64) -> Volume<f32> {
     })
 }
 
-/// Measures mc and pmc at each `(ε, strict)`. `strict`: assert max ≤ ε. Otherwise the
-/// figure is reported (pmc checks 10 points per triangle, this test 21, and on these
-/// fields the denser check finds up to ~13 % more: a known gap, see the docs).
+/// Measures mc and pmc at each `(ε, strict)`. `strict`: assert max ≤ ε (the issue's
+/// bound). Otherwise the bound is NOT met (pmc checks 10 points per triangle, this
+/// test 21, and on these fields the denser check finds up to 13 % more: a known gap, see
+/// the docs), and the measured bound 1.15 ε is asserted instead.
 fn report(name: &str, v: &Volume<f32>, iso: f64, eps_list: &[(f64, bool)]) {
     let tri = Tri::new(v, iso);
     let m0 = mc(v, iso);
@@ -241,8 +242,14 @@ fn report(name: &str, v: &Volume<f32>, iso: f64, eps_list: &[(f64, bool)]) {
                 mx <= eps + F32_SLACK,
                 "{name}: ε {eps}: max distance {mx} > ε"
             );
-        } else if mx > eps + F32_SLACK {
-            eprintln!("{name}: ε {eps}: max distance {mx:.5} EXCEEDS ε (known gap)");
+        } else {
+            if mx > eps + F32_SLACK {
+                eprintln!("{name}: ε {eps}: max distance {mx:.5} EXCEEDS ε (known gap)");
+            }
+            assert!(
+                mx <= 1.15 * eps + F32_SLACK,
+                "{name}: ε {eps}: max distance {mx} > the measured 1.15 ε"
+            );
         }
         assert!(mx < mc_max, "{name}: pmc {mx} not below mc {mc_max}");
     }
