@@ -75,7 +75,6 @@ struct BatchArgs {
 enum MethodArg {
     Cuberille,
     Mc,
-    Pmc,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -141,14 +140,6 @@ struct RunArgs {
     /// Make a mask from an intensity volume: LO (≥ LO) or LO:HI (LO ≤ v ≤ HI), e.g. 226:3071.
     #[arg(long, allow_hyphen_values = true)]
     threshold: Option<String>,
-    /// --method pmc: largest distance of the triangles to the trilinear isosurface, in
-    /// voxels [default 0.01].
-    #[arg(long)]
-    pmc_epsilon: Option<f64>,
-    /// --method pmc on masks: σ in mm of the Gaussian pre-filter, surface at 0.5
-    /// [default 0.75].
-    #[arg(long)]
-    pmc_sigma: Option<f64>,
     /// Labels to extract: all, or a comma list such as 1,3,7 [preset default: all].
     #[arg(long)]
     labels: Option<String>,
@@ -427,14 +418,7 @@ fn cmd_run(a: RunArgs) -> Result<()> {
         opts.method = match m {
             MethodArg::Cuberille => Method::Cuberille,
             MethodArg::Mc => Method::Mc,
-            MethodArg::Pmc => Method::Pmc,
         };
-    }
-    if let Some(e) = a.pmc_epsilon {
-        opts.pmc_epsilon = e;
-    }
-    if let Some(s) = a.pmc_sigma {
-        opts.pmc_sigma_mm = s;
     }
     if a.iso.is_some() {
         opts.iso = a.iso;

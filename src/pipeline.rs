@@ -15,9 +15,6 @@ use crate::decimate::{
 use crate::error::{Error, Result};
 use crate::extract::cuberille::{cuberille, CuberilleOptions};
 use crate::extract::marching_cubes::{marching_cubes, McOptions};
-use crate::extract::precise_marching_cubes::{
-    mask_to_field, precise_marching_cubes, PmcOptions, DEFAULT_MASK_SIGMA_MM,
-};
 use crate::io::vtk::VtkWriteOptions;
 use crate::io::{self, Image, Space};
 use crate::mesh::{Attribute, Mesh};
@@ -43,9 +40,6 @@ pub enum Method {
     /// Topologically consistent marching cubes.
     #[default]
     Mc,
-    /// Precise marching cubes: refined to within `pmc_epsilon` of the trilinear
-    /// isosurface; masks are Gaussian pre-filtered (`pmc_sigma_mm`) and taken at 0.5.
-    Pmc,
 }
 
 /// Which labels to extract. Written as `"all"` or a list `[1, 3]` in presets and reports.
@@ -204,10 +198,6 @@ pub struct RunOptions {
     pub compress: bool,
     /// Also measure against the analytic truth when the input is a phantom.
     pub measure_truth: bool,
-    /// `pmc`: largest distance of the triangles to the trilinear isosurface, voxel units.
-    pub pmc_epsilon: f64,
-    /// `pmc` on masks: σ (mm) of the Gaussian pre-filter (`mask_to_field`).
-    pub pmc_sigma_mm: f64,
     /// Remeshing after smoothing/decimation: `none` or `tubes` (vessel trees).
     pub remesh: Remesh,
 }
@@ -238,8 +228,6 @@ impl Default for RunOptions {
             decimator: Decimator::Qem,
             compress: true,
             measure_truth: true,
-            pmc_epsilon: PmcOptions::default().epsilon,
-            pmc_sigma_mm: DEFAULT_MASK_SIGMA_MM,
             remesh: Remesh::None,
         }
     }
@@ -553,25 +541,6 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
     let voxel_volume = grid.voxel_volume();
     let src = &input.source;
     let mut surfaces = Vec::new();
-    if opts.method == Method::Pmc {
-        if !(opts.pmc_epsilon.is_finite() && opts.pmc_epsilon > 0.0) {
-            return Err(Error::Usage(format!(
-                "--pmc-epsilon {}: expected a finite value > 0 (voxel units)",
-                opts.pmc_epsilon
-            )));
-        }
-        if !(opts.pmc_sigma_mm.is_finite() && opts.pmc_sigma_mm >= 0.0) {
-            return Err(Error::Usage(format!(
-                "--pmc-sigma {}: expected a finite value >= 0 (mm)",
-                opts.pmc_sigma_mm
-            )));
-        }
-    }
-    let pmc_opts = |iso: f64| PmcOptions {
-        iso,
-        epsilon: opts.pmc_epsilon,
-        ..Default::default()
-    };
 
     // Scalar route: an isosurface of the intensities.
     if let Some(iso) = opts.iso {
@@ -591,18 +560,10 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
                 marching_cubes(v, &McOptions { iso }),
                 v.as_fortran_slice().iter().filter(|&&x| x >= iso).count(),
             ),
-            (Image::Scalar(v), Method::Pmc) => (
-                precise_marching_cubes(v, &pmc_opts(iso as f64)),
-                v.as_fortran_slice().iter().filter(|&&x| x >= iso).count(),
-            ),
-            (Image::Labels(l), m @ (Method::Mc | Method::Pmc)) => {
+            (Image::Labels(l), Method::Mc) => {
                 let v = &l.volume;
                 (
-                    if m == Method::Mc {
-                        marching_cubes(v, &McOptions { iso })
-                    } else {
-                        precise_marching_cubes(v, &pmc_opts(iso as f64))
-                    },
+                    marching_cubes(v, &McOptions { iso }),
                     v.as_fortran_slice()
                         .iter()
                         .filter(|&&x| x as f32 >= iso)
@@ -861,14 +822,6 @@ fn surface_of_mask(
     let mesh = match opts.method {
         Method::Cuberille => cuberille(mask, &CuberilleOptions::default()),
         Method::Mc => marching_cubes(mask, &McOptions::default()),
-        Method::Pmc => precise_marching_cubes(
-            &mask_to_field(mask, opts.pmc_sigma_mm),
-            &PmcOptions {
-                iso: 0.5,
-                epsilon: opts.pmc_epsilon,
-                ..Default::default()
-            },
-        ),
     };
     timings.add("extract", t);
     ExtractedSurface {

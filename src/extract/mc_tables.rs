@@ -77,7 +77,7 @@ pub(crate) fn face_corners_canonical(f: usize) -> [usize; 4] {
 }
 
 /// Bitmask of the two faces containing edge `e`.
-pub(crate) fn faces_of_edge(e: usize) -> u8 {
+fn faces_of_edge(e: usize) -> u8 {
     let (c0, _) = edge_corners(e);
     let a = e / 4;
     let mut m = 0u8;

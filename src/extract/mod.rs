@@ -6,7 +6,6 @@
 pub mod cuberille;
 pub mod marching_cubes;
 pub mod multilabel;
-pub mod precise_marching_cubes;
 
 /// Exclusive prefix sums of per-row `(vertices, triangles)` counts: the first vertex id and
 /// first triangle index of every row, with the totals appended as the last entry. This is
