@@ -632,10 +632,7 @@ impl State<'_> {
 pub fn decimate_qem(mesh: &Mesh, opts: &QemOptions) -> (Mesh, QemStats) {
     let nv = mesh.num_vertices();
     let nf = mesh.num_faces();
-    let target = match opts.target_faces {
-        Some(t) => t,
-        None => ((1.0 - opts.reduction.clamp(0.0, 1.0)) * nf as f64).round() as usize,
-    };
+    let target = super::face_target(nf, opts.reduction, opts.target_faces);
     let mut stats = QemStats {
         faces_before: nf,
         vertices_before: nv,
