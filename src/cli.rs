@@ -94,6 +94,12 @@ enum MultiLabelArg {
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
+enum SharedSurfaceArg {
+    Hybrid,
+    DualCells,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
 enum RemeshArg {
     None,
     Tubes,
@@ -160,6 +166,11 @@ struct RunArgs {
     /// shared face once, cell arrays label_inside / label_outside) as block `interfaces`.
     #[arg(long)]
     interfaces: bool,
+    /// Construction of the shared surface: `hybrid` (marching tetrahedra at midpoints,
+    /// 3× the faces of marching cubes, flat interfaces planar) or `dual-cells`
+    /// (Nielson–Franke dual cells, exact voxel volume, ~15× the faces) [default: hybrid].
+    #[arg(long, value_enum)]
+    shared_surface: Option<SharedSurfaceArg>,
     /// Base smoother: none, laplace, taubin, hc or sinc [preset default].
     #[arg(long, value_enum)]
     smooth: Option<SmoothArg>,
@@ -463,6 +474,13 @@ fn cmd_run(a: RunArgs) -> Result<()> {
     if a.interfaces {
         opts.interfaces = true;
     }
+    if let Some(m) = a.shared_surface {
+        use crate::extract::multilabel::MultilabelMethod as M;
+        opts.shared_surface = match m {
+            SharedSurfaceArg::Hybrid => M::Hybrid,
+            SharedSurfaceArg::DualCells => M::DualCells,
+        };
+    }
     if let Some(r) = a.remesh {
         opts.remesh = match r {
             RemeshArg::None => pipeline::Remesh::None,
@@ -471,6 +489,9 @@ fn cmd_run(a: RunArgs) -> Result<()> {
     }
     if let Some(sm) = a.smooth {
         use pipeline::SmoothChoice as C;
+        // The preset's shared-surface tuning belongs to the preset's smoother.
+        opts.shared_iterations = None;
+        opts.shared_pass_band = None;
         opts.smooth = match sm {
             SmoothArg::None => C::None,
             SmoothArg::Laplace => C::Laplace,
@@ -482,8 +503,11 @@ fn cmd_run(a: RunArgs) -> Result<()> {
             opts.volume_correction = false;
         }
     }
+    // An explicit --iterations / --pass-band applies to every route, the shared
+    // multi-label surface included (it replaces the preset's shared_* values).
     if a.iterations.is_some() {
         opts.iterations = a.iterations;
+        opts.shared_iterations = None;
     }
     if let Some(p) = a.pass_band {
         if !(p > 0.0 && p < 2.0) {
@@ -492,6 +516,7 @@ fn cmd_run(a: RunArgs) -> Result<()> {
             )));
         }
         opts.pass_band = Some(p);
+        opts.shared_pass_band = None;
     }
     if a.volume_correction {
         opts.volume_correction = true;

@@ -171,12 +171,21 @@ pub struct RunOptions {
     /// Also write the interface mesh (every shared face once, with `label_inside` /
     /// `label_outside` cell arrays) as a block `interfaces` of the `.vtm` output.
     pub interfaces: bool,
+    /// Construction of the shared surface (`hybrid` or `dual-cells`, see
+    /// `extract::multilabel`).
+    pub shared_surface: crate::extract::multilabel::MultilabelMethod,
     /// Base smoother: `none`, `laplace`, `taubin`, `hc` or `sinc`.
     pub smooth: SmoothChoice,
     /// Smoothing iterations (Chebyshev terms for `sinc`); `None`: the smoother's default.
     pub iterations: Option<usize>,
     /// Pass band (`taubin`, `sinc`); `None`: the smoother's default.
     pub pass_band: Option<f64>,
+    /// `iterations` on the shared multi-label surface; `None`: `iterations`. The hybrid
+    /// shared surface is finer than marching cubes' (3×) but coarser than the dual cells,
+    /// and the same filter rounds it differently, hence its own value (docs/smooth.md).
+    pub shared_iterations: Option<usize>,
+    /// `pass_band` on the shared multi-label surface; `None`: `pass_band`.
+    pub shared_pass_band: Option<f64>,
     /// Restore the label's voxel volume (count × voxel volume) after smoothing.
     pub volume_correction: bool,
     /// Distance-aware constraint: safety margin in mm to the other labels (multi-label
@@ -216,9 +225,12 @@ impl Default for RunOptions {
             connectivity: Connectivity::Six,
             multilabel: MultiLabel::Auto,
             interfaces: false,
+            shared_surface: Default::default(),
             smooth: SmoothChoice::None,
             iterations: None,
             pass_band: None,
+            shared_iterations: None,
+            shared_pass_band: None,
             volume_correction: false,
             distance_aware: None,
             staircase_aware: None,
@@ -729,7 +741,7 @@ fn extract_shared(
     src: &str,
     voxel_volume: f64,
 ) -> Result<Extracted> {
-    use crate::extract::multilabel::{separating_surface, MultilabelMethod, MultilabelOptions};
+    use crate::extract::multilabel::{separating_surface, MultilabelOptions};
     let owned;
     let mut counts: Vec<(u16, usize, Option<ComponentReport>)> =
         chosen.iter().map(|&(l, c)| (l, c, None)).collect();
@@ -766,15 +778,11 @@ fn extract_shared(
     };
     let t = Instant::now();
     let ls: Vec<u16> = counts.iter().map(|c| c.0).collect();
-    // The smoothing/decimation presets were tuned on the dual-cell surface; with the
-    // coarser hybrid the same smoothing rounds box edges more (three-labels mesh→truth mean
-    // 0.17 mm vs < 0.1 mm in tests/shared_pipeline.rs), so the route keeps DualCells until
-    // the presets are retuned.
     let shared = separating_surface(
         map,
         &ls,
         &MultilabelOptions {
-            method: MultilabelMethod::DualCells,
+            method: opts.shared_surface,
         },
     );
     timings.add("extract", t);
@@ -1233,6 +1241,12 @@ pub fn post_process(
         .staircase_aware
         .unwrap_or(grid.slice_spacing() > 1.5 * in_plane);
     if ex.shared.is_some() {
+        let shared_opts = RunOptions {
+            iterations: opts.shared_iterations.or(opts.iterations),
+            pass_band: opts.shared_pass_band.or(opts.pass_band),
+            ..opts.clone()
+        };
+        let method = smooth_method(&shared_opts);
         post_process_shared(ex, grid, opts, method, staircase, timings);
         hausdorff_to_originals(ex, &originals, timings);
         return;

@@ -144,25 +144,38 @@ fn decimated_shared_surfaces_stay_closed_manifold_and_shared() {
 }
 
 /// The raw shared route writes the separating surface unchanged (its volume and size
-/// are the extractor's, checked in `tests/multilabel.rs`).
+/// are the extractor's, checked in `tests/multilabel.rs`), with the construction chosen
+/// by `shared_surface` (the hybrid by default).
 #[test]
 fn raw_shared_extraction_is_the_separating_surface() {
-    let dir = tempfile::tempdir().unwrap();
-    let mut o = pipeline::load_preset("raw").unwrap();
-    o.multilabel = MultiLabel::Shared;
-    let (report, meshes) = run("phantom:three-labels", &o, dir.path());
-    check_shared(&report, &meshes);
     let map = medsurf::phantom::load("three-labels").unwrap().voxelise();
-    // The pipeline's shared route uses the dual cells (see `extract_shared` in `src/pipeline.rs`).
-    let o = MultilabelOptions {
-        method: MultilabelMethod::DualCells,
-    };
-    let shared = separating_surface(&map, &[], &o);
-    for (s, m) in report.surfaces.iter().zip(meshes.values()) {
-        let (want, _) = shared.label_mesh(s.label);
-        assert_eq!(m.num_faces(), want.num_faces(), "label {}", s.label);
-        let (v, w) = (enclosed_volume(m), enclosed_volume(&want));
-        assert!(((v - w) / w).abs() < 1e-6, "label {}: {v} vs {w}", s.label);
+    assert_eq!(
+        RunOptions::default().shared_surface,
+        MultilabelMethod::Hybrid
+    );
+    for method in [MultilabelMethod::Hybrid, MultilabelMethod::DualCells] {
+        let dir = tempfile::tempdir().unwrap();
+        let mut o = pipeline::load_preset("raw").unwrap();
+        o.multilabel = MultiLabel::Shared;
+        o.shared_surface = method;
+        let (report, meshes) = run("phantom:three-labels", &o, dir.path());
+        check_shared(&report, &meshes);
+        let shared = separating_surface(&map, &[], &MultilabelOptions { method });
+        for (s, m) in report.surfaces.iter().zip(meshes.values()) {
+            let (want, _) = shared.label_mesh(s.label);
+            assert_eq!(
+                m.num_faces(),
+                want.num_faces(),
+                "{method:?} label {}",
+                s.label
+            );
+            let (v, w) = (enclosed_volume(m), enclosed_volume(&want));
+            assert!(
+                ((v - w) / w).abs() < 1e-6,
+                "{method:?} label {}: {v} vs {w}",
+                s.label
+            );
+        }
     }
 }
 

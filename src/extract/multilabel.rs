@@ -94,7 +94,8 @@ use rayon::prelude::*;
 use std::sync::OnceLock;
 
 /// Which surface [`separating_surface`] builds (see the module docs).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum MultilabelMethod {
     /// Marching tetrahedra with edge-midpoint vertices in tetrahedra with 2 labels, the
     /// Nielson–Franke cone (face and tetrahedron centroids) only where 3+ labels meet:
