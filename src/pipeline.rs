@@ -1358,15 +1358,90 @@ fn hausdorff_to_originals(ex: &mut Extracted, originals: &[Mesh], timings: &mut 
     ex.surfaces
         .par_iter_mut()
         .zip(originals.par_iter())
-        .for_each(|(s, o)| {
-            // Vertex-sampled both ways (exact point-to-triangle distances): cheap enough
-            // for million-triangle cases; dense-sample Hausdorff is `medsurf compare`'s job.
-            let pts = |m: &Mesh| m.positions.iter().map(|p| p.as_dvec3()).collect::<Vec<_>>();
-            let a = metrics::distance_points_to_mesh(&pts(&s.mesh), o);
-            let b = metrics::distance_points_to_mesh(&pts(o), &s.mesh);
-            s.hausdorff_to_extracted_mm = Some(a.max.max(b.max));
-        });
+        .for_each(|(s, o)| s.hausdorff_to_extracted_mm = Some(vertex_hausdorff(&s.mesh, o)));
     timings.add("measure", t);
+}
+
+/// Vertex-sampled two-sided Hausdorff distance between `a` and `b` (exact point-to-
+/// triangle distances from every vertex of each to the other surface): cheap enough for
+/// million-triangle cases; dense-sample Hausdorff is `medsurf compare`'s job.
+///
+/// When `a` is `b` with moved vertices (same triangles: smoothing without decimation) the
+/// result is the same maximum, found with few exact queries: the distance of vertex `i`
+/// to the triangles around its own copy in the other mesh is an upper bound `u_i` (≤ the
+/// vertex's displacement); vertices are then queried exactly in decreasing `u_i`, each
+/// bounded by its `u_i`, until `u_i` falls to the largest exact distance found — no later
+/// vertex can exceed it.
+fn vertex_hausdorff(a: &Mesh, b: &Mesh) -> f64 {
+    let pts = |m: &Mesh| m.positions.iter().map(|p| p.as_dvec3()).collect::<Vec<_>>();
+    if a.triangles != b.triangles || a.positions.len() != b.positions.len() {
+        let x = metrics::distance_points_to_mesh(&pts(a), b);
+        let y = metrics::distance_points_to_mesh(&pts(b), a);
+        return x.max.max(y.max);
+    }
+    if a.positions == b.positions {
+        return 0.0;
+    }
+    // Vertex → incident faces (CSR), shared by both meshes.
+    let n = a.positions.len();
+    let mut start = vec![0u32; n + 1];
+    for t in &a.triangles {
+        for &v in t {
+            start[v as usize + 1] += 1;
+        }
+    }
+    for i in 0..n {
+        start[i + 1] += start[i];
+    }
+    let mut fill = start.clone();
+    let mut faces = vec![0u32; start[n] as usize];
+    for (f, t) in a.triangles.iter().enumerate() {
+        for &v in t {
+            faces[fill[v as usize] as usize] = f as u32;
+            fill[v as usize] += 1;
+        }
+    }
+    let one_way = |from: &Mesh, to: &Mesh| -> f64 {
+        let upper: Vec<(f64, u32)> = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                let p = from.positions[i].as_dvec3();
+                let ring = &faces[start[i] as usize..start[i + 1] as usize];
+                let u = ring
+                    .iter()
+                    .map(|&f| {
+                        let [x, y, z] = to.tri(f as usize);
+                        metrics::point_triangle_distance(p, x, y, z)
+                    })
+                    .fold(f64::INFINITY, f64::min);
+                (if u.is_finite() { u } else { 0.0 }, i as u32)
+            })
+            .collect();
+        let mut order = upper;
+        order.par_sort_unstable_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
+        let index = metrics::TriangleIndex::new(to);
+        let mut best = 0.0f64;
+        // Exact queries in chunks of decreasing upper bound; stop once no bound can win.
+        for chunk in order.chunks(4096) {
+            if chunk[0].0 <= best {
+                break;
+            }
+            let m = chunk
+                .par_iter()
+                .filter(|(u, _)| *u > best)
+                .map(|&(u, i)| {
+                    // A hair above the bound so the ring's own nearest point is found.
+                    index.distance_within(
+                        from.positions[i as usize].as_dvec3(),
+                        u * (1.0 + 1e-9) + 1e-12,
+                    )
+                })
+                .reduce(|| 0.0, f64::max);
+            best = best.max(m);
+        }
+        best
+    };
+    one_way(a, b).max(one_way(b, a))
 }
 
 /// The base smoother chosen by the options.
