@@ -1595,3 +1595,46 @@ fn post_process_shared(
     }
     ex.shared = Some(sh);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::extract::marching_cubes::{marching_cubes, McOptions};
+
+    /// The bounded search gives exactly the brute-force two-sided vertex Hausdorff, for
+    /// small noise everywhere and for a few vertices moved far (the maximum is then one of
+    /// them, and it must be found, not bounded away).
+    #[test]
+    fn vertex_hausdorff_equals_brute_force() {
+        let lm = crate::phantom::load("sphere").unwrap().voxelise();
+        let label = lm.label_counts()[0].0;
+        let a = marching_cubes(&lm.mask_of(label), &McOptions::default());
+        let mut state = 99u64;
+        let mut rnd = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f32 / (1u64 << 53) as f32 - 0.5
+        };
+        for big in [0usize, 3] {
+            let mut b = a.clone();
+            for p in b.positions.iter_mut() {
+                *p += glam::Vec3::new(rnd(), rnd(), rnd()) * 0.2;
+            }
+            for k in 0..big {
+                let i = (k * 7919 + 13) % b.positions.len();
+                b.positions[i] += glam::Vec3::new(rnd(), rnd(), rnd()) * 6.0;
+            }
+            let pts = |m: &Mesh| m.positions.iter().map(|p| p.as_dvec3()).collect::<Vec<_>>();
+            let x = metrics::distance_points_to_mesh(&pts(&a), &b).max;
+            let y = metrics::distance_points_to_mesh(&pts(&b), &a).max;
+            let want = x.max(y);
+            let got = vertex_hausdorff(&a, &b);
+            assert!(
+                (got - want).abs() <= 1e-9 * want.max(1.0),
+                "{big} far vertices: bounded {got} vs brute force {want}"
+            );
+        }
+        assert_eq!(vertex_hausdorff(&a, &a), 0.0);
+    }
+}
