@@ -997,10 +997,13 @@ pub fn truth_distances(
     label: u16,
     mesh: &Mesh,
 ) -> (metrics::DistanceStats, metrics::DistanceStats) {
-    let sdf = |q: glam::DVec3| p.sdf(label, q);
+    // The painted region: where a later label is painted over this one, that part of its
+    // shapes is not its truth (a label inside another, blobs painted over each other).
+    let region = p.painted(label);
+    let sdf = |q: glam::DVec3| region.sdf(q);
     let m2t = metrics::distance_to_sdf(mesh, &sdf);
     let spacing = p.grid.spacing.iter().cloned().fold(f64::INFINITY, f64::min) * 0.5;
-    let t2m = metrics::distance_points_to_mesh(&p.surface_samples(label, spacing), mesh);
+    let t2m = metrics::distance_points_to_mesh(&p.painted_surface_samples(label, spacing), mesh);
     (m2t, t2m)
 }
 

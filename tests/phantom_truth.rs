@@ -457,3 +457,101 @@ fn intensity_partial_volume_and_noise() {
     let sd = (diffs.iter().map(|d| d * d).sum::<f64>() / diffs.len() as f64).sqrt();
     assert!((sd - 5.0).abs() < 0.1, "{sd}");
 }
+
+/// A box (label 1) with a sphere (label 2) painted over its +x face and a small sphere of
+/// label 1 painted back inside that: the painted region's SDF sign follows the painting
+/// order, and its boundary samples lie on the true boundary, cut faces included.
+#[test]
+fn painted_region_follows_the_painting_order() {
+    let ph = parse(
+        r#"
+name = "painted"
+description = "box, sphere painted over it, small box-label sphere painted back"
+[grid]
+dims = [34, 30, 30]
+spacing = [1.0, 1.0, 1.0]
+origin = [-14.5, -14.5, -14.5]
+[[shapes]]
+kind = "box"
+label = 1
+centre = [0.0, 0.0, 0.0]
+half_extents = [12.0, 12.0, 12.0]
+[[shapes]]
+kind = "sphere"
+label = 2
+centre = [8.0, 0.0, 0.0]
+radius = 6.0
+[[shapes]]
+kind = "sphere"
+label = 1
+centre = [8.0, 0.0, 0.0]
+radius = 2.0
+"#,
+    );
+    // Reference painting, written out for these three shapes.
+    let label_at = |p: DVec3| -> u16 {
+        if (p - DVec3::new(8.0, 0.0, 0.0)).length() < 2.0 {
+            1
+        } else if (p - DVec3::new(8.0, 0.0, 0.0)).length() < 6.0 {
+            2
+        } else if p.abs().max_element() < 12.0 {
+            1
+        } else {
+            0
+        }
+    };
+    for l in [1u16, 2] {
+        let region = ph.painted(l);
+        // Sign on a lattice that avoids the surfaces' exact positions.
+        for i in 0..30 {
+            for j in 0..30 {
+                for k in 0..30 {
+                    let p = DVec3::new(-14.3 + i as f64, -14.1 + j as f64 * 0.97, -13.9 + k as f64);
+                    let inside = region.sdf(p) < 0.0;
+                    assert_eq!(inside, label_at(p) == l, "label {l} at {p}");
+                }
+            }
+        }
+        // Boundary samples: on the zero set, and the painted label changes across them.
+        let samples = ph.painted_surface_samples(l, 0.5);
+        assert!(!samples.is_empty());
+        let mut on_cut = 0;
+        for &p in &samples {
+            assert!(
+                region.sdf(p).abs() < 1e-9,
+                "label {l}: sdf {} at {p}",
+                region.sdf(p)
+            );
+            // Axis and diagonal steps (a diagonal one enters a box at its edges and corners).
+            let near: Vec<u16> = (0..27)
+                .map(|n| {
+                    DVec3::new(
+                        (n % 3) as f64 - 1.0,
+                        ((n / 3) % 3) as f64 - 1.0,
+                        (n / 9) as f64 - 1.0,
+                    )
+                })
+                .map(|d| label_at(p + d * 1e-6))
+                .collect();
+            assert!(
+                near.contains(&l) && near.iter().any(|&x| x != l),
+                "label {l}: {p} is not on its boundary ({near:?})"
+            );
+            if l == 1 && ((p - DVec3::new(8.0, 0.0, 0.0)).length() - 6.0).abs() < 1e-9 {
+                on_cut += 1;
+            }
+        }
+        if l == 1 {
+            // The sphere's surface inside the box bounds label 1 (≈ 5/6 of 4π·36 mm² at
+            // 0.5 mm spacing, so hundreds of samples).
+            assert!(on_cut > 300, "{on_cut} samples on the cut");
+        }
+    }
+    // Without painting over, the painted region is the union of the label's shapes.
+    let t = phantom::load("two-spheres").unwrap();
+    for l in [1u16, 2] {
+        assert_eq!(t.painted_surface_samples(l, 0.7), t.surface_samples(l, 0.7));
+        let p = DVec3::new(3.0, -2.0, 1.0);
+        assert_eq!(t.painted(l).sdf(p), t.sdf(l, p));
+    }
+}

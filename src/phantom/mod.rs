@@ -191,6 +191,39 @@ pub fn from_toml(text: &str, source: &str) -> Result<Phantom> {
     })
 }
 
+/// The region painted with one label: shapes are painted in definition order, so it is
+/// `∪ᵢ (Sᵢ ∖ ∪ⱼ Sⱼ)` over the label's shapes `i` and the shapes `j` of other labels painted
+/// after `i` (its cutters).
+pub struct PaintedRegion<'a> {
+    phantom: &'a Phantom,
+    label: u16,
+    /// Each shape of the label with its cutters.
+    parts: Vec<(usize, Vec<usize>)>,
+}
+
+impl PaintedRegion<'_> {
+    /// Signed distance (mm, negative inside) to the painted region, evaluated as
+    /// `minᵢ max(dᵢ, −minⱼ dⱼ)`: the sign and the zero set are exact; the value is
+    /// [`Phantom::sdf`]'s where no cutter meets the label's shapes, and a lower bound of the
+    /// distance near the curves where a cut meets a shape. `+∞` for an absent label.
+    pub fn sdf(&self, p: DVec3) -> f64 {
+        if self.parts.iter().all(|(_, c)| c.is_empty()) {
+            return self.phantom.sdf(self.label, p);
+        }
+        let sh = &self.phantom.shapes;
+        self.parts
+            .iter()
+            .map(|(i, cut)| {
+                let c = cut
+                    .iter()
+                    .map(|&j| sh[j].1.sdf(p))
+                    .fold(f64::INFINITY, f64::min);
+                sh[*i].1.sdf(p).max(-c)
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+}
+
 /// Inclusive voxel index ranges `[i0, i1, j0, j1, k0, k1]`; `None` when outside the grid.
 type IndexBox = Option<[usize; 6]>;
 
@@ -309,6 +342,93 @@ impl Phantom {
                             || !(p.cmpge(a).all() && p.cmple(b).all())
                             || self.shapes[j].1.sdf(p) >= -1e-9
                     })
+                });
+                pts
+            })
+            .collect();
+        per.into_iter().flatten().collect()
+    }
+
+    /// The label painted at `p`: that of the last shape (in definition order) containing
+    /// it strictly (sdf < −1e-9 mm), skipping shape `skip`; 0 when none.
+    fn painted_label_at(&self, p: DVec3, boxes: &[(DVec3, DVec3)], skip: Option<usize>) -> u16 {
+        for j in (0..self.shapes.len()).rev() {
+            let (a, b) = boxes[j];
+            if Some(j) != skip
+                && p.cmpge(a).all()
+                && p.cmple(b).all()
+                && self.shapes[j].1.sdf(p) < -1e-9
+            {
+                return self.shapes[j].0;
+            }
+        }
+        0
+    }
+
+    /// Shapes painted after the label's shape `i` with another label whose boxes meet
+    /// shape `i`'s: the only ones that can cut it.
+    fn cutters(&self, i: usize, boxes: &[(DVec3, DVec3)]) -> Vec<usize> {
+        let label = self.shapes[i].0;
+        let (a0, a1) = boxes[i];
+        (i + 1..self.shapes.len())
+            .filter(|&j| {
+                let (b0, b1) = boxes[j];
+                self.shapes[j].0 != label && a1.cmpgt(b0).all() && b1.cmpgt(a0).all()
+            })
+            .collect()
+    }
+
+    /// The region actually painted with `label`, prepared for many queries (see
+    /// [`PaintedRegion`]).
+    pub fn painted(&self, label: u16) -> PaintedRegion<'_> {
+        let boxes: Vec<_> = self.shapes.iter().map(|(_, s)| s.aabb()).collect();
+        let parts = self
+            .own(label)
+            .iter()
+            .map(|&i| (i, self.cutters(i, &boxes)))
+            .collect();
+        PaintedRegion {
+            phantom: self,
+            label,
+            parts,
+        }
+    }
+
+    /// [`PaintedRegion::sdf`] for one point (prepares the region each call).
+    pub fn painted_sdf(&self, label: u16, p: DVec3) -> f64 {
+        self.painted(label).sdf(p)
+    }
+
+    /// Points on the boundary of the region painted with `label` (see
+    /// [`Phantom::painted_sdf`]), roughly `spacing_mm` apart: the surface samples of every
+    /// shape that can bound it (the label's own and their cutters) where the painted label
+    /// just inside that shape differs from the one just outside and one of them is
+    /// `label`. Equals [`Phantom::surface_samples`] when no shape of another label is
+    /// painted over the label's shapes. Deterministic order.
+    pub fn painted_surface_samples(&self, label: u16, spacing_mm: f64) -> Vec<DVec3> {
+        assert!(spacing_mm > 0.0, "spacing must be > 0");
+        let own = self.own(label);
+        let boxes: Vec<_> = self.shapes.iter().map(|(_, s)| s.aabb()).collect();
+        let mut cand: Vec<usize> = own.to_vec();
+        for &i in own {
+            cand.extend(self.cutters(i, &boxes));
+        }
+        cand.sort_unstable();
+        cand.dedup();
+        let per: Vec<Vec<DVec3>> = cand
+            .par_iter()
+            .map(|&k| {
+                let mut pts = self.shapes[k].1.surface_samples(spacing_mm);
+                let kl = self.shapes[k].0;
+                pts.retain(|&p| {
+                    let outside = self.painted_label_at(p, &boxes, Some(k));
+                    // Just inside shape k: k paints unless a later shape strictly holds p.
+                    let later = (k + 1..self.shapes.len()).rev().find(|&j| {
+                        let (a, b) = boxes[j];
+                        p.cmpge(a).all() && p.cmple(b).all() && self.shapes[j].1.sdf(p) < -1e-9
+                    });
+                    let inside = later.map_or(kl, |j| self.shapes[j].0);
+                    inside != outside && (inside == label || outside == label)
                 });
                 pts
             })
