@@ -4,7 +4,9 @@
 //!
 //! Decimates the mesh by 90 % `RUNS` times (default 3) and prints each run's time, the
 //! median and the median input throughput (M triangles/s). A `phantom:NAME` input is the
-//! raw marching-cubes surface of all labels of that phantom. With `OUT.vtp` the result
+//! raw marching-cubes surface of all labels of that phantom; `smoothed:NAME` is the same
+//! surface after the default smoothing (`smooth::smooth` with `SmoothOptions::default()`,
+//! no constraint), label by label. With `OUT.vtp` the result
 //! of the last run is written (used by `benches/compare_decimate.py`); method `none`
 //! just writes the input mesh there.
 use medsurf::decimate::{decimate_qem, decimate_schroeder, QemOptions, SchroederOptions};
@@ -12,16 +14,28 @@ use medsurf::extract::marching_cubes::{marching_cubes, McOptions};
 use medsurf::io::vtk::{read_mesh, write_vtp, VtkWriteOptions};
 use medsurf::mesh::Mesh;
 use medsurf::phantom;
+use medsurf::smooth::{smooth, Constraint, SmoothOptions};
 use std::path::Path;
 use std::time::Instant;
 
 fn load(src: &str) -> Mesh {
-    if let Some(name) = src.strip_prefix("phantom:") {
+    let (name, smoothed) = match (src.strip_prefix("phantom:"), src.strip_prefix("smoothed:")) {
+        (Some(n), _) => (Some(n), false),
+        (_, Some(n)) => (Some(n), true),
+        _ => (None, false),
+    };
+    if let Some(name) = name {
         let ph = phantom::load(name).expect("phantom");
         let lm = ph.voxelise();
         let mut m = Mesh::default();
         for l in ph.labels() {
-            m.append(&marching_cubes(&lm.mask_of(l), &McOptions::default()));
+            let mc = marching_cubes(&lm.mask_of(l), &McOptions::default());
+            if smoothed {
+                let (s, _) = smooth(&mc, &SmoothOptions::default(), &Constraint::default());
+                m.append(&s);
+            } else {
+                m.append(&mc);
+            }
         }
         m
     } else {

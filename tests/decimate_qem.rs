@@ -471,3 +471,67 @@ fn non_manifold_input_spots_are_kept_and_none_created() {
         assert!(d.positions.contains(&p), "{p:?} moved");
     }
 }
+
+/// Issue 6's goal on smoothed input: the default smoothing first, then 90 % by QEM.
+/// Measures the two-sided Hausdorff to the smoothed (undecimated) mesh and the max
+/// distance to the analytic truth before and after; returns (hausdorff, added to truth).
+fn smoothed_case(name: &str, label: u16) -> (f64, f64) {
+    use medsurf::smooth::{smooth, Constraint, SmoothOptions};
+    let (ph, mc) = mc_of(name, label);
+    let (m, _) = smooth(&mc, &SmoothOptions::default(), &Constraint::default());
+    let t0 = topology(&m);
+    let (d, s) = decimate_qem(&m, &QemOptions::default());
+    assert_eq!(s.stop, StopReason::Target, "{s:?}");
+    assert!(d.num_faces() <= m.num_faces() / 10 + 1);
+    let t = assert_closed_manifold(&d, t0.euler);
+    assert_eq!(t.boundary_edges, 0);
+    let (ab, ba) = hausdorff(&m, &d);
+    let h = ab.max.max(ba.max);
+    let sdf = |p: DVec3| ph.sdf(label, p);
+    let t_sm = medsurf::metrics::distance_to_sdf(&m, &sdf);
+    let t_dec = medsurf::metrics::distance_to_sdf(&d, &sdf);
+    let worst = worst_normal_deviation(&d, &sdf);
+    let (v0, v1) = (enclosed_volume(&m), enclosed_volume(&d));
+    eprintln!(
+        "smoothed {name}/{label}: faces {} -> {}, volume {:+.3} %, hausdorff vs smoothed \
+         {h:.4} mm, to truth max {:.4} -> {:.4} (added {:.4}), worst normal vs truth {worst:.1}°",
+        m.num_faces(),
+        d.num_faces(),
+        100.0 * (v1 - v0) / v0,
+        t_sm.max,
+        t_dec.max,
+        t_dec.max - t_sm.max
+    );
+    assert!(worst < 75.0, "flipped face: {worst}°");
+    assert!(((v1 - v0) / v0).abs() < 0.01, "volume change");
+    (h, t_dec.max - t_sm.max)
+}
+
+// Measured (heap QEM, default options): sphere hausdorff vs smoothed 0.1009 mm, added
+// to truth 0.0108 mm; vessel tree 0.1256 mm, added 0.0019 mm. The bounds below are
+// those measurements rounded up by ~10 %. The issue's goal is met for the added distance
+// to the analytic truth (≤ 0.05 / ≤ 0.1 mm) but NOT for the two-sided Hausdorff to the
+// undecimated smoothed mesh (goal 0.05 mm sphere, 0.1 mm vessel tree): at 1 508 faces on
+// the r = 20 mm sphere an ideal equilateral triangulation has edges ≈ 2.8 mm and, with
+// its vertices on the surface, a chord sag ≈ l²/(6r) ≈ 0.064 mm already (docs/decimate.md).
+
+#[test]
+fn smoothed_sphere_90_percent() {
+    let (h, added) = smoothed_case("sphere", 1);
+    // Issue 6 goal: added distance to the truth ≤ 0.05 mm: met.
+    assert!(added <= 0.05, "added to truth {added}");
+    // Goal 0.05 mm not reached; measured 0.1009 mm.
+    assert!(h <= 0.11, "hausdorff vs smoothed {h}");
+}
+
+#[test]
+fn smoothed_vessel_tree_90_percent() {
+    let ph = phantom::load("vessel-tree").unwrap();
+    for l in ph.labels() {
+        let (h, added) = smoothed_case("vessel-tree", l);
+        // Issue 6 goal: added distance to the truth ≤ 0.1 mm: met.
+        assert!(added <= 0.1, "added to truth {added}");
+        // Goal 0.1 mm not reached; measured 0.1256 mm.
+        assert!(h <= 0.14, "hausdorff vs smoothed {h}");
+    }
+}

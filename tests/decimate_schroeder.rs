@@ -57,13 +57,13 @@ fn phantom_case(name: &str, label: u16, max_vs_mc: f64, max_added_truth: f64) {
 }
 
 #[test]
-#[ignore = "known gap: Schroeder runs dry (Exhausted) at 83 % on the sphere, 89.8 % on the vessel tree, before the 90 % target; see docs/decimate.md"]
+#[ignore = "known gap on raw (unsmoothed) MC: Schroeder runs dry (Exhausted) at 83.0 % on the sphere (500 split refusals) and 89.8 % on the vessel tree (1 245), before the 90 % target; on smoothed input it reaches 90 % (smoothed_* tests); see docs/decimate.md"]
 fn sphere_90_percent() {
     phantom_case("sphere", 1, 1.0, 0.5);
 }
 
 #[test]
-#[ignore = "known gap: Schroeder runs dry (Exhausted) at 83 % on the sphere, 89.8 % on the vessel tree, before the 90 % target; see docs/decimate.md"]
+#[ignore = "known gap on raw (unsmoothed) MC: Schroeder runs dry (Exhausted) at 83.0 % on the sphere (500 split refusals) and 89.8 % on the vessel tree (1 245), before the 90 % target; on smoothed input it reaches 90 % (smoothed_* tests); see docs/decimate.md"]
 fn vessel_tree_90_percent() {
     let ph = phantom::load("vessel-tree").unwrap();
     for l in ph.labels() {
@@ -160,4 +160,70 @@ fn sphere_patch_with_locked_boundary_keeps_its_loop() {
     assert!(t.manifold() && t.euler == t0.euler, "{t:?}");
     assert!(d.num_faces() < cap.num_faces() / 2);
     assert_eq!(boundary(&d), boundary(&cap));
+}
+
+/// Issue 6's goal on smoothed input: the default smoothing first, then 90 % by vertex
+/// removal. Returns (two-sided Hausdorff to the smoothed mesh, added max distance to
+/// the analytic truth), mm.
+fn smoothed_case(name: &str, label: u16, max_volume_change: f64) -> (f64, f64) {
+    use medsurf::smooth::{smooth, Constraint, SmoothOptions};
+    let (ph, mc) = mc_of(name, label);
+    let (m, _) = smooth(&mc, &SmoothOptions::default(), &Constraint::default());
+    let t0 = topology(&m);
+    let (d, s) = decimate_schroeder(&m, &SchroederOptions::default());
+    let t = topology(&d);
+    assert_eq!(s.stop, StopReason::Target, "{s:?}");
+    assert!(d.num_faces() <= m.num_faces() / 10 + 1);
+    assert!(t.closed() && t.manifold(), "{t:?}");
+    assert_eq!(t.boundary_edges, 0);
+    assert_eq!(t.euler, t0.euler);
+    assert_eq!(medsurf::smooth::inverted_faces(&d), 0);
+    let (ab, ba) = hausdorff(&m, &d);
+    let h = ab.max.max(ba.max);
+    let sdf = |p: glam::DVec3| ph.sdf(label, p);
+    let t_sm = medsurf::metrics::distance_to_sdf(&m, &sdf);
+    let t_dec = medsurf::metrics::distance_to_sdf(&d, &sdf);
+    let (v0, v1) = (enclosed_volume(&m), enclosed_volume(&d));
+    eprintln!(
+        "smoothed {name}/{label}: {s:?}\n  faces {} -> {}, volume {:+.3} %, hausdorff vs \
+         smoothed {h:.4} mm, to truth max {:.4} -> {:.4} (added {:.4})",
+        m.num_faces(),
+        d.num_faces(),
+        100.0 * (v1 - v0) / v0,
+        t_sm.max,
+        t_dec.max,
+        t_dec.max - t_sm.max
+    );
+    assert!(
+        ((v1 - v0) / v0).abs() < max_volume_change,
+        "volume change {}",
+        (v1 - v0) / v0
+    );
+    (h, t_dec.max - t_sm.max)
+}
+
+// Measured (default options): on the smoothed phantoms vertex removal reaches 90 % with
+// no refusal. Sphere: hausdorff vs smoothed 0.1896 mm, added to truth 0.0501 mm, volume
+// −0.79 %; vessel tree: 0.3537 mm, added 0.0833 mm, volume −3.53 % (vertices are removed,
+// never moved, so convex parts are cut inward). The bounds are those measurements
+// rounded up by ~10 %; the issue's goals (added ≤ 0.05 mm sphere, ≤ 0.1 mm vessel tree)
+// are missed by the Hausdorff to the smoothed mesh and, on the sphere, by 0.0001 mm of
+// added distance to the truth (docs/decimate.md).
+
+#[test]
+fn smoothed_sphere_90_percent() {
+    let (h, added) = smoothed_case("sphere", 1, 0.01);
+    assert!(added <= 0.055, "added to truth {added}");
+    assert!(h <= 0.21, "hausdorff vs smoothed {h}");
+}
+
+#[test]
+fn smoothed_vessel_tree_90_percent() {
+    let ph = phantom::load("vessel-tree").unwrap();
+    for l in ph.labels() {
+        let (h, added) = smoothed_case("vessel-tree", l, 0.04);
+        // Issue 6 goal: added distance to the truth ≤ 0.1 mm: met.
+        assert!(added <= 0.1, "added to truth {added}");
+        assert!(h <= 0.39, "hausdorff vs smoothed {h}");
+    }
 }
