@@ -1,8 +1,10 @@
 #!/usr/bin/env python3
 """Peer comparison of decimators: the same surface, 90 % reduction, same run.
 
-Input: the raw marching-cubes surface of all labels of a phantom (default blobs-256,
-~0.86 M triangles), written once by `examples/decimate_bench.rs none`.
+Inputs (default: smoothed:sphere smoothed:vessel-tree phantom:blobs-256): `phantom:NAME`
+is the raw marching-cubes surface of all labels of a phantom (blobs-256: ~0.86 M
+triangles), `smoothed:NAME` the same after medsurf's default smoothing; each is written
+once by `examples/decimate_bench.rs none`.
 
 Decimators (each timed in-process, I/O excluded, median of --repeats runs):
   medsurf-qem        medsurf::decimate::decimate_qem, default options
@@ -16,10 +18,14 @@ Decimators (each timed in-process, I/O excluded, median of --repeats runs):
 For every output: faces, time, M input triangles/s, boundary and non-manifold edges
 (edges with 1 and >2 faces; the input has none), and the max distance (mm) of the
 output vertices to the input surface and of the input vertices to the output surface
-(exact point-to-triangle distances through vtkImplicitPolyDataDistance).
+(exact point-to-triangle distances through vtkImplicitPolyDataDistance); the larger of
+the two is the added (two-sided, vertex-sampled) Hausdorff to the undecimated mesh.
+Times are medians of --repeats runs; the machine may be shared, so each row also gives
+its throughput as a ratio to fast-simplification's, measured in the same run.
 
-Usage: /work/main/.venv/bin/python benches/compare_decimate.py [--phantom blobs-256]
-       [--repeats 3]   (pip install -r benches/requirements.txt for the peers)
+Usage: /work/main/.venv/bin/python benches/compare_decimate.py
+       [--inputs smoothed:sphere ...] [--repeats 3] [--skip NAME ...] [--no-build]
+       (pip install -r benches/requirements.txt for the peers)
 """
 
 import argparse
@@ -143,67 +149,89 @@ def medsurf(binary, method, mesh_path, repeats, tmp):
     return pts, faces, float(m.group(1))
 
 
+def compare(binary, inp_name, a, tmp):
+    src = Path(tmp) / "input.vtp"
+    subprocess.run([str(binary), "none", inp_name, "1", str(src)], check=True)
+    inp = read_vtp(src)
+    pts, faces = to_numpy(inp)
+    nf = len(faces)
+    print(f"input {inp_name}: {nf} faces, {len(pts)} vertices, edges (boundary, non-manifold) "
+          f"= {edge_counts(faces)}", flush=True)
+    peers = [
+        ("medsurf-qem", None),
+        ("medsurf-schroeder", None),
+        ("fast-simpl", fast_simpl),
+        ("vtk-quadric", vtk_filter(quadric)),
+        ("vtk-pro-topo", vtk_filter(pro(True))),
+        ("vtk-pro", vtk_filter(pro(False))),
+        ("pymeshlab", pymeshlab_qem),
+    ]
+    rows = []
+    for name, run in peers:
+        if name in a.skip:
+            continue
+        try:
+            if run is None:
+                p, f, secs = medsurf(binary, name.split("-")[1], src, a.repeats, tmp)
+            else:
+                times = []
+                for _ in range(a.repeats):
+                    p, f, s = run(pts, faces)
+                    times.append(s)
+                secs = statistics.median(times)
+        except Exception as e:  # a missing peer is reported, not fatal
+            print(f"{name}: unavailable ({e})", flush=True)
+            continue
+        b, nm = edge_counts(f)
+        out_pd = to_polydata(p, f)
+        d_out = max_dist(p, inp)
+        d_in = max_dist(pts, out_pd)
+        rows.append((name, len(f), secs, nf / secs / 1e6, b, nm, d_out, d_in))
+        print(f"  {name}: done in {secs:.3f} s", flush=True)
+    ref = next((r[3] for r in rows if r[0] == "fast-simpl"), None)
+    print()
+    print(f"{inp_name}, {nf} faces, 90 %:")
+    print()
+    print("| decimator | faces | time s (median) | M input tri/s | × fast-simpl | boundary edges | "
+          "non-manifold edges | max dist out→in mm | max dist in→out mm |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        ratio = f"{r[3] / ref:.2f}" if ref else "–"
+        print(f"| {r[0]} | {r[1]} | {r[2]:.3f} | {r[3]:.2f} | {ratio} | {r[4]} | {r[5]} | "
+              f"{r[6]:.3f} | {r[7]:.3f} |")
+    print(flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--phantom", default="blobs-256")
+    ap.add_argument(
+        "--inputs", nargs="*",
+        default=["smoothed:sphere", "smoothed:vessel-tree", "phantom:blobs-256"],
+    )
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--skip", nargs="*", default=[])
+    ap.add_argument("--no-build", action="store_true")
+    ap.add_argument("--binary", help="decimate_bench binary to use (skips the build)")
     a = ap.parse_args()
-    subprocess.run(
-        ["cargo", "build", "--release", "--example", "decimate_bench"], cwd=ROOT, check=True
-    )
+    if a.binary:
+        binary = Path(a.binary)
+        for inp_name in a.inputs:
+            with tempfile.TemporaryDirectory() as tmp:
+                compare(binary, inp_name, a, tmp)
+        return
+    if not a.no_build:
+        subprocess.run(
+            ["cargo", "build", "--release", "--example", "decimate_bench"], cwd=ROOT, check=True
+        )
     meta = subprocess.run(
         ["cargo", "metadata", "--format-version", "1", "--no-deps"],
         cwd=ROOT, capture_output=True, text=True, check=True,
     ).stdout
     target = Path(re.search(r'"target_directory":"([^"]+)"', meta).group(1))
     binary = target / "release" / "examples" / "decimate_bench"
-    with tempfile.TemporaryDirectory() as tmp:
-        src = Path(tmp) / "input.vtp"
-        subprocess.run([str(binary), "none", f"phantom:{a.phantom}", "1", str(src)], check=True)
-        inp = read_vtp(src)
-        pts, faces = to_numpy(inp)
-        nf = len(faces)
-        print(f"input {a.phantom}: {nf} faces, {len(pts)} vertices, edges (boundary, non-manifold) "
-              f"= {edge_counts(faces)}", flush=True)
-        peers = [
-            ("medsurf-qem", None),
-            ("medsurf-schroeder", None),
-            ("vtk-quadric", vtk_filter(quadric)),
-            ("vtk-pro-topo", vtk_filter(pro(True))),
-            ("vtk-pro", vtk_filter(pro(False))),
-            ("fast-simpl", fast_simpl),
-            ("pymeshlab", pymeshlab_qem),
-        ]
-        rows = []
-        for name, run in peers:
-            if name in a.skip:
-                continue
-            try:
-                if run is None:
-                    p, f, secs = medsurf(binary, name.split("-")[1], src, a.repeats, tmp)
-                else:
-                    times = []
-                    for _ in range(a.repeats):
-                        p, f, s = run(pts, faces)
-                        times.append(s)
-                    secs = statistics.median(times)
-            except Exception as e:  # a missing peer is reported, not fatal
-                print(f"{name}: unavailable ({e})", flush=True)
-                continue
-            b, nm = edge_counts(f)
-            out_pd = to_polydata(p, f)
-            d_out = max_dist(p, inp)
-            d_in = max_dist(pts, out_pd)
-            rows.append((name, len(f), secs, nf / secs / 1e6, b, nm, d_out, d_in))
-            print(f"  {name}: done in {secs:.3f} s", flush=True)
-        print()
-        print("| decimator | faces | time s (median) | M input tri/s | boundary edges | "
-              "non-manifold edges | max dist out→in mm | max dist in→out mm |")
-        print("|---|---|---|---|---|---|---|---|")
-        for r in rows:
-            print(f"| {r[0]} | {r[1]} | {r[2]:.3f} | {r[3]:.2f} | {r[4]} | {r[5]} | "
-                  f"{r[6]:.3f} | {r[7]:.3f} |")
+    for inp_name in a.inputs:
+        with tempfile.TemporaryDirectory() as tmp:
+            compare(binary, inp_name, a, tmp)
 
 
 if __name__ == "__main__":
