@@ -3,7 +3,8 @@
 //! After the tube step of D. Sibbing, H.-C. Ebke, K. I. Esser, L. Kobbelt, "Topology
 //! Aware Quad Dominant Meshing for Vascular Structures", MeshMed 2012: rings of vertices
 //! in planes perpendicular to the centreline, the same vertex count along a branch
-//! (from its median circumference and the target edge length), ring spacing equal to the
+//! (from its median circumference and the target edge length, rounded to even by
+//! default), ring spacing equal to the
 //! target edge so quads are near square, frames carried by parallel transport (double
 //! reflection, W. Wang, B. Jüttler, D. Zheng, Y. Liu, "Computation of Rotation Minimizing
 //! Frames", ACM TOG 27(1), 2008) so rings do not twist, and every vertex moved to the
@@ -30,6 +31,9 @@ pub struct TubeOptions {
     pub target_edge_mm: Option<f64>,
     /// Ring vertex count of the thinnest branch when the edge length is derived.
     pub min_ring_vertices: usize,
+    /// Round every ring vertex count to an even number, so that caps close with quads
+    /// only and junction half rings pair up (see [`super::pants_layout`]).
+    pub even_ring_vertices: bool,
     /// The cuts used by the decomposition (rings start this far from junctions).
     pub decompose: DecomposeOptions,
 }
@@ -39,6 +43,7 @@ impl Default for TubeOptions {
         TubeOptions {
             target_edge_mm: None,
             min_ring_vertices: 8,
+            even_ring_vertices: true,
             decompose: DecomposeOptions::default(),
         }
     }
@@ -81,6 +86,18 @@ fn at_arc(pts: &[DVec3], s: f64) -> (DVec3, DVec3) {
     (pts[n - 1], (pts[n - 1] - pts[n - 2]).normalize_or_zero())
 }
 
+/// The target edge length of [`tube_rings`] (mm): the option, or `2π · r_min /
+/// min_ring_vertices` with `r_min` the smallest median branch radius.
+pub fn target_edge(graph: &CentrelineGraph, opts: &TubeOptions) -> f64 {
+    let r_min = graph
+        .branches
+        .iter()
+        .map(|b| median_radius(&b.radii))
+        .fold(f64::INFINITY, f64::min);
+    opts.target_edge_mm
+        .unwrap_or(2.0 * std::f64::consts::PI * r_min / opts.min_ring_vertices as f64)
+}
+
 /// Builds the quad tubes; see the module docs.
 pub fn tube_rings(
     surface: &Mesh,
@@ -93,10 +110,7 @@ pub fn tube_rings(
         .iter()
         .map(|b| median_radius(&b.radii))
         .collect();
-    let r_min = radii.iter().copied().fold(f64::INFINITY, f64::min);
-    let edge = opts
-        .target_edge_mm
-        .unwrap_or(2.0 * std::f64::consts::PI * r_min / opts.min_ring_vertices as f64);
+    let edge = target_edge(graph, opts);
     let mut out = PolyMesh::default();
     let mut region = Vec::new();
     let mut tubes = Vec::new();
@@ -114,7 +128,11 @@ pub fn tube_rings(
         if s1 - s0 < edge {
             continue;
         }
-        let n = ((2.0 * std::f64::consts::PI * r / edge).round() as usize).max(4);
+        let n = if opts.even_ring_vertices {
+            2 * ((std::f64::consts::PI * r / edge).round() as usize).max(2)
+        } else {
+            ((2.0 * std::f64::consts::PI * r / edge).round() as usize).max(4)
+        };
         let rings = ((s1 - s0) / edge).round().max(1.0) as usize + 1;
         let tris: Vec<[DVec3; 3]> = (0..surface.num_faces())
             .filter(|&f| dec.region[f] == b as u32)
