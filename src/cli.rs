@@ -604,6 +604,9 @@ fn cmd_run(a: RunArgs) -> Result<()> {
                 ),
                 Some(why) => format!("  | remesh: kept triangles ({why})"),
             };
+            for why in r.component_fallbacks.iter().chain(&r.junction_fallbacks) {
+                line += &format!("; {why}");
+            }
             if let Some(h) = r.hausdorff_to_truth_mm {
                 line += &format!(", Hausdorff to truth {h:.3} mm");
             }

@@ -24,7 +24,42 @@ fn vessels_smoothed(raw: &Mesh) -> Mesh {
 
 #[test]
 fn vessel_tree_remesh_is_closed_oriented_and_near_the_truth() {
-    check_vessel_tree(phantom::load("vessel-tree").unwrap());
+    check_vessel_tree(phantom::load("vessel-tree").unwrap(), (5, 2, 4));
+}
+
+/// A single bifurcation: the vessel tree's trunk and first two children.
+const Y: &str = r#"
+name = "y"
+description = "Y bifurcation: trunk r 4, children r 3 and 2.5"
+[grid]
+spacing = [0.5, 0.5, 0.5]
+fit_margin = 4.0
+[[labels]]
+value = 1
+name = "vessels"
+[[shapes]]
+kind = "capsule"
+label = 1
+a = [0.0, 0.0, -20.0]
+b = [0.0, 0.0, 0.0]
+radius = 4.0
+[[shapes]]
+kind = "capsule"
+label = 1
+a = [0.0, 0.0, 0.0]
+b = [-10.0, 1.0, 14.0]
+radius = 3.0
+[[shapes]]
+kind = "capsule"
+label = 1
+a = [0.0, 0.0, 0.0]
+b = [11.0, 3.0, 13.0]
+radius = 2.5
+"#;
+
+#[test]
+fn y_bifurcation_remesh_is_closed_oriented_and_near_the_truth() {
+    check_vessel_tree(phantom::from_toml(Y, "y").unwrap(), (3, 1, 3));
 }
 
 #[test]
@@ -39,10 +74,11 @@ fn anisotropic_vessel_tree_remesh_is_closed_oriented_and_near_the_truth() {
         ((g.dims[2] - 1) as f64 * g.spacing[2] / sp[2]).ceil() as usize + 1,
     ];
     ph.grid = medsurf::volume::Grid::new(dims, sp, g.origin);
-    check_vessel_tree(ph);
+    check_vessel_tree(ph, (5, 2, 4));
 }
 
-fn check_vessel_tree(ph: phantom::Phantom) {
+/// `parts`: the expected (tubes, junctions, caps).
+fn check_vessel_tree(ph: phantom::Phantom, parts: (usize, usize, usize)) {
     let mask = ph.voxelise().mask_of(1);
     let surf = vessels_smoothed(&marching_cubes(&mask, &McOptions::default()));
     let t0 = std::time::Instant::now();
@@ -51,7 +87,11 @@ fn check_vessel_tree(ph: phantom::Phantom) {
     eprintln!("{rep:?}");
     assert_eq!(rep.fallback, None);
     assert!(rep.closed && rep.manifold && rep.oriented, "{rep:?}");
-    assert_eq!((rep.tubes, rep.junctions, rep.caps), (5, 2, 4), "{rep:?}");
+    assert_eq!((rep.tubes, rep.junctions, rep.caps), parts, "{rep:?}");
+    // Every junction got the quad layout (none kept its smoothed triangles).
+    assert!(rep.junction_fallbacks.is_empty(), "{rep:?}");
+    // Issue 8: at least 95 % of the faces are quads.
+    assert!(rep.quad_share() >= 0.95, "quad share {}", rep.quad_share());
     let tri = triangulate(&pm);
     let topo = metrics::topology(&tri);
     assert_eq!(topo.components, 1);
@@ -97,9 +137,10 @@ fn check_vessel_tree(ph: phantom::Phantom) {
         surf.num_faces(),
         s2t.max.max(st2m.max),
     );
-    // Junctions are kept as smoothed triangles, so the mesh cannot be closer to the truth
-    // than the smoothed surface; bound it by one voxel (issue 8 asks half a voxel: the
-    // measured figure is reported in docs/remesh.md).
+    // Every new vertex is projected onto the smoothed surface, so the mesh is not closer
+    // to the truth than that surface (0.30-0.43 mm here); bound it by one voxel. Issue 8
+    // asks half a voxel (0.25 mm): not reached, the measured figures are in
+    // docs/remesh.md. The bound also catches a junction folded over itself (2.1 mm).
     assert!(m2t.max.max(t2m.max) <= 0.5, "{m2t:?} {t2m:?}");
 }
 
@@ -134,7 +175,9 @@ fn pipeline_remesh_tubes_writes_the_quad_mesh_and_reports_it() {
     let r = rep.surfaces[0].remesh.as_ref().expect("remesh report");
     eprintln!("{r:?}");
     assert_eq!(r.fallback, None);
-    assert!(r.closed && r.manifold && r.oriented && r.quads > 0);
+    assert!(r.closed && r.manifold && r.oriented, "{r:?}");
+    assert!(r.junction_fallbacks.is_empty() && r.component_fallbacks.is_empty());
+    assert!(r.quads as f64 >= 0.95 * r.faces as f64, "{r:?}");
     let h = r.hausdorff_to_truth_mm.expect("phantom truth");
     assert!(h <= 0.5, "{h}");
     // Read back (polygons fan-triangulated by the reader): the same closed surface.
@@ -142,4 +185,42 @@ fn pipeline_remesh_tubes_writes_the_quad_mesh_and_reports_it() {
     let t = metrics::topology(&back);
     assert!(t.closed() && t.manifold(), "{t:?}");
     assert_eq!(back.num_faces(), r.faces + r.quads);
+}
+
+#[test]
+fn a_blob_next_to_a_tree_falls_back_alone() {
+    // The Y plus a separate sphere (r 5 mm, 8 mm clear of the trunk) in the same label:
+    // the tree is remeshed, the sphere keeps its triangles with a report entry.
+    let text = format!(
+        "{Y}\n[[shapes]]\nkind = \"sphere\"\nlabel = 1\ncentre = [17.0, 0.0, -12.0]\nradius = 5.0\n"
+    );
+    let ph = phantom::from_toml(&text, "y-and-blob").unwrap();
+    let mask = ph.voxelise().mask_of(1);
+    let surf = vessels_smoothed(&marching_cubes(&mask, &McOptions::default()));
+    let (pm, rep) = remesh_tubes(&mask, &surf, &TubeMeshOptions::default());
+    eprintln!("{rep:?}");
+    assert_eq!(rep.fallback, None, "the tree was remeshed");
+    assert_eq!(rep.component_fallbacks.len(), 1, "{rep:?}");
+    assert!(rep.component_fallbacks[0].contains("component"));
+    assert_eq!((rep.tubes, rep.junctions, rep.caps), (3, 1, 3), "{rep:?}");
+    assert!(rep.closed && rep.manifold && rep.oriented, "{rep:?}");
+    let topo = metrics::topology(&triangulate(&pm));
+    assert_eq!(topo.components, 2, "neither part dropped");
+    // The sphere's triangles are all there.
+    let tris = (0..pm.num_faces())
+        .filter(|&f| pm.face(f).len() == 3)
+        .count();
+    let sphere_tris = surf.num_faces() - {
+        // The tree's share of the smoothed surface: faces not on the sphere.
+        (0..surf.num_faces())
+            .filter(|&f| {
+                let [a, b, c] = surf.tri(f);
+                ((a + b + c) / 3.0 - glam::DVec3::new(17.0, 0.0, -12.0)).length() > 7.0
+            })
+            .count()
+    };
+    assert!(
+        tris >= sphere_tris,
+        "{tris} triangles < sphere's {sphere_tris}"
+    );
 }

@@ -5,8 +5,8 @@
 //!
 //! Contract: one [`PolyMesh`] per surface, from the surface's binary mask (rebuilt from
 //! the input as extraction built it: label, threshold window or iso, then the component
-//! filter) and its final triangle mesh. A surface that cannot be remeshed keeps its
-//! triangles and the reason is reported; none is dropped. `.vtp` and `.vtm` keep the
+//! filter) and its final triangle mesh, per connected component. A component that
+//! cannot be remeshed keeps its triangles and the reason is reported; none is dropped. `.vtp` and `.vtm` keep the
 //! polygons (cell arrays `region`, `cell_type`, `label`); `.vtk` and `.stl` get them
 //! fan-triangulated (those writers take triangles).
 
@@ -56,6 +56,10 @@ pub struct RemeshReport {
     pub caps: usize,
     /// Why the triangle surface was kept, if it was.
     pub fallback: Option<String>,
+    /// Junctions that kept their smoothed triangles instead of the quad layout, and why.
+    pub junction_fallbacks: Vec<String>,
+    /// Components that kept their triangles (the others were remeshed), and why.
+    pub component_fallbacks: Vec<String>,
     /// Two-sided Hausdorff distance of the remeshed surface (fan-triangulated) to the
     /// analytic truth, mm (phantom input with truth measurement only).
     pub hausdorff_to_truth_mm: Option<f64>,
@@ -74,6 +78,8 @@ impl From<&TubeMeshReport> for RemeshReport {
             junctions: r.junctions,
             caps: r.caps,
             fallback: r.fallback.clone(),
+            junction_fallbacks: r.junction_fallbacks.clone(),
+            component_fallbacks: r.component_fallbacks.clone(),
             hausdorff_to_truth_mm: None,
         }
     }

@@ -2,20 +2,23 @@
 //!
 //! After the junction and assembly steps of D. Sibbing, H.-C. Ebke, K. I. Esser,
 //! L. Kobbelt, "Topology Aware Quad Dominant Meshing for Vascular Structures", MeshMed
-//! 2012, in a simplified form:
+//! 2012:
 //!
-//! - **Junctions**: the junction patch of the smoothed triangle surface (from
-//!   [`decompose`]) is kept as it is, and each of its boundary loops is joined to the end
-//!   ring of the matching tube by a triangle strip zipped by normalised arc length (the
-//!   classic contour-stitching greedy: advance on the loop whose next vertex has the
-//!   smaller arc-length parameter). Sibbing et al. re-mesh the junction into quads; that
-//!   is not done here, so junctions are triangles.
+//! - **Junctions**: a three-way junction is rebuilt from its three incident end rings
+//!   as three quad sheets ([`pants_layout`], triangles only where a sheet's two half
+//!   rings differ in vertex count). Any other junction (or a layout that degenerates)
+//!   keeps the junction patch of the smoothed triangle surface (from [`decompose`]), each
+//!   boundary loop joined to the end ring of the matching tube by a triangle strip zipped
+//!   by normalised arc length (advance on the loop whose next vertex has the smaller
+//!   arc-length parameter), and is listed in the report's `junction_fallbacks`.
 //! - **Caps**: each tube end ring at a vessel end is closed by concentric rings of quads
-//!   (same vertex count as the ring, polar angle in equal steps from the ring plane to the
-//!   tip) and a centre vertex with a triangle fan (paired into quads where they are well
-//!   shaped, see [`pair_triangles`]);
-//!   every cap vertex is moved to the closest point of the branch's patch of the smoothed
-//!   surface (the vessel's rounded end).
+//!   (same vertex count as the ring) and, for an even ring, a quad grid at the tip (an
+//!   odd ring: a centre vertex with a triangle fan, paired into quads where they are well
+//!   shaped, see [`pair_triangles`]); every cap vertex is moved to the closest point of
+//!   the branch's patch of the smoothed surface (the vessel's rounded end).
+//! - **Relaxation**: junction and cap vertices are relaxed tangentially and projected
+//!   back onto the smoothed surface ([`relax_tangential`]); a fold that stays refuses the
+//!   mesh; quads left with a corner outside 30°–150° are split into two triangles.
 //! - **Assembly**: one [`PolyMesh`] (tube, junction and cap vertices are disjoint sets, the
 //!   strips share the ring and loop vertices, so the result is welded by construction);
 //!   checked closed, 2-manifold, consistently oriented and enclosing a positive volume
@@ -27,14 +30,19 @@
 //! junctions + c` for cap `c`; `cell_type`: 3 or 4 (VTK triangle / quad), by face size.
 //!
 //! [`decompose`]: super::decompose::decompose
+//! [`pants_layout`]: super::pants_layout::pants_layout
+//! [`relax_tangential`]: super::relax::relax_tangential
 
 use super::centreline::{centreline_graph, CentrelineGraph, CentrelineOptions, NodeKind};
 use super::decompose::{decompose, Decomposition};
 use super::distance_transform::distance_to_background;
+use super::pants_layout::pants_layout;
+use super::relax::{relax_tangential, RelaxOptions};
 use super::skeleton::{prune_spurs, skeletonize, PruneOptions};
-use super::tubes::{tube_rings, TubeOptions};
+use super::tubes::{target_edge, tube_rings, TubeOptions};
+use crate::components::{label_components, Connectivity};
 use crate::mesh::{Attribute, Mesh};
-use crate::metrics::{self, closest_point_on_triangle};
+use crate::metrics::{self, closest_point_on_triangle, TriangleIndex};
 use crate::poly_mesh::PolyMesh;
 use crate::volume::Volume;
 use glam::{DVec3, Vec3};
@@ -49,6 +57,8 @@ pub struct TubeMeshOptions {
     pub centreline: CentrelineOptions,
     /// Tubes (and the decomposition cuts they use).
     pub tubes: TubeOptions,
+    /// Tangential relaxation of the junction and cap vertices.
+    pub relax: RelaxOptions,
 }
 
 /// What [`remesh_tubes`] produced.
@@ -72,6 +82,11 @@ pub struct TubeMeshReport {
     pub caps: usize,
     /// Why the triangle surface was kept instead, if it was.
     pub fallback: Option<String>,
+    /// Junctions meshed from their smoothed triangles instead of the quad layout, with
+    /// the reason (empty when every junction got the layout).
+    pub junction_fallbacks: Vec<String>,
+    /// Components of a multi-component surface that kept their triangles, with why.
+    pub component_fallbacks: Vec<String>,
 }
 
 impl TubeMeshReport {
@@ -86,7 +101,7 @@ impl TubeMeshReport {
 }
 
 /// Counts of the assembled parts.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct Parts {
     /// Tubes.
     pub tubes: usize,
@@ -94,12 +109,169 @@ pub struct Parts {
     pub junctions: usize,
     /// Caps.
     pub caps: usize,
+    /// Junctions that kept the smoothed triangles instead of the quad layout, with why.
+    pub junction_fallbacks: Vec<String>,
 }
 
 /// The full chain for one binary mask and its smoothed surface: skeleton, pruning,
 /// centreline graph, decomposition, tubes, junctions, caps; on any failure the triangle
 /// surface as a [`PolyMesh`] with the reason in the report. Never drops the surface.
+///
+/// A surface with several connected components is remeshed per component, each from
+/// the 6-connected mask component it bounds (the inside connectivity of the
+/// extractors); a component that cannot be meshed keeps its triangles and gets an entry
+/// in `component_fallbacks`; `fallback` is set only when no component was remeshed.
 pub fn remesh_tubes(
+    mask: &Volume<u8>,
+    surface: &Mesh,
+    opts: &TubeMeshOptions,
+) -> (PolyMesh, TubeMeshReport) {
+    let parts = surface_components(surface);
+    if parts.len() <= 1 {
+        return remesh_component(mask, surface, opts);
+    }
+    let labels = label_components(mask, Connectivity::Six);
+    let to_index = mask.grid.world_to_index();
+    let dims = mask.dims();
+    let mut all = PolyMesh::default();
+    let mut rep = TubeMeshReport::default();
+    let mut reasons = Vec::new();
+    for (c, part) in parts.iter().enumerate() {
+        // The mask component: the most frequent label among the voxels next to the
+        // component's vertices.
+        let mut votes: HashMap<u32, usize> = HashMap::new();
+        for v in &part.positions {
+            let q = to_index.transform_point3(v.as_dvec3());
+            for d in 0..8 {
+                let ijk = [
+                    q.x.floor() as i64 + (d & 1),
+                    q.y.floor() as i64 + ((d >> 1) & 1),
+                    q.z.floor() as i64 + ((d >> 2) & 1),
+                ];
+                if (0..3).all(|a| ijk[a] >= 0 && (ijk[a] as usize) < dims[a]) {
+                    let l = labels.labels.data[[ijk[0] as usize, ijk[1] as usize, ijk[2] as usize]];
+                    if l > 0 {
+                        *votes.entry(l).or_default() += 1;
+                    }
+                }
+            }
+        }
+        let label = votes
+            .into_iter()
+            .max_by_key(|&(l, n)| (n, std::cmp::Reverse(l)));
+        let (pm, r) = match label {
+            Some((l, _)) => {
+                let mut sub = mask.clone();
+                sub.data
+                    .iter_mut()
+                    .zip(labels.labels.data.iter())
+                    .for_each(|(m, &x)| *m = u8::from(x == l && *m != 0));
+                remesh_component(&sub, part, opts)
+            }
+            None => {
+                let r = TubeMeshReport {
+                    fallback: Some("no mask voxel next to the component".into()),
+                    ..Default::default()
+                };
+                (triangles_as_poly(part), r)
+            }
+        };
+        if let Some(reason) = &r.fallback {
+            rep.component_fallbacks.push(format!(
+                "component {c} ({} triangles): {reason}",
+                part.num_faces()
+            ));
+            reasons.push(reason.clone());
+        }
+        rep.tubes += r.tubes;
+        rep.junctions += r.junctions;
+        rep.caps += r.caps;
+        rep.junction_fallbacks.extend(
+            r.junction_fallbacks
+                .iter()
+                .map(|j| format!("component {c}: {j}")),
+        );
+        append_poly(&mut all, &pm);
+    }
+    if reasons.len() == parts.len() {
+        rep.fallback = Some(reasons.join("; "));
+    }
+    let topo = metrics::topology(&triangulate(&all));
+    rep.faces = all.num_faces();
+    rep.quads = (0..all.num_faces())
+        .filter(|&f| all.face(f).len() == 4)
+        .count();
+    rep.closed = topo.closed();
+    rep.manifold = topo.manifold();
+    rep.oriented = topo.inconsistent_edges == 0;
+    (all, rep)
+}
+
+/// Connected components of a triangle mesh (through shared vertices), each with its own
+/// compact vertex set; cell and point data are dropped.
+fn surface_components(mesh: &Mesh) -> Vec<Mesh> {
+    let nv = mesh.positions.len();
+    let mut parent: Vec<u32> = (0..nv as u32).collect();
+    fn find(p: &mut [u32], mut x: u32) -> u32 {
+        while p[x as usize] != x {
+            p[x as usize] = p[p[x as usize] as usize];
+            x = p[x as usize];
+        }
+        x
+    }
+    for t in &mesh.triangles {
+        for k in 1..3 {
+            let (a, b) = (find(&mut parent, t[0]), find(&mut parent, t[k]));
+            if a != b {
+                parent[a.max(b) as usize] = a.min(b);
+            }
+        }
+    }
+    let mut comp_of: HashMap<u32, usize> = HashMap::new();
+    let mut out: Vec<(Mesh, HashMap<u32, u32>)> = Vec::new();
+    for t in &mesh.triangles {
+        let root = find(&mut parent, t[0]);
+        let c = *comp_of.entry(root).or_insert_with(|| {
+            out.push((Mesh::default(), HashMap::new()));
+            out.len() - 1
+        });
+        let (m, map) = &mut out[c];
+        let mut f = [0u32; 3];
+        for k in 0..3 {
+            f[k] = *map.entry(t[k]).or_insert_with(|| {
+                m.positions.push(mesh.positions[t[k] as usize]);
+                (m.positions.len() - 1) as u32
+            });
+        }
+        m.triangles.push(f);
+    }
+    out.into_iter().map(|(m, _)| m).collect()
+}
+
+/// Appends `pm` to `all` (vertex ids shifted; `I32` cell arrays concatenated by name).
+fn append_poly(all: &mut PolyMesh, pm: &PolyMesh) {
+    let base = all.positions.len() as u32;
+    let before = all.num_faces();
+    all.positions.extend_from_slice(&pm.positions);
+    for f in 0..pm.num_faces() {
+        let v: Vec<u32> = pm.face(f).iter().map(|&i| i + base).collect();
+        all.push_face(&v);
+    }
+    for (name, a) in &pm.cell_data {
+        let Attribute::I32(x) = a else { continue };
+        match all.cell_data.iter_mut().find(|(n, _)| n == name) {
+            Some((_, Attribute::I32(y))) => y.extend_from_slice(x),
+            _ => {
+                let mut y = vec![0; before];
+                y.extend_from_slice(x);
+                all.cell_data.push((name.clone(), Attribute::I32(y)));
+            }
+        }
+    }
+}
+
+/// [`remesh_tubes`] for one connected surface and its mask.
+fn remesh_component(
     mask: &Volume<u8>,
     surface: &Mesh,
     opts: &TubeMeshOptions,
@@ -109,7 +281,7 @@ pub fn remesh_tubes(
     prune_spurs(&mut skel, &dist, &opts.prune);
     let graph = centreline_graph(&skel, &dist, &opts.centreline);
     let dec = decompose(surface, &graph, &opts.tubes.decompose);
-    let (pm, parts, fallback) = match assemble(surface, &dec, &graph, &opts.tubes) {
+    let (pm, parts, fallback) = match assemble(surface, &dec, &graph, &opts.tubes, &opts.relax) {
         Ok((pm, parts)) => (pm, parts, None),
         Err(reason) => (triangles_as_poly(surface), Parts::default(), Some(reason)),
     };
@@ -125,6 +297,8 @@ pub fn remesh_tubes(
         tubes: parts.tubes,
         junctions: parts.junctions,
         caps: parts.caps,
+        junction_fallbacks: parts.junction_fallbacks.clone(),
+        component_fallbacks: Vec::new(),
         fallback,
     };
     (pm, report)
@@ -288,6 +462,7 @@ pub fn assemble(
     dec: &Decomposition,
     graph: &CentrelineGraph,
     opts: &TubeOptions,
+    relax: &RelaxOptions,
 ) -> Result<(PolyMesh, Parts), String> {
     if graph.loops > 0 {
         return Err(format!(
@@ -338,18 +513,14 @@ pub fn assemble(
     };
     let nb = graph.branches.len();
     let nj = dec.junction_nodes.len();
+    let edge = target_edge(graph, opts);
+    let all_tris: Vec<[DVec3; 3]> = (0..surface.num_faces()).map(|f| surface.tri(f)).collect();
+    let mut free: Vec<u32> = Vec::new();
+    let mut junction_fallbacks = Vec::new();
     let mut remap: HashMap<u32, u32> = HashMap::new();
     // Junctions.
     for (j, &node) in dec.junction_nodes.iter().enumerate() {
         let id = (nb + j) as u32;
-        let tris: Vec<[u32; 3]> = (0..surface.num_faces())
-            .filter(|&f| dec.region[f] == id)
-            .map(|f| surface.triangles[f])
-            .collect();
-        if tris.is_empty() {
-            return Err(format!("junction {j} has an empty patch"));
-        }
-        let loops = boundary_loops(&tris)?;
         let ends: Vec<(usize, usize)> = graph.nodes[node]
             .branches
             .iter()
@@ -359,6 +530,38 @@ pub fn assemble(
                     .map(move |e| (b, e))
             })
             .collect();
+        let ring_loops: Vec<Vec<u32>> = ends.iter().map(|&(b, e)| strip_order(b, e)).collect();
+        let nv = pm.positions.len();
+        match pants_layout(
+            &mut pm,
+            &all_tris,
+            graph.nodes[node].position,
+            &ring_loops,
+            edge,
+        ) {
+            Ok(pants) => {
+                for f in &pants.faces {
+                    pm.push_face(f);
+                    region.push(id as i32);
+                }
+                free.extend(pants.new_vertices);
+                continue;
+            }
+            Err(reason) => {
+                pm.positions.truncate(nv);
+                junction_fallbacks.push(format!(
+                    "junction {j}: {reason}; kept the smoothed triangles"
+                ));
+            }
+        }
+        let tris: Vec<[u32; 3]> = (0..surface.num_faces())
+            .filter(|&f| dec.region[f] == id)
+            .map(|f| surface.triangles[f])
+            .collect();
+        if tris.is_empty() {
+            return Err(format!("junction {j} has an empty patch"));
+        }
+        let loops = boundary_loops(&tris)?;
         if loops.len() != ends.len() {
             return Err(format!(
                 "junction {j}: {} boundary loops for {} incident tubes",
@@ -422,7 +625,7 @@ pub fn assemble(
                 continue;
             }
             let id = (nb + nj + caps) as i32;
-            cap(
+            let new = cap(
                 &mut pm,
                 &mut region,
                 id,
@@ -432,10 +635,38 @@ pub fn assemble(
                 &strip_order(b, end),
             )
             .map_err(|e| format!("cap of branch {b}: {e}"))?;
+            free.extend(new);
             caps += 1;
         }
     }
+    // Junction and cap vertices relaxed on the smoothed surface (ring vertices fixed).
+    let mut is_free = vec![false; pm.positions.len()];
+    free.iter().for_each(|&v| is_free[v as usize] = true);
+    // A junction whose cast rows crossed a crotch can start folded (two faces over each
+    // other); more passes unfold it, and a fold that stays is refused.
+    let index = TriangleIndex::new(surface);
+    relax_tangential(&mut pm, &is_free, &index, relax);
+    let mut folds = folded_edges(&pm);
+    for _ in 0..3 {
+        if folds == 0 {
+            break;
+        }
+        relax_tangential(&mut pm, &is_free, &index, relax);
+        folds = folded_edges(&pm);
+    }
+    if folds > 0 {
+        return Err(format!(
+            "{folds} folded edge(s) (faces turned by more than {FOLD_DEG}°) left after relaxation"
+        ));
+    }
+    let (pm, region) = split_bad_quads(&pm, &region, 30.0, 150.0);
     let (mut pm, region) = pair_triangles(&pm, &region, opts_pair_max_deviation());
+    let folds = folded_edges(&pm);
+    if folds > 0 {
+        return Err(format!(
+            "{folds} folded edge(s) (faces turned by more than {FOLD_DEG}°) in the assembled mesh"
+        ));
+    }
     let nf = pm.num_faces();
     let cell_type: Vec<i32> = (0..nf).map(|f| pm.face(f).len() as i32).collect();
     pm.cell_data.push(("region".into(), Attribute::I32(region)));
@@ -463,12 +694,13 @@ pub fn assemble(
             tubes: tubes.len(),
             junctions: nj,
             caps,
+            junction_fallbacks,
         },
     ))
 }
 
 /// Closes the ring `ring` (in the order the cap uses its edges) with a quad disc on the
-/// cap of branch `b`'s patch.
+/// cap of branch `b`'s patch; returns the new vertex ids.
 fn cap(
     pm: &mut PolyMesh,
     region: &mut Vec<i32>,
@@ -477,7 +709,8 @@ fn cap(
     dec: &Decomposition,
     b: usize,
     ring: &[u32],
-) -> Result<(), String> {
+) -> Result<Vec<u32>, String> {
+    use std::f64::consts::FRAC_PI_2;
     let n = ring.len();
     let pts: Vec<DVec3> = ring
         .iter()
@@ -524,19 +757,32 @@ fn cap(
         .map(|k| (pts[(k + 1) % n] - pts[k]).length())
         .sum::<f64>()
         / n as f64;
+    let mut new = Vec::new();
+    let mut add = |pm: &mut PolyMesh, g: DVec3| -> u32 {
+        pm.positions.push(v3(project(g)));
+        let v = (pm.positions.len() - 1) as u32;
+        new.push(v);
+        v
+    };
     // Quarter-ellipse arc length ≈ π/2 · mean(r, h); one level per edge length.
-    let arc = std::f64::consts::FRAC_PI_2 * 0.5 * (mean_r + h);
-    let levels = ((arc / edge).round() as usize).max(1);
+    let arc = FRAC_PI_2 * 0.5 * (mean_r + h);
+    // An even ring closes with an a × b grid (2(a + b) = n boundary vertices) around the
+    // tip, reached by concentric quad rings; an odd ring with a triangle fan.
+    let grid = (n % 2 == 0 && n >= 4).then(|| (n / 4, n / 2 - n / 4));
+    let (levels, phi_end) = match grid {
+        Some((a, bb)) => {
+            let w = (0.25 * (a + bb) as f64 * edge).min(0.8 * arc);
+            let levels = (((arc - w) / edge).round() as usize).max(1);
+            (levels, FRAC_PI_2 * (1.0 - w / arc))
+        }
+        None => (((arc / edge).round() as usize).max(1), FRAC_PI_2),
+    };
     let mut prev: Vec<u32> = ring.to_vec();
     for l in 1..levels {
-        let phi = std::f64::consts::FRAC_PI_2 * l as f64 / levels as f64;
+        let phi = phi_end * l as f64 / levels as f64;
         let cur: Vec<u32> = pts
             .iter()
-            .map(|p| {
-                let g = c + (*p - c) * phi.cos() + t * h * phi.sin();
-                pm.positions.push(v3(project(g)));
-                (pm.positions.len() - 1) as u32
-            })
+            .map(|p| add(pm, c + (*p - c) * phi.cos() + t * h * phi.sin()))
             .collect();
         for k in 0..n {
             pm.push_face(&[prev[k], prev[(k + 1) % n], cur[(k + 1) % n], cur[k]]);
@@ -544,16 +790,178 @@ fn cap(
         }
         prev = cur;
     }
-    pm.positions.push(v3(project(c + t * h)));
-    let centre = (pm.positions.len() - 1) as u32;
-    // A triangle fan at the centre (quads of three ring vertices and the centre would
-    // have a corner near 180° on larger rings); the pairing pass merges the fan triangles
-    // whose quads are well shaped.
+    let Some((a, bb)) = grid else {
+        let centre = add(pm, c + t * h);
+        // A triangle fan at the centre; the pairing pass merges the fan triangles whose
+        // quads are well shaped.
+        for k in 0..n {
+            pm.push_face(&[prev[k], prev[(k + 1) % n], centre]);
+            region.push(id);
+        }
+        return Ok(new);
+    };
+    // Grid frame: e1 towards the first ring vertex, e2 = t × e1 (the ring runs CCW).
+    let e1 = (pts[0] - c - t * (pts[0] - c).dot(t)).normalize_or_zero();
+    if e1 == DVec3::ZERO {
+        return Err("degenerate end ring".into());
+    }
+    let e2 = t.cross(e1);
+    let half = 0.5 * ((a * a + bb * bb) as f64).sqrt();
+    let mut gid = vec![vec![0u32; bb + 1]; a + 1];
+    for (i, col) in gid.iter_mut().enumerate() {
+        for (j, g) in col.iter_mut().enumerate() {
+            let (x, y) = (i as f64 - 0.5 * a as f64, j as f64 - 0.5 * bb as f64);
+            let rho = (x * x + y * y).sqrt() / half;
+            let phi = FRAC_PI_2 - rho * (FRAC_PI_2 - phi_end);
+            let dir = if rho > 0.0 {
+                (e1 * x + e2 * y) / (x * x + y * y).sqrt()
+            } else {
+                e1
+            };
+            *g = add(pm, c + dir * mean_r * phi.cos() + t * h * phi.sin());
+        }
+    }
+    // Boundary loop CCW about t: (0,0) → (a,0) → (a,b) → (0,b) → (0,0).
+    let mut bnd = Vec::with_capacity(n);
+    bnd.extend((0..a).map(|i| gid[i][0]));
+    bnd.extend((0..bb).map(|j| gid[a][j]));
+    bnd.extend((1..=a).rev().map(|i| gid[i][bb]));
+    bnd.extend((1..=bb).rev().map(|j| gid[0][j]));
+    let ang = |v: u32| {
+        let q = pm.positions[v as usize].as_dvec3() - c;
+        q.dot(e2).atan2(q.dot(e1))
+    };
+    let a0 = ang(prev[0]);
+    let start = (0..n)
+        .min_by(|&x, &y| {
+            let dx = (ang(bnd[x]) - a0).sin().abs() + (1.0 - (ang(bnd[x]) - a0).cos());
+            let dy = (ang(bnd[y]) - a0).sin().abs() + (1.0 - (ang(bnd[y]) - a0).cos());
+            dx.total_cmp(&dy)
+        })
+        .unwrap_or(0);
+    let g: Vec<u32> = (0..n).map(|k| bnd[(start + k) % n]).collect();
     for k in 0..n {
-        pm.push_face(&[prev[k], prev[(k + 1) % n], centre]);
+        pm.push_face(&[prev[k], prev[(k + 1) % n], g[(k + 1) % n], g[k]]);
         region.push(id);
     }
-    Ok(())
+    for i in 0..a {
+        for j in 0..bb {
+            pm.push_face(&[gid[i][j], gid[i + 1][j], gid[i + 1][j + 1], gid[i][j + 1]]);
+            region.push(id);
+        }
+    }
+    Ok(new)
+}
+
+/// Dihedral turn between two faces sharing an edge above which [`folded_edges`] calls
+/// the edge folded, degrees.
+const FOLD_DEG: f64 = 120.0;
+
+/// Edges whose two faces' (Newell) normals turn by more than [`FOLD_DEG`]: a face
+/// folded back over its neighbour.
+fn folded_edges(pm: &PolyMesh) -> usize {
+    let normal: Vec<DVec3> = (0..pm.num_faces())
+        .map(|f| {
+            let v = pm.face(f);
+            let mut n = DVec3::ZERO;
+            for k in 0..v.len() {
+                let p = pm.positions[v[k] as usize].as_dvec3();
+                let q = pm.positions[v[(k + 1) % v.len()] as usize].as_dvec3();
+                n += p.cross(q);
+            }
+            n.normalize_or_zero()
+        })
+        .collect();
+    let mut by_edge: HashMap<(u32, u32), Vec<usize>> = HashMap::new();
+    for f in 0..pm.num_faces() {
+        let v = pm.face(f);
+        for k in 0..v.len() {
+            let (a, b) = (v[k], v[(k + 1) % v.len()]);
+            by_edge.entry((a.min(b), a.max(b))).or_default().push(f);
+        }
+    }
+    let cos_max = FOLD_DEG.to_radians().cos();
+    by_edge
+        .values()
+        .filter(|fs| fs.len() == 2 && normal[fs[0]].dot(normal[fs[1]]) < cos_max)
+        .count()
+}
+
+/// Splits every quad with a corner below `min_deg` or above `max_deg` into two
+/// triangles, along the diagonal whose triangles have the larger smallest angle (a quad
+/// that relaxation could not shape keeps the surface with triangles instead); the
+/// diagonal must not already be an edge. Orientation, closedness and manifoldness are
+/// kept.
+fn split_bad_quads(
+    pm: &PolyMesh,
+    region: &[i32],
+    min_deg: f64,
+    max_deg: f64,
+) -> (PolyMesh, Vec<i32>) {
+    let mut edges = std::collections::HashSet::new();
+    for f in 0..pm.num_faces() {
+        let v = pm.face(f);
+        for k in 0..v.len() {
+            let (a, b) = (v[k], v[(k + 1) % v.len()]);
+            edges.insert((a.min(b), a.max(b)));
+        }
+    }
+    let p = |i: u32| pm.positions[i as usize].as_dvec3();
+    let min_angle = |t: [u32; 3]| {
+        (0..3)
+            .map(|k| {
+                let (x, y, z) = (p(t[(k + 2) % 3]), p(t[k]), p(t[(k + 1) % 3]));
+                (x - y).angle_between(z - y).to_degrees()
+            })
+            .fold(180.0f64, f64::min)
+    };
+    let mut out = PolyMesh {
+        positions: pm.positions.clone(),
+        ..Default::default()
+    };
+    let mut reg = Vec::new();
+    for (f, &rf) in region.iter().enumerate().take(pm.num_faces()) {
+        let v = pm.face(f);
+        let bad = v.len() == 4
+            && pm
+                .corner_angles(f)
+                .iter()
+                .any(|&a| a < min_deg || a > max_deg);
+        if bad {
+            let splits = [
+                ([v[0], v[1], v[2]], [v[0], v[2], v[3]], (v[0], v[2])),
+                ([v[1], v[2], v[3]], [v[1], v[3], v[0]], (v[1], v[3])),
+            ];
+            // Both triangles must face the quad's way (on a concave quad the diagonal
+            // outside it gives one inverted triangle).
+            let newell = |t: &[u32]| {
+                (0..t.len()).fold(DVec3::ZERO, |n, k| {
+                    n + p(t[k]).cross(p(t[(k + 1) % t.len()]))
+                })
+            };
+            let nq = newell(v);
+            let best = splits
+                .iter()
+                .filter(|(_, _, (a, b))| !edges.contains(&((*a).min(*b), (*a).max(*b))))
+                .filter(|(t1, t2, _)| newell(t1).dot(nq) > 0.0 && newell(t2).dot(nq) > 0.0)
+                .max_by(|x, y| {
+                    let qx = min_angle(x.0).min(min_angle(x.1));
+                    let qy = min_angle(y.0).min(min_angle(y.1));
+                    qx.total_cmp(&qy)
+                });
+            if let Some((t1, t2, (a, b))) = best {
+                edges.insert(((*a).min(*b), (*a).max(*b)));
+                out.push_face(t1);
+                out.push_face(t2);
+                reg.push(rf);
+                reg.push(rf);
+                continue;
+            }
+        }
+        out.push_face(v);
+        reg.push(rf);
+    }
+    (out, reg)
 }
 
 /// Largest |corner angle − 90°| of a quad made by [`pair_triangles`], degrees.

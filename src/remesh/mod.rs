@@ -6,6 +6,8 @@
 //!   (Felzenszwalb & Huttenlocher 2012).
 //! - [`centreline`]: centreline graph with radii; [`decompose`]: tube and junction
 //!   patches; [`tubes`]: quad rings along the tubes.
+//! - [`pants_layout`]: three-way junctions as quad sheets joining their end rings;
+//!   [`relax`]: tangential relaxation with projection onto the smoothed surface.
 //! - [`assemble`]: junctions, caps, triangle pairing and the closed quad-dominant mesh,
 //!   with the triangle fallback ([`assemble::remesh_tubes`] runs the whole chain).
 //!
@@ -19,5 +21,7 @@ pub mod assemble;
 pub mod centreline;
 pub mod decompose;
 pub mod distance_transform;
+pub mod pants_layout;
+pub mod relax;
 pub mod skeleton;
 pub mod tubes;
