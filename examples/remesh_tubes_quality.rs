@@ -1,0 +1,237 @@
+//! Quality table of the tube/junction remesher (issue 8): per phantom (vessel tree, Y,
+//! vessel tree on 0.5 × 0.5 × 0.8 mm voxels) the face and quad counts, quad corner angle
+//! histogram, per-region angle extremes, two-sided Hausdorff to the analytic surface
+//! with where its maximum is reached, the time per tree and per 100 k output faces, and
+//! the triangle count a QEM-decimated triangle surface has at the same Hausdorff.
+//!
+//! `cargo run --release --example remesh_tubes_quality [out_dir]` (writes `<name>.vtp`
+//! to `out_dir` when given). Timings are printed, never asserted.
+
+use glam::DVec3;
+use medsurf::decimate::{decimate_qem, QemOptions};
+use medsurf::extract::marching_cubes::{marching_cubes, McOptions};
+use medsurf::mesh::{Attribute, Mesh};
+use medsurf::metrics::TriangleIndex;
+use medsurf::phantom::{self, Phantom};
+use medsurf::remesh::assemble::{remesh_tubes, triangulate, TubeMeshOptions};
+use medsurf::smooth::{smooth, Constraint, Method, SmoothOptions, TaubinOptions};
+use std::time::Instant;
+
+fn vessels_smoothed(raw: &Mesh) -> Mesh {
+    let opts = SmoothOptions {
+        method: Method::Taubin(TaubinOptions {
+            iterations: 20,
+            ..Default::default()
+        }),
+        ..Default::default()
+    };
+    smooth(raw, &opts, &Constraint::default()).0
+}
+
+/// Two-sided Hausdorff with the points where each side's maximum is reached.
+fn hausdorff(ph: &Phantom, m: &Mesh) -> (f64, DVec3, f64, DVec3) {
+    let mut m2t = (0.0, DVec3::ZERO);
+    for v in &m.positions {
+        let p = v.as_dvec3();
+        let d = ph.sdf(1, p).abs();
+        if d > m2t.0 {
+            m2t = (d, p);
+        }
+    }
+    // Face centres too (quads are split, their interior is not at the vertices).
+    for f in 0..m.num_faces() {
+        let [a, b, c] = m.tri(f);
+        for p in [
+            (a + b + c) / 3.0,
+            (a + b) / 2.0,
+            (b + c) / 2.0,
+            (c + a) / 2.0,
+        ] {
+            let d = ph.sdf(1, p).abs();
+            if d > m2t.0 {
+                m2t = (d, p);
+            }
+        }
+    }
+    let idx = TriangleIndex::new(m);
+    let sp = ph
+        .grid
+        .spacing
+        .iter()
+        .cloned()
+        .fold(f64::INFINITY, f64::min)
+        * 0.5;
+    let mut t2m = (0.0, DVec3::ZERO);
+    for p in ph.surface_samples(1, sp) {
+        let d = idx.distance(p);
+        if d > t2m.0 {
+            t2m = (d, p);
+        }
+    }
+    (m2t.0, m2t.1, t2m.0, t2m.1)
+}
+
+fn anisotropic(mut ph: Phantom) -> Phantom {
+    let g = ph.grid;
+    let sp = [0.5, 0.5, 0.8];
+    let dims = [
+        g.dims[0],
+        g.dims[1],
+        ((g.dims[2] - 1) as f64 * g.spacing[2] / sp[2]).ceil() as usize + 1,
+    ];
+    ph.grid = medsurf::volume::Grid::new(dims, sp, g.origin);
+    ph
+}
+
+const Y: &str = r#"
+name = "y"
+description = "Y bifurcation: trunk r 4, children r 3 and 2.5"
+[grid]
+spacing = [0.5, 0.5, 0.5]
+fit_margin = 4.0
+[[labels]]
+value = 1
+name = "vessels"
+[[shapes]]
+kind = "capsule"
+label = 1
+a = [0.0, 0.0, -20.0]
+b = [0.0, 0.0, 0.0]
+radius = 4.0
+[[shapes]]
+kind = "capsule"
+label = 1
+a = [0.0, 0.0, 0.0]
+b = [-10.0, 1.0, 14.0]
+radius = 3.0
+[[shapes]]
+kind = "capsule"
+label = 1
+a = [0.0, 0.0, 0.0]
+b = [11.0, 3.0, 13.0]
+radius = 2.5
+"#;
+
+fn main() {
+    let out_dir = std::env::args().nth(1);
+    let cases = [
+        ("vessel-tree", phantom::load("vessel-tree").unwrap()),
+        ("y", phantom::from_toml(Y, "y").unwrap()),
+        (
+            "vessel-tree-aniso",
+            anisotropic(phantom::load("vessel-tree").unwrap()),
+        ),
+    ];
+    for (name, ph) in cases {
+        let mask = ph.voxelise().mask_of(1);
+        let surf = vessels_smoothed(&marching_cubes(&mask, &McOptions::default()));
+        let t0 = Instant::now();
+        let mut opts = TubeMeshOptions::default();
+        let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
+        if let Some(x) = env("RELAX_IT") {
+            opts.relax.iterations = x as usize;
+        }
+        if let Some(x) = env("RELAX_STEP") {
+            opts.relax.step = x;
+        }
+        if let Some(x) = env("RELAX_SHAPE") {
+            opts.relax.shape_weight = x;
+        }
+        let (pm, rep) = remesh_tubes(&mask, &surf, &opts);
+        let secs = t0.elapsed().as_secs_f64();
+        println!("== {name}: {rep:?}");
+        println!(
+            "time {:.3} s per tree, {:.2} s per 100 k output faces",
+            secs,
+            secs * 1e5 / rep.faces as f64
+        );
+        let region = match pm.cell_data.iter().find(|(n, _)| n == "region") {
+            Some((_, Attribute::I32(r))) => r.clone(),
+            _ => vec![0; pm.num_faces()],
+        };
+        let nreg = region.iter().copied().max().unwrap_or(0) as usize + 1;
+        let mut per = vec![(180.0f64, 0.0f64, 0.0f64, 0usize, 0usize); nreg];
+        let mut hist = [0usize; 12];
+        let (mut dev, mut nq) = (0.0, 0usize);
+        for f in 0..pm.num_faces() {
+            let r = &mut per[region[f] as usize];
+            if pm.face(f).len() != 4 {
+                r.4 += 1;
+                continue;
+            }
+            nq += 1;
+            r.3 += 1;
+            for a in pm.corner_angles(f) {
+                r.0 = r.0.min(a);
+                r.1 = r.1.max(a);
+                r.2 += (a - 90.0).abs();
+                dev += (a - 90.0).abs();
+                hist[((a / 15.0) as usize).min(11)] += 1;
+            }
+        }
+        for (i, r) in per.iter().enumerate() {
+            println!(
+                "region {i}: {} quads, {} other, angles {:.1}..{:.1}, mean |a-90| {:.2}",
+                r.3,
+                r.4,
+                r.0,
+                r.1,
+                r.2 / (4 * r.3.max(1)) as f64
+            );
+        }
+        println!(
+            "quads {nq}/{} ({:.1} %), mean |a - 90| {:.2}",
+            pm.num_faces(),
+            100.0 * nq as f64 / pm.num_faces() as f64,
+            dev / (4 * nq.max(1)) as f64
+        );
+        print!("angle histogram (15° bins from 0°):");
+        for (k, h) in hist.iter().enumerate() {
+            print!(" [{}-{}) {h}", 15 * k, 15 * (k + 1));
+        }
+        println!();
+        let tri = triangulate(&pm);
+        let (a, pa, b, pb) = hausdorff(&ph, &tri);
+        let (sa, spa, sb, spb) = hausdorff(&ph, &surf);
+        println!(
+            "Hausdorff quad mesh {:.3} (mesh→truth {a:.3} at {pa:.2}, truth→mesh {b:.3} at {pb:.2})",
+            a.max(b)
+        );
+        println!(
+            "Hausdorff smoothed surface ({} triangles) {:.3} (→truth {sa:.3} at {spa:.2}, truth→ {sb:.3} at {spb:.2})",
+            surf.num_faces(),
+            sa.max(sb)
+        );
+        if let Some(dir) = &out_dir {
+            let path = std::path::Path::new(dir).join(format!("{name}.vtp"));
+            medsurf::io::vtk::write_poly_vtp(&path, &pm, &Default::default()).unwrap();
+        }
+        // Triangle surface decimated to the quad mesh's Hausdorff: bisect on the target.
+        if std::env::var("NO_DEC").is_ok() {
+            continue;
+        }
+        let target_h = a.max(b);
+        let (mut lo, mut hi) = (0.005f64, 1.0f64);
+        let mut best = surf.num_faces();
+        for _ in 0..12 {
+            let mid = 0.5 * (lo + hi);
+            let opts = QemOptions {
+                reduction: 1.0 - mid,
+                ..Default::default()
+            };
+            let d = decimate_qem(&surf, &opts).0;
+            let (x, _, y, _) = hausdorff(&ph, &d);
+            if x.max(y) <= target_h {
+                best = best.min(d.num_faces());
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        println!(
+            "equal Hausdorff ({target_h:.3} mm): quad mesh {} faces ({} triangles fan-split) vs QEM triangles {best}",
+            pm.num_faces(),
+            tri.num_faces()
+        );
+    }
+}
