@@ -5,7 +5,9 @@
 //! the triangle count a QEM-decimated triangle surface has at the same Hausdorff.
 //!
 //! `cargo run --release --example remesh_tubes_quality [out_dir]` (writes `<name>.vtp`
-//! to `out_dir` when given). Timings are printed, never asserted.
+//! to `out_dir` when given). Timings are printed, never asserted. Environment overrides
+//! of the relaxation options for experiments: `RELAX_IT`, `RELAX_STEP`, `RELAX_SHAPE`;
+//! `NO_DEC` skips the QEM comparison (the slow part).
 
 use glam::DVec3;
 use medsurf::decimate::{decimate_qem, QemOptions};
