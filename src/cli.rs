@@ -202,6 +202,13 @@ struct RunArgs {
     /// that are not trees of tubes) [preset default: none].
     #[arg(long, value_enum)]
     remesh: Option<RemeshArg>,
+    /// Remeshing: target edge length in mm [default: 2π·(smallest branch radius)/8].
+    #[arg(long)]
+    remesh_edge: Option<f64>,
+    /// Remeshing: tangential relaxation passes of junction and cap vertices
+    /// [default: the remesher's, see docs/remesh.md].
+    #[arg(long)]
+    remesh_relax: Option<usize>,
     /// Decimator: qem (quadric edge collapse) or schroeder (vertex decimation)
     /// [preset default: qem].
     #[arg(long, value_enum)]
@@ -468,6 +475,12 @@ fn cmd_run(a: RunArgs) -> Result<()> {
             RemeshArg::None => pipeline::Remesh::None,
             RemeshArg::Tubes => pipeline::Remesh::Tubes,
         };
+    }
+    if a.remesh_edge.is_some() {
+        opts.remesh_edge_mm = a.remesh_edge;
+    }
+    if a.remesh_relax.is_some() {
+        opts.remesh_relax_iterations = a.remesh_relax;
     }
     if let Some(sm) = a.smooth {
         use pipeline::SmoothChoice as C;

@@ -200,6 +200,12 @@ pub struct RunOptions {
     pub measure_truth: bool,
     /// Remeshing after smoothing/decimation: `none` or `tubes` (vessel trees).
     pub remesh: Remesh,
+    /// Remeshing (`tubes`): target edge length, mm; `None` = 2π·r_min / 8 (the
+    /// [`crate::remesh::tubes::TubeOptions`] default).
+    pub remesh_edge_mm: Option<f64>,
+    /// Remeshing (`tubes`): tangential relaxation passes of the junction and cap
+    /// vertices; `None` = the [`crate::remesh::relax::RelaxOptions`] default.
+    pub remesh_relax_iterations: Option<usize>,
 }
 
 impl Default for RunOptions {
@@ -229,6 +235,8 @@ impl Default for RunOptions {
             compress: true,
             measure_truth: true,
             remesh: Remesh::None,
+            remesh_edge_mm: None,
+            remesh_relax_iterations: None,
         }
     }
 }
@@ -1076,6 +1084,13 @@ pub fn run_loaded(
     let source = input.source.as_str();
     if let Some(o) = output {
         Format::from_path(o)?;
+    }
+    if let Some(e) = opts.remesh_edge_mm {
+        if !(e.is_finite() && e > 0.0) {
+            return Err(Error::Usage(format!(
+                "--remesh-edge {e}: expected a positive edge length in mm"
+            )));
+        }
     }
     let mut ex = extract_all(input, opts, &mut timings)?;
     post_process(&mut ex, input.image.grid(), opts, &mut timings);

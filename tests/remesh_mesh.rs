@@ -185,6 +185,21 @@ fn pipeline_remesh_tubes_writes_the_quad_mesh_and_reports_it() {
     let t = metrics::topology(&back);
     assert!(t.closed() && t.manifold(), "{t:?}");
     assert_eq!(back.num_faces(), r.faces + r.quads);
+
+    // The edge length option is used: a coarser edge gives fewer faces, still closed.
+    let mut coarse = opts.clone();
+    coarse.remesh_edge_mm = Some(1.6);
+    let rep2 = run("phantom:vessel-tree", None, None, &coarse).unwrap();
+    let r2 = rep2.surfaces[0].remesh.as_ref().expect("remesh report");
+    eprintln!("edge 1.6 mm: {r2:?}");
+    assert_eq!(r2.fallback, None);
+    assert!(r2.closed && r2.manifold && r2.oriented, "{r2:?}");
+    assert!(r2.faces < r.faces, "{} !< {}", r2.faces, r.faces);
+    // A bad value is refused with the option's name, before extraction.
+    let mut bad = opts.clone();
+    bad.remesh_edge_mm = Some(0.0);
+    let err = run("phantom:vessel-tree", None, None, &bad).unwrap_err();
+    assert!(err.to_string().contains("--remesh-edge"), "{err}");
 }
 
 #[test]

@@ -103,6 +103,16 @@ fn surface_mask(input: &Input, s: &ExtractedSurface, opts: &RunOptions) -> Volum
     mask
 }
 
+/// The remesher's options: its defaults, with the run's overrides.
+fn tube_mesh_options(opts: &RunOptions) -> TubeMeshOptions {
+    let mut t = TubeMeshOptions::default();
+    t.tubes.target_edge_mm = opts.remesh_edge_mm;
+    if let Some(n) = opts.remesh_relax_iterations {
+        t.relax.iterations = n;
+    }
+    t
+}
+
 /// Remeshes every surface when `opts.remesh` asks for it (`None` otherwise).
 pub fn remesh_surfaces(
     input: &Input,
@@ -118,7 +128,7 @@ pub fn remesh_surfaces(
         .iter()
         .map(|s| {
             let mask = surface_mask(input, s, opts);
-            let (pm, r) = remesh_tubes(&mask, &s.mesh, &TubeMeshOptions::default());
+            let (pm, r) = remesh_tubes(&mask, &s.mesh, &tube_mesh_options(opts));
             let mut rep = RemeshReport::from(&r);
             if let (true, Some(p)) = (opts.measure_truth, &input.phantom) {
                 if p.labels().contains(&s.label) {
