@@ -122,7 +122,18 @@ const NIFTI2_MAGIC: &[u8; 8] = b"n+2\0\r\n\x1a\n";
 pub fn read(path: &Path) -> Result<(Image, NiftiInfo)> {
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
     let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
-    let mut br = BufReader::with_capacity(1 << 20, file);
+    read_from(path, file_len, BufReader::with_capacity(1 << 20, file))
+}
+
+/// Reads a NIfTI image held in memory: the bytes of a `.nii` or `.nii.gz` file (gzip is
+/// detected by its magic). `name` only labels the error messages. Same rules and checks
+/// as [`read`], which goes through the same code (the fuzz target `nifti_load` uses this).
+pub fn read_bytes(name: &Path, bytes: &[u8]) -> Result<(Image, NiftiInfo)> {
+    read_from(name, bytes.len() as u64, bytes)
+}
+
+/// [`read`] on any buffered stream of `file_len` bytes.
+fn read_from<R: BufRead>(path: &Path, file_len: u64, mut br: R) -> Result<(Image, NiftiInfo)> {
     let head = br.fill_buf().map_err(|e| Error::io(path, e))?;
     let gz = head.len() >= 2 && head[0] == 0x1f && head[1] == 0x8b;
     let src = Source { path, file_len, gz };
