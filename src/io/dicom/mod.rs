@@ -71,6 +71,7 @@
 //! Several enhanced files in one series, 4D (temporal / multi-stack) enhanced files;
 //! colour images (SamplesPerPixel ≠ 1) are refused naming SamplesPerPixel.
 
+mod scan;
 pub mod seg;
 mod util;
 mod write;
@@ -184,14 +185,19 @@ fn collect_files(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
     Ok(())
 }
 
+/// Opens the header (up to PixelData), after [`scan::check_lengths`] has checked every
+/// element length against the file size (dicom-object allocates from those lengths).
 pub(crate) fn open_header(path: &Path) -> Result<DefaultDicomObject> {
+    scan::check_lengths(path)?;
     OpenFileOptions::new()
         .read_until(tags::PIXEL_DATA)
         .open_file(path)
         .map_err(|e| Error::format(path, format!("not a readable DICOM file: {e}")))
 }
 
+/// Opens the whole file, after the same length check as [`open_header`].
 pub(crate) fn open_full(path: &Path) -> Result<DefaultDicomObject> {
+    scan::check_lengths(path)?;
     OpenFileOptions::new()
         .open_file(path)
         .map_err(|e| Error::format(path, format!("not a readable DICOM file: {e}")))

@@ -1,0 +1,244 @@
+//! Inputs found by the cargo-fuzz targets (`fuzz/`, see docs/load.md "Fuzzing"), kept as
+//! regression tests: every file under `tests/data/fuzz/dicom/` goes through the loader the
+//! fuzz target drives (`io::dicom::probe` and `io::dicom::read_input`) and must give an
+//! error that names the file and says what is wrong — no panic, no success.
+//!
+//! `tests/data/fuzz/EXPECTED` lists, per file, words its error message must contain, so a
+//! fix that turns a panic into some unrelated error does not pass silently.
+//!
+//! The fuzz targets run with `-malloc_limit_mb=256`: most DICOM findings were single
+//! allocations sized from a damaged length field (gigabytes for a 2 KiB file), which on a
+//! machine with overcommit "succeed" and then fail on the read — no panic, so an error
+//! alone would not show the bug. This binary therefore counts the largest single
+//! allocation made by each test thread ([`Largest`]), and every load here must stay
+//! under the same 256 MiB.
+//!
+//! The ignored test `write_seed_corpus` writes the generated part of the fuzz seed corpus
+//! (enhanced multi-frame CT in both functional-group layouts, a SEG with gaps, a classic
+//! CT slice, NIfTI label and scalar files) into `$MEDSURF_FUZZ_SEEDS`.
+
+use medsurf::io::{dicom, nifti};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::path::{Path, PathBuf};
+
+/// The fuzzers' `-malloc_limit_mb`: no single allocation above this for these few-KiB files.
+const MALLOC_LIMIT: usize = 256 << 20;
+
+/// The system allocator, recording the largest single request of each thread.
+struct Largest;
+
+thread_local! {
+    static LARGEST: Cell<usize> = const { Cell::new(0) };
+}
+
+fn note(size: usize) {
+    // `try_with`: no recording while the thread-local is being torn down.
+    let _ = LARGEST.try_with(|m| m.set(m.get().max(size)));
+}
+
+// SAFETY: forwards every call to `System` unchanged; only records sizes.
+unsafe impl GlobalAlloc for Largest {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        note(l.size());
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
+        note(l.size());
+        unsafe { System.alloc_zeroed(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, new: usize) -> *mut u8 {
+        note(new);
+        unsafe { System.realloc(p, l, new) }
+    }
+}
+
+#[global_allocator]
+static ALLOC: Largest = Largest;
+
+/// Runs `f` and returns its result with the largest single allocation it made (on this
+/// thread: the loaders here do not spawn threads for files this small).
+fn largest_alloc<T>(f: impl FnOnce() -> T) -> (T, usize) {
+    LARGEST.with(|m| m.set(0));
+    let r = f();
+    (r, LARGEST.with(|m| m.get()))
+}
+
+fn data_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fuzz")
+}
+
+fn files(sub: &str) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(data_dir().join(sub))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_file())
+        .collect();
+    v.sort();
+    v
+}
+
+/// `EXPECTED`: lines `SUBDIR/FILE: word; word` (`#` comments).
+fn expected() -> Vec<(String, Vec<String>)> {
+    let text = std::fs::read_to_string(data_dir().join("EXPECTED")).unwrap();
+    text.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('#'))
+        .map(|l| {
+            let (name, words) = l.split_once(':').expect("`FILE: words` line");
+            let words = words
+                .split(';')
+                .map(|w| w.trim().to_string())
+                .filter(|w| !w.is_empty())
+                .collect();
+            (name.trim().to_string(), words)
+        })
+        .collect()
+}
+
+fn words_for(key: &str) -> Option<Vec<String>> {
+    expected()
+        .into_iter()
+        .find(|(k, _)| k == key)
+        .map(|(_, w)| w)
+}
+
+/// Runs `f`; a panic or a success is a failure description, an error its message.
+/// A single allocation over [`MALLOC_LIMIT`] is a failure too.
+fn clean_error<T>(
+    what: &str,
+    f: impl FnOnce() -> medsurf::error::Result<T>,
+) -> Result<String, String> {
+    let (r, big) = largest_alloc(|| catch_unwind(AssertUnwindSafe(f)));
+    if big > MALLOC_LIMIT {
+        return Err(format!(
+            "{what}: one allocation of {big} bytes (limit {MALLOC_LIMIT}): sized from an \
+             unchecked header field"
+        ));
+    }
+    match r {
+        Err(p) => {
+            let m = p
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_default();
+            Err(format!("{what}: panicked: {m}"))
+        }
+        Ok(Ok(_)) => Err(format!("{what}: loaded without an error")),
+        Ok(Err(e)) => Ok(e.to_string()),
+    }
+}
+
+fn check(key: &str, name: &str, msg: &str, failures: &mut Vec<String>) {
+    if !msg.contains(name) {
+        failures.push(format!("{key}: the error does not name the file: {msg}"));
+    }
+    let Some(words) = words_for(key) else {
+        failures.push(format!("{key} has no line in tests/data/fuzz/EXPECTED"));
+        return;
+    };
+    for w in words {
+        if !msg.contains(&w) {
+            failures.push(format!("{key}: the error lacks {w:?}: {msg}"));
+        }
+    }
+}
+
+#[test]
+fn every_expected_line_has_its_file() {
+    for (key, words) in expected() {
+        assert!(
+            data_dir().join(&key).is_file(),
+            "EXPECTED names {key}, which is missing"
+        );
+        assert!(!words.is_empty(), "{key}: no words to check");
+    }
+}
+
+#[test]
+fn dicom_findings_are_clean_errors() {
+    let mut failures = Vec::new();
+    let list = files("dicom");
+    assert!(!list.is_empty());
+    let opts = dicom::DicomReadOptions::default();
+    for p in &list {
+        let name = p.file_name().unwrap().to_string_lossy().into_owned();
+        let key = format!("dicom/{name}");
+        // `probe` may accept a file whose header is fine up to the size tags; it must
+        // not panic. The full read must refuse it.
+        let (r, big) = largest_alloc(|| catch_unwind(AssertUnwindSafe(|| dicom::probe(p))));
+        if r.is_err() {
+            failures.push(format!("{key}: probe panicked"));
+        }
+        if big > MALLOC_LIMIT {
+            failures.push(format!("{key}: probe made one allocation of {big} bytes"));
+        }
+        match clean_error(&key, || dicom::read_input(p, &opts)) {
+            Ok(msg) => check(&key, &name, &msg, &mut failures),
+            Err(f) => failures.push(f),
+        }
+    }
+    assert!(failures.is_empty(), "\n{}", failures.join("\n"));
+}
+
+/// Writes generated seeds for the fuzzers into `$MEDSURF_FUZZ_SEEDS/{nifti,dicom}`.
+#[test]
+#[ignore = "writes the fuzz seed corpus; run with MEDSURF_FUZZ_SEEDS=DIR"]
+fn write_seed_corpus() {
+    use glam::DVec3;
+    use medsurf::volume::{Grid, LabelMap, Volume};
+    let Some(dir) = std::env::var_os("MEDSURF_FUZZ_SEEDS") else {
+        panic!("set MEDSURF_FUZZ_SEEDS to the output folder");
+    };
+    let dir = PathBuf::from(dir);
+    let (nd, dd) = (dir.join("nifti"), dir.join("dicom"));
+    std::fs::create_dir_all(&nd).unwrap();
+    std::fs::create_dir_all(&dd).unwrap();
+    let mut grid = Grid::new([5, 4, 3], [0.8, 1.1, 2.5], DVec3::new(-10.0, 20.0, 30.0));
+    let v: Vec<f32> = (0..grid.len())
+        .map(|i| ((i * 37) % 11) as f32 - 3.0)
+        .collect();
+    let scalar = Volume::from_fortran_vec(grid, v);
+    let l: Vec<u16> = (0..grid.len())
+        .map(|i| ((i * 7) % 4 == 0) as u16 * (1 + (i % 3) as u16))
+        .collect();
+    let labels = LabelMap::new(Volume::from_fortran_vec(grid, l));
+    nifti::write_scalar(&nd.join("gen_scalar.nii"), &scalar).unwrap();
+    nifti::write_labels(&nd.join("gen_labels.nii.gz"), &labels.volume).unwrap();
+    for per_frame in [false, true] {
+        let o = dicom::EnhancedWriteOptions {
+            series: dicom::SeriesWriteOptions {
+                rescale_slope: 0.5,
+                rescale_intercept: -4.0,
+                shuffle_seed: Some(3),
+                ..Default::default()
+            },
+            per_frame_groups: per_frame,
+        };
+        dicom::write_enhanced(
+            &dd.join(format!("gen_enhanced_{per_frame}.dcm")),
+            &scalar,
+            &o,
+        )
+        .unwrap();
+    }
+    dicom::write_seg(
+        &dd.join("gen_seg.dcm"),
+        &labels,
+        &dicom::SegWriteOptions::default(),
+    )
+    .unwrap();
+    let sd = dir.join("series-tmp");
+    let written = dicom::write_series(&sd, &scalar, &dicom::SeriesWriteOptions::default()).unwrap();
+    std::fs::copy(&written[0], dd.join("gen_ct_slice.dcm")).unwrap();
+    std::fs::remove_dir_all(&sd).unwrap();
+    // An oblique grid, for the geometry checks.
+    grid.direction = glam::DMat3::from_rotation_y(0.3);
+    let oblique = Volume::from_fortran_vec(grid, scalar.as_fortran_slice().to_vec());
+    nifti::write_scalar(&nd.join("gen_oblique.nii"), &oblique).unwrap();
+}
