@@ -139,7 +139,9 @@ fn check(key: &str, name: &str, msg: &str, failures: &mut Vec<String>) {
         failures.push(format!("{key}: the error does not name the file: {msg}"));
     }
     let Some(words) = words_for(key) else {
-        failures.push(format!("{key} has no line in tests/data/fuzz/EXPECTED"));
+        failures.push(format!(
+            "{key} has no line in tests/data/fuzz/EXPECTED (error: {msg})"
+        ));
         return;
     };
     for w in words {
@@ -162,13 +164,27 @@ fn every_expected_line_has_its_file() {
 
 #[test]
 fn dicom_findings_are_clean_errors() {
+    dicom_findings("dicom");
+}
+
+/// Findings not fixed yet (`tests/data/fuzz/open/`, see docs/load.md "Fuzzing"): each
+/// gives an error, but dicom-object still makes one allocation of 0.8–3.8 GB from a
+/// length the element-length walk does not see. Fixed ones move to `dicom/` with a line
+/// in `EXPECTED`.
+#[test]
+#[ignore = "known open fuzz findings: fails until they are fixed"]
+fn open_dicom_findings() {
+    dicom_findings("open");
+}
+
+fn dicom_findings(sub: &str) {
     let mut failures = Vec::new();
-    let list = files("dicom");
+    let list = files(sub);
     assert!(!list.is_empty());
     let opts = dicom::DicomReadOptions::default();
     for p in &list {
         let name = p.file_name().unwrap().to_string_lossy().into_owned();
-        let key = format!("dicom/{name}");
+        let key = format!("{sub}/{name}");
         // `probe` may accept a file whose header is fine up to the size tags; it must
         // not panic. The full read must refuse it.
         let (r, big) = largest_alloc(|| catch_unwind(AssertUnwindSafe(|| dicom::probe(p))));

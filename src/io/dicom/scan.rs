@@ -45,6 +45,8 @@ struct Walker<R> {
     r: R,
     pos: u64,
     len: u64,
+    /// What the positions count in, for the messages.
+    place: &'static str,
 }
 
 impl<R: Read + Seek> Walker<R> {
@@ -84,12 +86,13 @@ fn u32_of(b: [u8; 4], big: bool) -> u32 {
     }
 }
 
-fn too_long(path: &Path, tag: (u16, u16), what: &str, n: u64, left: u64, at: u64) -> Error {
+fn too_long<R>(path: &Path, tag: (u16, u16), what: &str, n: u64, w: &Walker<R>, at: u64) -> Error {
+    let (left, place) = (w.len - w.pos, w.place);
     Error::header(
         path,
         crate::io::dicom::util::tag_name(Tag(tag.0, tag.1)),
         format!(
-            "{what} length {n} bytes at byte {at}, but only {left} bytes follow in the file: \
+            "{what} length {n} bytes at byte {at}, but only {left} bytes follow in {place}: \
              corrupt or truncated"
         ),
     )
@@ -105,6 +108,7 @@ pub(crate) fn check_lengths(path: &Path) -> Result<()> {
         r: std::io::BufReader::with_capacity(1 << 14, file),
         pos: 0,
         len,
+        place: "the file",
     };
     let mut pre = [0u8; 132];
     if len < 132 {
@@ -127,19 +131,19 @@ pub(crate) fn check_lengths(path: &Path) -> Result<()> {
             let cap = left
                 .saturating_mul(MAX_DEFLATE_RATIO)
                 .saturating_add(1 << 16);
+            // A corrupt stream still inflates up to the damage, and dicom-object parses
+            // (and allocates from) that prefix before it meets the error: scan what
+            // inflated. `read_to_end` keeps the bytes read before an error.
             let mut inflated = Vec::new();
-            let ok = flate2::read::DeflateDecoder::new(&raw[..])
+            let _ = flate2::read::DeflateDecoder::new(&raw[..])
                 .take(cap)
-                .read_to_end(&mut inflated)
-                .is_ok();
-            if !ok {
-                return Ok(()); // dicom-object reports the corrupt stream
-            }
+                .read_to_end(&mut inflated);
             let len = inflated.len() as u64;
             let mut m = Walker {
                 r: std::io::Cursor::new(inflated),
                 pos: 0,
                 len,
+                place: "the inflated (deflate transfer syntax) data set",
             };
             data_set(path, &mut m, Syntax::ExplicitLe).map_err(io)?
         }
@@ -197,7 +201,7 @@ fn meta_group<R: Read + Seek>(
             return Ok(Ok(None)); // dicom-object: "undefined value length"
         }
         if n as u64 > w.left() {
-            let e = too_long(path, tag, "file meta element", n as u64, w.left(), start);
+            let e = too_long(path, tag, "file meta element", n as u64, w, start);
             return Ok(Err(e));
         }
         if tag == (0x0002, 0x0010) && n <= 256 {
@@ -258,7 +262,7 @@ fn data_set<R: Read + Seek>(
             }
             if tag == ITEM && n != UNDEFINED {
                 if n as u64 > w.left() {
-                    return Ok(Err(too_long(path, tag, "item", n as u64, w.left(), start)));
+                    return Ok(Err(too_long(path, tag, "item", n as u64, w, start)));
                 }
                 if in_fragments {
                     w.skip(n as u64)?;
@@ -308,14 +312,7 @@ fn data_set<R: Read + Seek>(
             continue;
         }
         if n as u64 > w.left() {
-            return Ok(Err(too_long(
-                path,
-                tag,
-                "element",
-                n as u64,
-                w.left(),
-                start,
-            )));
+            return Ok(Err(too_long(path, tag, "element", n as u64, w, start)));
         }
         if vr != VR::SQ {
             w.skip(n as u64)?;
