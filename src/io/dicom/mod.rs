@@ -1029,16 +1029,35 @@ fn decode<'a>(
             format!("BitsAllocated {bits_alloc} / BitsStored {bits_stored}: expected 8, 16 or 32"),
         ));
     }
-    let decoded = obj.decode_pixel_data().map_err(|e| {
-        Error::header(
-            path,
-            "TransferSyntaxUID (0002,0010)",
-            format!(
-                "cannot decode pixel data in transfer syntax {ts} ({}): {e}",
-                ts_name(&ts)
-            ),
-        )
-    })?;
+    // The codecs are dependencies (dicom-transfer-syntax-registry 0.10's RLE decoder
+    // indexes past a damaged segment: found by the `dicom_load` fuzz target); a panic in
+    // one is this file's error, not the process's.
+    let decoded =
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| obj.decode_pixel_data()))
+            .map_err(|p| {
+                let what = p
+                    .downcast_ref::<String>()
+                    .map(String::as_str)
+                    .or_else(|| p.downcast_ref::<&str>().copied())
+                    .unwrap_or("a panic");
+                Error::header(
+                    path,
+                    "PixelData (7FE0,0010)",
+                    format!(
+                        "corrupt pixel data: the decoder for transfer syntax {ts} failed: {what}"
+                    ),
+                )
+            })?
+            .map_err(|e| {
+                Error::header(
+                    path,
+                    "TransferSyntaxUID (0002,0010)",
+                    format!(
+                        "cannot decode pixel data in transfer syntax {ts} ({}): {e}",
+                        ts_name(&ts)
+                    ),
+                )
+            })?;
     if decoded.rows() != rows || decoded.columns() != cols {
         return Err(Error::format(
             path,
