@@ -168,7 +168,7 @@ fn dicom_findings_are_clean_errors() {
 }
 
 /// Findings not fixed yet (`tests/data/fuzz/open/`, see docs/load.md "Fuzzing"): each
-/// gives an error, but dicom-object still makes one allocation of 0.8–3.8 GB from a
+/// gives an error, but dicom-object still makes one allocation of 0.9–3.8 GB from a
 /// length the element-length walk does not see. Fixed ones move to `dicom/` with a line
 /// in `EXPECTED`.
 #[test]

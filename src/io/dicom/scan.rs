@@ -216,6 +216,16 @@ fn meta_group<R: Read + Seek>(
     Ok(Ok(ts))
 }
 
+/// Bytes per value of the binary VRs (1 for the others), as dicom-parser reads them.
+fn binary_unit(vr: VR) -> u64 {
+    match vr {
+        VR::US | VR::OW | VR::SS => 2,
+        VR::AT | VR::FL | VR::OF | VR::SL | VR::UL | VR::OL => 4,
+        VR::FD | VR::OD | VR::SV | VR::UV | VR::OV => 8,
+        _ => 1,
+    }
+}
+
 /// VRs with a 2-byte reserved field and a 4-byte length in explicit VR.
 fn long_length(vr: VR) -> bool {
     matches!(
@@ -315,7 +325,11 @@ fn data_set<R: Read + Seek>(
             return Ok(Err(too_long(path, tag, "element", n as u64, w, start)));
         }
         if vr != VR::SQ {
-            w.skip(n as u64)?;
+            // dicom-parser reads a binary value as whole numbers (`len >> 2` floats for FL
+            // …) and so consumes only that many bytes: a length that is not a multiple
+            // of the value size leaves the rest to be read as the next element header.
+            let unit = binary_unit(vr);
+            w.skip(n as u64 - n as u64 % unit)?;
         }
     }
 }
