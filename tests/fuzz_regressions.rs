@@ -167,16 +167,6 @@ fn dicom_findings_are_clean_errors() {
     dicom_findings("dicom");
 }
 
-/// Findings not fixed yet (`tests/data/fuzz/open/`, see docs/load.md "Fuzzing"): each
-/// gives an error, but dicom-object still makes one allocation of 0.9–3.8 GB from a
-/// length the element-length walk does not see. Fixed ones move to `dicom/` with a line
-/// in `EXPECTED`.
-#[test]
-#[ignore = "known open fuzz findings: fails until they are fixed"]
-fn open_dicom_findings() {
-    dicom_findings("open");
-}
-
 fn dicom_findings(sub: &str) {
     let mut failures = Vec::new();
     let list = files(sub);

@@ -133,11 +133,25 @@ pub(crate) fn check_lengths(path: &Path) -> Result<()> {
                 .saturating_add(1 << 16);
             // A corrupt stream still inflates up to the damage, and dicom-object parses
             // (and allocates from) that prefix before it meets the error: scan what
-            // inflated. `read_to_end` keeps the bytes read before an error.
+            // inflated. A large read that meets the damage returns only the error, so on
+            // an error the stream is inflated again one byte per read, which yields
+            // every byte the decoder can produce before the damage (as many as the
+            // parser's small reads get).
             let mut inflated = Vec::new();
-            let _ = flate2::read::DeflateDecoder::new(&raw[..])
+            let whole = flate2::read::DeflateDecoder::new(&raw[..])
                 .take(cap)
                 .read_to_end(&mut inflated);
+            if whole.is_err() {
+                inflated.clear();
+                let mut d = flate2::read::DeflateDecoder::new(&raw[..]);
+                let mut b = [0u8; 1];
+                while (inflated.len() as u64) < cap {
+                    match d.read(&mut b) {
+                        Ok(1) => inflated.push(b[0]),
+                        _ => break,
+                    }
+                }
+            }
             let len = inflated.len() as u64;
             let mut m = Walker {
                 r: std::io::Cursor::new(inflated),
@@ -277,8 +291,12 @@ fn data_set<R: Read + Seek>(
                 if in_fragments {
                     w.skip(n as u64)?;
                 }
-            } else if tag != ITEM && tag != ITEM_END && tag != SEQ_END {
-                return Ok(Ok(()));
+            } else if tag != ITEM && tag != ITEM_END && tag != SEQ_END && n != UNDEFINED {
+                // Another (FFFE,xxxx): dicom-parser reads it as a UN element of length n.
+                if n as u64 > w.left() {
+                    return Ok(Err(too_long(path, tag, "element", n as u64, w, start)));
+                }
+                w.skip(n as u64)?;
             }
             continue;
         }
