@@ -167,6 +167,16 @@ fn dicom_findings_are_clean_errors() {
     dicom_findings("dicom");
 }
 
+/// Findings not fixed yet (`tests/data/fuzz/open/`, see docs/load.md "Fuzzing"): the
+/// error is clean, but dicom-object still makes one allocation over 256 MiB (0.27 GB for a
+/// 5.9 KiB JPEG 2000 file) from a length the walk does not see. Fixed ones move to
+/// `dicom/` with a line in `EXPECTED`.
+#[test]
+#[ignore = "known open fuzz finding: fails until it is fixed"]
+fn open_dicom_findings() {
+    dicom_findings("open");
+}
+
 fn dicom_findings(sub: &str) {
     let mut failures = Vec::new();
     let list = files(sub);
