@@ -71,6 +71,7 @@
 //! Several enhanced files in one series, 4D (temporal / multi-stack) enhanced files;
 //! colour images (SamplesPerPixel ≠ 1) are refused naming SamplesPerPixel.
 
+mod scan;
 pub mod seg;
 mod util;
 mod write;
@@ -184,14 +185,19 @@ fn collect_files(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
     Ok(())
 }
 
+/// Opens the header (up to PixelData), after [`scan::check_lengths`] has checked every
+/// element length against the file size (dicom-object allocates from those lengths).
 pub(crate) fn open_header(path: &Path) -> Result<DefaultDicomObject> {
+    scan::check_lengths(path)?;
     OpenFileOptions::new()
         .read_until(tags::PIXEL_DATA)
         .open_file(path)
         .map_err(|e| Error::format(path, format!("not a readable DICOM file: {e}")))
 }
 
+/// Opens the whole file, after the same length check as [`open_header`].
 pub(crate) fn open_full(path: &Path) -> Result<DefaultDicomObject> {
+    scan::check_lengths(path)?;
     OpenFileOptions::new()
         .open_file(path)
         .map_err(|e| Error::format(path, format!("not a readable DICOM file: {e}")))
@@ -1023,16 +1029,35 @@ fn decode<'a>(
             format!("BitsAllocated {bits_alloc} / BitsStored {bits_stored}: expected 8, 16 or 32"),
         ));
     }
-    let decoded = obj.decode_pixel_data().map_err(|e| {
-        Error::header(
-            path,
-            "TransferSyntaxUID (0002,0010)",
-            format!(
-                "cannot decode pixel data in transfer syntax {ts} ({}): {e}",
-                ts_name(&ts)
-            ),
-        )
-    })?;
+    // The codecs are dependencies (dicom-transfer-syntax-registry 0.10's RLE decoder
+    // indexes past a damaged segment: found by the `dicom_load` fuzz target); a panic in
+    // one is this file's error, not the process's.
+    let decoded =
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| obj.decode_pixel_data()))
+            .map_err(|p| {
+                let what = p
+                    .downcast_ref::<String>()
+                    .map(String::as_str)
+                    .or_else(|| p.downcast_ref::<&str>().copied())
+                    .unwrap_or("a panic");
+                Error::header(
+                    path,
+                    "PixelData (7FE0,0010)",
+                    format!(
+                        "corrupt pixel data: the decoder for transfer syntax {ts} failed: {what}"
+                    ),
+                )
+            })?
+            .map_err(|e| {
+                Error::header(
+                    path,
+                    "TransferSyntaxUID (0002,0010)",
+                    format!(
+                        "cannot decode pixel data in transfer syntax {ts} ({}): {e}",
+                        ts_name(&ts)
+                    ),
+                )
+            })?;
     if decoded.rows() != rows || decoded.columns() != cols {
         return Err(Error::format(
             path,
