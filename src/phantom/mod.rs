@@ -211,16 +211,28 @@ impl PaintedRegion<'_> {
             return self.phantom.sdf(self.label, p);
         }
         let sh = &self.phantom.shapes;
-        self.parts
+        // Part i's value max(dᵢ, −cᵢ) is ≥ dᵢ ≥ loᵢ: exact values in increasing lower
+        // bound, stopping once no bound can beat the best (as `Phantom::sdf`).
+        let mut lo: Vec<(f64, usize)> = self
+            .parts
             .iter()
-            .map(|(i, cut)| {
-                let c = cut
-                    .iter()
-                    .map(|&j| sh[j].1.sdf(p))
-                    .fold(f64::INFINITY, f64::min);
-                sh[*i].1.sdf(p).max(-c)
-            })
-            .fold(f64::INFINITY, f64::min)
+            .enumerate()
+            .map(|(n, (i, _))| (sh[*i].1.sdf_bounds(p).0, n))
+            .collect();
+        lo.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+        let mut best = f64::INFINITY;
+        for (l, n) in lo {
+            if l >= best {
+                break;
+            }
+            let (i, cut) = &self.parts[n];
+            let c = cut
+                .iter()
+                .map(|&j| sh[j].1.sdf(p))
+                .fold(f64::INFINITY, f64::min);
+            best = best.min(sh[*i].1.sdf(p).max(-c));
+        }
+        best
     }
 }
 
