@@ -34,6 +34,35 @@ impl PolyMesh {
         &self.connectivity[start..self.offsets[f] as usize]
     }
 
+    /// Appends `other` (its vertex ids shifted). `I32` cell arrays are joined by name; a
+    /// face without a value for an array (the array is missing on its side) gets 0.
+    pub fn append(&mut self, other: &PolyMesh) {
+        let base = self.positions.len() as u32;
+        let before = self.num_faces();
+        self.positions.extend_from_slice(&other.positions);
+        for f in 0..other.num_faces() {
+            let v: Vec<u32> = other.face(f).iter().map(|&i| i + base).collect();
+            self.push_face(&v);
+        }
+        for (name, a) in &other.cell_data {
+            let Attribute::I32(x) = a else { continue };
+            match self.cell_data.iter_mut().find(|(n, _)| n == name) {
+                Some((_, Attribute::I32(y))) => y.extend_from_slice(x),
+                _ => {
+                    let mut y = vec![0; before];
+                    y.extend_from_slice(x);
+                    self.cell_data.push((name.clone(), Attribute::I32(y)));
+                }
+            }
+        }
+        let n = self.num_faces();
+        for (_, a) in &mut self.cell_data {
+            if let Attribute::I32(y) = a {
+                y.resize(n, 0);
+            }
+        }
+    }
+
     /// Appends a face.
     pub fn push_face(&mut self, vertices: &[u32]) {
         self.connectivity.extend_from_slice(vertices);

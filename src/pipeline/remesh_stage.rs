@@ -152,24 +152,6 @@ fn labelled(label: u16, pm: &PolyMesh) -> PolyMesh {
     pm
 }
 
-fn append(all: &mut PolyMesh, pm: &PolyMesh) {
-    let base = all.positions.len() as u32;
-    all.positions.extend_from_slice(&pm.positions);
-    for f in 0..pm.num_faces() {
-        let v: Vec<u32> = pm.face(f).iter().map(|&i| i + base).collect();
-        all.push_face(&v);
-    }
-    for (name, a) in &pm.cell_data {
-        let Attribute::I32(x) = a else { continue };
-        match all.cell_data.iter_mut().find(|(n, _)| n == name) {
-            Some((_, Attribute::I32(y))) => y.extend_from_slice(x),
-            _ => all
-                .cell_data
-                .push((name.clone(), Attribute::I32(x.clone()))),
-        }
-    }
-}
-
 /// Writes the remeshed surfaces (see the module docs); returns the file per surface.
 pub fn write_remeshed(
     path: &Path,
@@ -219,7 +201,7 @@ pub fn write_remeshed(
     }
     let mut all = PolyMesh::default();
     for pm in &polys {
-        append(&mut all, pm);
+        all.append(pm);
     }
     match fmt {
         Format::Vtp => io::vtk::write_poly_vtp(path, &all, &vopts)?,

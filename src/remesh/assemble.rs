@@ -191,7 +191,7 @@ pub fn remesh_tubes(
                 .iter()
                 .map(|j| format!("component {c}: {j}")),
         );
-        append_poly(&mut all, &pm);
+        all.append(&pm);
     }
     if reasons.len() == parts.len() {
         rep.fallback = Some(reasons.join("; "));
@@ -246,28 +246,6 @@ fn surface_components(mesh: &Mesh) -> Vec<Mesh> {
         m.triangles.push(f);
     }
     out.into_iter().map(|(m, _)| m).collect()
-}
-
-/// Appends `pm` to `all` (vertex ids shifted; `I32` cell arrays concatenated by name).
-fn append_poly(all: &mut PolyMesh, pm: &PolyMesh) {
-    let base = all.positions.len() as u32;
-    let before = all.num_faces();
-    all.positions.extend_from_slice(&pm.positions);
-    for f in 0..pm.num_faces() {
-        let v: Vec<u32> = pm.face(f).iter().map(|&i| i + base).collect();
-        all.push_face(&v);
-    }
-    for (name, a) in &pm.cell_data {
-        let Attribute::I32(x) = a else { continue };
-        match all.cell_data.iter_mut().find(|(n, _)| n == name) {
-            Some((_, Attribute::I32(y))) => y.extend_from_slice(x),
-            _ => {
-                let mut y = vec![0; before];
-                y.extend_from_slice(x);
-                all.cell_data.push((name.clone(), Attribute::I32(y)));
-            }
-        }
-    }
 }
 
 /// [`remesh_tubes`] for one connected surface and its mask.
