@@ -85,40 +85,11 @@ fn anisotropic(mut ph: Phantom) -> Phantom {
     ph
 }
 
-const Y: &str = r#"
-name = "y"
-description = "Y bifurcation: trunk r 4, children r 3 and 2.5"
-[grid]
-spacing = [0.5, 0.5, 0.5]
-fit_margin = 4.0
-[[labels]]
-value = 1
-name = "vessels"
-[[shapes]]
-kind = "capsule"
-label = 1
-a = [0.0, 0.0, -20.0]
-b = [0.0, 0.0, 0.0]
-radius = 4.0
-[[shapes]]
-kind = "capsule"
-label = 1
-a = [0.0, 0.0, 0.0]
-b = [-10.0, 1.0, 14.0]
-radius = 3.0
-[[shapes]]
-kind = "capsule"
-label = 1
-a = [0.0, 0.0, 0.0]
-b = [11.0, 3.0, 13.0]
-radius = 2.5
-"#;
-
 fn main() {
     let out_dir = std::env::args().nth(1);
     let cases = [
         ("vessel-tree", phantom::load("vessel-tree").unwrap()),
-        ("y", phantom::from_toml(Y, "y").unwrap()),
+        ("y", phantom::load("vessel-y").unwrap()),
         (
             "vessel-tree-aniso",
             anisotropic(phantom::load("vessel-tree").unwrap()),

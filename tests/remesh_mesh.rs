@@ -27,39 +27,9 @@ fn vessel_tree_remesh_is_closed_oriented_and_near_the_truth() {
     check_vessel_tree(phantom::load("vessel-tree").unwrap(), (5, 2, 4));
 }
 
-/// A single bifurcation: the vessel tree's trunk and first two children.
-const Y: &str = r#"
-name = "y"
-description = "Y bifurcation: trunk r 4, children r 3 and 2.5"
-[grid]
-spacing = [0.5, 0.5, 0.5]
-fit_margin = 4.0
-[[labels]]
-value = 1
-name = "vessels"
-[[shapes]]
-kind = "capsule"
-label = 1
-a = [0.0, 0.0, -20.0]
-b = [0.0, 0.0, 0.0]
-radius = 4.0
-[[shapes]]
-kind = "capsule"
-label = 1
-a = [0.0, 0.0, 0.0]
-b = [-10.0, 1.0, 14.0]
-radius = 3.0
-[[shapes]]
-kind = "capsule"
-label = 1
-a = [0.0, 0.0, 0.0]
-b = [11.0, 3.0, 13.0]
-radius = 2.5
-"#;
-
 #[test]
 fn y_bifurcation_remesh_is_closed_oriented_and_near_the_truth() {
-    check_vessel_tree(phantom::from_toml(Y, "y").unwrap(), (3, 1, 3));
+    check_vessel_tree(phantom::load("vessel-y").unwrap(), (3, 1, 3));
 }
 
 #[test]
@@ -206,8 +176,9 @@ fn pipeline_remesh_tubes_writes_the_quad_mesh_and_reports_it() {
 fn a_blob_next_to_a_tree_falls_back_alone() {
     // The Y plus a separate sphere (r 5 mm, 8 mm clear of the trunk) in the same label:
     // the tree is remeshed, the sphere keeps its triangles with a report entry.
+    let y = include_str!("../phantoms/vessel-y.toml");
     let text = format!(
-        "{Y}\n[[shapes]]\nkind = \"sphere\"\nlabel = 1\ncentre = [17.0, 0.0, -12.0]\nradius = 5.0\n"
+        "{y}\n[[shapes]]\nkind = \"sphere\"\nlabel = 1\ncentre = [17.0, 0.0, -12.0]\nradius = 5.0\n"
     );
     let ph = phantom::from_toml(&text, "y-and-blob").unwrap();
     let mask = ph.voxelise().mask_of(1);
