@@ -37,12 +37,13 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
+
+from compare_decimate import edge_counts  # benches/ is on sys.path when run as a script
+from compare_peers import timed
 
 ROOT = Path(__file__).resolve().parent.parent
 CASES = {"voronoi-128": (128, 60), "voronoi-256": (256, 100)}
@@ -122,19 +123,6 @@ def write_case(name, path):
     return sorted(int(l) for l in np.unique(data) if l != 0)
 
 
-def timed(cmd):
-    """Runs cmd, returns (seconds, peak RSS MiB, stdout)."""
-    t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _, status, ru = os.wait4(p.pid, 0)
-    dt = time.perf_counter() - t0
-    out = p.stdout.read()
-    err = p.stderr.read()
-    if os.waitstatus_to_exitcode(status) != 0:
-        raise SystemExit(f"{cmd[0]} failed:\n{err}")
-    return dt, ru.ru_maxrss / 1024.0, out
-
-
 def polys(pd):
     """Triangles (n, 3) of a vtkPolyData (every cell must be a triangle)."""
     from vtkmodules.util.numpy_support import vtk_to_numpy
@@ -149,13 +137,7 @@ def polys(pd):
 
 def defects(tris):
     """(hole edges, non-manifold edges) of one label's triangles (vertex ids as written)."""
-    if len(tris) == 0:
-        return 0, 0
-    e = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
-    e.sort(axis=1)
-    key = e[:, 0] * (int(e.max()) + 1) + e[:, 1]
-    _, counts = np.unique(key, return_counts=True)
-    return int((counts == 1).sum()), int((counts > 2).sum())
+    return edge_counts(tris) if len(tris) else (0, 0)
 
 
 def check(tool, out):
