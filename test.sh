@@ -4,10 +4,30 @@
 # checks formatting, runs every Rust test (unit, integration, property
 # tests and the real-client tests that call Python VTK), then the lints.
 set -euo pipefail
+cd "$(dirname "$0")"
+
+# /dev/null must be the null device. On the machines here it has been found replaced by
+# a regular file (created before the session started): every `Stdio::null()` writer
+# (build-script probes, our tests' children) then appends text to it, and cargo's rustc
+# probe (`rustc - --print=cfg …`, whose stdin is /dev/null) compiles that text and fails
+# with "failed to run `rustc` to learn about target-specific information"; cargo caches
+# that failure in target/.rustc_info.json. `null_device` restores the device when it can
+# (root with CAP_MKNOD, as here) and otherwise empties the file before each cargo step.
+null_device() {
+    [ -c /dev/null ] && return 0
+    echo "== /dev/null is not a character device ($(stat -c %F /dev/null 2>/dev/null || echo missing)): restoring it"
+    rm -f target/.rustc_info.json
+    if mknod -m 666 /dev/.null.medsurf.$$ c 1 3 2>/dev/null && mv -f /dev/.null.medsurf.$$ /dev/null; then
+        return 0
+    fi
+    rm -f /dev/.null.medsurf.$$
+    echo "== WARNING: cannot recreate /dev/null (no mknod); emptying the file before each step instead"
+    : >/dev/null
+}
+null_device
 # No test reads a terminal: stdin is /dev/null for every step (also when CI starts us
 # with stdin closed, so no pipe or file a tool opens can land on descriptor 0).
 exec </dev/null
-cd "$(dirname "$0")"
 
 if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c "import vtk, pyvista, nibabel, pydicom, skimage" 2>/dev/null; then
     echo "== setting up .venv (Python VTK, pyvista, nibabel, scikit-image)"
@@ -20,23 +40,12 @@ if ! cargo clippy --version >/dev/null 2>&1; then rustup component add clippy ru
 
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
-# Cargo's rustc probe (`rustc - --print=cfg …`, before anything is compiled) has failed
-# on fresh clones and after the test run here, reading another rustc's error text as its
-# source; the failed result is cached in target/.rustc_info.json and replayed. Removing
-# that file let the command run (cause unknown, see the session-6 note). `step LOG CMD…`
-# runs CMD with its output in LOG and, when only that probe failed, once more with the
-# cache removed, saying so.
+# `step LOG CMD…` runs CMD with its output in LOG, after checking /dev/null.
 step() {
-    local log=$1 rc=0
+    local log=$1
     shift
-    "$@" 2>&1 | tee "$log" || rc=$?
-    if [ "$rc" -ne 0 ] && grep -q "to learn about target-specific information" "$log"; then
-        echo "== cargo's rustc probe failed (above): retrying once with a fresh probe"
-        rm -f target/.rustc_info.json
-        rc=0
-        "$@" 2>&1 | tee "$log" || rc=$?
-    fi
-    return "$rc"
+    null_device
+    "$@" 2>&1 | tee "$log"
 }
 
 echo "== cargo test"
@@ -47,16 +56,5 @@ step target/test-output.log cargo test --quiet "$@" || status=$?
 awk '/^test result:/ { for (i = 1; i <= NF; i++) { if ($(i+1) ~ /^passed/) p += $i; if ($(i+1) ~ /^failed/) f += $i; if ($(i+1) ~ /^ignored/) s += $i } }
      END { printf "tests: %d passed, %d failed, %d skipped\n", p, f, s }' target/test-output.log
 if [ "$status" -ne 0 ]; then exit "$status"; fi
-# Lints last (with clippy first, the test step's probe failed on fresh clones).
 echo "== cargo clippy"
-lint=0
-step target/clippy-output.log cargo clippy --all-targets --quiet -- -D warnings || lint=$?
-if [ "$lint" -ne 0 ]; then
-    # A lint failure fails the suite; a clippy whose rustc probe still fails after the
-    # retry is reported loudly and does not (the tests above passed).
-    if grep -q "to learn about target-specific information" target/clippy-output.log; then
-        echo "== WARNING: clippy did not run (cargo's rustc probe failed, above); lints NOT checked"
-    else
-        exit "$lint"
-    fi
-fi
+step target/clippy-output.log cargo clippy --all-targets --quiet -- -D warnings
