@@ -15,7 +15,7 @@ cd "$(dirname "$0")"
 # (root with CAP_MKNOD, as here) and otherwise empties the file before each cargo step.
 null_device() {
     [ -c /dev/null ] && return 0
-    echo "== /dev/null is not a character device ($(stat -c %F /dev/null 2>/dev/null || echo missing)): restoring it"
+    echo "== /dev/null is not a character device (found: $(stat -c %F /dev/null 2>&1)): restoring it"
     rm -f target/.rustc_info.json
     if mknod -m 666 /dev/.null.medsurf.$$ c 1 3 2>/dev/null && mv -f /dev/.null.medsurf.$$ /dev/null; then
         return 0
