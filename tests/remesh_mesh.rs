@@ -214,3 +214,82 @@ fn a_blob_next_to_a_tree_falls_back_alone() {
         "{tris} triangles < sphere's {sphere_tris}"
     );
 }
+
+#[test]
+fn a_four_way_junction_keeps_its_triangles_and_the_rest_is_remeshed() {
+    // A trunk and three children leaving one point: one junction of degree 4, which has
+    // no quad layout (only three-way junctions do). The junction must keep its smoothed
+    // triangles, zipped to the four tube rings, with a report entry; the tubes and caps
+    // are still quads and the whole mesh closed, manifold, oriented and near the truth.
+    let text = r#"
+name = "vessel-cross"
+description = "trunk r 3 and three children r 2.5 from one point"
+[grid]
+spacing = [0.5, 0.5, 0.5]
+fit_margin = 4.0
+[[labels]]
+value = 1
+name = "vessels"
+[[shapes]]
+kind = "capsule"
+label = 1
+a = [0.0, 0.0, -18.0]
+b = [0.0, 0.0, 0.0]
+radius = 3.0
+[[shapes]]
+kind = "capsule"
+label = 1
+a = [0.0, 0.0, 0.0]
+b = [14.0, 0.0, 9.0]
+radius = 2.5
+[[shapes]]
+kind = "capsule"
+label = 1
+a = [0.0, 0.0, 0.0]
+b = [-7.0, 12.0, 9.0]
+radius = 2.5
+[[shapes]]
+kind = "capsule"
+label = 1
+a = [0.0, 0.0, 0.0]
+b = [-7.0, -12.0, 9.0]
+radius = 2.5
+"#;
+    let ph = phantom::from_toml(text, "vessel-cross").unwrap();
+    let mask = ph.voxelise().mask_of(1);
+    let surf = vessels_smoothed(&marching_cubes(&mask, &McOptions::default()));
+    let (pm, rep) = remesh_tubes(&mask, &surf, &TubeMeshOptions::default());
+    eprintln!("{rep:?}");
+    assert_eq!(rep.fallback, None, "the tree was remeshed");
+    assert!(rep.component_fallbacks.is_empty(), "{rep:?}");
+    assert_eq!((rep.tubes, rep.junctions, rep.caps), (4, 1, 4), "{rep:?}");
+    assert_eq!(rep.junction_fallbacks.len(), 1, "{rep:?}");
+    assert!(
+        rep.junction_fallbacks[0].contains("kept the smoothed triangles"),
+        "{rep:?}"
+    );
+    assert!(rep.closed && rep.manifold && rep.oriented, "{rep:?}");
+    let tri = triangulate(&pm);
+    let topo = metrics::topology(&tri);
+    assert_eq!((topo.components, topo.euler), (1, 2), "{topo:?}");
+    assert!(metrics::enclosed_volume(&tri) > 0.0, "outward");
+    let (m2t, t2m) = truth_distances(&ph, 1, &tri);
+    let (s2t, st2m) = truth_distances(&ph, 1, &surf);
+    eprintln!(
+        "faces {}, quads {} ({:.1} %); Hausdorff to truth {:.3} mm (mesh→truth {:.3}, \
+         truth→mesh {:.3}); smoothed surface {:.3} mm",
+        rep.faces,
+        rep.quads,
+        100.0 * rep.quad_share(),
+        m2t.max.max(t2m.max),
+        m2t.max,
+        t2m.max,
+        s2t.max.max(st2m.max)
+    );
+    // Measured 0.338 mm (the worst points on the junction's crotches and on the r 2.5
+    // caps with the default 1.9 mm edge, as on the Y), against 0.272 mm for the smoothed
+    // triangle surface; asserted rounded up.
+    assert!(m2t.max.max(t2m.max) <= 0.35, "{m2t:?} {t2m:?}");
+    // Tubes and caps are quads; the junction's triangles are what is not.
+    assert!(rep.quads > 0 && rep.quads < rep.faces, "{rep:?}");
+}

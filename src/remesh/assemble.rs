@@ -357,25 +357,258 @@ fn centroid(pm: &PolyMesh, ids: &[u32]) -> DVec3 {
         / ids.len() as f64
 }
 
-/// Cumulative normalised arc-length parameter of a closed loop (entry i at vertex i,
-/// the closing vertex at 1).
-fn loop_params(pm: &PolyMesh, ids: &[u32]) -> Vec<f64> {
-    let n = ids.len();
-    let mut s = vec![0.0; n + 1];
-    for i in 0..n {
-        let a = pm.positions[ids[i] as usize].as_dvec3();
-        let b = pm.positions[ids[(i + 1) % n] as usize].as_dvec3();
-        s[i + 1] = s[i] + (b - a).length();
-    }
-    let total = s[n].max(f64::MIN_POSITIVE);
-    s.iter_mut().for_each(|x| *x /= total);
-    s
+/// A tube end ring seen from its junction: centroid, unit normal pointing away from the
+/// junction node (towards the tube).
+struct RingPlane {
+    centre: DVec3,
+    normal: DVec3,
 }
 
-/// Zips loop `a` (traversed in the direction the strip uses its edges) with loop `b`
-/// (traversed in the opposite direction of the strip's use, i.e. same circulation as
-/// `a`) into a triangle strip; `b` is rotated to start at the vertex nearest `a[0]`.
-fn zip(pm: &mut PolyMesh, region: &mut Vec<i32>, id: i32, a: &[u32], b: &[u32]) {
+impl RingPlane {
+    fn new(pm: &PolyMesh, ring: &[u32], node: DVec3) -> RingPlane {
+        let centre = centroid(pm, ring);
+        let mut normal = DVec3::ZERO;
+        for k in 0..ring.len() {
+            let p = pm.positions[ring[k] as usize].as_dvec3() - centre;
+            let q = pm.positions[ring[(k + 1) % ring.len()] as usize].as_dvec3() - centre;
+            normal += p.cross(q);
+        }
+        let mut normal = normal.normalize_or_zero();
+        if normal.dot(centre - node) < 0.0 {
+            normal = -normal;
+        }
+        RingPlane { centre, normal }
+    }
+}
+
+/// The junction patch `tris` (of `surface`) cut by each ring's plane moved towards the
+/// junction by `margin` (or a quarter `margin` deeper than the patch's own boundary near
+/// that ring, when that is deeper). What lies past a plane and is connected to that
+/// ring's part of the patch boundary is cut away; triangles crossing the plane are split
+/// on it (new vertices shared per edge, an end on the plane reused); vertices within a
+/// tenth of `margin` of the plane next to the cut are first moved onto it (no slivers).
+/// Returns compact positions and triangles (orientation kept), the largest
+/// edge-connected piece only.
+fn clip_to_rings(
+    surface: &Mesh,
+    tris: &[[u32; 3]],
+    rings: &[RingPlane],
+    margin: f64,
+) -> (Vec<DVec3>, Vec<[u32; 3]>) {
+    let mut pos: Vec<DVec3> = Vec::new();
+    let mut local: HashMap<u32, u32> = HashMap::new();
+    let mut cur: Vec<[u32; 3]> = tris
+        .iter()
+        .map(|t| {
+            t.map(|v| {
+                *local.entry(v).or_insert_with(|| {
+                    pos.push(surface.positions[v as usize].as_dvec3());
+                    (pos.len() - 1) as u32
+                })
+            })
+        })
+        .collect();
+    // Each plane goes deeper than the patch's own boundary near that ring (the
+    // decomposition cut wobbles about the ring), so the whole loop is the plane's.
+    let mut count: HashMap<(u32, u32), i32> = HashMap::new();
+    for t in &cur {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            *count.entry((a.min(b), a.max(b))).or_default() += 1;
+        }
+    }
+    let mut depth = vec![margin; rings.len()];
+    let mut seeds: Vec<Vec<u32>> = vec![Vec::new(); rings.len()];
+    for (&(a, b), &c) in &count {
+        if c != 1 {
+            continue;
+        }
+        for v in [a, b] {
+            let p = pos[v as usize];
+            let nearest = (0..rings.len())
+                .min_by(|&x, &y| {
+                    let dx = (p - rings[x].centre).length_squared();
+                    let dy = (p - rings[y].centre).length_squared();
+                    dx.total_cmp(&dy)
+                })
+                .unwrap_or(0);
+            let h = (p - rings[nearest].centre).dot(rings[nearest].normal);
+            depth[nearest] = depth[nearest].max(-h + 0.25 * margin);
+            seeds[nearest].push(v);
+        }
+    }
+    for ((r, &margin), seeds) in rings.iter().zip(&depth).zip(&seeds) {
+        // Signed distance past the cut plane; cut away (`out`) is what is past it and
+        // connected to this ring's side of the patch boundary (flood fill from there),
+        // so another branch's part of the patch that also lies past the plane is kept.
+        let mut sd: Vec<f64> = pos
+            .iter()
+            .map(|&p| (p - r.centre).dot(r.normal) + margin)
+            .collect();
+        let mut adj: Vec<Vec<u32>> = vec![Vec::new(); pos.len()];
+        for t in &cur {
+            for k in 0..3 {
+                adj[t[k] as usize].push(t[(k + 1) % 3]);
+                adj[t[(k + 1) % 3] as usize].push(t[k]);
+            }
+        }
+        let mut out = vec![false; pos.len()];
+        let mut stack: Vec<u32> = seeds
+            .iter()
+            .copied()
+            .filter(|&v| sd[v as usize] > 0.0 && !adj[v as usize].is_empty())
+            .collect();
+        stack.iter().for_each(|&v| out[v as usize] = true);
+        while let Some(v) = stack.pop() {
+            for &w in &adj[v as usize] {
+                if !out[w as usize] && sd[w as usize] > 0.0 {
+                    out[w as usize] = true;
+                    stack.push(w);
+                }
+            }
+        }
+        // Vertices within a tenth of the margin of the plane, on the cut's front (cut
+        // away, or next to what is), go onto it: no sliver between them and the cut.
+        let snap = 0.1 * margin;
+        for v in 0..pos.len() {
+            let near_cut = out[v] || adj[v].iter().any(|&w| out[w as usize]);
+            if near_cut && sd[v].abs() < snap {
+                pos[v] -= sd[v] * r.normal;
+                sd[v] = 0.0;
+                out[v] = false;
+            }
+        }
+        let mut on_edge: HashMap<(u32, u32), u32> = HashMap::new();
+        let mut next = Vec::with_capacity(cur.len());
+        for t in &cur {
+            let out = t.map(|v| out[v as usize]);
+            let n_out = out.iter().filter(|&&o| o).count();
+            if n_out == 0 {
+                next.push(*t);
+                continue;
+            }
+            if n_out == 3 {
+                continue;
+            }
+            // The point where edge (a, b) meets the plane; an end on the plane is that
+            // end itself (no duplicate vertex).
+            let mut cut = |a: u32, b: u32, pos: &mut Vec<DVec3>| -> u32 {
+                let (sa, sb) = (sd[a as usize], sd[b as usize]);
+                if sa == 0.0 {
+                    return a;
+                }
+                if sb == 0.0 {
+                    return b;
+                }
+                *on_edge.entry((a.min(b), a.max(b))).or_insert_with(|| {
+                    let w = sa / (sa - sb);
+                    pos.push(pos[a as usize].lerp(pos[b as usize], w));
+                    (pos.len() - 1) as u32
+                })
+            };
+            // Rotate so that the lone vertex (the one inside when two are out, the one
+            // out when one is out) comes first; orientation is kept.
+            let lone = (0..3).find(|&k| out[k] == (n_out == 1)).unwrap_or(0);
+            let (a, b, c) = (t[lone], t[(lone + 1) % 3], t[(lone + 2) % 3]);
+            let ab = cut(a, b, &mut pos);
+            let ca = cut(c, a, &mut pos);
+            let mut keep = |f: [u32; 3]| {
+                if f[0] != f[1] && f[1] != f[2] && f[2] != f[0] {
+                    next.push(f);
+                }
+            };
+            if n_out == 2 {
+                // a inside, b and c cut away.
+                keep([a, ab, ca]);
+            } else {
+                // a cut away, b and c inside.
+                keep([ab, b, c]);
+                keep([ab, c, ca]);
+            }
+        }
+        cur = next;
+    }
+    // Largest edge-connected piece (union-find over shared edges).
+    let mut parent: Vec<usize> = (0..cur.len()).collect();
+    fn find(parent: &mut [usize], mut x: usize) -> usize {
+        while parent[x] != x {
+            parent[x] = parent[parent[x]];
+            x = parent[x];
+        }
+        x
+    }
+    let mut by_edge: HashMap<(u32, u32), usize> = HashMap::new();
+    for (f, t) in cur.iter().enumerate() {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            if let Some(g) = by_edge.insert((a.min(b), a.max(b)), f) {
+                let (ra, rb) = (find(&mut parent, f), find(&mut parent, g));
+                parent[ra] = rb;
+            }
+        }
+    }
+    let mut size: HashMap<usize, usize> = HashMap::new();
+    for f in 0..cur.len() {
+        *size.entry(find(&mut parent, f)).or_default() += 1;
+    }
+    let root = size
+        .iter()
+        .max_by_key(|(&r, &n)| (n, std::cmp::Reverse(r)))
+        .map(|(&r, _)| r);
+    let kept: Vec<[u32; 3]> = (0..cur.len())
+        .filter(|&f| Some(find(&mut parent, f)) == root)
+        .map(|f| cur[f])
+        .collect();
+    // Compact the positions to the vertices used.
+    let mut map: HashMap<u32, u32> = HashMap::new();
+    let mut out_pos = Vec::new();
+    let out_tris = kept
+        .iter()
+        .map(|t| {
+            t.map(|v| {
+                *map.entry(v).or_insert_with(|| {
+                    out_pos.push(pos[v as usize]);
+                    (out_pos.len() - 1) as u32
+                })
+            })
+        })
+        .collect();
+    (out_pos, out_tris)
+}
+
+/// Angle parameter of a closed loop about a ring's axis, in turns (entry i at vertex i,
+/// the closing vertex one turn after the first), measured from `from` (a direction in
+/// the ring plane) and in the circulation `sign` (±1); non-decreasing (a loop that
+/// doubles back, e.g. a trimmed patch boundary, is held at its furthest angle).
+fn angle_params(pm: &PolyMesh, ids: &[u32], plane: &RingPlane, from: DVec3, sign: f64) -> Vec<f64> {
+    let v = plane.normal.cross(from);
+    let angle = |i: u32| {
+        let d = pm.positions[i as usize].as_dvec3() - plane.centre;
+        sign * d.dot(v).atan2(d.dot(from))
+    };
+    let turn = std::f64::consts::TAU;
+    let mut t = Vec::with_capacity(ids.len() + 1);
+    let mut prev = angle(ids[0]);
+    t.push(prev / turn);
+    for &id in &ids[1..] {
+        let a = angle(id);
+        let mut d = a - prev;
+        d -= turn * (d / turn).round();
+        prev += d;
+        let last = *t.last().unwrap_or(&0.0);
+        t.push((prev / turn).max(last));
+    }
+    let close = t[0] + 1.0;
+    t.iter_mut().for_each(|x| *x = x.min(close));
+    t.push(close);
+    t
+}
+
+/// Zips the tube end ring `a` (traversed in the direction the strip uses its edges) with
+/// the patch boundary loop `b` (same circulation as `a`) into a triangle strip; `b` is
+/// rotated to start at the vertex nearest `a[0]`, and the two are walked together by
+/// their angle about the ring's axis (so a jagged loop does not drift off the ring).
+fn zip(pm: &mut PolyMesh, region: &mut Vec<i32>, id: i32, a: &[u32], b: &[u32], plane: &RingPlane) {
     let p0 = pm.positions[a[0] as usize];
     let start = (0..b.len())
         .min_by(|&x, &y| {
@@ -385,7 +618,22 @@ fn zip(pm: &mut PolyMesh, region: &mut Vec<i32>, id: i32, a: &[u32], b: &[u32]) 
         })
         .unwrap_or(0);
     let b: Vec<u32> = (0..b.len()).map(|k| b[(start + k) % b.len()]).collect();
-    let (sa, sb) = (loop_params(pm, a), loop_params(pm, &b));
+    let d0 = p0.as_dvec3() - plane.centre;
+    let from = (d0 - d0.dot(plane.normal) * plane.normal).normalize_or_zero();
+    // Circulation of `a` about the normal: the sign of its (Newell) area along it.
+    let mut area = DVec3::ZERO;
+    for k in 0..a.len() {
+        let p = pm.positions[a[k] as usize].as_dvec3() - plane.centre;
+        let q = pm.positions[a[(k + 1) % a.len()] as usize].as_dvec3() - plane.centre;
+        area += p.cross(q);
+    }
+    let sign = if area.dot(plane.normal) >= 0.0 {
+        1.0
+    } else {
+        -1.0
+    };
+    let sa = angle_params(pm, a, plane, from, sign);
+    let sb = angle_params(pm, &b, plane, from, sign);
     let (n, m) = (a.len(), b.len());
     let (mut i, mut j) = (0, 0);
     while i < n || j < m {
@@ -518,7 +766,6 @@ pub fn assemble(
     let mut free: Vec<u32> = Vec::new();
     let mut junction_fallbacks = Vec::new();
     let mut junction_vertices: Vec<u32> = Vec::new();
-    let mut remap: HashMap<u32, u32> = HashMap::new();
     // Junctions.
     for (j, &node) in dec.junction_nodes.iter().enumerate() {
         let id = (nb + j) as u32;
@@ -560,6 +807,14 @@ pub fn assemble(
             .filter(|&f| dec.region[f] == id)
             .map(|f| surface.triangles[f])
             .collect();
+        // The tube rings stand at the patch's cut, so the patch reaches up to (and past)
+        // them; zipped as it is, its strips fold back over it. Cut it by a plane parallel
+        // to each ring, half an edge short of it, so each strip joins two parallel loops.
+        let ring_planes: Vec<RingPlane> = ends
+            .iter()
+            .map(|&(b, e)| RingPlane::new(&pm, &rings[b][e], graph.nodes[node].position))
+            .collect();
+        let (cut_pos, tris) = clip_to_rings(surface, &tris, &ring_planes, 0.5 * edge);
         if tris.is_empty() {
             return Err(format!("junction {j} has an empty patch"));
         }
@@ -571,20 +826,17 @@ pub fn assemble(
                 ends.len()
             ));
         }
+        let first = pm.positions.len() as u32;
+        pm.positions.extend(cut_pos.iter().map(|p| p.as_vec3()));
+        // Placed like a layout junction's vertices (the finer reference near crotches).
+        junction_vertices.extend(first..pm.positions.len() as u32);
         for t in &tris {
-            let mut f = [0u32; 3];
-            for k in 0..3 {
-                f[k] = *remap.entry(t[k]).or_insert_with(|| {
-                    pm.positions.push(surface.positions[t[k] as usize]);
-                    (pm.positions.len() - 1) as u32
-                });
-            }
-            pm.push_face(&f);
+            pm.push_face(&t.map(|v| first + v));
             region.push(id as i32);
         }
         let loops: Vec<Vec<u32>> = loops
             .iter()
-            .map(|l| l.iter().map(|v| remap[v]).collect())
+            .map(|l| l.iter().map(|&v| first + v).collect())
             .collect();
         // Match loops to rings by centroid distance (greedy over sorted pairs).
         let mut pairs = Vec::new();
@@ -616,6 +868,7 @@ pub fn assemble(
                 id as i32,
                 &strip_order(b, e),
                 &loops[li],
+                &ring_planes[ei],
             );
         }
     }
