@@ -216,11 +216,12 @@ fn a_blob_next_to_a_tree_falls_back_alone() {
 }
 
 #[test]
-fn a_four_way_junction_keeps_its_triangles_and_the_rest_is_remeshed() {
+fn a_four_way_junction_gets_triangles_and_the_rest_is_remeshed() {
     // A trunk and three children leaving one point: one junction of degree 4, which has
-    // no quad layout (only three-way junctions do). The junction must keep its smoothed
-    // triangles, zipped to the four tube rings, with a report entry; the tubes and caps
-    // are still quads and the whole mesh closed, manifold, oriented and near the truth.
+    // no quad layout (only three-way junctions do). The junction is meshed with
+    // triangles from its smoothed patch (cut short of the four tube rings, coarsened to
+    // the target edge, zipped to the rings), with a report entry; the tubes and caps are
+    // still quads and the whole mesh closed, manifold, oriented and near the truth.
     let text = r#"
 name = "vessel-cross"
 description = "trunk r 3 and three children r 2.5 from one point"
@@ -265,7 +266,7 @@ radius = 2.5
     assert_eq!((rep.tubes, rep.junctions, rep.caps), (4, 1, 4), "{rep:?}");
     assert_eq!(rep.junction_fallbacks.len(), 1, "{rep:?}");
     assert!(
-        rep.junction_fallbacks[0].contains("kept the smoothed triangles"),
+        rep.junction_fallbacks[0].contains("meshed with triangles"),
         "{rep:?}"
     );
     assert!(rep.closed && rep.manifold && rep.oriented, "{rep:?}");
@@ -286,10 +287,20 @@ radius = 2.5
         t2m.max,
         s2t.max.max(st2m.max)
     );
-    // Measured 0.338 mm (the worst points on the junction's crotches and on the r 2.5
+    // Measured 0.341 mm (the worst points on the junction's crotches and on the r 2.5
     // caps with the default 1.9 mm edge, as on the Y), against 0.272 mm for the smoothed
     // triangle surface; asserted rounded up.
     assert!(m2t.max.max(t2m.max) <= 0.35, "{m2t:?} {t2m:?}");
-    // Tubes and caps are quads; the junction's triangles are what is not.
-    assert!(rep.quads > 0 && rep.quads < rep.faces, "{rep:?}");
+    // Tubes and caps are quads, the junction mostly triangles at the tubes' size: 381
+    // faces, 85.3 % quads measured (1 600 faces, 55.9 % before the coarsening).
+    assert!(rep.faces <= 450 && rep.quad_share() >= 0.85, "{rep:?}");
+    let (mut amin, mut amax) = (180.0f64, 0.0f64);
+    for f in (0..pm.num_faces()).filter(|&f| pm.face(f).len() == 4) {
+        for a in pm.corner_angles(f) {
+            amin = amin.min(a);
+            amax = amax.max(a);
+        }
+    }
+    eprintln!("quad angles {amin:.1}..{amax:.1}°");
+    assert!(amin >= 30.0 && amax <= 150.0, "quad angles {amin}..{amax}");
 }

@@ -7,10 +7,12 @@
 //! - **Junctions**: a three-way junction is rebuilt from its three incident end rings
 //!   as three quad sheets ([`pants_layout`], triangles only where a sheet's two half
 //!   rings differ in vertex count). Any other junction (or a layout that degenerates)
-//!   keeps the junction patch of the smoothed triangle surface (from [`decompose`]), each
-//!   boundary loop joined to the end ring of the matching tube by a triangle strip zipped
-//!   by normalised arc length (advance on the loop whose next vertex has the smaller
-//!   arc-length parameter), and is listed in the report's `junction_fallbacks`.
+//!   is meshed from the junction patch of the smoothed triangle surface (from
+//!   [`decompose`]): cut by a plane parallel to each incident ring, half an edge short of
+//!   it, decimated by quadric edge collapse to the target edge, each planar boundary loop
+//!   joined to the end ring of the matching tube by a triangle strip zipped by the angle
+//!   about the ring's axis (advance on the loop whose next vertex has the smaller angle);
+//!   it is listed in the report's `junction_fallbacks`.
 //! - **Caps**: each tube end ring at a vessel end is closed by concentric rings of quads
 //!   (same vertex count as the ring) and, for an even ring, a quad grid at the tip (an
 //!   odd ring: a centre vertex with a triangle fan, paired into quads where they are well
@@ -119,7 +121,8 @@ pub struct Parts {
     pub junctions: usize,
     /// Caps.
     pub caps: usize,
-    /// Junctions that kept the smoothed triangles instead of the quad layout, with why.
+    /// Junctions meshed with triangles from the smoothed patch instead of the quad layout,
+    /// with why.
     pub junction_fallbacks: Vec<String>,
 }
 
@@ -576,6 +579,33 @@ fn clip_to_rings(
     (out_pos, out_tris)
 }
 
+/// The kept junction patch (smoothed-surface triangles, ≈ voxel size) decimated by
+/// quadric edge collapse to about the triangle count of equilateral triangles of the
+/// target `edge` over its area, boundary free to coarsen along itself (the boundary
+/// quadrics keep the loops on their planes), so the junction matches the tubes' size.
+fn coarsen_patch(pos: Vec<DVec3>, tris: Vec<[u32; 3]>, edge: f64) -> (Vec<DVec3>, Vec<[u32; 3]>) {
+    let mesh = Mesh {
+        positions: pos.iter().map(|p| p.as_vec3()).collect(),
+        triangles: tris,
+        ..Default::default()
+    };
+    let area = metrics::area(&mesh);
+    let target = (area / (0.25 * 3f64.sqrt() * edge * edge)).ceil() as usize;
+    if target >= mesh.num_faces() {
+        return (pos, mesh.triangles);
+    }
+    let opts = crate::decimate::QemOptions {
+        target_faces: Some(target),
+        region_faces: 0,
+        ..Default::default()
+    };
+    let (out, _) = crate::decimate::decimate_qem(&mesh, &opts);
+    (
+        out.positions.iter().map(|p| p.as_dvec3()).collect(),
+        out.triangles,
+    )
+}
+
 /// Angle parameter of a closed loop about a ring's axis, in turns (entry i at vertex i,
 /// the closing vertex one turn after the first), measured from `from` (a direction in
 /// the ring plane) and in the circulation `sign` (±1); non-decreasing (a loop that
@@ -799,7 +829,7 @@ pub fn assemble(
             Err(reason) => {
                 pm.positions.truncate(nv);
                 junction_fallbacks.push(format!(
-                    "junction {j}: {reason}; kept the smoothed triangles"
+                    "junction {j}: {reason}; meshed with triangles from the smoothed patch"
                 ));
             }
         }
@@ -818,6 +848,7 @@ pub fn assemble(
         if tris.is_empty() {
             return Err(format!("junction {j} has an empty patch"));
         }
+        let (cut_pos, tris) = coarsen_patch(cut_pos, tris, edge);
         let loops = boundary_loops(&tris)?;
         if loops.len() != ends.len() {
             return Err(format!(
