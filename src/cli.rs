@@ -238,6 +238,11 @@ struct RunArgs {
     /// by one global run); 0 = always one global run [default: 32768].
     #[arg(long)]
     qem_region_faces: Option<usize>,
+    /// QEM: chord balancing of the decimated surface against its input, true or false
+    /// (vertices half a chord sag outside convex parts) [default: true when the surface
+    /// was smoothed, false on a raw extraction].
+    #[arg(long)]
+    qem_balance: Option<bool>,
     /// Frame of the written coordinates [preset default: lps].
     #[arg(long, value_enum)]
     space: Option<SpaceArg>,
@@ -514,6 +519,9 @@ fn cmd_run(a: RunArgs) -> Result<()> {
     }
     if a.qem_region_faces.is_some() {
         opts.qem_region_faces = a.qem_region_faces;
+    }
+    if a.qem_balance.is_some() {
+        opts.qem_balance = a.qem_balance;
     }
     if a.pmc_sigma.is_some() {
         opts.pmc_sigma_mm = a.pmc_sigma;

@@ -212,6 +212,9 @@ pub struct RunOptions {
     /// QEM: region size of the region-parallel driver (`QemOptions::region_faces`;
     /// 0 = one global run); `None`: its default.
     pub qem_region_faces: Option<usize>,
+    /// QEM: chord balancing of the output against its input (`QemOptions::balance`);
+    /// `None`: on when the surface was smoothed, off on a raw extraction.
+    pub qem_balance: Option<bool>,
     /// zlib-compress `.vtp` output.
     pub compress: bool,
     /// Also measure against the analytic truth when the input is a phantom.
@@ -261,6 +264,7 @@ impl Default for RunOptions {
             max_error_mm: None,
             decimator: Decimator::Qem,
             qem_region_faces: None,
+            qem_balance: None,
             compress: true,
             measure_truth: true,
             pmc_epsilon: 0.01,
@@ -1435,6 +1439,7 @@ pub fn post_process(
                         };
                         q.reduction = reduction.unwrap_or(q.reduction);
                         q.region_faces = opts.qem_region_faces.unwrap_or(q.region_faces);
+                        q.balance = opts.qem_balance.unwrap_or(smoothing_on);
                         let (m, st) = decimate_qem(&s.mesh, &q);
                         (m, DecimationStats::Qem(st))
                     }
@@ -1660,6 +1665,7 @@ fn post_process_shared(
             ..Default::default()
         };
         q.region_faces = opts.qem_region_faces.unwrap_or(q.region_faces);
+        q.balance = opts.qem_balance.unwrap_or(smoothing_on);
         if let Some(r) = opts.decimate {
             q.reduction = r;
         } else if opts.target_faces.is_none() {

@@ -608,6 +608,26 @@ fn decimate_flag_reduces_faces_and_keeps_the_mesh_closed() {
     assert_eq!(s["euler"], 2);
     // The sphere (15 k faces) is below the region driver's default threshold.
     assert_eq!(d["regions"], 0);
+    // The surface was smoothed, so the chord balancing ran; off on a raw extraction and
+    // when asked.
+    assert!(d["balance"]["moved"].as_u64().unwrap() > 0, "{d}");
+    for extra in [["--smooth", "none"], ["--qem-balance", "false"]] {
+        let o = medsurf(&[
+            "run",
+            "phantom:sphere",
+            "-o",
+            o_s,
+            "--report",
+            r_s,
+            "--decimate",
+            "0.9",
+            extra[0],
+            extra[1],
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let d = &report(&rep)["surfaces"][0]["decimation"];
+        assert_eq!(d["balance"]["moved"], 0, "{extra:?}: {d}");
+    }
     // Forced into 1 024-face regions from the command line: the report says so.
     let o = medsurf(&[
         "run",

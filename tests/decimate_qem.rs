@@ -328,11 +328,14 @@ fn protected_case(region_faces: usize) {
         &QemOptions {
             protected: protected.clone(),
             region_faces,
+            // The chord balancing moves the free vertices afterwards; never these.
+            balance: true,
             ..Default::default()
         },
     );
     eprintln!("{s:?}");
     assert_eq!(s.regions > 0, region_faces > 0, "{s:?}");
+    assert!(s.balance.moved > 0, "{s:?}");
     assert_closed_manifold(&d, 2);
     let Some((_, Attribute::I32(ids))) = d.point_data.iter().find(|(n, _)| n == "id") else {
         panic!("id attribute lost")
@@ -559,7 +562,12 @@ fn non_manifold_input_spots_are_kept_and_none_created() {
     let t0 = topology(&m);
     assert_eq!(t0.nonmanifold_edges, 1, "{t0:?}");
     assert!(t0.nonmanifold_vertices >= 1, "{t0:?}");
-    let (d, st) = decimate_qem(&m, &QemOptions::default());
+    // With the chord balancing: the glue vertex and the fin stay put there too.
+    let o = QemOptions {
+        balance: true,
+        ..Default::default()
+    };
+    let (d, st) = decimate_qem(&m, &o);
     eprintln!("{st:?}");
     assert!(st.locked_vertices >= 3);
     assert!(d.num_faces() < m.num_faces() / 5);
@@ -578,18 +586,20 @@ fn non_manifold_input_spots_are_kept_and_none_created() {
 /// Issue 6's goal on smoothed input: the default smoothing first, then 90 % by QEM.
 /// Measures the two-sided Hausdorff to the smoothed (undecimated) mesh and the max
 /// distance to the analytic truth before and after; returns (hausdorff, added to truth).
-fn smoothed_case(name: &str, label: u16, region_faces: usize) -> (f64, f64) {
+fn smoothed_case(name: &str, label: u16, region_faces: usize, balance: bool) -> (f64, f64, f64) {
     use medsurf::smooth::{smooth, Constraint, SmoothOptions};
     let (ph, mc) = mc_of(name, label);
     let (m, _) = smooth(&mc, &SmoothOptions::default(), &Constraint::default());
     let t0 = topology(&m);
     let o = QemOptions {
         region_faces,
+        balance,
         ..Default::default()
     };
     let (d, s) = decimate_qem(&m, &o);
     assert_eq!(s.stop, StopReason::Target, "{s:?}");
     assert_eq!(s.regions > 0, region_faces > 0, "{s:?}");
+    assert_eq!(s.balance.moved > 0, balance, "{s:?}");
     assert!(d.num_faces() <= m.num_faces() / 10 + 1);
     let t = assert_closed_manifold(&d, t0.euler);
     assert_eq!(t.boundary_edges, 0);
@@ -601,7 +611,7 @@ fn smoothed_case(name: &str, label: u16, region_faces: usize) -> (f64, f64) {
     let worst = worst_normal_deviation(&d, &sdf);
     let (v0, v1) = (enclosed_volume(&m), enclosed_volume(&d));
     eprintln!(
-        "smoothed {name}/{label}: faces {} -> {}, volume {:+.3} %, hausdorff vs smoothed \
+        "smoothed {name}/{label} (balance {balance}): faces {} -> {}, volume {:+.3} %, hausdorff vs smoothed \
          {h:.4} mm, to truth max {:.4} -> {:.4} (added {:.4}), worst normal vs truth {worst:.1}°",
         m.num_faces(),
         d.num_faces(),
@@ -612,7 +622,7 @@ fn smoothed_case(name: &str, label: u16, region_faces: usize) -> (f64, f64) {
     );
     assert!(worst < 75.0, "flipped face: {worst}°");
     assert!(((v1 - v0) / v0).abs() < 0.01, "volume change");
-    (h, t_dec.max - t_sm.max)
+    (h, t_dec.max - t_sm.max, (v1 - v0) / v0)
 }
 
 // Measured (heap QEM, default options): sphere hausdorff vs smoothed 0.1009 mm, added
@@ -642,7 +652,7 @@ fn smoothed_vessel_tree_90_percent_in_regions() {
 }
 
 fn smoothed_sphere(region_faces: usize) {
-    let (h, added) = smoothed_case("sphere", 1, region_faces);
+    let (h, added, _) = smoothed_case("sphere", 1, region_faces, false);
     // Issue 6 goal: added distance to the truth ≤ 0.05 mm: met.
     assert!(added <= 0.05, "added to truth {added}");
     // Goal 0.05 mm not reached; measured 0.1009 mm.
@@ -657,10 +667,30 @@ fn smoothed_vessel_tree_90_percent() {
 fn smoothed_vessel_tree(region_faces: usize) {
     let ph = phantom::load("vessel-tree").unwrap();
     for l in ph.labels() {
-        let (h, added) = smoothed_case("vessel-tree", l, region_faces);
+        let (h, added, _) = smoothed_case("vessel-tree", l, region_faces, false);
         // Issue 6 goal: added distance to the truth ≤ 0.1 mm: met.
         assert!(added <= 0.1, "added to truth {added}");
         // Goal 0.1 mm not reached; measured 0.1256 mm.
         assert!(h <= 0.14, "hausdorff vs smoothed {h}");
+    }
+}
+
+/// With the chord balancing (`QemOptions::balance`, on in the pipeline after smoothing):
+/// measured sphere 0.0827 mm (0.1009 without), vessel tree 0.0927 mm (0.1263); volume
+/// change −0.145 % / −0.146 % (−0.258 % / −0.577 %). The vessel tree meets issue 6's goal
+/// (≤ 0.1 mm); the sphere's 0.05 mm is still not met. Bounds: the measurements rounded
+/// up; each also asserts the balancing beat the plain run.
+#[test]
+fn smoothed_phantoms_90_percent_balanced() {
+    for (name, bound) in [("sphere", 0.09), ("vessel-tree", 0.1)] {
+        let (h0, _, v0) = smoothed_case(name, 1, 0, false);
+        let (h, added, v) = smoothed_case(name, 1, 0, true);
+        assert!(h <= bound, "{name}: hausdorff vs smoothed {h}");
+        assert!(h < 0.9 * h0, "{name}: balanced {h} vs plain {h0}");
+        assert!(
+            v.abs() < v0.abs(),
+            "{name}: volume change {v} vs plain {v0}"
+        );
+        assert!(added <= 0.05, "{name}: added to truth {added}");
     }
 }

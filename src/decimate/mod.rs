@@ -4,6 +4,9 @@
 //!   "Surface Simplification Using Quadric Error Metrics", Proceedings of SIGGRAPH 97,
 //!   Computer Graphics Proceedings, Annual Conference Series, pp. 209–216, ACM, 1997.
 //!
+//! - [`balance`]: chord balancing of QEM's output against its input (a minimax vertex
+//!   refinement along the normals, on by default, `QemOptions::balance`).
+//!
 //! - [`schroeder`]: vertex decimation after W. J. Schroeder, J. A. Zarge and
 //!   W. E. Lorensen, "Decimation of Triangle Meshes", Computer Graphics (Proceedings of
 //!   SIGGRAPH 92) 26(2), pp. 65–70, ACM, 1992 (vertices are removed, never moved).
@@ -11,11 +14,13 @@
 //! Contract (see [`qem::decimate_qem`]): the output never has a non-manifold edge or vertex
 //! the input did not have, never flips a face beyond the configured angle, keeps closed
 //! meshes closed with the Euler characteristic unchanged, keeps boundary outlines
-//! (penalty quadrics plus a pinch test), never moves or removes protected vertices, and
+//! (penalty quadrics plus a pinch test; the balancing leaves boundary vertices where the
+//! collapses put them), never moves or removes protected vertices, and
 //! stops at the face target or the error bound, whichever comes first, reporting the
 //! error reached. Output is deterministic (one collapse at a time from one heap, ties
 //! broken by edge id; only the initial costs are computed in parallel, order kept).
 
+pub mod balance;
 pub mod qem;
 pub mod schroeder;
 pub mod shared;

@@ -117,6 +117,15 @@ pub struct QemOptions {
     /// decimated on its own with its border frozen, then one global pass. 0 = always
     /// one global run. The output does not depend on the thread count. Default 32768.
     pub region_faces: usize,
+    /// After the collapses, move every free vertex along its normal to centre the
+    /// signed distances of its faces' samples on the input (chord balancing,
+    /// [`super::balance`]): about half a chord sag outside convex parts. Pays on smooth
+    /// input (smoothed sphere / vessel tree: two-sided Hausdorff 0.101 → 0.083 / 0.126 →
+    /// 0.093 mm); on a raw marching-cubes staircase it chases the steps (added distance
+    /// to the truth 0.064 → 0.186 mm on the sphere), hence off by default here and on in
+    /// the pipeline when the surface was smoothed. Protected, boundary and non-manifold
+    /// vertices stay. Default false.
+    pub balance: bool,
 }
 
 impl Default for QemOptions {
@@ -133,6 +142,7 @@ impl Default for QemOptions {
             lock_boundary: false,
             max_passes: 3,
             region_faces: 32768,
+            balance: false,
         }
     }
 }
@@ -184,6 +194,8 @@ pub struct QemStats {
     pub passes: usize,
     /// Regions decimated in parallel before the global run (0 = none).
     pub regions: usize,
+    /// The chord balancing after the collapses (all zero when off).
+    pub balance: super::balance::BalanceStats,
 }
 
 /// Symmetric 4×4 quadric (upper triangle) plus the summed face area `w`.
@@ -895,6 +907,30 @@ impl State<'_> {
 /// Returns the decimated mesh (unused vertices dropped, attributes carried) and what was
 /// done. Deterministic: the same input and options give the same output.
 pub fn decimate_qem(mesh: &Mesh, opts: &QemOptions) -> (Mesh, QemStats) {
+    let (mut out, mut stats) = decimate_collapses(mesh, opts);
+    if opts.balance && stats.collapses > 0 {
+        // Protected vertices survive bit-identical: find them in the output by position.
+        let key = |p: Vec3| [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()];
+        let protected: std::collections::HashSet<[u32; 3]> = mesh
+            .positions
+            .iter()
+            .zip(&opts.protected)
+            .filter(|(_, &p)| p)
+            .map(|(&p, _)| key(p))
+            .collect();
+        let fixed: Vec<bool> = out
+            .positions
+            .iter()
+            .map(|&p| protected.contains(&key(p)))
+            .collect();
+        stats.balance =
+            super::balance::balance_to_input(mesh, &mut out, &fixed, opts.max_normal_change_deg);
+    }
+    (out, stats)
+}
+
+/// The collapses of [`decimate_qem`] (region-parallel or one run), before balancing.
+fn decimate_collapses(mesh: &Mesh, opts: &QemOptions) -> (Mesh, QemStats) {
     let nf = mesh.num_faces();
     let target = super::face_target(nf, opts.reduction, opts.target_faces);
     // (A reduction too small for the region phase to do anything goes the single way.)

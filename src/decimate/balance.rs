@@ -1,0 +1,207 @@
+//! Chord balancing of a decimated mesh against its input: a minimax (L∞) vertex
+//! refinement after the collapses.
+//!
+//! # Method
+//!
+//! Quadric placement puts each surviving vertex where the squared distances to the planes
+//! it inherited are smallest, which on a curved surface is about *on* the surface; the
+//! flat faces between such vertices then lie inside a convex part (outside a concave
+//! one) by their chord sag, and the two-sided Hausdorff distance to the input is that
+//! whole sag. Moving every vertex along its normal by minus the mid-range of the signed
+//! distances (to the input surface) of itself and of the sample points of its faces
+//! (edge midpoints and centroids) centres that range on the input: on a convex part the
+//! vertex goes about half a sag outside and its faces' interiors half a sag inside, so
+//! the worst deviation roughly halves and the volume lost to the sag comes back. This
+//! is the L∞ counterpart of the quadric (L2) placement, evaluated against the input
+//! instead of the accumulated planes; the same balancing places the remesher's
+//! vertices (`remesh::snap`). One Jacobi pass (all vertices from the same positions).
+//!
+//! # Contract
+//!
+//! Distances in the mesh's units (mm), signed by the input face normal at the closest
+//! point (outside positive). Protected vertices (`fixed`), boundary vertices (edges with
+//! one face), vertices of non-manifold edges and non-manifold vertices never move. A vertex moves at most a tenth of its shortest incident
+//! edge; a move that would turn any incident face's normal by more than
+//! `max_normal_change_deg` (measured with the neighbours' moves applied) is undone,
+//! until none does, so no face flips. Connectivity is untouched: closed stays closed,
+//! manifold stays manifold. Deterministic (parallel queries, order kept).
+
+use crate::mesh::Mesh;
+use crate::metrics::TriangleIndex;
+use glam::DVec3;
+use rayon::prelude::*;
+
+/// What [`balance_to_input`] did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct BalanceStats {
+    /// Vertices moved.
+    pub moved: usize,
+    /// Moves undone because a face would have turned too far.
+    pub undone: usize,
+    /// Largest move, mm.
+    pub max_shift_mm: f64,
+}
+
+fn face_normal(pos: &[DVec3], t: [u32; 3]) -> DVec3 {
+    let (a, b, c) = (pos[t[0] as usize], pos[t[1] as usize], pos[t[2] as usize]);
+    (b - a).cross(c - a)
+}
+
+/// Moves the vertices of `out` (a decimation of `input`) to centre the signed distances
+/// of their 1-ring samples on `input`; `fixed[v]` (indexed like `out.positions`; shorter
+/// = the rest free) never move. See the module docs.
+pub fn balance_to_input(
+    input: &Mesh,
+    out: &mut Mesh,
+    fixed: &[bool],
+    max_normal_change_deg: f64,
+) -> BalanceStats {
+    let mut stats = BalanceStats::default();
+    let nv = out.num_vertices();
+    if nv == 0 || input.num_faces() == 0 {
+        return stats;
+    }
+    let pos: Vec<DVec3> = out.positions.iter().map(|p| p.as_dvec3()).collect();
+    // Free vertices: not fixed, not on a boundary edge.
+    let mut free: Vec<bool> = (0..nv)
+        .map(|v| !fixed.get(v).copied().unwrap_or(false))
+        .collect();
+    let em = crate::mesh::EdgeMap::new(out);
+    let mut shortest = vec![f64::INFINITY; nv];
+    for (&(a, b), fs) in &em.edges {
+        if fs.len() != 2 {
+            free[a as usize] = false;
+            free[b as usize] = false;
+        }
+        let l = (pos[a as usize] - pos[b as usize]).length();
+        shortest[a as usize] = shortest[a as usize].min(l);
+        shortest[b as usize] = shortest[b as usize].min(l);
+    }
+    let mut faces_of: Vec<Vec<u32>> = vec![Vec::new(); nv];
+    let mut normal = vec![DVec3::ZERO; nv];
+    for (f, &t) in out.triangles.iter().enumerate() {
+        let n = face_normal(&pos, t);
+        for &v in &t {
+            faces_of[v as usize].push(f as u32);
+            normal[v as usize] += n;
+        }
+    }
+    // A vertex whose faces are not one edge-connected fan (e.g. two surfaces glued at a
+    // point) is non-manifold: it stays, like the decimator's locked vertices.
+    for v in 0..nv {
+        if free[v] && !one_fan(out, &em, v as u32, &faces_of[v]) {
+            free[v] = false;
+        }
+    }
+    let index = TriangleIndex::new(input);
+    let signed = |x: DVec3| -> Option<f64> {
+        let n = index.nearest(x)?;
+        let [a, b, c] = input.tri(n.triangle);
+        let side = (x - n.point).dot((b - a).cross(c - a));
+        Some(if side >= 0.0 { n.distance } else { -n.distance })
+    };
+    // Signed offsets of the vertices and of each face's samples (three edge midpoints
+    // and the centroid), computed once.
+    let at_vertex: Vec<Option<f64>> = (0..nv)
+        .into_par_iter()
+        .map(|v| if free[v] { signed(pos[v]) } else { None })
+        .collect();
+    let at_faces: Vec<(f64, f64)> = out
+        .triangles
+        .par_iter()
+        .map(|t| {
+            let (a, b, c) = (pos[t[0] as usize], pos[t[1] as usize], pos[t[2] as usize]);
+            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            for x in [
+                (a + b) * 0.5,
+                (b + c) * 0.5,
+                (c + a) * 0.5,
+                (a + b + c) / 3.0,
+            ] {
+                if let Some(s) = signed(x) {
+                    lo = lo.min(s);
+                    hi = hi.max(s);
+                }
+            }
+            (lo, hi)
+        })
+        .collect();
+    let shift: Vec<DVec3> = (0..nv)
+        .map(|v| {
+            let Some(s) = at_vertex[v] else {
+                return DVec3::ZERO;
+            };
+            let (mut lo, mut hi) = (s, s);
+            for &f in &faces_of[v] {
+                let (a, b) = at_faces[f as usize];
+                lo = lo.min(a);
+                hi = hi.max(b);
+            }
+            let limit = 0.1 * shortest[v];
+            let d = (-0.5 * (lo + hi)).clamp(-limit, limit);
+            normal[v].normalize_or_zero() * d
+        })
+        .collect();
+    // Apply; undo the moves that turn a face too far (checked with all moves applied),
+    // until none does (an undone vertex changes its neighbours' faces; every round undoes
+    // at least one move, so this ends).
+    let cos_max = max_normal_change_deg.to_radians().cos();
+    let mut moved: Vec<bool> = shift.iter().map(|s| *s != DVec3::ZERO).collect();
+    loop {
+        let new_pos: Vec<DVec3> = (0..nv)
+            .map(|v| if moved[v] { pos[v] + shift[v] } else { pos[v] })
+            .collect();
+        let bad: Vec<bool> = out
+            .triangles
+            .iter()
+            .map(|&t| {
+                let (n0, n1) = (face_normal(&pos, t), face_normal(&new_pos, t));
+                n1.dot(n0) < cos_max * n0.length() * n1.length()
+            })
+            .collect();
+        let mut any = false;
+        for (v, fs) in faces_of.iter().enumerate() {
+            if moved[v] && fs.iter().any(|&f| bad[f as usize]) {
+                moved[v] = false;
+                stats.undone += 1;
+                any = true;
+            }
+        }
+        if !any {
+            break;
+        }
+    }
+    for v in 0..nv {
+        if moved[v] {
+            out.positions[v] = (pos[v] + shift[v]).as_vec3();
+            stats.moved += 1;
+            stats.max_shift_mm = stats.max_shift_mm.max(shift[v].length());
+        }
+    }
+    stats
+}
+
+/// Whether the faces `fs` around `v` are reached from the first across edges at `v`.
+fn one_fan(mesh: &Mesh, em: &crate::mesh::EdgeMap, v: u32, fs: &[u32]) -> bool {
+    let Some(&first) = fs.first() else {
+        return true;
+    };
+    let mut seen = vec![first];
+    let mut stack = vec![first];
+    while let Some(f) = stack.pop() {
+        for &w in &mesh.triangles[f as usize] {
+            if w == v {
+                continue;
+            }
+            if let Some(adj) = em.edges.get(&(v.min(w), v.max(w))) {
+                for &(g, _) in adj {
+                    if !seen.contains(&g) {
+                        seen.push(g);
+                        stack.push(g);
+                    }
+                }
+            }
+        }
+    }
+    seen.len() == fs.len()
+}
