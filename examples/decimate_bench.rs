@@ -1,6 +1,6 @@
 //! Timing harness for the decimators (not a test: timings are printed, never asserted).
 //!
-//! `cargo run --release --example decimate_bench -- [qem[:REGION_FACES]|schroeder|none] [MESH.vtp|phantom:NAME] [RUNS] [OUT.vtp]`
+//! `cargo run --release --example decimate_bench -- [qem[:REGION_FACES][+balance]|schroeder|none] [MESH.vtp|phantom:NAME] [RUNS] [OUT.vtp]`
 //!
 //! Decimates the mesh by 90 % `RUNS` times (default 3) and prints each run's time, the
 //! median and the median input throughput (M triangles/s). A `phantom:NAME` input is the
@@ -69,11 +69,22 @@ fn main() {
     for _ in 0..runs {
         let t = Instant::now();
         let (d, faces) = match method {
-            q if q == "qem" || q.starts_with("qem:") => {
-                // `qem:N` sets `region_faces` (`qem:0` = one global run).
+            q if q.starts_with("qem") => {
+                // `qem:N` sets `region_faces` (`qem:0` = one global run); a `+balance`
+                // suffix turns the chord balancing on (the pipeline's default after
+                // smoothing), e.g. `qem+balance` or `qem:0+balance`.
                 let mut o = QemOptions::default();
+                let q = match q.strip_suffix("+balance") {
+                    Some(rest) => {
+                        o.balance = true;
+                        rest
+                    }
+                    None => q,
+                };
                 if let Some(n) = q.strip_prefix("qem:") {
                     o.region_faces = n.parse().expect("qem:REGION_FACES");
+                } else if q != "qem" {
+                    panic!("unknown decimator {q}");
                 }
                 let (d, s) = decimate_qem(&m, &o);
                 eprintln!("{s:?}");

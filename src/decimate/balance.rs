@@ -100,11 +100,23 @@ pub fn balance_to_input(
         let side = (x - n.point).dot((b - a).cross(c - a));
         Some(if side >= 0.0 { n.distance } else { -n.distance })
     };
-    // Signed offsets of the vertices and of each face's samples (three edge midpoints
-    // and the centroid), computed once.
+    // Signed offsets of the vertices, the edge midpoints (each shared by two faces, so
+    // queried once) and the face centroids, computed once.
     let at_vertex: Vec<Option<f64>> = (0..nv)
         .into_par_iter()
         .map(|v| if free[v] { signed(pos[v]) } else { None })
+        .collect();
+    let edges: Vec<(u32, u32)> = {
+        let mut e: Vec<(u32, u32)> = em.edges.keys().copied().collect();
+        e.sort_unstable();
+        e
+    };
+    let at_edge: std::collections::HashMap<(u32, u32), f64> = edges
+        .par_iter()
+        .filter_map(|&(a, b)| {
+            let s = signed((pos[a as usize] + pos[b as usize]) * 0.5)?;
+            Some(((a, b), s))
+        })
         .collect();
     let at_faces: Vec<(f64, f64)> = out
         .triangles
@@ -112,16 +124,14 @@ pub fn balance_to_input(
         .map(|t| {
             let (a, b, c) = (pos[t[0] as usize], pos[t[1] as usize], pos[t[2] as usize]);
             let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-            for x in [
-                (a + b) * 0.5,
-                (b + c) * 0.5,
-                (c + a) * 0.5,
-                (a + b + c) / 3.0,
-            ] {
-                if let Some(s) = signed(x) {
-                    lo = lo.min(s);
-                    hi = hi.max(s);
-                }
+            let centre = signed((a + b + c) / 3.0);
+            let mids = (0..3).map(|k| {
+                let (u, w) = (t[k], t[(k + 1) % 3]);
+                at_edge.get(&(u.min(w), u.max(w))).copied()
+            });
+            for s in mids.chain([centre]).flatten() {
+                lo = lo.min(s);
+                hi = hi.max(s);
             }
             (lo, hi)
         })
