@@ -9,6 +9,7 @@
 //! writes the raw extraction (the `raw` preset).
 
 use crate::components::{self, ComponentOptions, ComponentReport, Connectivity, KeepRule};
+use crate::decimate::balance::BalanceStats;
 use crate::decimate::{
     decimate_qem, decimate_schroeder, DecimationStats, QemOptions, SchroederOptions,
 };
@@ -1698,6 +1699,18 @@ fn post_process_shared(
                 target_faces: q.target_faces.unwrap_or(0),
                 max_error_mm: st.max_error_mm,
                 collapses: st.per_patch.iter().map(|(_, x)| x.collapses).sum(),
+                // The balancing of the interface patches this label holds.
+                balance: st
+                    .per_patch
+                    .iter()
+                    .filter(|(pair, _)| pair.contains(&s.label))
+                    .fold(Default::default(), |acc: BalanceStats, (_, x)| {
+                        BalanceStats {
+                            moved: acc.moved + x.balance.moved,
+                            undone: acc.undone + x.balance.undone,
+                            max_shift_mm: acc.max_shift_mm.max(x.balance.max_shift_mm),
+                        }
+                    }),
                 ..Default::default()
             }));
         }
