@@ -585,18 +585,24 @@ fn decimate_flag_reduces_faces_and_keeps_the_mesh_closed() {
     let out = dir.path().join("d.vtp");
     let rep = dir.path().join("d.json");
     let (o_s, r_s) = (out.to_str().unwrap(), rep.to_str().unwrap());
-    let o = medsurf(&[
-        "run",
-        "phantom:sphere",
-        "-o",
-        o_s,
-        "--report",
-        r_s,
-        "--decimate",
-        "0.9",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let s = &report(&rep)["surfaces"][0];
+    // `run phantom:sphere --decimate 0.9` plus `extra`; the report's first surface.
+    let run_sphere = |extra: &[&str]| {
+        let mut args = vec![
+            "run",
+            "phantom:sphere",
+            "-o",
+            o_s,
+            "--report",
+            r_s,
+            "--decimate",
+            "0.9",
+        ];
+        args.extend_from_slice(extra);
+        let o = medsurf(&args);
+        assert!(o.status.success(), "{extra:?}: {}", stderr(&o));
+        report(&rep)["surfaces"][0].clone()
+    };
+    let s = run_sphere(&[]);
     let d = &s["decimation"];
     let (before, after) = (
         d["faces_before"].as_u64().unwrap(),
@@ -612,37 +618,11 @@ fn decimate_flag_reduces_faces_and_keeps_the_mesh_closed() {
     // when asked.
     assert!(d["balance"]["moved"].as_u64().unwrap() > 0, "{d}");
     for extra in [["--smooth", "none"], ["--qem-balance", "false"]] {
-        let o = medsurf(&[
-            "run",
-            "phantom:sphere",
-            "-o",
-            o_s,
-            "--report",
-            r_s,
-            "--decimate",
-            "0.9",
-            extra[0],
-            extra[1],
-        ]);
-        assert!(o.status.success(), "{}", stderr(&o));
-        let d = &report(&rep)["surfaces"][0]["decimation"];
+        let d = &run_sphere(&extra)["decimation"];
         assert_eq!(d["balance"]["moved"], 0, "{extra:?}: {d}");
     }
     // Forced into 1 024-face regions from the command line: the report says so.
-    let o = medsurf(&[
-        "run",
-        "phantom:sphere",
-        "-o",
-        o_s,
-        "--report",
-        r_s,
-        "--decimate",
-        "0.9",
-        "--qem-region-faces",
-        "1024",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let s = &report(&rep)["surfaces"][0];
+    let s = run_sphere(&["--qem-region-faces", "1024"]);
     assert!(s["decimation"]["regions"].as_u64().unwrap() >= 8, "{s}");
     assert_eq!(s["closed"], true);
     assert_eq!(s["manifold"], true);

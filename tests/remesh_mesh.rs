@@ -222,41 +222,7 @@ fn a_four_way_junction_gets_triangles_and_the_rest_is_remeshed() {
     // triangles from its smoothed patch (cut short of the four tube rings, coarsened to
     // the target edge, zipped to the rings), with a report entry; the tubes and caps are
     // still quads and the whole mesh closed, manifold, oriented and near the truth.
-    let text = r#"
-name = "vessel-cross"
-description = "trunk r 3 and three children r 2.5 from one point"
-[grid]
-spacing = [0.5, 0.5, 0.5]
-fit_margin = 4.0
-[[labels]]
-value = 1
-name = "vessels"
-[[shapes]]
-kind = "capsule"
-label = 1
-a = [0.0, 0.0, -18.0]
-b = [0.0, 0.0, 0.0]
-radius = 3.0
-[[shapes]]
-kind = "capsule"
-label = 1
-a = [0.0, 0.0, 0.0]
-b = [14.0, 0.0, 9.0]
-radius = 2.5
-[[shapes]]
-kind = "capsule"
-label = 1
-a = [0.0, 0.0, 0.0]
-b = [-7.0, 12.0, 9.0]
-radius = 2.5
-[[shapes]]
-kind = "capsule"
-label = 1
-a = [0.0, 0.0, 0.0]
-b = [-7.0, -12.0, 9.0]
-radius = 2.5
-"#;
-    let ph = phantom::from_toml(text, "vessel-cross").unwrap();
+    let ph = phantom::load("vessel-cross").unwrap();
     let mask = ph.voxelise().mask_of(1);
     let surf = vessels_smoothed(&marching_cubes(&mask, &McOptions::default()));
     let (pm, rep) = remesh_tubes(&mask, &surf, &TubeMeshOptions::default());

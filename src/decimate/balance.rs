@@ -11,7 +11,9 @@
 //! distances (to the input surface) of itself and of the sample points of its faces
 //! (edge midpoints and centroids) centres that range on the input: on a convex part the
 //! vertex goes about half a sag outside and its faces' interiors half a sag inside, so
-//! the worst deviation roughly halves and the volume lost to the sag comes back. This
+//! the worst deviation drops and most of the volume lost to the sag comes back (smoothed
+//! sphere / vessel tree at 90 %: 0.101 → 0.083 / 0.126 → 0.093 mm, volume change
+//! −0.26 → −0.15 % / −0.58 → −0.15 %; tests/decimate_qem.rs). This
 //! is the L∞ counterpart of the quadric (L2) placement, evaluated against the input
 //! instead of the accumulated planes; the same balancing places the remesher's
 //! vertices (`remesh::snap`). One Jacobi pass (all vertices from the same positions).
@@ -20,8 +22,8 @@
 //!
 //! Distances in the mesh's units (mm), signed by the input face normal at the closest
 //! point (outside positive). Protected vertices (`fixed`), boundary vertices (edges with
-//! one face), vertices of non-manifold edges and non-manifold vertices never move. A vertex moves at most a tenth of its shortest incident
-//! edge; a move that would turn any incident face's normal by more than
+//! one face), vertices of non-manifold edges and non-manifold vertices never move. A
+//! vertex moves at most a tenth of its shortest incident edge; a move that would turn any incident face's normal by more than
 //! `max_normal_change_deg` (measured with the neighbours' moves applied) is undone,
 //! until none does, so no face flips. Connectivity is untouched: closed stays closed,
 //! manifold stays manifold. Deterministic (parallel queries, order kept).
@@ -62,7 +64,7 @@ pub fn balance_to_input(
         return stats;
     }
     let pos: Vec<DVec3> = out.positions.iter().map(|p| p.as_dvec3()).collect();
-    // Free vertices: not fixed, not on a boundary edge.
+    // Free vertices: not fixed, not on a boundary or non-manifold edge.
     let mut free: Vec<bool> = (0..nv)
         .map(|v| !fixed.get(v).copied().unwrap_or(false))
         .collect();

@@ -5,7 +5,8 @@
 //!   Computer Graphics Proceedings, Annual Conference Series, pp. 209–216, ACM, 1997.
 //!
 //! - [`balance`]: chord balancing of QEM's output against its input (a minimax vertex
-//!   refinement along the normals, on by default, `QemOptions::balance`).
+//!   refinement along the normals; `QemOptions::balance`, off by default, on in the
+//!   pipeline after smoothing).
 //!
 //! - [`schroeder`]: vertex decimation after W. J. Schroeder, J. A. Zarge and
 //!   W. E. Lorensen, "Decimation of Triangle Meshes", Computer Graphics (Proceedings of

@@ -86,6 +86,10 @@ const BUILTIN: &[(&str, &str)] = &[
         include_str!("../../phantoms/vessel-tree.toml"),
     ),
     ("vessel-y", include_str!("../../phantoms/vessel-y.toml")),
+    (
+        "vessel-cross",
+        include_str!("../../phantoms/vessel-cross.toml"),
+    ),
     ("blobs-256", include_str!("../../phantoms/blobs-256.toml")),
     ("blobs-512", include_str!("../../phantoms/blobs-512.toml")),
     ("islands", include_str!("../../phantoms/islands.toml")),

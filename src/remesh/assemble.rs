@@ -390,40 +390,23 @@ impl RingPlane {
 /// ring's part of the patch boundary is cut away; triangles crossing the plane are split
 /// on it (new vertices shared per edge, an end on the plane reused); vertices within a
 /// tenth of `margin` of the plane next to the cut are first moved onto it (no slivers).
-/// Returns compact positions and triangles (orientation kept), the largest
-/// edge-connected piece only.
-fn clip_to_rings(
-    surface: &Mesh,
-    tris: &[[u32; 3]],
-    rings: &[RingPlane],
-    margin: f64,
-) -> (Vec<DVec3>, Vec<[u32; 3]>) {
-    let mut pos: Vec<DVec3> = Vec::new();
-    let mut local: HashMap<u32, u32> = HashMap::new();
-    let mut cur: Vec<[u32; 3]> = tris
-        .iter()
-        .map(|t| {
-            t.map(|v| {
-                *local.entry(v).or_insert_with(|| {
-                    pos.push(surface.positions[v as usize].as_dvec3());
-                    (pos.len() - 1) as u32
-                })
-            })
-        })
-        .collect();
+/// Returns the largest connected piece (orientation kept, compact vertices).
+fn clip_to_rings(surface: &Mesh, tris: &[[u32; 3]], rings: &[RingPlane], margin: f64) -> Mesh {
+    let mut patch = Mesh {
+        positions: surface.positions.clone(),
+        triangles: tris.to_vec(),
+        ..Default::default()
+    };
+    patch.remove_unused_vertices();
+    let mut pos: Vec<DVec3> = patch.positions.iter().map(|p| p.as_dvec3()).collect();
     // Each plane goes deeper than the patch's own boundary near that ring (the
     // decomposition cut wobbles about the ring), so the whole loop is the plane's.
-    let mut count: HashMap<(u32, u32), i32> = HashMap::new();
-    for t in &cur {
-        for k in 0..3 {
-            let (a, b) = (t[k], t[(k + 1) % 3]);
-            *count.entry((a.min(b), a.max(b))).or_default() += 1;
-        }
-    }
+    let em = crate::mesh::EdgeMap::new(&patch);
+    let mut cur = patch.triangles;
     let mut depth = vec![margin; rings.len()];
     let mut seeds: Vec<Vec<u32>> = vec![Vec::new(); rings.len()];
-    for (&(a, b), &c) in &count {
-        if c != 1 {
+    for (&(a, b), fs) in &em.edges {
+        if fs.len() != 1 {
             continue;
         }
         for v in [a, b] {
@@ -531,79 +514,35 @@ fn clip_to_rings(
         }
         cur = next;
     }
-    // Largest edge-connected piece (union-find over shared edges).
-    let mut parent: Vec<usize> = (0..cur.len()).collect();
-    fn find(parent: &mut [usize], mut x: usize) -> usize {
-        while parent[x] != x {
-            parent[x] = parent[parent[x]];
-            x = parent[x];
-        }
-        x
-    }
-    let mut by_edge: HashMap<(u32, u32), usize> = HashMap::new();
-    for (f, t) in cur.iter().enumerate() {
-        for k in 0..3 {
-            let (a, b) = (t[k], t[(k + 1) % 3]);
-            if let Some(g) = by_edge.insert((a.min(b), a.max(b)), f) {
-                let (ra, rb) = (find(&mut parent, f), find(&mut parent, g));
-                parent[ra] = rb;
-            }
-        }
-    }
-    let mut size: HashMap<usize, usize> = HashMap::new();
-    for f in 0..cur.len() {
-        *size.entry(find(&mut parent, f)).or_default() += 1;
-    }
-    let root = size
-        .iter()
-        .max_by_key(|(&r, &n)| (n, std::cmp::Reverse(r)))
-        .map(|(&r, _)| r);
-    let kept: Vec<[u32; 3]> = (0..cur.len())
-        .filter(|&f| Some(find(&mut parent, f)) == root)
-        .map(|f| cur[f])
-        .collect();
-    // Compact the positions to the vertices used.
-    let mut map: HashMap<u32, u32> = HashMap::new();
-    let mut out_pos = Vec::new();
-    let out_tris = kept
-        .iter()
-        .map(|t| {
-            t.map(|v| {
-                *map.entry(v).or_insert_with(|| {
-                    out_pos.push(pos[v as usize]);
-                    (out_pos.len() - 1) as u32
-                })
-            })
-        })
-        .collect();
-    (out_pos, out_tris)
+    let cut = Mesh {
+        positions: pos.iter().map(|p| p.as_vec3()).collect(),
+        triangles: cur,
+        ..Default::default()
+    };
+    // Largest piece (the first of equal size).
+    surface_components(&cut)
+        .into_iter()
+        .rev()
+        .max_by_key(|m| m.num_faces())
+        .unwrap_or_default()
 }
 
 /// The kept junction patch (smoothed-surface triangles, ≈ voxel size) decimated by
 /// quadric edge collapse to about the triangle count of equilateral triangles of the
 /// target `edge` over its area, boundary free to coarsen along itself (the boundary
 /// quadrics keep the loops on their planes), so the junction matches the tubes' size.
-fn coarsen_patch(pos: Vec<DVec3>, tris: Vec<[u32; 3]>, edge: f64) -> (Vec<DVec3>, Vec<[u32; 3]>) {
-    let mesh = Mesh {
-        positions: pos.iter().map(|p| p.as_vec3()).collect(),
-        triangles: tris,
-        ..Default::default()
-    };
+fn coarsen_patch(mesh: Mesh, edge: f64) -> Mesh {
     let area = metrics::area(&mesh);
     let target = (area / (0.25 * 3f64.sqrt() * edge * edge)).ceil() as usize;
     if target >= mesh.num_faces() {
-        return (pos, mesh.triangles);
+        return mesh;
     }
     let opts = crate::decimate::QemOptions {
         target_faces: Some(target),
         region_faces: 0,
         ..Default::default()
     };
-    let (out, _) = crate::decimate::decimate_qem(&mesh, &opts);
-    (
-        out.positions.iter().map(|p| p.as_dvec3()).collect(),
-        out.triangles,
-    )
+    crate::decimate::decimate_qem(&mesh, &opts).0
 }
 
 /// Angle parameter of a closed loop about a ring's axis, in turns (entry i at vertex i,
@@ -844,12 +783,12 @@ pub fn assemble(
             .iter()
             .map(|&(b, e)| RingPlane::new(&pm, &rings[b][e], graph.nodes[node].position))
             .collect();
-        let (cut_pos, tris) = clip_to_rings(surface, &tris, &ring_planes, 0.5 * edge);
-        if tris.is_empty() {
+        let patch = clip_to_rings(surface, &tris, &ring_planes, 0.5 * edge);
+        if patch.triangles.is_empty() {
             return Err(format!("junction {j} has an empty patch"));
         }
-        let (cut_pos, tris) = coarsen_patch(cut_pos, tris, edge);
-        let loops = boundary_loops(&tris)?;
+        let patch = coarsen_patch(patch, edge);
+        let loops = boundary_loops(&patch.triangles)?;
         if loops.len() != ends.len() {
             return Err(format!(
                 "junction {j}: {} boundary loops for {} incident tubes",
@@ -858,10 +797,10 @@ pub fn assemble(
             ));
         }
         let first = pm.positions.len() as u32;
-        pm.positions.extend(cut_pos.iter().map(|p| p.as_vec3()));
+        pm.positions.extend(&patch.positions);
         // Placed like a layout junction's vertices (the finer reference near crotches).
         junction_vertices.extend(first..pm.positions.len() as u32);
-        for t in &tris {
+        for t in &patch.triangles {
             pm.push_face(&t.map(|v| first + v));
             region.push(id as i32);
         }
