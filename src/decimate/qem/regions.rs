@@ -5,8 +5,8 @@
 //! neighbourhood is a cache miss. Splitting the surface into regions that fit in cache
 //! and decimating them independently with their shared borders frozen (the usual
 //! partition scheme of parallel simplification) makes each region's loop more
-//! cache-resident and lets the regions run on all cores; a global run in strict cost
-//! order then finishes.
+//! cache-resident and lets the regions run on all cores; a second phase on crossing cuts
+//! and a short global run in strict cost order then finish.
 //!
 //! # Method
 //!
@@ -28,17 +28,26 @@
 //!    the error even across regions, as one global cost order would (with per-region
 //!    counts the vessel-tree test's largest collapse error rose from 0.17 to 0.46 mm). No
 //!    region goes below its share of the target, or past `max_error_mm`.
-//! 4. **Global run**: the surviving faces (in input order) form one mesh; every vertex
-//!    carries the quadric and area vector it accumulated (a border vertex the sum over its
-//!    regions), and one ordinary run in global cost order, the borders no longer frozen,
-//!    decimates to the target.
+//! 4. **Stitch**: the surviving faces (in input order) form one mesh; every vertex
+//!    carries the quadric and area vector it accumulated (a border vertex the sum over
+//!    its regions).
+//! 5. **Second phase**: steps 1–4 again on the stitched mesh (quadrics carried, no new
+//!    boundary penalties), partitioned in a rotated frame so that its cuts cross the first
+//!    phase's frozen strips instead of running along them; its rounds resume the cost
+//!    order at the first phase's last cap and stop at [`SECOND_KEEP`] × the target. The
+//!    strips the first phase left at full density are coarsened here in parallel, which
+//!    was the serial global run's main work (skipped when the stitched mesh is no larger
+//!    than two regions).
+//! 6. **Global run**: one ordinary run in global cost order on what is left, the
+//!    borders no longer frozen, decimates to the target (on blobs-256 it has about 2 %
+//!    of the target left to remove).
 //!
 //! The output depends on the input and the options only, not on the number of threads.
 //! It differs from the single-run output (a different collapse order) but keeps the same
 //! contract: closed stays closed, no non-manifold edge or vertex appears, χ is kept,
 //! protected vertices stay, attributes are carried. Accuracy (tests/decimate_qem.rs): on
 //! the 0.86 M-face blob surface the distances to the input are within 5 % of the single
-//! run's; on the smoothed phantoms cut into 2 048-face regions, within the single run's
+//! run's (two-sided max 1.054 / 0.942 mm against 1.199 / 0.963, means 0.6 % above); on the smoothed phantoms cut into 2 048-face regions, within the single run's
 //! bounds; raw MC phantoms cut that small (7–10 % of the vertices on a border) come out
 //! up to 14 % worse at the worst point (docs/decimate.md).
 
@@ -52,6 +61,11 @@ use rayon::prelude::*;
 /// target; the global run removes the rest, the region borders included, in strict cost
 /// order. 2 leaves the global run about a fifth of the input at 90 % reduction.
 pub const REGION_KEEP: f64 = 2.0;
+
+/// The second region phase (cuts in a rotated frame, crossing the first phase's) stops
+/// when the regions keep this many times the target; the global run then has only the
+/// second phase's strips left to settle.
+pub const SECOND_KEEP: f64 = 1.02;
 
 /// Key of the undirected edge (a, b).
 fn key(a: u32, b: u32) -> u64 {
@@ -71,8 +85,11 @@ struct RegionOut {
 impl<'a, 'f> Region<'a, 'f> {
     /// The region's faces as a sub-mesh (vertices in input order), the border frozen,
     /// the heap filled.
+    #[allow(clippy::too_many_arguments)]
     fn new(
         mesh: &Mesh,
+        carry: Option<(&[Quadric], &[DVec3])>,
+        protected: &[bool],
         opts: &'a QemOptions,
         faces: &'f [u32],
         border: &[bool],
@@ -99,15 +116,15 @@ impl<'a, 'f> Region<'a, 'f> {
             border[a as usize] && border[b as usize] && cut.binary_search(&key(a, b)).is_ok()
         };
         let start = Start {
-            fixed: verts
-                .iter()
-                .map(|&w| opts.protected.get(w as usize).copied().unwrap_or(false))
-                .collect(),
+            fixed: verts.iter().map(|&w| protected[w as usize]).collect(),
             frozen: verts.iter().map(|&w| border[w as usize]).collect(),
-            carry: None,
+            carry: carry.map(|(q, a)| Carry {
+                quadric: verts.iter().map(|&w| q[w as usize]).collect(),
+                refn: verts.iter().map(|&w| a[w as usize]).collect(),
+            }),
             is_cut: Some(&is_cut),
         };
-        let floor = ((faces.len() as f64 * keep).round() as usize).min(faces.len());
+        let floor = ((faces.len() as f64 * keep).ceil() as usize + 1).min(faces.len());
         let (st, stats) = setup(&sub, opts, floor, start);
         let mut r = Region {
             faces,
@@ -171,8 +188,107 @@ pub(super) fn decimate_in_regions(
 ) -> (Mesh, QemStats) {
     let nv = mesh.num_vertices();
     let nf = mesh.num_faces();
+    let protected: Vec<bool> = (0..nv)
+        .map(|i| opts.protected.get(i).copied().unwrap_or(false))
+        .collect();
+    let mut acc = QemStats::default();
+    let first = region_phase(
+        mesh,
+        None,
+        &protected,
+        opts,
+        target,
+        REGION_KEEP,
+        Frame::Axes,
+        0.0,
+        &mut acc,
+    );
+    // The second phase coarsens the first one's frozen strips in parallel (its cuts
+    // cross them); it resumes the cost order at the first phase's last cap.
+    let last = if first.mesh.num_faces() > 2 * opts.region_faces
+        && first.mesh.num_faces() as f64 > SECOND_KEEP * target as f64
+    {
+        let carry = (&first.quadric[..], &first.refn[..]);
+        let cap0 = 0.5 * first.cap;
+        let (m, p) = (&first.mesh, &first.protected[..]);
+        region_phase(
+            m,
+            Some(carry),
+            p,
+            opts,
+            target,
+            SECOND_KEEP,
+            Frame::Rotated,
+            cap0,
+            &mut acc,
+        )
+    } else {
+        first
+    };
+    let start = Start {
+        fixed: last.protected,
+        frozen: Vec::new(),
+        carry: Some(Carry {
+            quadric: last.quadric,
+            refn: last.refn,
+        }),
+        is_cut: None,
+    };
+    let (st, mut stats) = run(&last.mesh, opts, target, start);
+    let out = build_output(&last.mesh, &st);
+    stats.faces_before = nf;
+    stats.vertices_before = nv;
+    stats.faces_after = out.num_faces();
+    stats.vertices_after = out.num_vertices();
+    stats.regions = acc.regions;
+    stats.collapses += acc.collapses;
+    stats.max_error_mm = stats.max_error_mm.max(acc.max_error_mm);
+    stats.rejected_link += acc.rejected_link;
+    stats.rejected_flip += acc.rejected_flip;
+    stats.rejected_quality += acc.rejected_quality;
+    stats.rejected_protected += acc.rejected_protected;
+    (out, stats)
+}
+
+/// How a phase's partition is oriented.
+#[derive(Clone, Copy)]
+enum Frame {
+    /// Bisection along the coordinate axes.
+    Axes,
+    /// Bisection in a rotated frame, so the cuts cross the first phase's cuts.
+    Rotated,
+}
+
+/// What a region phase hands on: the surviving mesh (attributes carried), the quadrics
+/// and area vectors its vertices accumulated, which of them are protected, and the last
+/// cost cap used.
+struct PhaseOut {
+    mesh: Mesh,
+    quadric: Vec<Quadric>,
+    refn: Vec<DVec3>,
+    protected: Vec<bool>,
+    cap: f64,
+}
+
+/// One region phase: partition, freeze the borders, decimate the regions in rounds under
+/// a common doubling cost cap (starting above `cap0`) until they keep `keep` × `target`
+/// faces together, stitch. Statistics are added to `acc`.
+#[allow(clippy::too_many_arguments)]
+fn region_phase(
+    mesh: &Mesh,
+    carry: Option<(&[Quadric], &[DVec3])>,
+    protected: &[bool],
+    opts: &QemOptions,
+    target: usize,
+    keep_factor: f64,
+    frame: Frame,
+    cap0: f64,
+    acc: &mut QemStats,
+) -> PhaseOut {
+    let nv = mesh.num_vertices();
+    let nf = mesh.num_faces();
     let keep = target as f64 / nf.max(1) as f64;
-    let parts = partition(mesh, opts.region_faces.max(1));
+    let parts = partition(mesh, opts.region_faces.max(1), frame);
     // Border vertices: used by faces of more than one region.
     let mut vreg = vec![NONE; nv];
     let mut border = vec![false; nv];
@@ -214,14 +330,14 @@ pub(super) fn decimate_in_regions(
     drop(bb);
     let mut regions: Vec<Region> = parts
         .par_iter()
-        .map(|faces| Region::new(mesh, opts, faces, border, &cut, keep))
+        .map(|faces| Region::new(mesh, carry, protected, opts, faces, border, &cut, keep))
         .collect();
     // Rounds under a common cost cap, doubled each round (and raised to the cheapest
     // remaining candidate, so every round makes progress), until the regions together
-    // are down to REGION_KEEP × target faces: every region then spent about the same
+    // are down to `keep_factor` × target faces: every region then spent about the same
     // error, as the global cost order would.
-    let goal = (REGION_KEEP * target as f64).round() as usize;
-    let mut cap = 0.0f64;
+    let goal = (keep_factor * target as f64).round() as usize;
+    let mut cap = cap0;
     for _round in 0..200 {
         let cheapest = regions
             .iter()
@@ -243,7 +359,7 @@ pub(super) fn decimate_in_regions(
         }
     }
     let outs: Vec<RegionOut> = regions.into_par_iter().map(Region::finish).collect();
-    // The global mesh: used vertices in input order, surviving faces in input order.
+    // The stitched mesh: used vertices in input order, surviving faces in input order.
     let mut ids: Vec<u32> = outs
         .iter()
         .flat_map(|o| o.verts.iter().map(|v| v.0))
@@ -281,47 +397,41 @@ pub(super) fn decimate_in_regions(
         point_data,
         cell_data,
     };
-    drop((faces, vmap, pos));
-    let fixed = old_v
-        .iter()
-        .map(|&w| opts.protected.get(w).copied().unwrap_or(false))
-        .collect();
-    let start = Start {
-        fixed,
-        frozen: Vec::new(),
-        carry: Some(Carry { quadric, refn }),
-        is_cut: None,
-    };
-    let (st, mut stats) = run(&stitched, opts, target, start);
-    let out = build_output(&stitched, &st);
-    stats.faces_before = nf;
-    stats.vertices_before = nv;
-    stats.faces_after = out.num_faces();
-    stats.vertices_after = out.num_vertices();
-    stats.regions = parts.len();
+    let protected = old_v.iter().map(|&w| protected[w]).collect();
+    acc.regions += parts.len();
     for o in &outs {
         let s = &o.stats;
-        stats.collapses += s.collapses;
-        stats.max_error_mm = stats.max_error_mm.max(s.max_error_mm);
-        stats.rejected_link += s.rejected_link;
-        stats.rejected_flip += s.rejected_flip;
-        stats.rejected_quality += s.rejected_quality;
-        stats.rejected_protected += s.rejected_protected;
+        acc.collapses += s.collapses;
+        acc.max_error_mm = acc.max_error_mm.max(s.max_error_mm);
+        acc.rejected_link += s.rejected_link;
+        acc.rejected_flip += s.rejected_flip;
+        acc.rejected_quality += s.rejected_quality;
+        acc.rejected_protected += s.rejected_protected;
     }
-    (out, stats)
+    PhaseOut {
+        mesh: stitched,
+        quadric,
+        refn,
+        protected,
+        cap,
+    }
 }
 
 /// Face indices per region, each list ascending; regions of at most `max` faces by
 /// recursive median bisection of the face centroids.
-fn partition(mesh: &Mesh, max: usize) -> Vec<Vec<u32>> {
+fn partition(mesh: &Mesh, max: usize, frame: Frame) -> Vec<Vec<u32>> {
+    let rot = match frame {
+        Frame::Axes => glam::Mat3::IDENTITY,
+        Frame::Rotated => glam::Mat3::from_axis_angle(Vec3::ONE.normalize(), 0.6),
+    };
     let cent: Vec<Vec3> = mesh
         .triangles
         .par_iter()
         .map(|t| {
-            (mesh.positions[t[0] as usize]
+            rot * ((mesh.positions[t[0] as usize]
                 + mesh.positions[t[1] as usize]
                 + mesh.positions[t[2] as usize])
-                / 3.0
+                / 3.0)
         })
         .collect();
     let mut ids: Vec<u32> = (0..mesh.num_faces() as u32).collect();
