@@ -215,13 +215,148 @@ fn a_blob_next_to_a_tree_falls_back_alone() {
     );
 }
 
+/// Faces, quads and mean |angle − 90°| over the quads of the faces whose `region` id is
+/// in `ids` (junctions are numbered after the tubes, caps after the junctions).
+fn junction_quads(
+    pm: &medsurf::poly_mesh::PolyMesh,
+    ids: std::ops::Range<i32>,
+) -> (usize, usize, f64) {
+    let region = match pm.cell_data.iter().find(|(n, _)| n == "region") {
+        Some((_, medsurf::mesh::Attribute::I32(r))) => r.clone(),
+        _ => panic!("no region array"),
+    };
+    let (mut faces, mut quads, mut dev, mut corners) = (0, 0, 0.0, 0);
+    for (f, r) in region.iter().enumerate() {
+        if !ids.contains(r) {
+            continue;
+        }
+        faces += 1;
+        if pm.face(f).len() == 4 {
+            quads += 1;
+            for a in pm.corner_angles(f) {
+                dev += (a - 90.0).abs();
+                corners += 1;
+            }
+        }
+    }
+    (faces, quads, dev / corners.max(1) as f64)
+}
+
 #[test]
-fn a_four_way_junction_gets_triangles_and_the_rest_is_remeshed() {
-    // A trunk and three children leaving one point: one junction of degree 4, which has
-    // no quad layout (only three-way junctions do). The junction is meshed with
-    // triangles from its smoothed patch (cut short of the four tube rings, coarsened to
-    // the target edge, zipped to the rings), with a report entry; the tubes and caps are
-    // still quads and the whole mesh closed, manifold, oriented and near the truth.
+fn a_flat_four_way_junction_gets_the_fan_layout() {
+    // A "plus": trunk and three children in one plane (y = 0) at right angles. The hull
+    // of the branch directions is flat, so the junction is laid out as a fan around the
+    // plane's normal (front and back pole, four sheets: the pants with four legs).
+    let cross = include_str!("../phantoms/vessel-cross.toml");
+    let text = cross
+        .replace("b = [14.0, 0.0, 9.0]", "b = [15.0, 0.0, 0.0]")
+        .replace("b = [-7.0, 12.0, 9.0]", "b = [-15.0, 0.0, 0.0]")
+        .replace("b = [-7.0, -12.0, 9.0]", "b = [0.0, 0.0, 16.0]");
+    assert_ne!(text, cross);
+    let ph = phantom::from_toml(&text, "flat-cross").unwrap();
+    let mask = ph.voxelise().mask_of(1);
+    let surf = vessels_smoothed(&marching_cubes(&mask, &McOptions::default()));
+    let (pm, rep) = remesh_tubes(&mask, &surf, &TubeMeshOptions::default());
+    eprintln!("{rep:?}");
+    assert_eq!(rep.fallback, None, "the tree was remeshed");
+    assert!(rep.component_fallbacks.is_empty(), "{rep:?}");
+    assert_eq!((rep.tubes, rep.junctions, rep.caps), (4, 1, 4), "{rep:?}");
+    assert!(rep.junction_fallbacks.is_empty(), "{rep:?}");
+    assert!(rep.closed && rep.manifold && rep.oriented, "{rep:?}");
+    let tri = triangulate(&pm);
+    let topo = metrics::topology(&tri);
+    assert_eq!((topo.components, topo.euler), (1, 2), "{topo:?}");
+    let (m2t, t2m) = truth_distances(&ph, 1, &tri);
+    let (s2t, st2m) = truth_distances(&ph, 1, &surf);
+    let (jf, jq, jdev) = junction_quads(&pm, rep.tubes as i32..(rep.tubes + rep.junctions) as i32);
+    let (amin, amax) = quad_angle_range(&pm);
+    eprintln!(
+        "flat cross: faces {}, quads {} ({:.1} %), junction {jq}/{jf} quads, mean |a − 90°| \
+         {jdev:.1}°, quad angles {amin:.1}..{amax:.1}°; Hausdorff to truth {:.3} mm \
+         (mesh→truth {:.3}, truth→mesh {:.3}); smoothed surface {:.3} mm",
+        rep.faces,
+        rep.quads,
+        100.0 * rep.quad_share(),
+        m2t.max.max(t2m.max),
+        m2t.max,
+        t2m.max,
+        s2t.max.max(st2m.max)
+    );
+    // Measured: 312 faces, 310 quads (99.4 %; the junction 68 of 70, mean |a − 90°|
+    // 13.3°), quad angles 41.3–134.4°, Hausdorff to the truth 0.359 mm at the four
+    // right-angled crotches (the smoothed surface 0.345 mm); share and angles asserted
+    // with the issue's bounds, the distance rounded up.
+    assert!(rep.quad_share() >= 0.95, "{rep:?}");
+    assert!(amin >= 30.0 && amax <= 150.0, "quad angles {amin}..{amax}");
+    assert!(m2t.max.max(t2m.max) <= 0.37, "{m2t:?} {t2m:?}");
+}
+
+/// Smallest and largest quad corner angle, degrees.
+fn quad_angle_range(pm: &medsurf::poly_mesh::PolyMesh) -> (f64, f64) {
+    let (mut amin, mut amax) = (180.0f64, 0.0f64);
+    for f in (0..pm.num_faces()).filter(|&f| pm.face(f).len() == 4) {
+        for a in pm.corner_angles(f) {
+            amin = amin.min(a);
+            amax = amax.max(a);
+        }
+    }
+    (amin, amax)
+}
+
+#[test]
+fn with_the_layouts_off_junctions_get_triangle_patches() {
+    // The retry after a layout that folds: every junction meshed with triangles from its
+    // smoothed patch (cut short of the rings, coarsened, zipped), the mesh still closed,
+    // manifold and oriented; on the four-way cross and on the Y.
+    use medsurf::remesh::assemble::assemble;
+    use medsurf::remesh::centreline::centreline_graph;
+    use medsurf::remesh::decompose::decompose;
+    use medsurf::remesh::distance_transform::distance_to_background;
+    use medsurf::remesh::skeleton::{prune_spurs, skeletonize};
+    for (name, junctions) in [("vessel-cross", 1), ("vessel-y", 1)] {
+        let ph = phantom::load(name).unwrap();
+        let mask = ph.voxelise().mask_of(1);
+        let surf = vessels_smoothed(&marching_cubes(&mask, &McOptions::default()));
+        let o = TubeMeshOptions::default();
+        let dist = distance_to_background(&mask);
+        let mut skel = skeletonize(&mask);
+        prune_spurs(&mut skel, &dist, &o.prune);
+        let graph = centreline_graph(&skel, &dist, &o.centreline);
+        let dec = decompose(&surf, &graph, &o.tubes.decompose);
+        let (pm, parts) = assemble(&surf, &dec, &graph, &o.tubes, &o.relax, None, false)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(parts.junctions, junctions, "{name}");
+        assert_eq!(
+            parts.junction_fallbacks.len(),
+            junctions,
+            "{name}: {parts:?}"
+        );
+        assert!(parts.junction_fallbacks[0].contains("meshed with triangles"));
+        let tri = triangulate(&pm);
+        let topo = metrics::topology(&tri);
+        assert!(topo.closed() && topo.manifold(), "{name}: {topo:?}");
+        assert_eq!(topo.inconsistent_edges, 0, "{name}");
+        assert_eq!((topo.components, topo.euler), (1, 2), "{name}: {topo:?}");
+        let (m2t, t2m) = truth_distances(&ph, 1, &tri);
+        let (jf, jq, _) = junction_quads(
+            &pm,
+            parts.tubes as i32..(parts.tubes + parts.junctions) as i32,
+        );
+        eprintln!(
+            "{name}, layouts off: {} faces, junction {jq}/{jf} quads, Hausdorff to truth {:.3} mm",
+            pm.num_faces(),
+            m2t.max.max(t2m.max)
+        );
+        assert!(m2t.max.max(t2m.max) <= 0.6, "{name}: {m2t:?} {t2m:?}");
+    }
+}
+
+#[test]
+fn a_four_way_junction_gets_the_hull_layout() {
+    // A trunk and three children leaving one point: one junction of degree 4, meshed by
+    // the hull layout (the convex hull of the four branch directions is a tetrahedron:
+    // six quad sheets meeting at four poles), no junction fallback; tubes and caps quads,
+    // the whole mesh closed, manifold, oriented and near the truth.
     let ph = phantom::load("vessel-cross").unwrap();
     let mask = ph.voxelise().mask_of(1);
     let surf = vessels_smoothed(&marching_cubes(&mask, &McOptions::default()));
@@ -230,11 +365,7 @@ fn a_four_way_junction_gets_triangles_and_the_rest_is_remeshed() {
     assert_eq!(rep.fallback, None, "the tree was remeshed");
     assert!(rep.component_fallbacks.is_empty(), "{rep:?}");
     assert_eq!((rep.tubes, rep.junctions, rep.caps), (4, 1, 4), "{rep:?}");
-    assert_eq!(rep.junction_fallbacks.len(), 1, "{rep:?}");
-    assert!(
-        rep.junction_fallbacks[0].contains("meshed with triangles"),
-        "{rep:?}"
-    );
+    assert!(rep.junction_fallbacks.is_empty(), "{rep:?}");
     assert!(rep.closed && rep.manifold && rep.oriented, "{rep:?}");
     let tri = triangulate(&pm);
     let topo = metrics::topology(&tri);
@@ -253,20 +384,17 @@ fn a_four_way_junction_gets_triangles_and_the_rest_is_remeshed() {
         t2m.max,
         s2t.max.max(st2m.max)
     );
-    // Measured 0.341 mm (the worst points on the junction's crotches and on the r 2.5
+    // Measured 0.338 mm (the worst points on the junction's crotches and on the r 2.5
     // caps with the default 1.9 mm edge, as on the Y), against 0.272 mm for the smoothed
     // triangle surface; asserted rounded up.
     assert!(m2t.max.max(t2m.max) <= 0.35, "{m2t:?} {t2m:?}");
-    // Tubes and caps are quads, the junction mostly triangles at the tubes' size: 381
-    // faces, 85.3 % quads measured (1 600 faces, 55.9 % before the coarsening).
-    assert!(rep.faces <= 450 && rep.quad_share() >= 0.85, "{rep:?}");
-    let (mut amin, mut amax) = (180.0f64, 0.0f64);
-    for f in (0..pm.num_faces()).filter(|&f| pm.face(f).len() == 4) {
-        for a in pm.corner_angles(f) {
-            amin = amin.min(a);
-            amax = amax.max(a);
-        }
-    }
-    eprintln!("quad angles {amin:.1}..{amax:.1}°");
+    // Measured 346 faces, 344 quads (99.4 %; with the triangle patch junction of before:
+    // 381 faces, 85.3 %); asserted with the issue's bounds.
+    assert!(rep.quad_share() >= 0.95, "{rep:?}");
+    let (jf, jq, jdev) = junction_quads(&pm, rep.tubes as i32..(rep.tubes + rep.junctions) as i32);
+    let (amin, amax) = quad_angle_range(&pm);
+    eprintln!(
+        "junction {jq}/{jf} quads, mean |a − 90°| {jdev:.1}°; quad angles {amin:.1}..{amax:.1}°"
+    );
     assert!(amin >= 30.0 && amax <= 150.0, "quad angles {amin}..{amax}");
 }

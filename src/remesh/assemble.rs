@@ -6,13 +6,17 @@
 //!
 //! - **Junctions**: a three-way junction is rebuilt from its three incident end rings
 //!   as three quad sheets ([`pants_layout`], triangles only where a sheet's two half
-//!   rings differ in vertex count). Any other junction (or a layout that degenerates)
-//!   is meshed from the junction patch of the smoothed triangle surface (from
+//!   rings differ in vertex count); a junction of four or more branches by one quad sheet
+//!   per edge of the convex hull of the branch directions, meeting at one pole per hull
+//!   face ([`hull_layout`]; a fan round the plane's normal when the branches lie near one
+//!   plane). A junction whose layout degenerates is meshed from the junction patch of the smoothed triangle surface (from
 //!   [`decompose`]): cut by a plane parallel to each incident ring, half an edge short of
 //!   it, decimated by quadric edge collapse to the target edge, each planar boundary loop
 //!   joined to the end ring of the matching tube by a triangle strip zipped by the angle
 //!   about the ring's axis (advance on the loop whose next vertex has the smaller angle);
-//!   it is listed in the report's `junction_fallbacks`.
+//!   it is listed in the report's `junction_fallbacks`. When the mesh with the layouts
+//!   fails (a fold that relaxation does not undo), the whole assembly is retried once
+//!   with every junction meshed that way, before the component falls back to triangles.
 //! - **Caps**: each tube end ring at a vessel end is closed by concentric rings of quads
 //!   (same vertex count as the ring) and, for an even ring, a quad grid at the tip (an
 //!   odd ring: a centre vertex with a triangle fan, paired into quads where they are well
@@ -39,12 +43,14 @@
 //!
 //! [`decompose`]: super::decompose::decompose
 //! [`pants_layout`]: super::pants_layout::pants_layout
+//! [`hull_layout`]: super::hull_layout::hull_layout
 //! [`relax_tangential`]: super::relax::relax_tangential
 //! [`place_on_reference`]: super::snap::place_on_reference
 
 use super::centreline::{centreline_graph, CentrelineGraph, CentrelineOptions, NodeKind};
 use super::decompose::{decompose, Decomposition};
 use super::distance_transform::distance_to_background;
+use super::hull_layout::hull_layout;
 use super::pants_layout::pants_layout;
 use super::relax::{relax_tangential, RelaxOptions};
 use super::skeleton::{prune_spurs, skeletonize, PruneOptions};
@@ -282,11 +288,31 @@ fn remesh_component(
     let snap = reference
         .as_ref()
         .map(|(t, j)| ([t, j.as_ref().unwrap_or(t)], &opts.snap));
-    let (pm, parts, fallback) =
-        match assemble(surface, &dec, &graph, &opts.tubes, &opts.relax, snap) {
-            Ok((pm, parts)) => (pm, parts, None),
-            Err(reason) => (triangles_as_poly(surface), Parts::default(), Some(reason)),
-        };
+    let run = |layouts: bool| {
+        assemble(
+            surface,
+            &dec,
+            &graph,
+            &opts.tubes,
+            &opts.relax,
+            snap,
+            layouts,
+        )
+    };
+    // A junction layout that folds sends the whole component to triangles; before
+    // that, the junctions get the triangle patch instead (if that was not what failed).
+    let (pm, parts, fallback) = match run(true) {
+        Ok((pm, parts)) => (pm, parts, None),
+        Err(reason) => match run(false) {
+            Ok((pm, mut parts)) if parts.junctions > 0 => {
+                for f in &mut parts.junction_fallbacks {
+                    *f = format!("{f} (the quad layouts gave: {reason})");
+                }
+                (pm, parts, None)
+            }
+            _ => (triangles_as_poly(surface), Parts::default(), Some(reason)),
+        },
+    };
     let topo = metrics::topology(&triangulate(&pm));
     let report = TubeMeshReport {
         faces: pm.num_faces(),
@@ -672,7 +698,9 @@ fn boundary_loops(tris: &[[u32; 3]]) -> Result<Vec<Vec<u32>>, String> {
 }
 
 /// Tubes, junctions and caps joined into one closed mesh; see the module docs. `Err`
-/// carries the reason the vessel cannot be meshed this way.
+/// carries the reason the vessel cannot be meshed this way. With `layouts` false every
+/// junction is meshed with triangles from its smoothed patch (the retry after a layout
+/// that folded).
 pub fn assemble(
     surface: &Mesh,
     dec: &Decomposition,
@@ -680,6 +708,7 @@ pub fn assemble(
     opts: &TubeOptions,
     relax: &RelaxOptions,
     reference: Option<([&MaskSurface; 2], &SnapOptions)>,
+    layouts: bool,
 ) -> Result<(PolyMesh, Parts), String> {
     if graph.loops > 0 {
         return Err(format!(
@@ -749,13 +778,23 @@ pub fn assemble(
             .collect();
         let ring_loops: Vec<Vec<u32>> = ends.iter().map(|&(b, e)| strip_order(b, e)).collect();
         let nv = pm.positions.len();
-        match pants_layout(
-            &mut pm,
-            &all_tris,
-            graph.nodes[node].position,
-            &ring_loops,
-            edge,
-        ) {
+        let layout = if ring_loops.len() == 3 {
+            pants_layout
+        } else {
+            hull_layout
+        };
+        let laid = if layouts {
+            layout(
+                &mut pm,
+                &all_tris,
+                graph.nodes[node].position,
+                &ring_loops,
+                edge,
+            )
+        } else {
+            Err("quad layout off".to_string())
+        };
+        match laid {
             Ok(pants) => {
                 for f in &pants.faces {
                     pm.push_face(f);

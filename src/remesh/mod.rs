@@ -7,6 +7,8 @@
 //! - [`centreline`]: centreline graph with radii; [`decompose`]: tube and junction
 //!   patches; [`tubes`]: quad rings along the tubes.
 //! - [`pants_layout`]: three-way junctions as quad sheets joining their end rings;
+//!   [`hull_layout`]: junctions of four or more branches, sheets and poles from the
+//!   convex hull of the branch directions;
 //!   [`relax`]: tangential relaxation with projection onto the smoothed surface;
 //!   [`snap`]: final placement on the blurred-mask level set with chord balancing.
 //! - [`assemble`]: junctions, caps, triangle pairing and the closed quad-dominant mesh,
@@ -22,6 +24,7 @@ pub mod assemble;
 pub mod centreline;
 pub mod decompose;
 pub mod distance_transform;
+pub mod hull_layout;
 pub mod pants_layout;
 pub mod relax;
 pub mod skeleton;

@@ -78,26 +78,26 @@ pub struct PantsMesh {
     pub triangles: usize,
 }
 
-struct Ctx<'a> {
-    pm: &'a mut PolyMesh,
-    tris: &'a [[DVec3; 3]],
-    c: DVec3,
-    new: Vec<u32>,
+pub(super) struct Ctx<'a> {
+    pub(super) pm: &'a mut PolyMesh,
+    pub(super) tris: &'a [[DVec3; 3]],
+    pub(super) c: DVec3,
+    pub(super) new: Vec<u32>,
 }
 
 impl Ctx<'_> {
-    fn p(&self, i: u32) -> DVec3 {
+    pub(super) fn p(&self, i: u32) -> DVec3 {
         self.pm.positions[i as usize].as_dvec3()
     }
     /// The surface point seen from the centre in the direction of `g`.
-    fn cast(&self, g: DVec3) -> DVec3 {
+    pub(super) fn cast(&self, g: DVec3) -> DVec3 {
         let d = (g - self.c).normalize_or_zero();
         match first_hit(self.tris, self.c, d) {
             Some(t) => self.c + d * t,
             None => g,
         }
     }
-    fn add(&mut self, p: DVec3) -> u32 {
+    pub(super) fn add(&mut self, p: DVec3) -> u32 {
         self.pm
             .positions
             .push(Vec3::new(p.x as f32, p.y as f32, p.z as f32));
@@ -107,7 +107,7 @@ impl Ctx<'_> {
     }
     /// Path from vertex `a` to vertex `b` with `n` edges, directions slerped around the
     /// centre, radii interpolated, then cast onto the surface.
-    fn path(&mut self, a: u32, b: u32, n: usize) -> Vec<u32> {
+    pub(super) fn path(&mut self, a: u32, b: u32, n: usize) -> Vec<u32> {
         let (pa, pb) = (self.p(a) - self.c, self.p(b) - self.c);
         let (ra, rb) = (pa.length(), pb.length());
         let (ua, ub) = (pa / ra, pb / rb);
@@ -269,51 +269,67 @@ pub fn pants_layout(
     let mut out = PantsMesh::default();
     for i in 0..3 {
         let j = (i + 1) % 3;
-        let row0 = &halves[i][0];
-        let row_r = &halves[j][1];
         let side = |paths: &Vec<Vec<u32>>| -> Vec<u32> {
             let mut s = paths[i].clone();
             s.extend(paths[j].iter().rev().skip(1));
             s
         };
         let (bs, fs) = (side(&back), side(&front));
-        let rr = bs.len() - 1;
-        let c0: Vec<DVec3> = row0.iter().map(|&v| ctx.p(v)).collect();
-        let c1: Vec<DVec3> = row_r.iter().map(|&v| ctx.p(v)).collect();
-        let (h0, h1) = ((row0.len() - 1) as f64, (row_r.len() - 1) as f64);
-        let mut rows: Vec<Vec<u32>> = vec![row0.clone()];
-        for r in 1..rr {
-            let v = r as f64 / rr as f64;
-            let cnt = ((h0 + (h1 - h0) * v).round() as usize).max(2);
-            let (d0, d1) = (ctx.p(bs[r]), ctx.p(fs[r]));
-            let mut row = vec![bs[r]];
-            for s in 1..cnt {
-                let u = s as f64 / cnt as f64;
-                let g = (1.0 - v) * at(&c0, u) + v * at(&c1, u) + (1.0 - u) * d0 + u * d1
-                    - ((1.0 - u) * (1.0 - v) * c0[0]
-                        + u * (1.0 - v) * c0[c0.len() - 1]
-                        + (1.0 - u) * v * c1[0]
-                        + u * v * c1[c1.len() - 1]);
-                let q = ctx.cast(g);
-                row.push(ctx.add(q));
-            }
-            row.push(fs[r]);
-            rows.push(row);
-        }
-        rows.push(row_r.clone());
-        let mut faces = Vec::new();
-        for w in rows.windows(2) {
-            out.triangles += zip_rows(&w[0], &w[1], &mut faces);
-        }
-        // Orientation from ring i: the junction must traverse its edges as given.
-        let ring = &rings[i];
-        let n = ring.len();
-        let forward = (0..n).any(|k| ring[k] == row0[0] && ring[(k + 1) % n] == row0[1]);
-        if !forward {
-            faces.iter_mut().for_each(|f| f.reverse());
-        }
+        let (faces, tri) = sheet(&mut ctx, &halves[i][0], &halves[j][1], &bs, &fs, &rings[i]);
+        out.triangles += tri;
         out.faces.extend(faces);
     }
     out.new_vertices = ctx.new;
     Ok(out)
+}
+
+/// One sheet: the grid from `row0` (an arc of `ring`, running from the start of side
+/// `bs` to the start of side `fs`) to `row_r` (the facing arc of the other ring, running
+/// from the end of `bs` to the end of `fs`), rows placed by a Coons patch of the four
+/// sides and cast onto the surface, consecutive rows zipped. Faces oriented so that they
+/// traverse `ring`'s edges as given. Returns the faces and their triangle count.
+pub(super) fn sheet(
+    ctx: &mut Ctx,
+    row0: &[u32],
+    row_r: &[u32],
+    bs: &[u32],
+    fs: &[u32],
+    ring: &[u32],
+) -> (Vec<Vec<u32>>, usize) {
+    let rr = bs.len() - 1;
+    let c0: Vec<DVec3> = row0.iter().map(|&v| ctx.p(v)).collect();
+    let c1: Vec<DVec3> = row_r.iter().map(|&v| ctx.p(v)).collect();
+    let (h0, h1) = ((row0.len() - 1) as f64, (row_r.len() - 1) as f64);
+    let mut rows: Vec<Vec<u32>> = vec![row0.to_vec()];
+    for r in 1..rr {
+        let v = r as f64 / rr as f64;
+        let cnt = ((h0 + (h1 - h0) * v).round() as usize).max(2);
+        let (d0, d1) = (ctx.p(bs[r]), ctx.p(fs[r]));
+        let mut row = vec![bs[r]];
+        for s in 1..cnt {
+            let u = s as f64 / cnt as f64;
+            let g = (1.0 - v) * at(&c0, u) + v * at(&c1, u) + (1.0 - u) * d0 + u * d1
+                - ((1.0 - u) * (1.0 - v) * c0[0]
+                    + u * (1.0 - v) * c0[c0.len() - 1]
+                    + (1.0 - u) * v * c1[0]
+                    + u * v * c1[c1.len() - 1]);
+            let q = ctx.cast(g);
+            row.push(ctx.add(q));
+        }
+        row.push(fs[r]);
+        rows.push(row);
+    }
+    rows.push(row_r.to_vec());
+    let mut faces = Vec::new();
+    let mut tri = 0;
+    for w in rows.windows(2) {
+        tri += zip_rows(&w[0], &w[1], &mut faces);
+    }
+    // Orientation from the ring: the junction must traverse its edges as given.
+    let n = ring.len();
+    let forward = (0..n).any(|k| ring[k] == row0[0] && ring[(k + 1) % n] == row0[1]);
+    if !forward {
+        faces.iter_mut().for_each(|f| f.reverse());
+    }
+    (faces, tri)
 }
