@@ -291,6 +291,53 @@ fn a_flat_four_way_junction_gets_the_fan_layout() {
     assert!(m2t.max.max(t2m.max) <= 0.37, "{m2t:?} {t2m:?}");
 }
 
+#[test]
+fn a_five_way_junction_gets_the_hull_layout_with_a_four_sided_pole() {
+    // A trunk and four children on a cone: the children's directions lie near one plane,
+    // so their two hull triangles merge into one quadrilateral face (a pole of valence 4
+    // between the four children) and the trunk makes four triangular faces with them.
+    let cross = include_str!("../phantoms/vessel-cross.toml");
+    let text = cross
+        .replace("b = [14.0, 0.0, 9.0]", "b = [14.0, 0.0, 8.0]")
+        .replace("b = [-7.0, 12.0, 9.0]", "b = [0.0, 14.0, 8.0]")
+        .replace("b = [-7.0, -12.0, 9.0]", "b = [-14.0, 0.0, 8.0]")
+        + "\n[[shapes]]\nkind = \"capsule\"\nlabel = 1\na = [0.0, 0.0, 0.0]\nb = [0.0, -14.0, 8.0]\nradius = 2.5\n";
+    let ph = phantom::from_toml(&text, "five-way").unwrap();
+    let mask = ph.voxelise().mask_of(1);
+    let surf = vessels_smoothed(&marching_cubes(&mask, &McOptions::default()));
+    let (pm, rep) = remesh_tubes(&mask, &surf, &TubeMeshOptions::default());
+    eprintln!("{rep:?}");
+    assert_eq!(rep.fallback, None, "the tree was remeshed");
+    assert_eq!((rep.tubes, rep.junctions, rep.caps), (5, 1, 5), "{rep:?}");
+    assert!(rep.junction_fallbacks.is_empty(), "{rep:?}");
+    assert!(rep.closed && rep.manifold && rep.oriented, "{rep:?}");
+    let tri = triangulate(&pm);
+    let topo = metrics::topology(&tri);
+    assert_eq!((topo.components, topo.euler), (1, 2), "{topo:?}");
+    let (m2t, t2m) = truth_distances(&ph, 1, &tri);
+    let (s2t, st2m) = truth_distances(&ph, 1, &surf);
+    let (jf, jq, jdev) = junction_quads(&pm, rep.tubes as i32..(rep.tubes + rep.junctions) as i32);
+    let (amin, amax) = quad_angle_range(&pm);
+    eprintln!(
+        "five-way: faces {}, quads {} ({:.1} %), junction {jq}/{jf} quads, mean |a − 90°| \
+         {jdev:.1}°, quad angles {amin:.1}..{amax:.1}°; Hausdorff to truth {:.3} mm \
+         (mesh→truth {:.3}, truth→mesh {:.3}); smoothed surface {:.3} mm",
+        rep.faces,
+        rep.quads,
+        100.0 * rep.quad_share(),
+        m2t.max.max(t2m.max),
+        m2t.max,
+        t2m.max,
+        s2t.max.max(st2m.max)
+    );
+    // Measured: 422 faces, 420 quads (99.5 %; junction 84 of 86, mean |a − 90°| 10.1°),
+    // corners 45.1–143.2°, Hausdorff to the truth 0.317 mm (smoothed surface 0.262 mm);
+    // share and angles asserted with the issue's bounds, the distance rounded up.
+    assert!(rep.quad_share() >= 0.95, "{rep:?}");
+    assert!(amin >= 30.0 && amax <= 150.0, "quad angles {amin}..{amax}");
+    assert!(m2t.max.max(t2m.max) <= 0.33, "{m2t:?} {t2m:?}");
+}
+
 /// Smallest and largest quad corner angle, degrees.
 fn quad_angle_range(pm: &medsurf::poly_mesh::PolyMesh) -> (f64, f64) {
     let (mut amin, mut amax) = (180.0f64, 0.0f64);

@@ -13,24 +13,27 @@
 //!   triangle's plane. Then the hull's triangles, seen from the centre, tile the sphere of
 //!   directions (a spherical triangulation; for three branches the two "triangles" are
 //!   the front and back of the pants' plane, which is [`super::pants_layout`]).
-//! - **Poles**: each hull triangle `t` gets the surface point hit by the ray from the
+//!   Neighbouring triangles within 10° of each other are merged into one polygon face
+//!   (branches on a near-regular cone); directions within 10° of one plane give two
+//!   faces, the front and back n-gon (a fan, as the pants with more legs).
+//! - **Poles**: each hull face `t` gets the surface point hit by the ray from the
 //!   centre along its outward normal (on the unit sphere the circumcentre direction of
 //!   its three directions): where the three branches of `t` meet, as the pants' front and
 //!   back poles.
-//! - **Split vertices**: ring `i` is split at one vertex per incident hull triangle, the
-//!   one farthest towards that triangle's pole (in the ring's plane); the arc between
-//!   the split vertices of two consecutive triangles `t`, `t'` around `d_i` faces the
-//!   branch `j` the two triangles share with `i`.
-//! - **Paths**: from every split vertex of ring `i` to its triangle's pole, `a_i` edges
-//!   (the mean path length over the ring's triangles / target edge, rounded, at least
+//! - **Split vertices**: ring `i` is split at one vertex per incident hull face, the
+//!   one farthest towards that face's pole (in the ring's plane); the arc between the
+//!   split vertices of two consecutive faces `t`, `t'` around `d_i` faces the branch `j`
+//!   the two faces share with `i`.
+//! - **Paths**: from every split vertex of ring `i` to its face's pole, `a_i` edges
+//!   (the mean path length over the ring's faces / target edge, rounded, at least
 //!   1), directions slerped from the centre and cast onto the surface.
 //! - **Sheets**: each hull edge `(i, j)` is a sheet bounded by the facing arcs of rings
-//!   `i` and `j` and the two side paths `i → pole(t) → j` through its two triangles: a
+//!   `i` and `j` and the two side paths `i → pole(t) → j` through its two faces: a
 //!   grid of `a_i + a_j` rows from ring `i` to ring `j`, rows placed by a Coons patch and
 //!   cast onto the surface, consecutive rows zipped with quads and, where their vertex
 //!   counts differ, triangles ([`super::pants_layout::sheet`], shared with the pants).
 //!
-//! Each pole becomes a vertex of valence 3; the rings keep their vertices and edges.
+//! A pole's valence is its face's corner count; the rings keep their vertices and edges.
 //! The new vertices are relaxed tangentially and placed by the caller, as for the pants.
 //!
 //! Contract: `rings` are the end rings as the junction must use their edges (vertex ids
@@ -38,7 +41,7 @@
 //! direction); new vertices are appended to `pm` (and removed again by the caller on
 //! `Err`). Errors (never panics) when fewer than four rings are given, the hull is
 //! degenerate (coplanar directions, the centre not strictly inside, four directions on
-//! one plane) or a ring cannot be split (two triangles' split vertices coincide or an
+//! one plane) or a ring cannot be split (two faces' split vertices coincide or an
 //! arc is empty); the caller then meshes the junction another way.
 
 use super::pants_layout::{sheet, Ctx, PantsMesh};
@@ -161,6 +164,79 @@ fn direction_hull(d: &[DVec3]) -> Result<Vec<HullFace>, String> {
             2 * n - 4
         ));
     }
+    merge_coplanar(out)
+}
+
+/// Merges hull triangles sharing an edge whose normals are within [`FLAT_DEG`] of each
+/// other into polygon faces (four branches on a near-square would otherwise give two
+/// thin triangles with one split vertex); a merged face's normal is the normalised sum.
+fn merge_coplanar(tris: Vec<HullFace>) -> Result<Vec<HullFace>, String> {
+    let m = tris.len();
+    let mut root: Vec<usize> = (0..m).collect();
+    fn find(root: &mut [usize], mut i: usize) -> usize {
+        while root[i] != i {
+            root[i] = root[root[i]];
+            i = root[i];
+        }
+        i
+    }
+    let cos = FLAT_DEG.to_radians().cos();
+    let edges = |t: &HullFace| -> Vec<(usize, usize)> {
+        (0..t.v.len())
+            .map(|k| (t.v[k], t.v[(k + 1) % t.v.len()]))
+            .collect()
+    };
+    for a in 0..m {
+        for b in a + 1..m {
+            let shared = edges(&tris[a])
+                .iter()
+                .any(|&(x, y)| edges(&tris[b]).contains(&(y, x)));
+            if shared && tris[a].n.dot(tris[b].n) > cos {
+                let (ra, rb) = (find(&mut root, a), find(&mut root, b));
+                root[ra.max(rb)] = ra.min(rb);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for g in 0..m {
+        if find(&mut root, g) != g {
+            continue;
+        }
+        let members: Vec<usize> = (0..m).filter(|&t| find(&mut root, t) == g).collect();
+        if members.len() == 1 {
+            out.push(tris[g].clone());
+            continue;
+        }
+        // Boundary of the group: its directed edges whose reverse is not in it, chained.
+        let all: Vec<(usize, usize)> = members.iter().flat_map(|&t| edges(&tris[t])).collect();
+        let bnd: Vec<(usize, usize)> = all
+            .iter()
+            .copied()
+            .filter(|&(x, y)| !all.contains(&(y, x)))
+            .collect();
+        let mut v = vec![bnd[0].0];
+        let mut cur = bnd[0].1;
+        while cur != v[0] {
+            if v.len() > bnd.len() {
+                return Err("merged hull face without a simple boundary".into());
+            }
+            v.push(cur);
+            cur = bnd
+                .iter()
+                .find(|e| e.0 == cur)
+                .ok_or_else(|| "merged hull face with an open boundary".to_string())?
+                .1;
+        }
+        if v.len() != bnd.len() {
+            return Err("merged hull face with more than one boundary loop".into());
+        }
+        let n = members
+            .iter()
+            .map(|&t| tris[t].n)
+            .sum::<DVec3>()
+            .normalize();
+        out.push(HullFace { v, n });
+    }
     Ok(out)
 }
 
@@ -211,14 +287,12 @@ pub fn hull_layout(
         let g = centre + h.n;
         let p = ctx.cast(g);
         if p == g {
-            return Err(format!(
-                "no surface hit towards the pole of hull triangle {t}"
-            ));
+            return Err(format!("no surface hit towards the pole of hull face {t}"));
         }
         pole.push(ctx.add(p));
     }
-    // Per ring: split vertex (ring position) per incident triangle.
-    let mut split: Vec<Vec<(usize, usize)>> = vec![Vec::new(); nr]; // (triangle, ring index)
+    // Per ring: split vertex (ring position) per incident face.
+    let mut split: Vec<Vec<(usize, usize)>> = vec![Vec::new(); nr]; // (face, ring index)
     for (t, h) in hull.iter().enumerate() {
         for &i in &h.v {
             let r = &rings[i];
@@ -237,7 +311,7 @@ pub fn hull_layout(
         s.sort_by_key(|&(_, k)| k);
         if s.windows(2).any(|w| w[0].1 == w[1].1) {
             return Err(format!(
-                "end ring {i}: two hull triangles split it at one vertex"
+                "end ring {i}: two hull faces split it at one vertex"
             ));
         }
     }
@@ -388,6 +462,31 @@ mod tests {
         assert!(direction_hull(&up).is_err());
         let flat = [DVec3::X, DVec3::Y, -DVec3::X, -DVec3::Y];
         assert!(direction_hull(&flat).is_err());
+    }
+
+    #[test]
+    fn four_branches_on_a_near_square_make_one_hull_face() {
+        // A trunk and four children on a cone (slightly uneven, as measured directions
+        // are): the children's face is one quadrilateral, not two thin triangles.
+        let d: Vec<DVec3> = [
+            DVec3::new(0.0, 0.0, -1.0),
+            DVec3::new(14.0, 0.1, 8.0),
+            DVec3::new(0.0, 14.0, 8.1),
+            DVec3::new(-14.0, 0.0, 7.9),
+            DVec3::new(0.1, -14.0, 8.0),
+        ]
+        .iter()
+        .map(|v| v.normalize())
+        .collect();
+        let h = direction_hull(&d).unwrap();
+        assert_eq!(h.len(), 5, "{h:?}");
+        let quad = h
+            .iter()
+            .find(|f| f.v.len() == 4)
+            .expect("a four-sided face");
+        assert!(!quad.v.contains(&0));
+        assert!(quad.n.z > 0.99);
+        assert_eq!(h.iter().filter(|f| f.v.len() == 3).count(), 4);
     }
 
     #[test]
