@@ -254,41 +254,14 @@ fn a_flat_four_way_junction_gets_the_fan_layout() {
         .replace("b = [-7.0, -12.0, 9.0]", "b = [0.0, 0.0, 16.0]");
     assert_ne!(text, cross);
     let ph = phantom::from_toml(&text, "flat-cross").unwrap();
-    let mask = ph.voxelise().mask_of(1);
-    let surf = vessels_smoothed(&marching_cubes(&mask, &McOptions::default()));
-    let (pm, rep) = remesh_tubes(&mask, &surf, &TubeMeshOptions::default());
-    eprintln!("{rep:?}");
-    assert_eq!(rep.fallback, None, "the tree was remeshed");
-    assert!(rep.component_fallbacks.is_empty(), "{rep:?}");
-    assert_eq!((rep.tubes, rep.junctions, rep.caps), (4, 1, 4), "{rep:?}");
-    assert!(rep.junction_fallbacks.is_empty(), "{rep:?}");
-    assert!(rep.closed && rep.manifold && rep.oriented, "{rep:?}");
-    let tri = triangulate(&pm);
-    let topo = metrics::topology(&tri);
-    assert_eq!((topo.components, topo.euler), (1, 2), "{topo:?}");
-    let (m2t, t2m) = truth_distances(&ph, 1, &tri);
-    let (s2t, st2m) = truth_distances(&ph, 1, &surf);
-    let (jf, jq, jdev) = junction_quads(&pm, rep.tubes as i32..(rep.tubes + rep.junctions) as i32);
-    let (amin, amax) = quad_angle_range(&pm);
-    eprintln!(
-        "flat cross: faces {}, quads {} ({:.1} %), junction {jq}/{jf} quads, mean |a − 90°| \
-         {jdev:.1}°, quad angles {amin:.1}..{amax:.1}°; Hausdorff to truth {:.3} mm \
-         (mesh→truth {:.3}, truth→mesh {:.3}); smoothed surface {:.3} mm",
-        rep.faces,
-        rep.quads,
-        100.0 * rep.quad_share(),
-        m2t.max.max(t2m.max),
-        m2t.max,
-        t2m.max,
-        s2t.max.max(st2m.max)
-    );
+    let (share, amin, amax, h) = n_way_case(&ph, "flat cross", 4);
     // Measured: 312 faces, 310 quads (99.4 %; the junction 68 of 70, mean |a − 90°|
     // 13.3°), quad angles 41.3–134.4°, Hausdorff to the truth 0.359 mm at the four
     // right-angled crotches (the smoothed surface 0.345 mm); share and angles asserted
     // with the issue's bounds, the distance rounded up.
-    assert!(rep.quad_share() >= 0.95, "{rep:?}");
+    assert!(share >= 0.95, "quad share {share}");
     assert!(amin >= 30.0 && amax <= 150.0, "quad angles {amin}..{amax}");
-    assert!(m2t.max.max(t2m.max) <= 0.37, "{m2t:?} {t2m:?}");
+    assert!(h <= 0.37, "Hausdorff {h}");
 }
 
 #[test]
@@ -303,39 +276,54 @@ fn a_five_way_junction_gets_the_hull_layout_with_a_four_sided_pole() {
         .replace("b = [-7.0, -12.0, 9.0]", "b = [-14.0, 0.0, 8.0]")
         + "\n[[shapes]]\nkind = \"capsule\"\nlabel = 1\na = [0.0, 0.0, 0.0]\nb = [0.0, -14.0, 8.0]\nradius = 2.5\n";
     let ph = phantom::from_toml(&text, "five-way").unwrap();
+    let (share, amin, amax, h) = n_way_case(&ph, "five-way", 5);
+    // Measured: 422 faces, 420 quads (99.5 %; junction 84 of 86, mean |a − 90°| 10.1°),
+    // corners 45.1–143.2°, Hausdorff to the truth 0.317 mm (smoothed surface 0.262 mm);
+    // share and angles asserted with the issue's bounds, the distance rounded up.
+    assert!(share >= 0.95, "quad share {share}");
+    assert!(amin >= 30.0 && amax <= 150.0, "quad angles {amin}..{amax}");
+    assert!(h <= 0.33, "Hausdorff {h}");
+}
+
+/// Remeshes label 1 of a one-junction phantom with `branches` branches and checks what
+/// every such case must give: no fallback of any kind, (branches, 1, branches) tubes /
+/// junctions / caps, closed, manifold, oriented, one component of χ 2. Prints the quality
+/// figures; returns (quad share, smallest and largest quad corner, Hausdorff to truth).
+fn n_way_case(ph: &phantom::Phantom, name: &str, branches: usize) -> (f64, f64, f64, f64) {
     let mask = ph.voxelise().mask_of(1);
     let surf = vessels_smoothed(&marching_cubes(&mask, &McOptions::default()));
     let (pm, rep) = remesh_tubes(&mask, &surf, &TubeMeshOptions::default());
     eprintln!("{rep:?}");
     assert_eq!(rep.fallback, None, "the tree was remeshed");
-    assert_eq!((rep.tubes, rep.junctions, rep.caps), (5, 1, 5), "{rep:?}");
+    assert!(rep.component_fallbacks.is_empty(), "{rep:?}");
+    assert_eq!(
+        (rep.tubes, rep.junctions, rep.caps),
+        (branches, 1, branches),
+        "{rep:?}"
+    );
     assert!(rep.junction_fallbacks.is_empty(), "{rep:?}");
     assert!(rep.closed && rep.manifold && rep.oriented, "{rep:?}");
     let tri = triangulate(&pm);
     let topo = metrics::topology(&tri);
     assert_eq!((topo.components, topo.euler), (1, 2), "{topo:?}");
-    let (m2t, t2m) = truth_distances(&ph, 1, &tri);
-    let (s2t, st2m) = truth_distances(&ph, 1, &surf);
+    assert!(metrics::enclosed_volume(&tri) > 0.0, "outward");
+    let (m2t, t2m) = truth_distances(ph, 1, &tri);
+    let (s2t, st2m) = truth_distances(ph, 1, &surf);
     let (jf, jq, jdev) = junction_quads(&pm, rep.tubes as i32..(rep.tubes + rep.junctions) as i32);
     let (amin, amax) = quad_angle_range(&pm);
+    let h = m2t.max.max(t2m.max);
     eprintln!(
-        "five-way: faces {}, quads {} ({:.1} %), junction {jq}/{jf} quads, mean |a − 90°| \
-         {jdev:.1}°, quad angles {amin:.1}..{amax:.1}°; Hausdorff to truth {:.3} mm \
+        "{name}: faces {}, quads {} ({:.1} %), junction {jq}/{jf} quads, mean |a − 90°| \
+         {jdev:.1}°, quad angles {amin:.1}..{amax:.1}°; Hausdorff to truth {h:.3} mm \
          (mesh→truth {:.3}, truth→mesh {:.3}); smoothed surface {:.3} mm",
         rep.faces,
         rep.quads,
         100.0 * rep.quad_share(),
-        m2t.max.max(t2m.max),
         m2t.max,
         t2m.max,
         s2t.max.max(st2m.max)
     );
-    // Measured: 422 faces, 420 quads (99.5 %; junction 84 of 86, mean |a − 90°| 10.1°),
-    // corners 45.1–143.2°, Hausdorff to the truth 0.317 mm (smoothed surface 0.262 mm);
-    // share and angles asserted with the issue's bounds, the distance rounded up.
-    assert!(rep.quad_share() >= 0.95, "{rep:?}");
-    assert!(amin >= 30.0 && amax <= 150.0, "quad angles {amin}..{amax}");
-    assert!(m2t.max.max(t2m.max) <= 0.33, "{m2t:?} {t2m:?}");
+    (rep.quad_share(), amin, amax, h)
 }
 
 /// Smallest and largest quad corner angle, degrees.
@@ -405,43 +393,13 @@ fn a_four_way_junction_gets_the_hull_layout() {
     // six quad sheets meeting at four poles), no junction fallback; tubes and caps quads,
     // the whole mesh closed, manifold, oriented and near the truth.
     let ph = phantom::load("vessel-cross").unwrap();
-    let mask = ph.voxelise().mask_of(1);
-    let surf = vessels_smoothed(&marching_cubes(&mask, &McOptions::default()));
-    let (pm, rep) = remesh_tubes(&mask, &surf, &TubeMeshOptions::default());
-    eprintln!("{rep:?}");
-    assert_eq!(rep.fallback, None, "the tree was remeshed");
-    assert!(rep.component_fallbacks.is_empty(), "{rep:?}");
-    assert_eq!((rep.tubes, rep.junctions, rep.caps), (4, 1, 4), "{rep:?}");
-    assert!(rep.junction_fallbacks.is_empty(), "{rep:?}");
-    assert!(rep.closed && rep.manifold && rep.oriented, "{rep:?}");
-    let tri = triangulate(&pm);
-    let topo = metrics::topology(&tri);
-    assert_eq!((topo.components, topo.euler), (1, 2), "{topo:?}");
-    assert!(metrics::enclosed_volume(&tri) > 0.0, "outward");
-    let (m2t, t2m) = truth_distances(&ph, 1, &tri);
-    let (s2t, st2m) = truth_distances(&ph, 1, &surf);
-    eprintln!(
-        "faces {}, quads {} ({:.1} %); Hausdorff to truth {:.3} mm (mesh→truth {:.3}, \
-         truth→mesh {:.3}); smoothed surface {:.3} mm",
-        rep.faces,
-        rep.quads,
-        100.0 * rep.quad_share(),
-        m2t.max.max(t2m.max),
-        m2t.max,
-        t2m.max,
-        s2t.max.max(st2m.max)
-    );
-    // Measured 0.338 mm (the worst points on the junction's crotches and on the r 2.5
-    // caps with the default 1.9 mm edge, as on the Y), against 0.272 mm for the smoothed
-    // triangle surface; asserted rounded up.
-    assert!(m2t.max.max(t2m.max) <= 0.35, "{m2t:?} {t2m:?}");
-    // Measured 346 faces, 344 quads (99.4 %; with the triangle patch junction of before:
-    // 381 faces, 85.3 %); asserted with the issue's bounds.
-    assert!(rep.quad_share() >= 0.95, "{rep:?}");
-    let (jf, jq, jdev) = junction_quads(&pm, rep.tubes as i32..(rep.tubes + rep.junctions) as i32);
-    let (amin, amax) = quad_angle_range(&pm);
-    eprintln!(
-        "junction {jq}/{jf} quads, mean |a − 90°| {jdev:.1}°; quad angles {amin:.1}..{amax:.1}°"
-    );
+    let (share, amin, amax, h) = n_way_case(&ph, "four-way", 4);
+    // Measured 346 faces, 344 quads (99.4 %; the junction 68 of 70, mean |a − 90°|
+    // 10.1°; with the triangle patch junction of before: 381 faces, 85.3 %), corners
+    // 52.2–123.8°, Hausdorff 0.338 mm (the worst points on the junction's crotches and on
+    // the r 2.5 caps with the default 1.9 mm edge, as on the Y; smoothed surface 0.272
+    // mm); share and angles asserted with the issue's bounds, the distance rounded up.
+    assert!(share >= 0.95, "quad share {share}");
     assert!(amin >= 30.0 && amax <= 150.0, "quad angles {amin}..{amax}");
+    assert!(h <= 0.35, "Hausdorff {h}");
 }

@@ -255,23 +255,7 @@ pub fn hull_layout(
             "{nr}-way junction (the hull layout is for four or more)"
         ));
     }
-    if rings.iter().any(|r| r.len() < 4) {
-        return Err("end ring with fewer than 4 vertices".into());
-    }
-    let mut ctx = Ctx {
-        pm,
-        tris,
-        c: centre,
-        new: Vec::new(),
-    };
-    let cen: Vec<DVec3> = rings
-        .iter()
-        .map(|r| r.iter().map(|&i| ctx.p(i)).sum::<DVec3>() / r.len() as f64)
-        .collect();
-    let d: Vec<DVec3> = cen
-        .iter()
-        .map(|x| (*x - centre).normalize_or_zero())
-        .collect();
+    let (mut ctx, cen, d) = Ctx::for_rings(pm, tris, centre, rings)?;
     if d.contains(&DVec3::ZERO) {
         return Err("a ring centred on the junction centre".into());
     }

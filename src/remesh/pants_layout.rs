@@ -85,7 +85,36 @@ pub(super) struct Ctx<'a> {
     pub(super) new: Vec<u32>,
 }
 
-impl Ctx<'_> {
+impl<'a> Ctx<'a> {
+    /// The context of a junction layout, the rings' centroids and the unit directions
+    /// from the centre to them; `Err` for a ring of fewer than 4 vertices.
+    #[allow(clippy::type_complexity)]
+    pub(super) fn for_rings(
+        pm: &'a mut PolyMesh,
+        tris: &'a [[DVec3; 3]],
+        centre: DVec3,
+        rings: &[Vec<u32>],
+    ) -> Result<(Self, Vec<DVec3>, Vec<DVec3>), String> {
+        if rings.iter().any(|r| r.len() < 4) {
+            return Err("end ring with fewer than 4 vertices".into());
+        }
+        let ctx = Ctx {
+            pm,
+            tris,
+            c: centre,
+            new: Vec::new(),
+        };
+        let cen: Vec<DVec3> = rings
+            .iter()
+            .map(|r| r.iter().map(|&i| ctx.p(i)).sum::<DVec3>() / r.len() as f64)
+            .collect();
+        let d = cen
+            .iter()
+            .map(|x| (*x - centre).normalize_or_zero())
+            .collect();
+        Ok((ctx, cen, d))
+    }
+
     pub(super) fn p(&self, i: u32) -> DVec3 {
         self.pm.positions[i as usize].as_dvec3()
     }
@@ -193,23 +222,7 @@ pub fn pants_layout(
             rings.len()
         ));
     }
-    if rings.iter().any(|r| r.len() < 4) {
-        return Err("end ring with fewer than 4 vertices".into());
-    }
-    let mut ctx = Ctx {
-        pm,
-        tris,
-        c: centre,
-        new: Vec::new(),
-    };
-    let cen: Vec<DVec3> = rings
-        .iter()
-        .map(|r| r.iter().map(|&i| ctx.p(i)).sum::<DVec3>() / r.len() as f64)
-        .collect();
-    let d: Vec<DVec3> = cen
-        .iter()
-        .map(|x| (*x - centre).normalize_or_zero())
-        .collect();
+    let (mut ctx, cen, d) = Ctx::for_rings(pm, tris, centre, rings)?;
     let nrm = (d[1] - d[0]).cross(d[2] - d[0]);
     if nrm.length() < 1e-3 || d.contains(&DVec3::ZERO) {
         return Err("degenerate branch directions".into());

@@ -241,13 +241,18 @@ pub(super) fn decimate_in_regions(
     stats.faces_after = out.num_faces();
     stats.vertices_after = out.num_vertices();
     stats.regions = acc.regions;
-    stats.collapses += acc.collapses;
-    stats.max_error_mm = stats.max_error_mm.max(acc.max_error_mm);
-    stats.rejected_link += acc.rejected_link;
-    stats.rejected_flip += acc.rejected_flip;
-    stats.rejected_quality += acc.rejected_quality;
-    stats.rejected_protected += acc.rejected_protected;
+    add_counts(&mut stats, &acc);
     (out, stats)
+}
+
+/// Adds the collapse and refusal counts of `s` to `acc` (and its largest error).
+fn add_counts(acc: &mut QemStats, s: &QemStats) {
+    acc.collapses += s.collapses;
+    acc.max_error_mm = acc.max_error_mm.max(s.max_error_mm);
+    acc.rejected_link += s.rejected_link;
+    acc.rejected_flip += s.rejected_flip;
+    acc.rejected_quality += s.rejected_quality;
+    acc.rejected_protected += s.rejected_protected;
 }
 
 /// How a phase's partition is oriented.
@@ -400,13 +405,7 @@ fn region_phase(
     let protected = old_v.iter().map(|&w| protected[w]).collect();
     acc.regions += parts.len();
     for o in &outs {
-        let s = &o.stats;
-        acc.collapses += s.collapses;
-        acc.max_error_mm = acc.max_error_mm.max(s.max_error_mm);
-        acc.rejected_link += s.rejected_link;
-        acc.rejected_flip += s.rejected_flip;
-        acc.rejected_quality += s.rejected_quality;
-        acc.rejected_protected += s.rejected_protected;
+        add_counts(acc, &o.stats);
     }
     PhaseOut {
         mesh: stitched,
