@@ -214,8 +214,11 @@ fn merge_coplanar(tris: Vec<HullFace>) -> Result<Vec<HullFace>, String> {
             .copied()
             .filter(|&(x, y)| !all.contains(&(y, x)))
             .collect();
-        let mut v = vec![bnd[0].0];
-        let mut cur = bnd[0].1;
+        let Some(&(first, second)) = bnd.first() else {
+            return Err("merged hull face without a boundary".into());
+        };
+        let mut v = vec![first];
+        let mut cur = second;
         while cur != v[0] {
             if v.len() > bnd.len() {
                 return Err("merged hull face without a simple boundary".into());
