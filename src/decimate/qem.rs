@@ -192,7 +192,7 @@ pub struct QemStats {
     pub locked_vertices: usize,
     /// Heap passes run (1 + rebuilds) in the global run.
     pub passes: usize,
-    /// Regions decimated in parallel before the global run (0 = none).
+    /// Regions decimated in parallel before the global run, both phases (0 = none).
     pub regions: usize,
     /// The chord balancing after the collapses (all zero when off).
     pub balance: super::balance::BalanceStats,

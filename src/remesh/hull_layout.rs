@@ -45,6 +45,7 @@
 //! arc is empty); the caller then meshes the junction another way.
 
 use super::pants_layout::{sheet, Ctx, PantsMesh};
+use crate::metrics::UnionFind;
 use crate::poly_mesh::PolyMesh;
 use glam::DVec3;
 
@@ -55,6 +56,14 @@ use glam::DVec3;
 struct HullFace {
     v: Vec<usize>,
     n: DVec3,
+}
+
+impl HullFace {
+    /// The face's directed edges (consecutive corners, cyclic).
+    fn edges(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        let n = self.v.len();
+        (0..n).map(move |k| (self.v[k], self.v[(k + 1) % n]))
+    }
 }
 
 /// Directions within this angle of a common plane through the centre are laid out as a
@@ -172,43 +181,30 @@ fn direction_hull(d: &[DVec3]) -> Result<Vec<HullFace>, String> {
 /// thin triangles with one split vertex); a merged face's normal is the normalised sum.
 fn merge_coplanar(tris: Vec<HullFace>) -> Result<Vec<HullFace>, String> {
     let m = tris.len();
-    let mut root: Vec<usize> = (0..m).collect();
-    fn find(root: &mut [usize], mut i: usize) -> usize {
-        while root[i] != i {
-            root[i] = root[root[i]];
-            i = root[i];
-        }
-        i
-    }
+    let mut groups = UnionFind::new(m);
     let cos = FLAT_DEG.to_radians().cos();
-    let edges = |t: &HullFace| -> Vec<(usize, usize)> {
-        (0..t.v.len())
-            .map(|k| (t.v[k], t.v[(k + 1) % t.v.len()]))
-            .collect()
-    };
     for a in 0..m {
         for b in a + 1..m {
-            let shared = edges(&tris[a])
-                .iter()
-                .any(|&(x, y)| edges(&tris[b]).contains(&(y, x)));
+            let shared = tris[a]
+                .edges()
+                .any(|(x, y)| tris[b].edges().any(|e| e == (y, x)));
             if shared && tris[a].n.dot(tris[b].n) > cos {
-                let (ra, rb) = (find(&mut root, a), find(&mut root, b));
-                root[ra.max(rb)] = ra.min(rb);
+                groups.union(a, b);
             }
         }
     }
     let mut out = Vec::new();
     for g in 0..m {
-        if find(&mut root, g) != g {
+        if groups.find(g) != g {
             continue;
         }
-        let members: Vec<usize> = (0..m).filter(|&t| find(&mut root, t) == g).collect();
+        let members: Vec<usize> = (0..m).filter(|&t| groups.find(t) == g).collect();
         if members.len() == 1 {
             out.push(tris[g].clone());
             continue;
         }
         // Boundary of the group: its directed edges whose reverse is not in it, chained.
-        let all: Vec<(usize, usize)> = members.iter().flat_map(|&t| edges(&tris[t])).collect();
+        let all: Vec<(usize, usize)> = members.iter().flat_map(|&t| tris[t].edges()).collect();
         let bnd: Vec<(usize, usize)> = all
             .iter()
             .copied()
@@ -367,24 +363,15 @@ pub fn hull_layout(
     };
     let mut out = PantsMesh::default();
     // Sheets: one per hull edge (i, j), between its two faces.
-    let mut edges: Vec<(usize, usize)> = Vec::new();
-    for h in &hull {
-        for k in 0..h.v.len() {
-            let (i, j) = (h.v[k], h.v[(k + 1) % h.v.len()]);
-            edges.push((i.min(j), i.max(j)));
-        }
-    }
+    let mut edges: Vec<(usize, usize)> = hull
+        .iter()
+        .flat_map(|h| h.edges().map(|(i, j)| (i.min(j), i.max(j))))
+        .collect();
     edges.sort_unstable();
     edges.dedup();
     for (i, j) in edges {
         let ts: Vec<usize> = (0..hull.len())
-            .filter(|&t| {
-                let v = &hull[t].v;
-                (0..v.len()).any(|k| {
-                    let (a, b) = (v[k], v[(k + 1) % v.len()]);
-                    (a, b) == (i, j) || (a, b) == (j, i)
-                })
-            })
+            .filter(|&t| hull[t].edges().any(|e| e == (i, j) || e == (j, i)))
             .collect();
         if ts.len() != 2 {
             return Err(format!("hull edge ({i}, {j}) has {} faces", ts.len()));

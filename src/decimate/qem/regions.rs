@@ -39,16 +39,16 @@
 //!    was the serial global run's main work (skipped when the stitched mesh is no larger
 //!    than two regions).
 //! 6. **Global run**: one ordinary run in global cost order on what is left, the
-//!    borders no longer frozen, decimates to the target (on blobs-256 it has about 2 %
-//!    of the target left to remove).
+//!    borders no longer frozen, decimates to the target (on blobs-256 it removes the
+//!    last 12 faces: 0.02–0.04 s, nearly all of it its setup).
 //!
 //! The output depends on the input and the options only, not on the number of threads.
 //! It differs from the single-run output (a different collapse order) but keeps the same
 //! contract: closed stays closed, no non-manifold edge or vertex appears, χ is kept,
 //! protected vertices stay, attributes are carried. Accuracy (tests/decimate_qem.rs): on
 //! the 0.86 M-face blob surface the distances to the input are within 5 % of the single
-//! run's (two-sided max 1.054 / 0.942 mm against 1.199 / 0.963, means 0.6 % above); on the smoothed phantoms cut into 2 048-face regions, within the single run's
-//! bounds; raw MC phantoms cut that small (7–10 % of the vertices on a border) come out
+//! run's (two-sided max 1.054 / 0.942 mm against 1.199 / 0.963, means 0.6 % above); on
+//! the smoothed phantoms cut into 2 048-face regions, within the single run's bounds; raw MC phantoms cut that small (7–10 % of the vertices on a border) come out
 //! up to 14 % worse at the worst point (docs/decimate.md).
 
 use super::{build_output, run, setup, Carry, Halt, Quadric, Start, State, NONE};
@@ -59,12 +59,13 @@ use rayon::prelude::*;
 
 /// The region phase stops when the regions together keep this many times the face
 /// target; the global run removes the rest, the region borders included, in strict cost
-/// order. 2 leaves the global run about a fifth of the input at 90 % reduction.
+/// order. 2 leaves the second phase about a fifth of the input at 90 % reduction.
 pub const REGION_KEEP: f64 = 2.0;
 
 /// The second region phase (cuts in a rotated frame, crossing the first phase's) stops
-/// when the regions keep this many times the target; the global run then has only the
-/// second phase's strips left to settle.
+/// when the regions keep at most this many times the target; its last doubled cap
+/// usually takes the regions to their floors (blobs-256: 85 586 faces for a target of
+/// 85 574), so the global run has little but its setup left.
 pub const SECOND_KEEP: f64 = 1.02;
 
 /// Key of the undirected edge (a, b).
