@@ -1,0 +1,471 @@
+//! Bit identity of the pipeline's outputs across restructurings (issue 19: the pipeline
+//! split into stages, options validated in one place, each concept written once —
+//! behaviour unchanged).
+//!
+//! Each case runs a phantom through a preset (every phantom through the default preset,
+//! `surgical-planning`, plus other presets, routes and formats) with
+//! [`medsurf::pipeline::run`], then fingerprints
+//! - the model files, byte for byte (for `.vtm`: the index and every block file), and
+//! - the report JSON with what legitimately differs between runs taken out (`timings_s`,
+//!   the temporary output paths) and `smoothing.bounded_vertices` (a constant 0 on the
+//!   shared route that is to become the real count),
+//!
+//! and compares them with [`EXPECTED`], recorded on the commit before the restructuring
+//! (`1b6bc0f`). A fingerprint is FNV-1a 64 over the bytes: not a cryptographic hash, but
+//! any accidental change of one byte changes it.
+//!
+//! To re-record (only when a change of output is intended, and said so in the commit):
+//! `MEDSURF_RECORD_HASHES=1 cargo test --test bit_identity -- --nocapture --test-threads 1`
+//! prints the table.
+
+use medsurf::pipeline::{self, RunOptions};
+use std::hash::Hasher;
+use std::path::{Path, PathBuf};
+
+/// (case, model fingerprint, report fingerprint), recorded on `1b6bc0f`.
+const EXPECTED: &[(&str, u64, u64)] = &[
+("islands", 0x7ae229a2512b14ac, 0x34ff1e8278ac9e29),
+    ("sphere", 0x2476608e8219edae, 0xfde6f4cef5bb5337),
+    ("sphere-aniso", 0x95fd9c39dce44387, 0x9b5aa0a22fb1ec47),
+    ("sphere-oblique", 0x8cd1505a890eebde, 0x28d603425626071d),
+    ("sphere-r40", 0x76c953c6c5d22e5f, 0x699abc566f6550ea),
+    ("sphere-r40-aniso", 0xcada2efa49e9667b, 0xec4ec9422604240a),
+    ("sphere-r40-oblique", 0xeb7b655b15ecef4d, 0xe7befa1199ee242f),
+    ("three-labels", 0x60fa1ced65b9abe1, 0x03399558d6fe8e55),
+    ("torus", 0xb2be1205db4cb398, 0xe5232d24bb54be64),
+    ("two-spheres", 0x56c25e5065f28852, 0x045af52dffd8bfa2),
+    ("vessel-cross", 0x041febb42ecd7119, 0x382795167ab12cbc),
+    ("vessel-tree", 0x52c4ce07b03d5b56, 0x5ca9a5a7a8962d98),
+    ("vessel-y", 0xa41ead3092675163, 0xaf4577bb3fe23206),
+    ("islands-keep-largest-26", 0x7ab6c611cb52ca96, 0x232428a7ce1a2187),
+    ("sphere-aniso-hc-uncompressed", 0x8d2ae9b41648dcfe, 0x4ce86bd799a26d0d),
+    ("sphere-iso", 0x3bcbcd62f08c3ff8, 0xd0da3a003a075790),
+    ("sphere-pmc", 0xd9fc22457cecae69, 0xdd5bde9fdf3b56c0),
+    ("sphere-qem-regions", 0x6e74e28c2c56aed5, 0xa209116892a372ad),
+    ("sphere-schroeder", 0x2bb2c4b75e20bcdb, 0xe7424143be71b17f),
+    ("three-labels-dual-cells-ras", 0x2f7ec919c967acbe, 0xd2c5814ad65baf6b),
+    ("three-labels-raw-vtk", 0x407438b49c0b0c71, 0x331f157ea1999ff5),
+    ("three-labels-shared-target-faces", 0xc6a6278bbc658bad, 0xbb9a8dbb849f5677),
+    ("three-labels-threshold", 0x0f476c78c6dd2c8d, 0x5544ffe284873046),
+    ("three-labels-vtm-interfaces", 0xc1d23ecb9ae1a9e4, 0x4941ed0938d3718c),
+    ("torus-cuberille-laplace", 0xf1d1f2d8ae872e14, 0xf34cab922ca7b367),
+    ("two-spheres-preview-stl", 0x163e17e8d091e11d, 0x9a43ab2d36aa24a6),
+    ("two-spheres-separate-decimate", 0x019761a7ff3e854e, 0xf128da7e518a142b),
+    ("vessel-tree-remesh", 0xd1850e63ea5bf895, 0xe21fca694949d342),
+    ("vessel-y-remesh-vtm", 0x7dfdc24bf6f484b6, 0xfe544920ab548b4c),
+    ("blobs-256", 0x709923d9f526d271, 0x684c442a29c7c0c3),
+];
+
+/// A run: input (`phantom:NAME` or `phantom:FILE.toml`), preset, output extension and the
+/// options changed after the preset.
+struct Case {
+    name: &'static str,
+    input: &'static str,
+    preset: &'static str,
+    ext: &'static str,
+    tweak: fn(&mut RunOptions),
+}
+
+fn keep(_: &mut RunOptions) {}
+
+const CASES: &[Case] = &[
+    // Every phantom through the default preset, to .vtp.
+    Case {
+        name: "sphere",
+        input: "phantom:sphere",
+        preset: pipeline::DEFAULT_PRESET,
+        ext: "vtp",
+        tweak: keep,
+    },
+    Case {
+        name: "sphere-aniso",
+        input: "phantom:sphere-aniso",
+        preset: pipeline::DEFAULT_PRESET,
+        ext: "vtp",
+        tweak: keep,
+    },
+    Case {
+        name: "sphere-oblique",
+        input: "phantom:sphere-oblique",
+        preset: pipeline::DEFAULT_PRESET,
+        ext: "vtp",
+        tweak: keep,
+    },
+    Case {
+        name: "sphere-r40",
+        input: "phantom:phantoms/sphere-r40.toml",
+        preset: pipeline::DEFAULT_PRESET,
+        ext: "vtp",
+        tweak: keep,
+    },
+    Case {
+        name: "sphere-r40-aniso",
+        input: "phantom:phantoms/sphere-r40-aniso.toml",
+        preset: pipeline::DEFAULT_PRESET,
+        ext: "vtp",
+        tweak: keep,
+    },
+    Case {
+        name: "sphere-r40-oblique",
+        input: "phantom:phantoms/sphere-r40-oblique.toml",
+        preset: pipeline::DEFAULT_PRESET,
+        ext: "vtp",
+        tweak: keep,
+    },
+    Case {
+        name: "torus",
+        input: "phantom:torus",
+        preset: pipeline::DEFAULT_PRESET,
+        ext: "vtp",
+        tweak: keep,
+    },
+    Case {
+        name: "two-spheres",
+        input: "phantom:two-spheres",
+        preset: pipeline::DEFAULT_PRESET,
+        ext: "vtp",
+        tweak: keep,
+    },
+    Case {
+        name: "three-labels",
+        input: "phantom:three-labels",
+        preset: pipeline::DEFAULT_PRESET,
+        ext: "vtp",
+        tweak: keep,
+    },
+    Case {
+        name: "islands",
+        input: "phantom:islands",
+        preset: pipeline::DEFAULT_PRESET,
+        ext: "vtp",
+        tweak: keep,
+    },
+    Case {
+        name: "vessel-tree",
+        input: "phantom:vessel-tree",
+        preset: pipeline::DEFAULT_PRESET,
+        ext: "vtp",
+        tweak: keep,
+    },
+    Case {
+        name: "vessel-y",
+        input: "phantom:vessel-y",
+        preset: pipeline::DEFAULT_PRESET,
+        ext: "vtp",
+        tweak: keep,
+    },
+    Case {
+        name: "vessel-cross",
+        input: "phantom:vessel-cross",
+        preset: pipeline::DEFAULT_PRESET,
+        ext: "vtp",
+        tweak: keep,
+    },
+    Case {
+        name: "blobs-256",
+        input: "phantom:blobs-256",
+        preset: pipeline::DEFAULT_PRESET,
+        ext: "vtp",
+        tweak: keep,
+    },
+    // Other presets, routes and formats.
+    Case {
+        name: "three-labels-raw-vtk",
+        input: "phantom:three-labels",
+        preset: "raw",
+        ext: "vtk",
+        tweak: keep,
+    },
+    Case {
+        name: "two-spheres-preview-stl",
+        input: "phantom:two-spheres",
+        preset: "preview",
+        ext: "stl",
+        tweak: keep,
+    },
+    Case {
+        name: "three-labels-vtm-interfaces",
+        input: "phantom:three-labels",
+        preset: pipeline::DEFAULT_PRESET,
+        ext: "vtm",
+        tweak: |o| o.interfaces = true,
+    },
+    Case {
+        name: "three-labels-shared-target-faces",
+        input: "phantom:three-labels",
+        preset: pipeline::DEFAULT_PRESET,
+        ext: "vtm",
+        tweak: |o| o.target_faces = Some(400),
+    },
+    Case {
+        name: "three-labels-dual-cells-ras",
+        input: "phantom:three-labels",
+        preset: "preview",
+        ext: "vtp",
+        tweak: |o| {
+            o.multilabel = pipeline::MultiLabel::Shared;
+            o.shared_surface = medsurf::extract::multilabel::MultilabelMethod::DualCells;
+            o.space = medsurf::io::Space::Ras;
+        },
+    },
+    Case {
+        name: "two-spheres-separate-decimate",
+        input: "phantom:two-spheres",
+        preset: pipeline::DEFAULT_PRESET,
+        ext: "vtm",
+        tweak: |o| {
+            o.multilabel = pipeline::MultiLabel::Separate;
+            o.decimate = Some(0.8);
+            o.max_error_mm = Some(0.3);
+        },
+    },
+    Case {
+        name: "sphere-schroeder",
+        input: "phantom:sphere",
+        preset: "preview",
+        ext: "vtp",
+        tweak: |o| o.decimator = pipeline::Decimator::Schroeder,
+    },
+    Case {
+        name: "sphere-qem-regions",
+        input: "phantom:phantoms/sphere-r40.toml",
+        preset: "preview",
+        ext: "vtp",
+        tweak: |o| {
+            o.qem_region_faces = Some(4096);
+            o.qem_balance = Some(false);
+        },
+    },
+    Case {
+        name: "sphere-pmc",
+        input: "phantom:sphere",
+        preset: "raw",
+        ext: "vtp",
+        tweak: |o| o.method = pipeline::Method::Pmc,
+    },
+    Case {
+        name: "torus-cuberille-laplace",
+        input: "phantom:torus",
+        preset: "raw",
+        ext: "vtp",
+        tweak: |o| {
+            o.method = pipeline::Method::Cuberille;
+            o.smooth = pipeline::SmoothChoice::Laplace;
+        },
+    },
+    Case {
+        name: "sphere-aniso-hc-uncompressed",
+        input: "phantom:sphere-aniso",
+        preset: "raw",
+        ext: "vtp",
+        tweak: |o| {
+            o.smooth = pipeline::SmoothChoice::Hc;
+            o.staircase_aware = Some(true);
+            o.compress = false;
+        },
+    },
+    Case {
+        name: "sphere-iso",
+        input: "phantom:sphere",
+        preset: "raw",
+        ext: "vtp",
+        tweak: |o| o.iso = Some(0.5),
+    },
+    Case {
+        name: "three-labels-threshold",
+        input: "phantom:three-labels",
+        preset: "vessels",
+        ext: "vtp",
+        tweak: |o| o.threshold = Some(pipeline::Threshold { lo: 2.0, hi: None }),
+    },
+    Case {
+        name: "islands-keep-largest-26",
+        input: "phantom:islands",
+        preset: "raw",
+        ext: "vtm",
+        tweak: |o| {
+            o.keep = medsurf::components::KeepRule::Largest;
+            o.connectivity = medsurf::components::Connectivity::TwentySix;
+            o.labels = pipeline::LabelSelection::List(vec![1]);
+        },
+    },
+    Case {
+        name: "vessel-tree-remesh",
+        input: "phantom:vessel-tree",
+        preset: "vessels",
+        ext: "vtp",
+        tweak: |o| o.remesh = pipeline::Remesh::Tubes,
+    },
+    Case {
+        name: "vessel-y-remesh-vtm",
+        input: "phantom:vessel-y",
+        preset: "vessels",
+        ext: "vtm",
+        tweak: |o| {
+            o.remesh = pipeline::Remesh::Tubes;
+            o.remesh_edge_mm = Some(1.5);
+        },
+    },
+];
+
+/// FNV-1a 64 of `bytes`.
+fn fingerprint(bytes: &[u8]) -> u64 {
+    let mut h = fnv::FnvHasher::default();
+    h.write(bytes);
+    h.finish()
+}
+
+/// The model files of an output, the `.vtm` index first and then its blocks by name.
+fn model_files(out: &Path) -> Vec<PathBuf> {
+    let mut files = vec![out.to_path_buf()];
+    if out.extension().is_some_and(|e| e == "vtm") {
+        let dir = out.with_extension("");
+        let mut blocks: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+            .map(|e| e.unwrap().path())
+            .collect();
+        blocks.sort();
+        files.extend(blocks);
+    }
+    files
+}
+
+/// The report with what differs between identical runs taken out.
+fn normalised_report(path: &Path) -> Vec<u8> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let o = v.as_object_mut().unwrap();
+    o.remove("timings_s");
+    o.remove("output");
+    for s in o["surfaces"].as_array_mut().unwrap() {
+        let s = s.as_object_mut().unwrap();
+        s.remove("file");
+        if let Some(sm) = s.get_mut("smoothing").and_then(|x| x.as_object_mut()) {
+            sm.remove("bounded_vertices");
+        }
+    }
+    serde_json::to_vec(&v).unwrap()
+}
+
+/// Runs case `name`, returns (model fingerprint, report fingerprint).
+fn run_case(name: &str) -> (u64, u64) {
+    let c = CASES
+        .iter()
+        .find(|c| c.name == name)
+        .unwrap_or_else(|| panic!("no case {name}"));
+    let mut opts = pipeline::load_preset(c.preset).unwrap();
+    (c.tweak)(&mut opts);
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join(format!("{}.{}", c.name, c.ext));
+    let report = dir.path().join("report.json");
+    let t = std::time::Instant::now();
+    pipeline::run(
+        c.input,
+        Some(&out),
+        Some(&report),
+        &opts,
+    )
+    .unwrap_or_else(|e| panic!("{name}: {e}"));
+    let mut model = Vec::new();
+    for f in model_files(&out) {
+        let name = f.file_name().unwrap().to_string_lossy().into_owned();
+        model.extend_from_slice(name.as_bytes());
+        model.extend_from_slice(&std::fs::read(&f).unwrap());
+    }
+    let got = (fingerprint(&model), fingerprint(&normalised_report(&report)));
+    if std::env::var_os("MEDSURF_RECORD_HASHES").is_some() {
+        println!(
+            "    (\"{name}\", {:#018x}, {:#018x}), // {:.1} s",
+            got.0,
+            got.1,
+            t.elapsed().as_secs_f64()
+        );
+    }
+    got
+}
+
+fn check(name: &str) {
+    let got = run_case(name);
+    if std::env::var_os("MEDSURF_RECORD_HASHES").is_some() {
+        return;
+    }
+    let want = EXPECTED
+        .iter()
+        .find(|e| e.0 == name)
+        .map(|e| (e.1, e.2))
+        .unwrap_or_else(|| panic!("{name}: no recorded fingerprint"));
+    assert_eq!(
+        got.0, want.0,
+        "{name}: the model files differ from the recorded ones ({:#018x} vs {:#018x})",
+        got.0, want.0
+    );
+    assert_eq!(
+        got.1, want.1,
+        "{name}: the report differs from the recorded one ({:#018x} vs {:#018x})",
+        got.1, want.1
+    );
+}
+
+macro_rules! cases {
+    ($($f:ident => $name:literal),* $(,)?) => {
+        $(
+            #[test]
+            fn $f() {
+                check($name);
+            }
+        )*
+    };
+}
+
+cases! {
+    default_sphere => "sphere",
+    default_sphere_aniso => "sphere-aniso",
+    default_sphere_oblique => "sphere-oblique",
+    default_sphere_r40 => "sphere-r40",
+    default_sphere_r40_aniso => "sphere-r40-aniso",
+    default_sphere_r40_oblique => "sphere-r40-oblique",
+    default_torus => "torus",
+    default_two_spheres => "two-spheres",
+    default_three_labels => "three-labels",
+    default_islands => "islands",
+    default_vessel_tree => "vessel-tree",
+    default_vessel_y => "vessel-y",
+    default_vessel_cross => "vessel-cross",
+    three_labels_raw_vtk => "three-labels-raw-vtk",
+    two_spheres_preview_stl => "two-spheres-preview-stl",
+    three_labels_vtm_interfaces => "three-labels-vtm-interfaces",
+    three_labels_shared_target_faces => "three-labels-shared-target-faces",
+    three_labels_dual_cells_ras => "three-labels-dual-cells-ras",
+    two_spheres_separate_decimate => "two-spheres-separate-decimate",
+    sphere_schroeder => "sphere-schroeder",
+    sphere_qem_regions => "sphere-qem-regions",
+    sphere_pmc => "sphere-pmc",
+    torus_cuberille_laplace => "torus-cuberille-laplace",
+    sphere_aniso_hc_uncompressed => "sphere-aniso-hc-uncompressed",
+    sphere_iso => "sphere-iso",
+    three_labels_threshold => "three-labels-threshold",
+    islands_keep_largest_26 => "islands-keep-largest-26",
+    vessel_tree_remesh => "vessel-tree-remesh",
+    vessel_y_remesh_vtm => "vessel-y-remesh-vtm",
+}
+
+/// The 256³ benchmark phantom (four touching labels, the shared route) through the
+/// default preset: measured 520 s on the loaded 2-core machine in the test profile, so
+/// not in the default run (`cargo test --release --test bit_identity -- --ignored`).
+#[test]
+#[ignore]
+fn default_blobs_256() {
+    check("blobs-256");
+}
+
+/// Every case has a test and a recorded fingerprint.
+#[test]
+fn every_case_is_recorded() {
+    for c in CASES {
+        assert!(
+            EXPECTED.iter().any(|e| e.0 == c.name),
+            "{}: no recorded fingerprint",
+            c.name
+        );
+    }
+}
