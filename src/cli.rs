@@ -1,14 +1,17 @@
-//! The command-line interface: the only place that parses arguments, prints and sets exit
-//! codes (0 ok, 1 some cases failed, 2 bad usage or input).
+//! The command-line interface: the only place that parses arguments, prints, handles
+//! signals and sets exit codes (0 ok, 1 some cases failed, 2 bad usage or input). Built
+//! with the default `cli` feature (clap, indicatif, ctrlc); the library needs none of it.
 
 use crate::error::{Error, Result};
 use crate::io::{self, Image, Space};
 use crate::metrics;
 use crate::phantom;
-use crate::pipeline::{self, LabelSelection, Method};
+use crate::pipeline::{self, LabelSelection, Method, RunOptions, Timings};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+
+mod progress;
 
 /// medsurf: medical segmentations to accurate, verified surface models.
 #[derive(Debug, Parser)]
@@ -375,13 +378,10 @@ fn cmd_batch(a: BatchArgs) -> ExitCode {
                 .map(batch::memory::parse_size)
                 .transpose()
                 .map_err(Error::Usage)?,
-            quiet: a.quiet,
         };
-        if a.jobs == Some(0) {
-            return Err(Error::Usage("--jobs 0: expected at least 1".into()));
-        }
-        batch::install_signal_handler();
-        let r = batch::run_batch(set, out, &opts)?;
+        progress::install_signal_handler();
+        let bars = std::sync::Arc::new(progress::BatchBars::new(a.quiet));
+        let r = batch::run_batch_with(set, out, &opts, bars)?;
         let c = r.summary.counts;
         println!(
             "{} cases: {} done, {} skipped, {} failed, {} left → {}",
@@ -429,9 +429,6 @@ fn parse_threshold(s: &str) -> Result<(f32, Option<f32>)> {
         Some(h) => Some(h.trim().parse::<f32>().map_err(|_| bad())?),
         None => None,
     };
-    if !lo.is_finite() || hi.is_some_and(|h| !h.is_finite() || h < lo) {
-        return Err(bad());
-    }
     Ok((lo, hi))
 }
 
@@ -449,23 +446,50 @@ fn parse_labels(s: &str) -> Result<LabelSelection> {
     }
 }
 
+/// `run`: the preset, then the flags over it, checked by [`RunOptions::validate`] inside
+/// [`pipeline::run_with`]; one line per surface on stderr.
 fn cmd_run(a: RunArgs) -> Result<()> {
+    let opts = run_options(&a)?;
+    let pb = progress::spinner(&format!("{} → {}", a.input, a.output.display()));
+    let report = pipeline::run_with(
+        &a.input,
+        Some(&a.output),
+        a.report.as_deref(),
+        &opts,
+        Timings::default(),
+    );
+    pb.finish_and_clear();
+    let report = report?;
+    for s in &report.surfaces {
+        eprintln!("{}", surface_line(s));
+    }
+    let total: f64 = report.timings_s.values().filter_map(|v| v.as_f64()).sum();
+    eprintln!("wrote {} in {:.2} s", a.output.display(), total);
+    Ok(())
+}
+
+/// The run's options: the preset, then every flag given, in the stage order.
+fn run_options(a: &RunArgs) -> Result<RunOptions> {
     let mut opts = pipeline::load_preset(&a.preset)?;
-    if let Some(m) = a.method {
-        opts.method = match m {
-            MethodArg::Cuberille => Method::Cuberille,
-            MethodArg::Mc => Method::Mc,
-            MethodArg::Pmc => Method::Pmc,
-        };
-    }
-    if a.iso.is_some() {
-        opts.iso = a.iso;
-    }
+    apply_input_flags(a, &mut opts)?;
+    apply_extraction_flags(a, &mut opts)?;
+    apply_smoothing_flags(a, &mut opts);
+    apply_decimation_flags(a, &mut opts);
+    apply_remesh_flags(a, &mut opts);
+    apply_output_flags(a, &mut opts);
+    Ok(opts)
+}
+
+/// `--series`, `--allow-tilt`, `--iso`, `--threshold`, `--labels`.
+fn apply_input_flags(a: &RunArgs, opts: &mut RunOptions) -> Result<()> {
     if a.series.is_some() {
         opts.series_uid = a.series.clone();
     }
     if a.allow_tilt {
         opts.allow_tilt = true;
+    }
+    if a.iso.is_some() {
+        opts.iso = a.iso;
     }
     if let Some(t) = a.threshold.as_deref() {
         let (lo, hi) = parse_threshold(t)?;
@@ -474,11 +498,24 @@ fn cmd_run(a: RunArgs) -> Result<()> {
     if let Some(l) = a.labels.as_deref() {
         opts.labels = parse_labels(l)?;
     }
-    if let Some(sp) = a.space {
-        opts.space = match sp {
-            SpaceArg::Lps => Space::Lps,
-            SpaceArg::Ras => Space::Ras,
+    Ok(())
+}
+
+/// `--method`, `--pmc-*`, `--keep`, `--connectivity`, `--multilabel`, `--interfaces`,
+/// `--shared-surface`.
+fn apply_extraction_flags(a: &RunArgs, opts: &mut RunOptions) -> Result<()> {
+    if let Some(m) = a.method {
+        opts.method = match m {
+            MethodArg::Cuberille => Method::Cuberille,
+            MethodArg::Mc => Method::Mc,
+            MethodArg::Pmc => Method::Pmc,
         };
+    }
+    if let Some(e) = a.pmc_epsilon {
+        opts.pmc_epsilon = e;
+    }
+    if a.pmc_sigma.is_some() {
+        opts.pmc_sigma_mm = a.pmc_sigma;
     }
     if let Some(k) = a.keep.as_deref() {
         opts.keep = k
@@ -508,30 +545,12 @@ fn cmd_run(a: RunArgs) -> Result<()> {
             SharedSurfaceArg::DualCells => M::DualCells,
         };
     }
-    if let Some(r) = a.remesh {
-        opts.remesh = match r {
-            RemeshArg::None => pipeline::Remesh::None,
-            RemeshArg::Tubes => pipeline::Remesh::Tubes,
-        };
-    }
-    if let Some(e) = a.pmc_epsilon {
-        opts.pmc_epsilon = e;
-    }
-    if a.qem_region_faces.is_some() {
-        opts.qem_region_faces = a.qem_region_faces;
-    }
-    if a.qem_balance.is_some() {
-        opts.qem_balance = a.qem_balance;
-    }
-    if a.pmc_sigma.is_some() {
-        opts.pmc_sigma_mm = a.pmc_sigma;
-    }
-    if a.remesh_edge.is_some() {
-        opts.remesh_edge_mm = a.remesh_edge;
-    }
-    if a.remesh_relax.is_some() {
-        opts.remesh_relax_iterations = a.remesh_relax;
-    }
+    Ok(())
+}
+
+/// `--smooth`, `--iterations`, `--pass-band`, `--[no-]volume-correction`,
+/// `--[no-]distance-aware`, `--[no-]staircase-aware`.
+fn apply_smoothing_flags(a: &RunArgs, opts: &mut RunOptions) {
     if let Some(sm) = a.smooth {
         use pipeline::SmoothChoice as C;
         // The preset's shared-surface tuning belongs to the preset's smoother.
@@ -554,13 +573,8 @@ fn cmd_run(a: RunArgs) -> Result<()> {
         opts.iterations = a.iterations;
         opts.shared_iterations = None;
     }
-    if let Some(p) = a.pass_band {
-        if !(p > 0.0 && p < 2.0) {
-            return Err(Error::Usage(format!(
-                "--pass-band {p}: expected a value in (0, 2)"
-            )));
-        }
-        opts.pass_band = Some(p);
+    if a.pass_band.is_some() {
+        opts.pass_band = a.pass_band;
         opts.shared_pass_band = None;
     }
     if a.volume_correction {
@@ -569,13 +583,8 @@ fn cmd_run(a: RunArgs) -> Result<()> {
     if a.no_volume_correction {
         opts.volume_correction = false;
     }
-    if let Some(m) = a.distance_aware {
-        if !(m.is_finite() && m >= 0.0) {
-            return Err(Error::Usage(format!(
-                "--distance-aware={m}: expected a margin ≥ 0 mm"
-            )));
-        }
-        opts.distance_aware = Some(m);
+    if a.distance_aware.is_some() {
+        opts.distance_aware = a.distance_aware;
     }
     if a.no_distance_aware {
         opts.distance_aware = None;
@@ -586,34 +595,55 @@ fn cmd_run(a: RunArgs) -> Result<()> {
     if a.no_staircase_aware {
         opts.staircase_aware = Some(false);
     }
-    if let Some(r) = a.decimate {
-        if !(r > 0.0 && r < 1.0) {
-            return Err(Error::Usage(format!(
-                "--decimate {r}: expected a fraction of faces to remove in (0, 1)"
-            )));
-        }
-        opts.decimate = Some(r);
+}
+
+/// `--decimate`, `--target-faces`, `--max-error`, `--decimator`, `--qem-*`.
+fn apply_decimation_flags(a: &RunArgs, opts: &mut RunOptions) {
+    if a.decimate.is_some() {
+        opts.decimate = a.decimate;
     }
-    if let Some(n) = a.target_faces {
-        if n < 4 {
-            return Err(Error::Usage(format!(
-                "--target-faces {n}: expected at least 4"
-            )));
-        }
-        opts.target_faces = Some(n);
+    if a.target_faces.is_some() {
+        opts.target_faces = a.target_faces;
     }
-    if let Some(e) = a.max_error {
-        if !(e.is_finite() && e > 0.0) {
-            return Err(Error::Usage(format!(
-                "--max-error {e}: expected a distance > 0 mm"
-            )));
-        }
-        opts.max_error_mm = Some(e);
+    if a.max_error.is_some() {
+        opts.max_error_mm = a.max_error;
     }
     if let Some(d) = a.decimator {
         opts.decimator = match d {
-            DecimatorArg::Qem => crate::pipeline::Decimator::Qem,
-            DecimatorArg::Schroeder => crate::pipeline::Decimator::Schroeder,
+            DecimatorArg::Qem => pipeline::Decimator::Qem,
+            DecimatorArg::Schroeder => pipeline::Decimator::Schroeder,
+        };
+    }
+    if a.qem_region_faces.is_some() {
+        opts.qem_region_faces = a.qem_region_faces;
+    }
+    if a.qem_balance.is_some() {
+        opts.qem_balance = a.qem_balance;
+    }
+}
+
+/// `--remesh`, `--remesh-edge`, `--remesh-relax`.
+fn apply_remesh_flags(a: &RunArgs, opts: &mut RunOptions) {
+    if let Some(r) = a.remesh {
+        opts.remesh = match r {
+            RemeshArg::None => pipeline::Remesh::None,
+            RemeshArg::Tubes => pipeline::Remesh::Tubes,
+        };
+    }
+    if a.remesh_edge.is_some() {
+        opts.remesh_edge_mm = a.remesh_edge;
+    }
+    if a.remesh_relax.is_some() {
+        opts.remesh_relax_iterations = a.remesh_relax;
+    }
+}
+
+/// `--space`, `--no-compress`, `--no-truth`.
+fn apply_output_flags(a: &RunArgs, opts: &mut RunOptions) {
+    if let Some(sp) = a.space {
+        opts.space = match sp {
+            SpaceArg::Lps => Space::Lps,
+            SpaceArg::Ras => Space::Ras,
         };
     }
     if a.no_compress {
@@ -622,77 +652,72 @@ fn cmd_run(a: RunArgs) -> Result<()> {
     if a.no_truth {
         opts.measure_truth = false;
     }
-    let pb = spinner(&format!("{} → {}", a.input, a.output.display()));
-    let report = pipeline::run(&a.input, Some(&a.output), a.report.as_deref(), &opts);
-    pb.finish_and_clear();
-    let report = report?;
-    for s in &report.surfaces {
-        let mut line = format!(
-            "label {:>3} {:<16} {:>8} faces  volume {:>12.2} mm³ (voxels {:>12.2})  {}{}",
-            s.label,
-            s.name,
-            s.faces,
-            s.volume_mm3,
-            s.voxel_volume_mm3,
-            if s.closed { "closed" } else { "OPEN" },
-            if s.manifold {
-                " manifold"
-            } else {
-                " NON-MANIFOLD"
-            },
-        );
-        if let Some(c) = &s.components {
-            line += &format!(
-                "  | components: kept {}, dropped {} ({:.1} mm³)",
-                c.kept.len(),
-                c.dropped.len(),
-                c.dropped_volume_mm3
-            );
-        }
-        if let Some(h) = s.hausdorff_to_extracted_mm {
-            line += &format!("  | moved ≤ {h:.3} mm from extraction");
-        }
-        if let Some(t) = &s.truth {
-            line += &format!(
-                "  | truth: volume {:+.3} %, Hausdorff {:.3} mm, mean {:.3} mm",
-                100.0 * t.volume_rel_error,
-                t.hausdorff_mm,
-                t.mesh_to_truth_mm.mean
-            );
-        }
-        if let Some(r) = &s.remesh {
-            line += &match &r.fallback {
-                None => format!(
-                    "  | remesh: {} faces, {:.1} % quads, {}",
-                    r.faces,
-                    100.0 * r.quad_share,
-                    if r.closed && r.manifold && r.oriented {
-                        "closed manifold oriented"
-                    } else {
-                        "NOT closed/manifold/oriented"
-                    }
-                ),
-                Some(why) => format!("  | remesh: kept triangles ({why})"),
-            };
-            for why in r.component_fallbacks.iter().chain(&r.junction_fallbacks) {
-                line += &format!("; {why}");
-            }
-            if let Some(h) = r.hausdorff_to_truth_mm {
-                line += &format!(", Hausdorff to truth {h:.3} mm");
-            }
-        }
-        eprintln!("{line}");
-    }
-    let total: f64 = report.timings_s.values().filter_map(|v| v.as_f64()).sum();
-    eprintln!("wrote {} in {:.2} s", a.output.display(), total);
-    Ok(())
 }
 
-fn spinner(msg: &str) -> indicatif::ProgressBar {
-    let pb = indicatif::ProgressBar::new_spinner();
-    pb.set_message(msg.to_string());
-    pb.enable_steady_tick(std::time::Duration::from_millis(120));
-    pb
+/// The line `run` prints for a surface: counts, volume, topology, then what the stages
+/// measured (components, displacement, truth, remeshing).
+fn surface_line(s: &pipeline::SurfaceReport) -> String {
+    let mut line = format!(
+        "label {:>3} {:<16} {:>8} faces  volume {:>12.2} mm³ (voxels {:>12.2})  {}{}",
+        s.label,
+        s.name,
+        s.faces,
+        s.volume_mm3,
+        s.voxel_volume_mm3,
+        if s.closed { "closed" } else { "OPEN" },
+        if s.manifold {
+            " manifold"
+        } else {
+            " NON-MANIFOLD"
+        },
+    );
+    if let Some(c) = &s.components {
+        line += &format!(
+            "  | components: kept {}, dropped {} ({:.1} mm³)",
+            c.kept.len(),
+            c.dropped.len(),
+            c.dropped_volume_mm3
+        );
+    }
+    if let Some(h) = s.hausdorff_to_extracted_mm {
+        line += &format!("  | moved ≤ {h:.3} mm from extraction");
+    }
+    if let Some(t) = &s.truth {
+        line += &format!(
+            "  | truth: volume {:+.3} %, Hausdorff {:.3} mm, mean {:.3} mm",
+            100.0 * t.volume_rel_error,
+            t.hausdorff_mm,
+            t.mesh_to_truth_mm.mean
+        );
+    }
+    if let Some(r) = &s.remesh {
+        line += &remesh_words(r);
+    }
+    line
+}
+
+/// The remeshing part of a surface line.
+fn remesh_words(r: &pipeline::RemeshReport) -> String {
+    let mut line = match &r.fallback {
+        None => format!(
+            "  | remesh: {} faces, {:.1} % quads, {}",
+            r.faces,
+            100.0 * r.quad_share,
+            if r.closed && r.manifold && r.oriented {
+                "closed manifold oriented"
+            } else {
+                "NOT closed/manifold/oriented"
+            }
+        ),
+        Some(why) => format!("  | remesh: kept triangles ({why})"),
+    };
+    for why in r.component_fallbacks.iter().chain(&r.junction_fallbacks) {
+        line += &format!("; {why}");
+    }
+    if let Some(h) = r.hausdorff_to_truth_mm {
+        line += &format!(", Hausdorff to truth {h:.3} mm");
+    }
+    line
 }
 
 fn cmd_phantom(a: PhantomArgs) -> Result<()> {
@@ -708,9 +733,7 @@ fn cmd_phantom(a: PhantomArgs) -> Result<()> {
     let out = a
         .output
         .ok_or_else(|| Error::Usage("phantom: give -o FILE.nii.gz".into()))?;
-    let lower = out.to_string_lossy().to_ascii_lowercase();
-    let nifti_name = lower.ends_with(".nii") || lower.ends_with(".nii.gz");
-    if matches!(a.format, PhantomFormat::Nifti) != nifti_name {
+    if matches!(a.format, PhantomFormat::Nifti) != io::is_nifti_name(&out) {
         return Err(Error::Usage(format!(
             "{}: with --format nifti the output must be .nii or .nii.gz; with --format dicom, a folder",
             out.display()
@@ -718,11 +741,7 @@ fn cmd_phantom(a: PhantomArgs) -> Result<()> {
     }
     let name = name.strip_prefix("phantom:").unwrap_or(&name);
     let ph = phantom::load(name)?;
-    if let Some(parent) = out.parent() {
-        if !parent.as_os_str().is_empty() && !parent.exists() {
-            std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-        }
-    }
+    io::create_parent_dir(&out)?;
     if let Some(l) = a.intensity {
         if !ph.labels().contains(&l) {
             return Err(Error::Usage(format!(
@@ -902,7 +921,7 @@ fn cmd_compare(a: CompareArgs) -> Result<()> {
                 )))
             }
         };
-        let (ab, ba) = pipeline::truth_distances(&ph, label, &ma);
+        let (ab, ba) = metrics::truth_distances(&ph, label, &ma);
         (ph.exact_volume(label), ab, ba)
     } else {
         let mb = read_surface(&a.b)?;

@@ -8,6 +8,7 @@
 #![warn(missing_docs)]
 
 pub mod batch;
+#[cfg(feature = "cli")]
 pub mod cli;
 pub mod components;
 pub mod decimate;

@@ -8,6 +8,11 @@ use crate::mesh::{EdgeMap, Mesh};
 use glam::DVec3;
 use rayon::prelude::*;
 
+mod truth;
+mod vertex_hausdorff;
+pub use truth::truth_distances;
+pub use vertex_hausdorff::vertex_hausdorff;
+
 /// Enclosed volume by signed tetrahedra (f64), mm³.
 ///
 /// The tetrahedra are taken from the centre of the mesh's bounding box rather than from

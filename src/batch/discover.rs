@@ -8,6 +8,7 @@
 
 use super::case::{dedupe_ids, sanitize_id, Case};
 use crate::error::{Error, Result};
+use crate::io::{is_dicom_file, is_nifti_name};
 use std::path::{Path, PathBuf};
 
 /// What a folder walk found.
@@ -17,21 +18,6 @@ pub struct Discovered {
     pub cases: Vec<Case>,
     /// Files that are none of the above (kept for the summary).
     pub ignored: Vec<PathBuf>,
-}
-
-/// True for `.nii` and `.nii.gz` names (case-insensitive).
-pub fn is_nifti_name(p: &Path) -> bool {
-    let l = p.to_string_lossy().to_ascii_lowercase();
-    l.ends_with(".nii") || l.ends_with(".nii.gz")
-}
-
-fn has_dicm_magic(path: &Path) -> bool {
-    use std::io::Read;
-    let mut b = [0u8; 132];
-    std::fs::File::open(path)
-        .and_then(|mut f| f.read_exact(&mut b))
-        .map(|_| &b[128..132] == b"DICM")
-        .unwrap_or(false)
 }
 
 fn is_seg(path: &Path) -> bool {
@@ -98,7 +84,7 @@ fn walk(root: &Path, dir: &Path, skip: Option<&Path>, d: &mut Discovered) -> Res
                 format!("{rel_dir}_{}", sanitize_id(stem))
             };
             d.cases.push(Case::new(id, p.display().to_string()));
-        } else if has_dicm_magic(&p) {
+        } else if is_dicom_file(&p) {
             if is_seg(&p) {
                 let id = rel_id(root, &p.with_extension(""));
                 d.cases.push(Case::new(id, p.display().to_string()));

@@ -25,7 +25,7 @@ pub fn probe_voxels(input: &str) -> Result<(u64, u64)> {
         return Ok((ph.grid.len() as u64, 2));
     }
     let p = Path::new(input);
-    if super::discover::is_nifti_name(p) {
+    if crate::io::is_nifti_name(p) {
         let pr = crate::io::nifti::probe(p)?;
         let v = pr.dims.iter().map(|&d| d as u64).product();
         Ok((v, pr.sample_bytes as u64))

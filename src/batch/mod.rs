@@ -14,8 +14,10 @@
 //! - Cases run on `jobs` workers, each with its own rayon pool of `cores / jobs` threads,
 //!   admitted while the header-based memory estimates of the running cases fit the
 //!   budget ([`memory`]).
-//! - A stop request (SIGINT / SIGTERM through [`install_signal_handler`]) starts no new
-//!   case, lets the running ones finish, and the summary lists the cases left.
+//! - A stop request ([`request_stop`], which the CLI calls on SIGINT / SIGTERM) starts
+//!   no new case, lets the running ones finish, and the summary lists the cases left.
+//! - The library prints nothing and never exits: progress goes to the caller's
+//!   [`BatchProgress`], the summary and the errors are returned.
 
 pub mod case;
 pub mod discover;
@@ -29,7 +31,7 @@ pub mod summary;
 use crate::error::{Error, Result};
 use crate::pipeline::{self, RunOptions};
 use case::Case;
-use progress::Progress;
+pub use progress::{BatchProgress, Silent};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
@@ -76,8 +78,6 @@ pub struct BatchOptions {
     pub shard: Option<Shard>,
     /// Memory budget for the running cases, bytes; `None`: [`memory::available_bytes`].
     pub max_memory: Option<u64>,
-    /// No progress output.
-    pub quiet: bool,
 }
 
 impl Default for BatchOptions {
@@ -89,7 +89,6 @@ impl Default for BatchOptions {
             force: false,
             shard: None,
             max_memory: None,
-            quiet: false,
         }
     }
 }
@@ -142,32 +141,34 @@ pub fn list_cases(set: &Path, out_dir: Option<&Path>) -> Result<(Vec<Case>, Vec<
 
 static STOP: AtomicBool = AtomicBool::new(false);
 
-/// Installs the SIGINT / SIGTERM handler (once per process): the first signal asks the
-/// batch to stop starting cases, a second one exits at once with status 130 (every file
-/// under a final name is still whole: they are all written by rename).
-pub fn install_signal_handler() {
-    static SIGNALS: AtomicUsize = AtomicUsize::new(0);
-    let _ = ctrlc::set_handler(|| {
-        if SIGNALS.fetch_add(1, Ordering::SeqCst) == 0 {
-            STOP.store(true, Ordering::SeqCst);
-            eprintln!(
-                "medsurf batch: stopping — no new case starts, running cases finish (signal again to abandon them)"
-            );
-        } else {
-            std::process::exit(130);
-        }
-    });
-}
-
-/// Asks a running batch to stop as a signal would (for embedding and tests).
+/// Asks a running batch to stop: no new case starts, the running ones finish, the
+/// summary lists the cases left. Safe to call from a signal handler's thread (the CLI
+/// calls it on SIGINT / SIGTERM; every file under a final name is whole, they are all
+/// written by rename).
 pub fn request_stop() {
     STOP.store(true, Ordering::SeqCst);
 }
 
-/// Runs the set `set` into `out_dir`.
+/// Runs the set `set` into `out_dir`, telling nobody of its progress.
 pub fn run_batch(set: &Path, out_dir: &Path, opts: &BatchOptions) -> Result<BatchResult> {
+    run_batch_with(set, out_dir, opts, Arc::new(Silent))
+}
+
+/// Runs the set `set` into `out_dir`, telling `progress` as cases start and end. Bad
+/// batch options (the format, the base options) are an error before any case runs; a
+/// bad case is recorded in the summary and the others go on.
+pub fn run_batch_with(
+    set: &Path,
+    out_dir: &Path,
+    opts: &BatchOptions,
+    progress: Arc<dyn BatchProgress>,
+) -> Result<BatchResult> {
     let t0 = Instant::now();
     pipeline::Format::from_path(Path::new(&format!("x.{}", opts.format)))?;
+    if opts.jobs == Some(0) {
+        return Err(Error::Usage("--jobs 0: expected at least 1".into()));
+    }
+    opts.run.validate()?;
     std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
     let (all, ignored) = list_cases(set, Some(out_dir))?;
     let mine: Vec<(usize, Case)> = all
@@ -180,7 +181,7 @@ pub fn run_batch(set: &Path, out_dir: &Path, opts: &BatchOptions) -> Result<Batc
     let workers = jobs.min(mine.len()).max(1);
     let threads_per_case = (cores / workers).max(1);
     let budget = memory::Budget::new(opts.max_memory.unwrap_or_else(memory::available_bytes));
-    let progress = Arc::new(Progress::new(mine.len(), workers, opts.quiet));
+    progress.batch_started(mine.len(), workers);
 
     // Configurations and the resume check, before anything runs.
     let configs: Vec<std::result::Result<runner::CaseConfig, String>> = mine
@@ -198,7 +199,7 @@ pub fn run_batch(set: &Path, out_dir: &Path, opts: &BatchOptions) -> Result<Batc
         match done {
             Some(v) => {
                 let (surfaces, timings_s) = summary::rows_from_report(&v);
-                progress.end(None, &case.id, "skipped", "");
+                progress.case_finished(None, &case.id, Status::Skipped, "");
                 results[j] = Some(CaseSummary {
                     index: *index,
                     id: case.id.clone(),
@@ -241,7 +242,7 @@ pub fn run_batch(set: &Path, out_dir: &Path, opts: &BatchOptions) -> Result<Batc
                         budget.release(est);
                         break;
                     }
-                    progress.start(slot, &case.id);
+                    progress.case_started(slot, &case.id);
                     let job = runner::CaseJob {
                         index: *index,
                         case,
@@ -251,22 +252,17 @@ pub fn run_batch(set: &Path, out_dir: &Path, opts: &BatchOptions) -> Result<Batc
                     };
                     let r = runner::run_case(&job, &pool, &progress, slot);
                     budget.release(est);
-                    let status = if r.status == Status::Done {
-                        "done"
-                    } else {
-                        "failed"
-                    };
                     let detail = r
                         .error
                         .clone()
                         .unwrap_or_else(|| format!("{:.2} s", r.seconds.unwrap_or(0.0)));
-                    progress.end(Some(slot), &case.id, status, &detail);
+                    progress.case_finished(Some(slot), &case.id, r.status, &detail);
                     results.lock().expect("results")[j] = Some(r);
                 }
             });
         }
     });
-    progress.finish();
+    progress.batch_finished();
     let interrupted = STOP.load(Ordering::SeqCst);
     let cases: Vec<CaseSummary> = results
         .into_inner()

@@ -3,7 +3,7 @@
 
 use super::case::{read_label_names, Case};
 use super::fingerprint::{fingerprint, Fingerprint};
-use super::progress::Progress;
+use super::progress::BatchProgress;
 use super::summary::{rows_from_report, CaseSummary, Status};
 use crate::error::{Error, Result};
 use crate::io::Image;
@@ -138,12 +138,25 @@ fn apply_label_names(image: &mut Image, names: &BTreeMap<u16, String>) {
     }
 }
 
+/// Tells the batch's progress of the pipeline stages of one case.
+struct CaseStages {
+    progress: Arc<dyn BatchProgress>,
+    worker: usize,
+    id: String,
+}
+
+impl pipeline::Progress for CaseStages {
+    fn stage_finished(&self, stage: &str) {
+        self.progress.stage_finished(self.worker, &self.id, stage);
+    }
+}
+
 /// Runs a case on `pool` and records it: the model under `OUT/ID/ID.FORMAT`, then
 /// `OUT/ID/report.json` with a `batch` section (status, error, fingerprint, config).
 pub fn run_case(
     job: &CaseJob,
     pool: &rayon::ThreadPool,
-    progress: &Arc<Progress>,
+    progress: &Arc<dyn BatchProgress>,
     slot: usize,
 ) -> CaseSummary {
     let t0 = Instant::now();
@@ -163,22 +176,22 @@ pub fn run_case(
         }
         let cfg = job.config.clone().map_err(Error::Usage)?;
         fp.as_ref().map_err(|e| Error::Usage(e.to_string()))?;
-        let p = progress.clone();
-        let id = case.id.clone();
-        let observer = Box::new(move |stage: &str| p.stage(slot, &id, stage));
+        let stages = CaseStages {
+            progress: progress.clone(),
+            worker: slot,
+            id: case.id.clone(),
+        };
         let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             pool.install(|| {
-                pipeline::with_stage_observer(observer, || {
-                    let mut timings = Timings::default();
-                    let t = Instant::now();
-                    let mut input =
-                        pipeline::load_input(&case.input, cfg.run.series_uid.as_deref())?;
-                    timings.add("load", t);
-                    if let Some(names) = &cfg.label_names {
-                        apply_label_names(&mut input.image, names);
-                    }
-                    pipeline::run_loaded(&input, Some(&model), None, &cfg.run, timings)
-                })
+                let mut timings = Timings::with_progress(Arc::new(stages));
+                let t = Instant::now();
+                let mut input =
+                    pipeline::load_input_with(&case.input, &cfg.run.dicom_read_options())?;
+                timings.add("load", t);
+                if let Some(names) = &cfg.label_names {
+                    apply_label_names(&mut input.image, names);
+                }
+                pipeline::run_loaded(&input, Some(&model), None, &cfg.run, timings)
             })
         }));
         let report = match run {

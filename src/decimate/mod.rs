@@ -39,11 +39,15 @@ pub enum DecimationStats {
     Schroeder(SchroederStats),
 }
 
-/// Faces to keep: `target_faces` when given, else `(1 − reduction)·faces` (reduction
-/// clamped to [0, 1]); the stop rule both decimators share.
+/// Faces to keep: `target_faces` when given, else `(1 − reduction)·faces` (reduction in
+/// [0, 1], checked by the caller: `RunOptions::validate` in the pipeline); the stop rule
+/// both decimators share.
 pub(crate) fn face_target(faces: usize, reduction: f64, target_faces: Option<usize>) -> usize {
     match target_faces {
         Some(t) => t,
-        None => ((1.0 - reduction.clamp(0.0, 1.0)) * faces as f64).round() as usize,
+        None => {
+            debug_assert!((0.0..=1.0).contains(&reduction), "reduction {reduction}");
+            ((1.0 - reduction) * faces as f64).round() as usize
+        }
     }
 }

@@ -65,7 +65,7 @@ pub fn decimate_complex(
     let total = triangles.len();
     let reduction = match opts.target_faces {
         Some(t) if total > 0 => (1.0 - t as f64 / total as f64).clamp(0.0, 1.0),
-        _ => opts.reduction.clamp(0.0, 1.0),
+        _ => opts.reduction, // in [0, 1]: RunOptions::validate; decimate_qem asserts it
     };
     // Patches by canonical pair [max, min].
     let mut patches: BTreeMap<[u16; 2], Vec<usize>> = BTreeMap::new();

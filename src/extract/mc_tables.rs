@@ -290,11 +290,11 @@ mod tests {
                 }
             }
         }
-        eprintln!(
+        // All faces separated (e.g. every 0/1 mask at iso 0.5): never a centre vertex.
+        assert_eq!(
+            by_joined[0], 0,
             "{canonical} canonical entries; with a centre vertex, by joined faces: {by_joined:?}"
         );
-        // All faces separated (e.g. every 0/1 mask at iso 0.5): never a centre vertex.
-        assert_eq!(by_joined[0], 0);
     }
 
     #[test]

@@ -7,7 +7,37 @@ pub mod nifti;
 pub mod stl;
 pub mod vtk;
 
+use crate::error::{Error, Result};
 use crate::volume::{LabelMap, Volume};
+use std::path::Path;
+
+/// True for `.nii` and `.nii.gz` names (case-insensitive): how a NIfTI input is told
+/// apart (by name, as NIfTI has no magic at a fixed place in a `.gz` file).
+pub fn is_nifti_name(path: &Path) -> bool {
+    let l = path.to_string_lossy().to_ascii_lowercase();
+    l.ends_with(".nii") || l.ends_with(".nii.gz")
+}
+
+/// True when `path` is a file with the DICOM Part 10 preamble: 128 bytes, then the
+/// magic `DICM`. The one test of "is this a DICOM file" (input loading, batch discovery
+/// and the DICOM folder reader all use it); unreadable or short files are not DICOM.
+pub fn is_dicom_file(path: &Path) -> bool {
+    use std::io::Read;
+    let mut b = [0u8; 132];
+    std::fs::File::open(path)
+        .and_then(|mut f| f.read_exact(&mut b))
+        .is_ok_and(|_| &b[128..132] == b"DICM")
+}
+
+/// Creates the folder `path` will be written in, when it does not exist yet.
+pub fn create_parent_dir(path: &Path) -> Result<()> {
+    match path.parent() {
+        Some(parent) if !parent.as_os_str().is_empty() && !parent.exists() => {
+            std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))
+        }
+        _ => Ok(()),
+    }
+}
 
 /// An image as loaded from disk.
 #[derive(Debug, Clone)]

@@ -298,15 +298,6 @@ pub(crate) fn painted_volume(shapes: &[(u16, Shape)], label: u16) -> f64 {
         leaves = kept;
         leaves.extend(new);
     }
-    if std::env::var_os("MEDSURF_DEBUG_INTEGRATE").is_some() {
-        let total: f64 = leaves.iter().map(|l| l.err).sum();
-        eprintln!(
-            "integrate: {} leaves, est err {:.3e}, target {:.3e}, h0 {h}",
-            leaves.len(),
-            total,
-            target
-        );
-    }
     // Deterministic summation order: by cell position and size.
     leaves.sort_by(|a, b| {
         a.y.total_cmp(&b.y)

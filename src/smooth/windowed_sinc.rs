@@ -38,7 +38,8 @@ impl Default for SincOptions {
 
 /// Filter coefficients `w_i c_i`, i = 0..=N.
 pub fn coefficients(pass_band: f64, n: usize) -> Vec<f64> {
-    let theta = (1.0 - 0.5 * pass_band).clamp(-1.0, 1.0).acos();
+    debug_assert!(pass_band > 0.0 && pass_band <= 2.0, "pass band {pass_band}");
+    let theta = (1.0 - 0.5 * pass_band).acos();
     let win: Vec<f64> = (0..=n)
         .map(|i| 0.54 + 0.46 * (i as f64 * PI / (n as f64 + 1.0)).cos())
         .collect();
@@ -82,7 +83,8 @@ pub fn coefficients(pass_band: f64, n: usize) -> Vec<f64> {
 }
 
 pub(crate) fn run(ctx: &mut Ctx, p: &mut [DVec3], o: &SincOptions) -> usize {
-    let n = o.iterations.max(1);
+    debug_assert!(o.iterations >= 1, "windowed sinc needs at least one term");
+    let n = o.iterations;
     let a = coefficients(o.pass_band, n);
     let adj = &ctx.adj;
     // X t = (I − L/2) t = t + Δt/2 with Δ the umbrella operator (uniform weights: the

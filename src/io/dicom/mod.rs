@@ -162,15 +162,6 @@ struct Header {
 
 const DICOMDIR_CLASS: &str = "1.2.840.10008.1.3.10";
 
-fn has_dicm_magic(path: &Path) -> bool {
-    use std::io::Read;
-    let mut b = [0u8; 132];
-    std::fs::File::open(path)
-        .and_then(|mut f| f.read_exact(&mut b))
-        .map(|_| &b[128..132] == b"DICM")
-        .unwrap_or(false)
-}
-
 fn collect_files(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
     let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
     let mut entries: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).collect();
@@ -178,7 +169,7 @@ fn collect_files(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
     for p in entries {
         if p.is_dir() {
             collect_files(&p, out)?;
-        } else if has_dicm_magic(&p) {
+        } else if crate::io::is_dicom_file(&p) {
             out.push(p);
         }
     }

@@ -1,0 +1,188 @@
+//! The pipeline: the only place that chains stages.
+//!
+//! ```text
+//! validate ─> load ─> extract (labels, components) ─> smooth ─> decimate ─> remesh ─> write ─> measure ─> report
+//! ```
+//!
+//! [`run`] loads the input and hands it to [`run_loaded`], which reads as that list: it
+//! checks the options ([`RunOptions::validate`], the one place they are checked) and the
+//! output, extracts one surface per label on the route the input and options pick
+//! ([`extract_all`]: iso, SEG masks, per label, or the shared multi-label surface),
+//! smooths and decimates them ([`post_process`]), remeshes vessel trees when asked,
+//! writes them, measures them and returns the [`Report`], whose JSON form is the
+//! contract in DESIGN.md (`input`, `config`, `timings_s`, `surfaces[]`). Every stage is
+//! timed; a caller can follow the stages through [`Progress`].
+//!
+//! One file per concern: [`options`] (and [`presets`]), [`input`], the extraction routes
+//! ([`extract`], [`shared`]), the post-processing stages ([`smooth_stage`],
+//! [`decimate_stage`], `remesh_stage`), [`write`] and [`report`]. The stages themselves
+//! live in their own modules (`extract`, `components`, `smooth`, `decimate`, `remesh`,
+//! `metrics`); this module only configures and chains them. The library never prints
+//! or exits: errors are returned, progress goes to the caller's [`Progress`].
+
+pub mod decimate_stage;
+pub mod extract;
+pub mod input;
+pub mod options;
+pub mod presets;
+pub mod progress;
+mod remesh_stage;
+pub mod report;
+pub mod shared;
+pub mod smooth_stage;
+pub mod write;
+
+pub use crate::metrics::truth_distances;
+pub use extract::{extract_all, threshold_mask, Extracted, ExtractedSurface};
+pub use input::{load_input, load_input_with, Input};
+pub use options::{
+    Decimator, LabelSelection, Method, MultiLabel, RunOptions, SmoothChoice, Threshold,
+};
+pub use presets::{load_preset, DEFAULT_PRESET, PRESETS};
+pub use progress::{Progress, Timings};
+pub use remesh_stage::{Remesh, RemeshReport};
+pub use report::{grid_json, measure, write_report, Report, SurfaceReport, TruthReport};
+pub use shared::labels_touch;
+pub use write::{write_surfaces, Format};
+
+use crate::error::Result;
+use crate::mesh::Mesh;
+use crate::metrics;
+use crate::volume::Grid;
+use rayon::prelude::*;
+use std::path::Path;
+use std::time::Instant;
+
+/// Runs a whole case: load, then [`run_loaded`]. The report is also written to
+/// `report_path` when given.
+pub fn run(
+    source: &str,
+    output: Option<&Path>,
+    report_path: Option<&Path>,
+    opts: &RunOptions,
+) -> Result<Report> {
+    run_with(source, output, report_path, opts, Timings::default())
+}
+
+/// [`run`] with `timings` to start from (e.g. [`Timings::with_progress`], so a caller
+/// sees the stages finish).
+pub fn run_with(
+    source: &str,
+    output: Option<&Path>,
+    report_path: Option<&Path>,
+    opts: &RunOptions,
+    mut timings: Timings,
+) -> Result<Report> {
+    check(output, opts)?;
+    let t = Instant::now();
+    let input = load_input_with(source, &opts.dicom_read_options())?;
+    timings.add("load", t);
+    run_loaded(&input, output, report_path, opts, timings)
+}
+
+/// The checks before any work: the options' ranges and that the output can take them.
+fn check(output: Option<&Path>, opts: &RunOptions) -> Result<()> {
+    opts.validate()?;
+    if let Some(o) = output {
+        write::check_output(o, opts)?;
+    }
+    Ok(())
+}
+
+/// [`run`] after the load: `input` as [`load_input`] gave it (a caller may have edited
+/// it, e.g. renamed labels), `timings` holding the load stage. The stages in order:
+pub fn run_loaded(
+    input: &Input,
+    output: Option<&Path>,
+    report_path: Option<&Path>,
+    opts: &RunOptions,
+    mut timings: Timings,
+) -> Result<Report> {
+    check(output, opts)?;
+    let mut ex = extract_all(input, opts, &mut timings)?;
+    post_process(&mut ex, input.image.grid(), opts, &mut timings)?;
+    let remeshed = remesh_stage::remesh_surfaces(input, &ex.surfaces, opts, &mut timings);
+    let files = match output {
+        Some(o) => write_stage(o, &ex, remeshed.as_deref(), opts, &mut timings)?,
+        None => vec![None; ex.surfaces.len()],
+    };
+    let surfaces =
+        report::measure_surfaces(input, &ex, files, remeshed.as_deref(), opts, &mut timings);
+    let report = Report::new(input, output, opts, &timings, surfaces);
+    if let Some(rp) = report_path {
+        write_report(rp, &report)?;
+    }
+    Ok(report)
+}
+
+/// The write stage: the remeshed surfaces when there are, else the triangle surfaces;
+/// the file of each surface.
+fn write_stage(
+    output: &Path,
+    ex: &Extracted,
+    remeshed: Option<&[(crate::poly_mesh::PolyMesh, RemeshReport)]>,
+    opts: &RunOptions,
+    timings: &mut Timings,
+) -> Result<Vec<Option<String>>> {
+    let t = Instant::now();
+    let files = match remeshed {
+        Some(r) => remesh_stage::write_remeshed(output, &ex.surfaces, r, opts)?,
+        None => write_surfaces(output, &ex.surfaces, ex.shared.as_ref(), opts)?,
+    };
+    timings.add("write", t);
+    Ok(files.into_iter().map(Some).collect())
+}
+
+/// Smoothing (with its constraints) and decimation, in place: per surface, or once on the
+/// shared multi-label surface (whose label meshes are then rebuilt, so touching labels
+/// keep sharing their interface bit for bit). When either ran, every surface gets its
+/// `hausdorff_to_extracted_mm`.
+///
+/// Errors when the options ask for what the route cannot do (Schroeder on the shared
+/// surface) rather than doing something else.
+pub fn post_process(
+    ex: &mut Extracted,
+    grid: &Grid,
+    opts: &RunOptions,
+    timings: &mut Timings,
+) -> Result<()> {
+    let (smoothing, decimating) = (opts.smoothing(), opts.decimating());
+    if !smoothing && !decimating {
+        return Ok(());
+    }
+    decimate_stage::check_shared_decimator(ex, opts)?;
+    let originals: Vec<Mesh> = ex.surfaces.iter().map(|s| s.mesh.clone()).collect();
+    if let Some(mut sh) = ex.shared.take() {
+        if smoothing {
+            smooth_stage::smooth_shared(&mut sh, ex, grid, opts, timings);
+        }
+        if decimating {
+            decimate_stage::decimate_shared(&mut sh, ex, opts, timings);
+        }
+        for s in &mut ex.surfaces {
+            s.mesh = sh.label_mesh(s.label).0;
+        }
+        ex.shared = Some(sh);
+    } else {
+        if smoothing {
+            smooth_stage::smooth_surfaces(ex, grid, opts, timings);
+        }
+        if decimating {
+            decimate_stage::decimate_surfaces(ex, opts, timings);
+        }
+    }
+    hausdorff_to_originals(ex, &originals, timings);
+    Ok(())
+}
+
+/// `hausdorff_to_extracted_mm` of every surface against its extracted original.
+fn hausdorff_to_originals(ex: &mut Extracted, originals: &[Mesh], timings: &mut Timings) {
+    let t = Instant::now();
+    ex.surfaces
+        .par_iter_mut()
+        .zip(originals.par_iter())
+        .for_each(|(s, o)| {
+            s.hausdorff_to_extracted_mm = Some(metrics::vertex_hausdorff(&s.mesh, o))
+        });
+    timings.add("measure", t);
+}

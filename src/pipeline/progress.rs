@@ -1,0 +1,70 @@
+//! Stage timings and the progress callback.
+//!
+//! The library never prints: a caller that wants to show progress (the CLI's spinner,
+//! `batch`'s per-case lines) implements [`Progress`] and hands it to [`Timings`]; every
+//! stage tells it its name when it finishes, on the thread that runs the case.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+/// Told of the pipeline's progress. Calls come from the thread running the case, once
+/// per timed stage as it finishes, in the order of the report's `timings_s`; they must
+/// be cheap.
+pub trait Progress: Send + Sync {
+    /// Stage `stage` (`load`, `labels`, `extract`, `components`, `smooth`, `decimate`,
+    /// `remesh`, `write`, `measure`) finished.
+    fn stage_finished(&self, stage: &str);
+}
+
+/// Stage timings in seconds, in execution order, and whom to tell when a stage ends.
+#[derive(Clone, Default)]
+pub struct Timings {
+    stages: Vec<(String, f64)>,
+    progress: Option<Arc<dyn Progress>>,
+}
+
+impl std::fmt::Debug for Timings {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Timings")
+            .field("stages", &self.stages)
+            .field("progress", &self.progress.is_some())
+            .finish()
+    }
+}
+
+impl Timings {
+    /// No stage yet; `progress` is told of every stage from now on.
+    pub fn with_progress(progress: Arc<dyn Progress>) -> Timings {
+        Timings {
+            stages: Vec::new(),
+            progress: Some(progress),
+        }
+    }
+
+    /// Adds the time since `t` to `stage` (and tells the progress callback, if any). A
+    /// stage timed twice (e.g. `labels` per label) adds up.
+    pub fn add(&mut self, stage: &str, t: Instant) {
+        if let Some(p) = &self.progress {
+            p.stage_finished(stage);
+        }
+        let s = t.elapsed().as_secs_f64();
+        if let Some(e) = self.stages.iter_mut().find(|(n, _)| n == stage) {
+            e.1 += s;
+        } else {
+            self.stages.push((stage.to_string(), s));
+        }
+    }
+
+    /// `(stage, seconds)` in execution order.
+    pub fn stages(&self) -> &[(String, f64)] {
+        &self.stages
+    }
+
+    /// The report's `timings_s`.
+    pub fn to_json(&self) -> serde_json::Map<String, serde_json::Value> {
+        self.stages
+            .iter()
+            .map(|(k, v)| (k.clone(), serde_json::json!(v)))
+            .collect()
+    }
+}
