@@ -312,8 +312,8 @@ fn main() {
             secs,
             secs * 1e5 / rep.faces as f64
         );
-        let region = match pm.cell_data.iter().find(|(n, _)| n == "region") {
-            Some((_, Attribute::I32(r))) => r.clone(),
+        let region = match pm.cell_attribute("region") {
+            Some(Attribute::I32(r)) => r.clone(),
             _ => vec![0; pm.num_faces()],
         };
         let nreg = region.iter().copied().max().unwrap_or(0) as usize + 1;

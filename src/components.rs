@@ -59,6 +59,7 @@
 //! is `>=` the threshold (mm³).
 
 use crate::mesh::{Attribute, Mesh};
+use crate::union_find::UnionFindSlice;
 use crate::volume::{LabelMap, Volume};
 use glam::Vec3;
 use rayon::prelude::*;
@@ -254,35 +255,15 @@ pub struct ComponentLabels {
     pub sizes: Vec<u64>,
 }
 
-fn find(par: &mut [u32], base: usize, mut x: u32) -> u32 {
-    loop {
-        let p = par[x as usize - base];
-        if p == x {
-            return x;
-        }
-        let g = par[p as usize - base];
-        par[x as usize - base] = g;
-        x = g;
-    }
-}
-
-fn union(par: &mut [u32], base: usize, a: u32, b: u32) {
-    let (ra, rb) = (find(par, base, a), find(par, base, b));
-    if ra < rb {
-        par[rb as usize - base] = ra;
-    } else if rb < ra {
-        par[ra as usize - base] = rb;
-    }
-}
-
-/// Unites run `id` spanning `[s, e]` with every labelled voxel of `row` in `[s-d, e+d]`.
-fn connect(par: &mut [u32], base: usize, id: u32, s: usize, e: usize, d: usize, row: &[u32]) {
+/// Unites run `id` spanning `[s, e]` with every labelled voxel of `row` in `[s-d, e+d]`
+/// (the smaller root survives: roots are set minima, parents smaller than children).
+fn connect(runs: &mut UnionFindSlice, id: u32, s: usize, e: usize, d: usize, row: &[u32]) {
     let lo = s.saturating_sub(d);
     let hi = (e + d).min(row.len() - 1);
     let mut last = 0u32;
     for &l in &row[lo..=hi] {
         if l != 0 && l != last {
-            union(par, base, id, l - 1);
+            runs.union_min(id, l - 1);
             last = l;
         }
     }
@@ -374,6 +355,7 @@ pub fn label_components(mask: &Volume<u8>, connectivity: Connectivity) -> Compon
             .enumerate()
             .for_each(|(s, (lab, par))| {
                 let base = offs[s];
+                let mut slab_runs = UnionFindSlice::new(par, base as u32);
                 let src = &data[bounds[s] * slice..bounds[s + 1] * slice];
                 let nzs = bounds[s + 1] - bounds[s];
                 let mut next = base as u32;
@@ -392,7 +374,7 @@ pub fn label_components(mask: &Volume<u8>, connectivity: Connectivity) -> Compon
                                     continue;
                                 }
                                 let q = nx * (jj as usize + ny * kn as usize);
-                                connect(par, base, id, a, e, d, &done[q..q + nx]);
+                                connect(&mut slab_runs, id, a, e, d, &done[q..q + nx]);
                             }
                         });
                     }
@@ -401,6 +383,7 @@ pub fn label_components(mask: &Volume<u8>, connectivity: Connectivity) -> Compon
     }
     // 3. Merge slab boundaries.
     let back = connectivity.back_rows();
+    let mut all_runs = UnionFindSlice::new(&mut par, 0);
     for &k in &bounds[1..nslab] {
         let (prev, cur) = labels.split_at_mut(k * slice);
         let prev = &prev[(k - 1) * slice..];
@@ -414,7 +397,7 @@ pub fn label_components(mask: &Volume<u8>, connectivity: Connectivity) -> Compon
                         continue;
                     }
                     let q = nx * jj as usize;
-                    connect(&mut par, 0, id, s0, e, d, &prev[q..q + nx]);
+                    connect(&mut all_runs, id, s0, e, d, &prev[q..q + nx]);
                 }
             });
         }
@@ -592,26 +575,9 @@ pub fn filter_labels(map: &mut LabelMap, opts: &ComponentOptions) -> Vec<(u16, C
 
 /// Component id per face (0-based, ordered by first face): faces sharing a vertex index
 /// (hence also those sharing an edge) are in the same component.
+/// The same as [`Mesh::face_components`], which it calls.
 pub fn mesh_components(mesh: &Mesh) -> Vec<u32> {
-    let nv = mesh.positions.len();
-    let mut par: Vec<u32> = (0..nv as u32).collect();
-    for t in &mesh.triangles {
-        union(&mut par, 0, t[0], t[1]);
-        union(&mut par, 0, t[0], t[2]);
-    }
-    let mut comp_of_root = vec![u32::MAX; nv];
-    let mut next = 0u32;
-    mesh.triangles
-        .iter()
-        .map(|t| {
-            let r = find(&mut par, 0, t[0]) as usize;
-            if comp_of_root[r] == u32::MAX {
-                comp_of_root[r] = next;
-                next += 1;
-            }
-            comp_of_root[r]
-        })
-        .collect()
+    mesh.face_components()
 }
 
 /// Filters a mesh's components by `keep`, sized by |enclosed volume| (see the module

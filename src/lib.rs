@@ -23,4 +23,5 @@ pub mod poly_mesh;
 pub mod remesh;
 pub mod shared_surface;
 pub mod smooth;
+pub mod union_find;
 pub mod volume;

@@ -7,6 +7,7 @@
 //! - Triangles are counter-clockwise seen from outside: normals point out of the structure.
 //! - Adjacency is not stored; [`EdgeMap`] builds it on demand.
 
+use crate::union_find::UnionFind;
 use glam::{DVec3, Vec3};
 use std::collections::HashMap;
 
@@ -34,6 +35,22 @@ impl Attribute {
     /// True when empty.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
+    }
+
+    /// The values when the attribute is [`Attribute::I32`].
+    pub fn as_i32(&self) -> Option<&[i32]> {
+        match self {
+            Attribute::I32(v) => Some(v),
+            _ => None,
+        }
+    }
+
+    /// The values when the attribute is [`Attribute::F32`].
+    pub fn as_f32(&self) -> Option<&[f32]> {
+        match self {
+            Attribute::F32(v) => Some(v),
+            _ => None,
+        }
     }
 
     /// The elements at `idx`, in that order.
@@ -140,6 +157,92 @@ impl Mesh {
         self.point_data.push((name.to_string(), a));
     }
 
+    /// Checks that every triangle index names a vertex and every attribute has one value
+    /// per vertex (point data) or per face (cell data): the mesh a writer can write and a
+    /// reader would accept. The error says what is inconsistent.
+    pub fn check(&self) -> Result<(), String> {
+        let nv = self.positions.len();
+        if let Some((f, t)) = self
+            .triangles
+            .iter()
+            .enumerate()
+            .find(|(_, t)| t.iter().any(|&v| v as usize >= nv))
+        {
+            return Err(format!(
+                "triangle {f} {t:?} references a vertex beyond the mesh's {nv} vertices"
+            ));
+        }
+        for (kind, attrs, n) in [
+            ("point", &self.point_data, nv),
+            ("cell", &self.cell_data, self.triangles.len()),
+        ] {
+            for (name, a) in attrs {
+                if a.len() != n {
+                    return Err(format!(
+                        "{kind} attribute `{name}` has {} values, expected {n}",
+                        a.len()
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The per-vertex attribute named `name`.
+    pub fn point_attribute(&self, name: &str) -> Option<&Attribute> {
+        attribute(&self.point_data, name)
+    }
+
+    /// The per-face attribute named `name`.
+    pub fn cell_attribute(&self, name: &str) -> Option<&Attribute> {
+        attribute(&self.cell_data, name)
+    }
+
+    /// Component id per face (0-based, ordered by first face): faces sharing a vertex
+    /// index (hence also those sharing an edge) are in the same component. Vertices that
+    /// coincide in space under different indices do not join faces.
+    pub fn face_components(&self) -> Vec<u32> {
+        let nv = self.positions.len();
+        let mut sets = UnionFind::new(nv);
+        for t in &self.triangles {
+            sets.union_min(t[0] as usize, t[1] as usize);
+            sets.union_min(t[0] as usize, t[2] as usize);
+        }
+        let mut comp_of_root = vec![u32::MAX; nv];
+        let mut next = 0u32;
+        self.triangles
+            .iter()
+            .map(|t| {
+                let r = sets.find(t[0] as usize);
+                if comp_of_root[r] == u32::MAX {
+                    comp_of_root[r] = next;
+                    next += 1;
+                }
+                comp_of_root[r]
+            })
+            .collect()
+    }
+
+    /// The connected components ([`Mesh::face_components`]) as meshes of their own, in
+    /// component order, each with its vertices in order of first use by its faces; point
+    /// and cell data are dropped.
+    pub fn split_components(&self) -> Vec<Mesh> {
+        let comp = self.face_components();
+        let n = comp.iter().map(|&c| c as usize + 1).max().unwrap_or(0);
+        let mut out: Vec<(Mesh, HashMap<u32, u32>)> = vec![Default::default(); n];
+        for (t, &c) in self.triangles.iter().zip(&comp) {
+            let (m, map) = &mut out[c as usize];
+            let f = t.map(|v| {
+                *map.entry(v).or_insert_with(|| {
+                    m.positions.push(self.positions[v as usize]);
+                    (m.positions.len() - 1) as u32
+                })
+            });
+            m.triangles.push(f);
+        }
+        out.into_iter().map(|(m, _)| m).collect()
+    }
+
     /// Removes vertices no triangle uses (attributes follow).
     pub fn remove_unused_vertices(&mut self) {
         let mut map = vec![u32::MAX; self.positions.len()];
@@ -169,6 +272,12 @@ impl Mesh {
             *a = remap_attr(a, &map, next as usize);
         }
     }
+}
+
+/// The attribute named `name` in `data` (a mesh's point or cell data): the one lookup by
+/// name, for every mesh type.
+pub fn attribute<'a>(data: &'a [(String, Attribute)], name: &str) -> Option<&'a Attribute> {
+    data.iter().find(|(n, _)| n == name).map(|(_, a)| a)
 }
 
 fn remap_attr(a: &Attribute, map: &[u32], n: usize) -> Attribute {

@@ -5,6 +5,7 @@
 //! sampled by [`sample_points`] (vertices plus strictly interior points of every
 //! triangle). All distance functions run in parallel with rayon and are deterministic.
 use crate::mesh::{EdgeMap, Mesh};
+use crate::union_find::UnionFind;
 use glam::DVec3;
 use rayon::prelude::*;
 
@@ -155,32 +156,6 @@ pub fn topology(mesh: &Mesh) -> Topology {
     t.components = (0..nf).filter(|&f| faces.find(f) == f).count();
     t.euler = t.vertices as i64 - t.edges as i64 + t.faces as i64;
     t
-}
-
-/// Minimal union-find with path halving.
-pub(crate) struct UnionFind {
-    parent: Vec<usize>,
-}
-
-impl UnionFind {
-    pub(crate) fn new(n: usize) -> Self {
-        UnionFind {
-            parent: (0..n).collect(),
-        }
-    }
-    pub(crate) fn find(&mut self, mut i: usize) -> usize {
-        while self.parent[i] != i {
-            self.parent[i] = self.parent[self.parent[i]];
-            i = self.parent[i];
-        }
-        i
-    }
-    pub(crate) fn union(&mut self, a: usize, b: usize) {
-        let (ra, rb) = (self.find(a), self.find(b));
-        if ra != rb {
-            self.parent[ra] = rb;
-        }
-    }
 }
 
 /// Distance statistics (mm).

@@ -63,6 +63,11 @@ impl PolyMesh {
         }
     }
 
+    /// The per-face attribute named `name`.
+    pub fn cell_attribute(&self, name: &str) -> Option<&Attribute> {
+        crate::mesh::attribute(&self.cell_data, name)
+    }
+
     /// Appends a face.
     pub fn push_face(&mut self, vertices: &[u32]) {
         self.connectivity.extend_from_slice(vertices);

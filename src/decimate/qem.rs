@@ -74,6 +74,7 @@
 //! surviving faces. Faces keep their order; vertices keep their relative order.
 
 use crate::mesh::Mesh;
+use crate::union_find::UnionFind;
 use glam::{DVec3, Vec3};
 
 pub mod regions;
@@ -1075,14 +1076,7 @@ fn setup<'a>(
     // the vertex's faces (local indices) joined across its manifold edges: more than one
     // fan = a non-manifold vertex.
     let mut counts: Vec<(u32, u32, u32, u32)> = Vec::new();
-    let mut fan: Vec<usize> = Vec::new();
-    fn root(fan: &mut [usize], mut i: usize) -> usize {
-        while fan[i] != i {
-            fan[i] = fan[fan[i]];
-            i = fan[i];
-        }
-        i
-    }
+    let mut fan = UnionFind::default();
     for u in 0..nv {
         counts.clear();
         let fl = fpool.get(fspan[u]);
@@ -1105,15 +1099,13 @@ fn setup<'a>(
         let first = nbrs.len();
         nbrs.extend(counts.iter().map(|c| c.0));
         nbrs[first..].sort_unstable();
-        fan.clear();
-        fan.extend(0..fl.len());
+        fan.reset(fl.len());
         for &(_, c, a, b) in &counts {
             if c == 2 {
-                let (ra, rb) = (root(&mut fan, a as usize), root(&mut fan, b as usize));
-                fan[ra.max(rb)] = ra.min(rb);
+                fan.union_min(a as usize, b as usize);
             }
         }
-        let fans = (0..fan.len()).filter(|&i| fan[i] == i).count();
+        let fans = fan.sets();
         if fans > 1 {
             locked[u] = true;
         }

@@ -41,6 +41,7 @@
 //! take prefix sums, then generate into disjoint slices of the output.
 use super::marching_cubes::{get2, BitVolume};
 use crate::mesh::Mesh;
+use crate::union_find::UnionFind;
 use crate::volume::Volume;
 use glam::{DVec3, Vec3};
 use rayon::prelude::*;
@@ -92,13 +93,7 @@ fn build() -> CTab {
             let (o0, o1) = face_oct(lf);
             ins(o0) != ins(o1)
         };
-        let mut parent: [usize; 12] = std::array::from_fn(|i| i);
-        fn find(p: &mut [usize; 12], mut i: usize) -> usize {
-            while p[i] != i {
-                i = p[i];
-            }
-            i
-        }
+        let mut faces = UnionFind::new(12);
         let mut quads: Vec<(usize, [usize; 4])> = Vec::new();
         for b in 0..3 {
             for d in 0..2 {
@@ -142,15 +137,14 @@ fn build() -> CTab {
                     n => unreachable!("{n} exposed faces around an edge"),
                 }
                 for (x, y) in pairs {
-                    let (rx, ry) = (find(&mut parent, x), find(&mut parent, y));
-                    parent[rx] = ry;
+                    faces.union(x, y);
                 }
             }
         }
         let mut roots: Vec<usize> = Vec::new();
         for lf in 0..12 {
             if exposed(lf) {
-                let r = find(&mut parent, lf);
+                let r = faces.find(lf);
                 let id = match roots.iter().position(|&x| x == r) {
                     Some(p) => p,
                     None => {
@@ -163,7 +157,7 @@ fn build() -> CTab {
         }
         t.nfans[g] = roots.len() as u8;
         for (h, q) in quads {
-            if find(&mut parent, q[0]) == find(&mut parent, q[2]) {
+            if faces.find(q[0]) == faces.find(q[2]) {
                 t.merged[g] |= 1 << h;
             }
         }

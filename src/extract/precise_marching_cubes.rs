@@ -47,6 +47,7 @@
 
 use super::marching_cubes::mc_tables as tab;
 use crate::mesh::Mesh;
+use crate::union_find::UnionFind;
 use crate::volume::Volume;
 use glam::DVec3;
 use rayon::prelude::*;
@@ -611,15 +612,6 @@ impl Refiner<'_, '_> {
     }
 }
 
-/// Union-find root.
-fn root(p: &mut [usize], mut i: usize) -> usize {
-    while p[i] != i {
-        p[i] = p[p[i]];
-        i = p[i];
-    }
-    i
-}
-
 /// Pairs of loops of one cell joined by a tunnel of the trilinear surface, and the number
 /// of interior connections that could not be expressed as such a pair.
 fn tunnels(
@@ -632,13 +624,12 @@ fn tunnels(
     let inside = |c: usize| v[c] >= 0.0;
     // Corner groups on the cube surface: edge neighbours of one sign, and the diagonal of
     // each ambiguous face that the face decision connects.
-    let mut g: Vec<usize> = (0..8).collect();
+    let mut g = UnionFind::new(8);
     for c in 0..8 {
         for a in 0..3 {
             let d = c ^ (1 << a);
             if d > c && inside(c) == inside(d) {
-                let (x, y) = (root(&mut g, c), root(&mut g, d));
-                g[x] = y;
+                g.union(c, d);
             }
         }
     }
@@ -651,8 +642,7 @@ fn tunnels(
         // The inside diagonal is connected when joined, the outside one when separated.
         for (p, q) in [(cc[0], cc[2]), (cc[1], cc[3])] {
             if inside(p) == joined {
-                let (x, y) = (root(&mut g, p), root(&mut g, q));
-                g[x] = y;
+                g.union(p, q);
             }
         }
     }
@@ -669,7 +659,7 @@ fn tunnels(
             }
         }
     }
-    let mut u: Vec<usize> = (0..s * s * s).collect();
+    let mut u = UnionFind::new(s * s * s);
     for c in 0..s {
         for b in 0..s {
             for a in 0..s {
@@ -680,8 +670,7 @@ fn tunnels(
                     if a2 < s && b2 < s && c2 < s {
                         let j = idx(a2, b2, c2);
                         if (val[j] >= 0.0) == si {
-                            let (x, y) = (root(&mut u, i), root(&mut u, j));
-                            u[x] = y;
+                            u.union(i, j);
                         }
                     }
                 }
@@ -695,19 +684,19 @@ fn tunnels(
         .map(|lp| {
             let (c0, c1) = tab::edge_corners(lp[0]);
             let (ci, co) = if inside(c0) { (c0, c1) } else { (c1, c0) };
-            [root(&mut g, ci), root(&mut g, co)]
+            [g.find(ci), g.find(co)]
         })
         .collect();
     let mut pairs = Vec::new();
     let mut used = vec![false; loops.len()];
     let mut unresolved = 0;
-    let groups: Vec<usize> = (0..8).filter(|&c| root(&mut g, c) == c).collect();
+    let groups: Vec<usize> = (0..8).filter(|&c| g.find(c) == c).collect();
     for (x, &ga) in groups.iter().enumerate() {
         for &gb in &groups[x + 1..] {
             if inside(ga) != inside(gb) {
                 continue;
             }
-            let (ra, rb) = (root(&mut u, corner_node(ga)), root(&mut u, corner_node(gb)));
+            let (ra, rb) = (u.find(corner_node(ga)), u.find(corner_node(gb)));
             if ra != rb {
                 continue;
             }

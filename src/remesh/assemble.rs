@@ -145,7 +145,7 @@ pub fn remesh_tubes(
     surface: &Mesh,
     opts: &TubeMeshOptions,
 ) -> (PolyMesh, TubeMeshReport) {
-    let parts = surface_components(surface);
+    let parts = surface.split_components();
     if parts.len() <= 1 {
         return remesh_component(mask, surface, opts);
     }
@@ -224,47 +224,6 @@ pub fn remesh_tubes(
     rep.manifold = topo.manifold();
     rep.oriented = topo.inconsistent_edges == 0;
     (all, rep)
-}
-
-/// Connected components of a triangle mesh (through shared vertices), each with its own
-/// compact vertex set; cell and point data are dropped.
-fn surface_components(mesh: &Mesh) -> Vec<Mesh> {
-    let nv = mesh.positions.len();
-    let mut parent: Vec<u32> = (0..nv as u32).collect();
-    fn find(p: &mut [u32], mut x: u32) -> u32 {
-        while p[x as usize] != x {
-            p[x as usize] = p[p[x as usize] as usize];
-            x = p[x as usize];
-        }
-        x
-    }
-    for t in &mesh.triangles {
-        for k in 1..3 {
-            let (a, b) = (find(&mut parent, t[0]), find(&mut parent, t[k]));
-            if a != b {
-                parent[a.max(b) as usize] = a.min(b);
-            }
-        }
-    }
-    let mut comp_of: HashMap<u32, usize> = HashMap::new();
-    let mut out: Vec<(Mesh, HashMap<u32, u32>)> = Vec::new();
-    for t in &mesh.triangles {
-        let root = find(&mut parent, t[0]);
-        let c = *comp_of.entry(root).or_insert_with(|| {
-            out.push((Mesh::default(), HashMap::new()));
-            out.len() - 1
-        });
-        let (m, map) = &mut out[c];
-        let mut f = [0u32; 3];
-        for k in 0..3 {
-            f[k] = *map.entry(t[k]).or_insert_with(|| {
-                m.positions.push(mesh.positions[t[k] as usize]);
-                (m.positions.len() - 1) as u32
-            });
-        }
-        m.triangles.push(f);
-    }
-    out.into_iter().map(|(m, _)| m).collect()
 }
 
 /// [`remesh_tubes`] for one connected surface and its mask.
@@ -546,7 +505,7 @@ fn clip_to_rings(surface: &Mesh, tris: &[[u32; 3]], rings: &[RingPlane], margin:
         ..Default::default()
     };
     // Largest piece (the first of equal size).
-    surface_components(&cut)
+    cut.split_components()
         .into_iter()
         .rev()
         .max_by_key(|m| m.num_faces())
@@ -731,8 +690,8 @@ pub fn assemble(
             "branch {missing} too short for a tube between its cuts (not tubular)"
         ));
     }
-    let mut region = match pm.cell_data.iter().find(|(n, _)| n == "region") {
-        Some((_, Attribute::I32(r))) => r.clone(),
+    let mut region = match pm.cell_attribute("region") {
+        Some(Attribute::I32(r)) => r.clone(),
         _ => return Err("tube mesh without region".into()),
     };
     pm.cell_data.clear();

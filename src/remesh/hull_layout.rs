@@ -45,8 +45,8 @@
 //! arc is empty); the caller then meshes the junction another way.
 
 use super::pants_layout::{sheet, Ctx, PantsMesh};
-use crate::metrics::UnionFind;
 use crate::poly_mesh::PolyMesh;
+use crate::union_find::UnionFind;
 use glam::DVec3;
 
 /// A face of the hull of the branch directions: branch indices counter-clockwise seen
