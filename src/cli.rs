@@ -955,7 +955,7 @@ fn cmd_compare(a: CompareArgs) -> Result<()> {
 }
 
 fn read_surface(s: &str) -> Result<crate::mesh::Mesh> {
-    let m = io::vtk::read_mesh(Path::new(s))?;
+    let m = io::read_mesh(Path::new(s))?;
     if m.num_faces() == 0 {
         return Err(Error::Empty(format!("{s}: holds no triangle")));
     }

@@ -8,6 +8,7 @@ pub mod stl;
 pub mod vtk;
 
 use crate::error::{Error, Result};
+use crate::mesh::{Attribute, Mesh};
 use crate::volume::{LabelMap, Volume};
 use std::path::Path;
 
@@ -27,6 +28,56 @@ pub fn is_dicom_file(path: &Path) -> bool {
     std::fs::File::open(path)
         .and_then(|mut f| f.read_exact(&mut b))
         .is_ok_and(|_| &b[128..132] == b"DICM")
+}
+
+/// Reads a triangle mesh from `.vtp`, `.vtk` or `.stl` (by extension, case-insensitive),
+/// returning it in the LPS frame.
+///
+/// The frame is taken from the file (`.vtp`: the `SPACE` field-data string, else a
+/// `SPACE=` comment; `.vtk` / `.stl`: `SPACE=` in the header); a file that records no frame
+/// is assumed to be LPS. RAS files are converted (x, y negated; `Vec3` attributes too).
+/// Polygons with more than three corners are fan-triangulated; vertices, lines and strips
+/// are ignored. `.stl` is binary STL; identical vertices are welded.
+///
+/// `.vtp`: every layout VTK's XML writer produces is parsed directly — appended raw or
+/// base64, inline binary (base64) or ascii, zlib-compressed or not, `UInt32` or `UInt64`
+/// headers (tested against files written by VTK). Anything else (other compressors,
+/// big-endian) goes through vtkio's XML reader, whose panics become errors.
+pub fn read_mesh(path: &Path) -> Result<Mesh> {
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    let (mut mesh, space) = match ext.as_str() {
+        "vtp" => vtk::read_vtp(path)?,
+        "vtk" => vtk::read_legacy(path)?,
+        "stl" => stl::read_stl(path)?,
+        _ => {
+            return Err(Error::format(
+                path,
+                format!("unknown mesh extension `.{ext}` (expected .vtp, .vtk or .stl)"),
+            ))
+        }
+    };
+    if space == Space::Ras {
+        to_lps(&mut mesh);
+    }
+    Ok(mesh)
+}
+
+/// Converts a RAS mesh (positions and `Vec3` attributes) to LPS in place.
+fn to_lps(mesh: &mut Mesh) {
+    // The RAS↔LPS map is its own inverse.
+    for p in &mut mesh.positions {
+        *p = Space::Ras.from_lps(*p);
+    }
+    for (_, a) in mesh.point_data.iter_mut().chain(mesh.cell_data.iter_mut()) {
+        if let Attribute::Vec3(v) = a {
+            for x in v.iter_mut() {
+                *x = Space::Ras.from_lps(glam::Vec3::from_array(*x)).to_array();
+            }
+        }
+    }
 }
 
 /// Creates the folder `path` will be written in, when it does not exist yet.

@@ -1,4 +1,4 @@
-//! Binary STL writer (and the reader behind [`crate::io::vtk::read_mesh`] for `.stl`).
+//! Binary STL writer (and the reader behind [`crate::io::read_mesh`] for `.stl`).
 //!
 //! # Format
 //!
@@ -50,7 +50,7 @@ fn facet_normal(a: Vec3, b: Vec3, c: Vec3) -> Vec3 {
 ///
 /// Attributes are not written (STL has none). An empty mesh gives a valid 84-byte file.
 pub fn write_stl(path: &Path, mesh: &Mesh, space: Space) -> Result<()> {
-    crate::io::vtk::validate(path, mesh)?;
+    mesh.check().map_err(|m| Error::format(path, m))?;
     let nt = mesh.triangles.len();
     let count = u32::try_from(nt)
         .map_err(|_| Error::format(path, format!("{nt} triangles exceed STL's u32 count")))?;
