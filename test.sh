@@ -2,7 +2,8 @@
 # Runs the whole medsurf test suite on a fresh machine: installs what the tests need
 # (a Python venv with VTK, pyvista, nibabel and scikit-image, used to read our files back),
 # checks formatting, runs every Rust test (unit, integration, property
-# tests and the real-client tests that call Python VTK), then the lints.
+# tests and the real-client tests that call Python VTK), then the lints, then builds the
+# library without the default `cli` feature.
 set -euo pipefail
 cd "$(dirname "$0")"
 
@@ -58,3 +59,7 @@ awk '/^test result:/ { for (i = 1; i <= NF; i++) { if ($(i+1) ~ /^passed/) p += 
 if [ "$status" -ne 0 ]; then exit "$status"; fi
 echo "== cargo clippy"
 step target/clippy-output.log cargo clippy --all-targets --quiet -- -D warnings
+# The library without the CLI's crates (clap, indicatif, ctrlc): the `cli` feature is
+# the only place they may be used.
+echo "== cargo build --no-default-features --lib"
+step target/lib-build-output.log cargo build --no-default-features --lib --quiet

@@ -1,13 +1,11 @@
 //! Labelling speed on the 512³ `blobs-512` phantom (mask of all labels > 0). Run once in
-//! release: `cargo test --release --test components_perf -- --ignored --nocapture`.
+//! release: `cargo run --release --example components_perf`.
 use medsurf::components::*;
 use medsurf::phantom;
 use medsurf::volume::Volume;
 use std::time::Instant;
 
-#[test]
-#[ignore = "timing measurement in release, not a test; run with --release -- --ignored --nocapture"]
-fn labelling_speed_blobs_512() {
+fn main() {
     let ph = phantom::load("blobs-512").unwrap();
     let lm = ph.voxelise();
     let g = lm.volume.grid;

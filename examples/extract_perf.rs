@@ -1,5 +1,6 @@
-//! Hand-run timing on a 512³ blob mask (ignored by default):
-//! `cargo test --release --test extract_perf -- --ignored --nocapture`
+//! Hand-run timing on a 512³ blob mask (a timing harness, not a test):
+//! `cargo run --release --example extract_perf`
+#[path = "../tests/extract_common/mod.rs"]
 mod extract_common;
 use extract_common::*;
 use medsurf::extract::cuberille::{cuberille, CuberilleOptions};
@@ -38,9 +39,7 @@ fn time<R>(f: impl Fn() -> R) -> (f64, R) {
     (best, out.unwrap())
 }
 
-#[test]
-#[ignore = "timing measurement on a 512³ mask in release, not a test; run with --release -- --ignored --nocapture"]
-fn perf_512() {
+fn main() {
     let n = 512;
     let v = blob(n);
     // Optional raw dump (u8, i fastest) to compare with other tools on the same input.

@@ -1,10 +1,11 @@
 //! Write-speed measurement (ignored; run with
-//! `cargo test --release --test io_bench -- --ignored --nocapture`).
+//! `cargo run --release --example io_bench`).
 //!
 //! A 1.31 M-triangle icosphere (level 8, 655 362 vertices) with one I32 cell array, written
 //! as `.vtp` (zlib / raw), legacy `.vtk`, `.stl`, and for comparison through vtkio's XML
 //! writer (raw and zlib) and vtkio's legacy big-endian writer (model conversion included).
 
+#[path = "../tests/io_support/mod.rs"]
 mod io_support;
 
 use glam::Vec3;
@@ -90,9 +91,7 @@ fn time<F: FnMut()>(label: &str, path: &std::path::Path, mut f: F) {
     );
 }
 
-#[test]
-#[ignore = "timing measurement of the writers in release, not a test; run with --release -- --ignored --nocapture"]
-fn write_speed_1m_triangles() {
+fn main() {
     let mut m = io_support::icosphere(8, 100.0, Vec3::new(1.0, 2.0, 3.0));
     m.point_data.clear();
     m.cell_data.retain(|(n, _)| n == "label");

@@ -1,5 +1,5 @@
-//! Timing of the NIfTI reader/writer on a 512³ label map (ignored by default):
-//! `cargo test --test nifti_perf -- --ignored --nocapture`.
+//! Timing of the NIfTI reader/writer on a 512³ label map (a timing harness, not a test):
+//! `cargo run --release --example nifti_perf`.
 
 use glam::DVec3;
 use medsurf::io::nifti;
@@ -8,9 +8,7 @@ use medsurf::volume::{Grid, Volume};
 use std::io::Write;
 use std::time::Instant;
 
-#[test]
-#[ignore = "timing measurement on a 512³ file in release, not a test; run with --release -- --ignored --nocapture"]
-fn large_label_map_timing() {
+fn main() {
     let n = 512usize;
     let grid = Grid::new([n; 3], [0.8, 0.8, 1.0], DVec3::new(-200.0, -200.0, -250.0));
     let c = n as f64 / 2.0;

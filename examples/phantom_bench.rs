@@ -1,10 +1,8 @@
-//! Benchmark-size phantoms (ignored by default; run with
-//! `cargo test --release --test phantom_bench -- --ignored --nocapture`).
+//! Benchmark-size phantoms (a timing harness, not a test; run with
+//! `cargo run --release --example phantom_bench`).
 use medsurf::phantom;
 
-#[test]
-#[ignore = "timing measurement in release, not a test; run with --release -- --ignored --nocapture"]
-fn voxelise_blobs_timings() {
+fn main() {
     for name in ["blobs-256", "blobs-512"] {
         let ph = phantom::load(name).unwrap();
         let t = std::time::Instant::now();

@@ -11,8 +11,9 @@
 //!   shared route that is to become the real count),
 //!
 //! and compares them with [`EXPECTED`], recorded on the commit before the restructuring
-//! (`1b6bc0f`). A fingerprint is FNV-1a 64 over the bytes: not a cryptographic hash, but
-//! any accidental change of one byte changes it.
+//! (`1b6bc0f`; blobs-512 on the same code, its run finished later). A fingerprint is
+//! FNV-1a 64 over the bytes: not a cryptographic hash, but any accidental change of one
+//! byte changes it.
 //!
 //! To re-record (only when a change of output is intended, and said so in the commit):
 //! `MEDSURF_RECORD_HASHES=1 cargo test --test bit_identity -- --nocapture --test-threads 1`
@@ -24,7 +25,7 @@ use std::path::{Path, PathBuf};
 
 /// (case, model fingerprint, report fingerprint), recorded on `1b6bc0f`.
 const EXPECTED: &[(&str, u64, u64)] = &[
-("islands", 0x7ae229a2512b14ac, 0x34ff1e8278ac9e29),
+    ("islands", 0x7ae229a2512b14ac, 0x34ff1e8278ac9e29),
     ("sphere", 0x2476608e8219edae, 0xfde6f4cef5bb5337),
     ("sphere-aniso", 0x95fd9c39dce44387, 0x9b5aa0a22fb1ec47),
     ("sphere-oblique", 0x8cd1505a890eebde, 0x28d603425626071d),
@@ -37,23 +38,68 @@ const EXPECTED: &[(&str, u64, u64)] = &[
     ("vessel-cross", 0x041febb42ecd7119, 0x382795167ab12cbc),
     ("vessel-tree", 0x52c4ce07b03d5b56, 0x5ca9a5a7a8962d98),
     ("vessel-y", 0xa41ead3092675163, 0xaf4577bb3fe23206),
-    ("islands-keep-largest-26", 0x7ab6c611cb52ca96, 0x232428a7ce1a2187),
-    ("sphere-aniso-hc-uncompressed", 0x8d2ae9b41648dcfe, 0x4ce86bd799a26d0d),
+    (
+        "islands-keep-largest-26",
+        0x7ab6c611cb52ca96,
+        0x232428a7ce1a2187,
+    ),
+    (
+        "sphere-aniso-hc-uncompressed",
+        0x8d2ae9b41648dcfe,
+        0x4ce86bd799a26d0d,
+    ),
     ("sphere-iso", 0x3bcbcd62f08c3ff8, 0xd0da3a003a075790),
     ("sphere-pmc", 0xd9fc22457cecae69, 0xdd5bde9fdf3b56c0),
     ("sphere-qem-regions", 0x6e74e28c2c56aed5, 0xa209116892a372ad),
     ("sphere-schroeder", 0x2bb2c4b75e20bcdb, 0xe7424143be71b17f),
-    ("three-labels-dual-cells-ras", 0x2f7ec919c967acbe, 0xd2c5814ad65baf6b),
-    ("three-labels-raw-vtk", 0x407438b49c0b0c71, 0x331f157ea1999ff5),
-    ("three-labels-shared-target-faces", 0xc6a6278bbc658bad, 0xbb9a8dbb849f5677),
-    ("three-labels-threshold", 0x0f476c78c6dd2c8d, 0x5544ffe284873046),
-    ("three-labels-vtm-interfaces", 0xc1d23ecb9ae1a9e4, 0x4941ed0938d3718c),
-    ("torus-cuberille-laplace", 0xf1d1f2d8ae872e14, 0xf34cab922ca7b367),
-    ("two-spheres-preview-stl", 0x163e17e8d091e11d, 0x9a43ab2d36aa24a6),
-    ("two-spheres-separate-decimate", 0x019761a7ff3e854e, 0xf128da7e518a142b),
+    (
+        "three-labels-dual-cells-ras",
+        0x2f7ec919c967acbe,
+        0xd2c5814ad65baf6b,
+    ),
+    (
+        "three-labels-raw-vtk",
+        0x407438b49c0b0c71,
+        0x331f157ea1999ff5,
+    ),
+    (
+        "three-labels-shared-target-faces",
+        0xc6a6278bbc658bad,
+        0xbb9a8dbb849f5677,
+    ),
+    (
+        "three-labels-threshold",
+        0x0f476c78c6dd2c8d,
+        0x5544ffe284873046,
+    ),
+    (
+        "three-labels-vtm-interfaces",
+        0xc1d23ecb9ae1a9e4,
+        0x4941ed0938d3718c,
+    ),
+    (
+        "torus-cuberille-laplace",
+        0xf1d1f2d8ae872e14,
+        0xf34cab922ca7b367,
+    ),
+    (
+        "two-spheres-preview-stl",
+        0x163e17e8d091e11d,
+        0x9a43ab2d36aa24a6,
+    ),
+    (
+        "two-spheres-separate-decimate",
+        0x019761a7ff3e854e,
+        0xf128da7e518a142b,
+    ),
     ("vessel-tree-remesh", 0xd1850e63ea5bf895, 0xe21fca694949d342),
-    ("vessel-y-remesh-vtm", 0x7dfdc24bf6f484b6, 0xfe544920ab548b4c),
+    (
+        "vessel-y-remesh-vtm",
+        0x7dfdc24bf6f484b6,
+        0xfe544920ab548b4c,
+    ),
     ("blobs-256", 0x709923d9f526d271, 0x684c442a29c7c0c3),
+    ("blobs-512", 0xe440ce5df7789ade, 0xa109c8892d5f158e),
 ];
 
 /// A run: input (`phantom:NAME` or `phantom:FILE.toml`), preset, output extension and the
@@ -164,6 +210,13 @@ const CASES: &[Case] = &[
     Case {
         name: "blobs-256",
         input: "phantom:blobs-256",
+        preset: pipeline::DEFAULT_PRESET,
+        ext: "vtp",
+        tweak: keep,
+    },
+    Case {
+        name: "blobs-512",
+        input: "phantom:blobs-512",
         preset: pipeline::DEFAULT_PRESET,
         ext: "vtp",
         tweak: keep,
@@ -359,20 +412,18 @@ fn run_case(name: &str) -> (u64, u64) {
     let out = dir.path().join(format!("{}.{}", c.name, c.ext));
     let report = dir.path().join("report.json");
     let t = std::time::Instant::now();
-    pipeline::run(
-        c.input,
-        Some(&out),
-        Some(&report),
-        &opts,
-    )
-    .unwrap_or_else(|e| panic!("{name}: {e}"));
+    pipeline::run(c.input, Some(&out), Some(&report), &opts)
+        .unwrap_or_else(|e| panic!("{name}: {e}"));
     let mut model = Vec::new();
     for f in model_files(&out) {
         let name = f.file_name().unwrap().to_string_lossy().into_owned();
         model.extend_from_slice(name.as_bytes());
         model.extend_from_slice(&std::fs::read(&f).unwrap());
     }
-    let got = (fingerprint(&model), fingerprint(&normalised_report(&report)));
+    let got = (
+        fingerprint(&model),
+        fingerprint(&normalised_report(&report)),
+    );
     if std::env::var_os("MEDSURF_RECORD_HASHES").is_some() {
         println!(
             "    (\"{name}\", {:#018x}, {:#018x}), // {:.1} s",
@@ -456,6 +507,14 @@ cases! {
 #[ignore]
 fn default_blobs_256() {
     check("blobs-256");
+}
+
+/// The 512³ benchmark phantom through the default preset: recorded in 3 258 s (test
+/// profile, low priority on the loaded 2-core machine), so not in the default run.
+#[test]
+#[ignore]
+fn default_blobs_512() {
+    check("blobs-512");
 }
 
 /// Every case has a test and a recorded fingerprint.

@@ -111,10 +111,8 @@ fn multilabel_to_one_vtp_carries_the_label_of_every_face() {
     let r = report(&rep);
     let mesh = medsurf::io::vtk::read_mesh(&out).unwrap();
     let labels = mesh
-        .cell_data
-        .iter()
-        .find(|(n, _)| n == "label")
-        .map(|(_, a)| a.clone())
+        .cell_attribute("label")
+        .cloned()
         .expect("label cell array");
     let medsurf::mesh::Attribute::I32(v) = labels else {
         panic!("label array is not Int32")

@@ -172,13 +172,28 @@ fn flat_grid_case(region_faces: usize) {
             .iter()
             .any(|p| (p.x - c[0]).abs() < 1e-5 && (p.y - c[1]).abs() < 1e-5));
     }
-    // Boundary vertices stay on the outline.
+    // Every vertex stays in the square, and every boundary vertex (an end of an edge with
+    // one face) stays on its outline.
+    let on = |x: f32| x.abs() < 1e-4 || (x - n as f32).abs() < 1e-4;
     for p in &m.positions {
-        let on = |x: f32| x.abs() < 1e-4 || (x - n as f32).abs() < 1e-4;
         let inside = p.x > -1e-4 && p.x < n as f32 + 1e-4 && p.y > -1e-4 && p.y < n as f32 + 1e-4;
-        assert!(inside);
-        let _ = on;
+        assert!(inside, "{p} outside the grid");
     }
+    let edges = medsurf::mesh::EdgeMap::new(&m);
+    let mut boundary_vertices = 0;
+    for (&(a, b), faces) in &edges.edges {
+        if faces.len() == 1 {
+            for v in [a, b] {
+                let p = m.positions[v as usize];
+                assert!(
+                    on(p.x) || on(p.y),
+                    "boundary vertex {v} at {p} left the outline"
+                );
+                boundary_vertices += 1;
+            }
+        }
+    }
+    assert!(boundary_vertices > 0);
     assert!(t.boundary_edges > 0, "open grid must keep a boundary");
 }
 
@@ -337,7 +352,7 @@ fn protected_case(region_faces: usize) {
     assert_eq!(s.regions > 0, region_faces > 0, "{s:?}");
     assert!(s.balance.moved > 0, "{s:?}");
     assert_closed_manifold(&d, 2);
-    let Some((_, Attribute::I32(ids))) = d.point_data.iter().find(|(n, _)| n == "id") else {
+    let Some(ids) = d.point_attribute("id").and_then(Attribute::as_i32) else {
         panic!("id attribute lost")
     };
     // Every protected input vertex is still there, at its place.
@@ -354,7 +369,7 @@ fn protected_case(region_faces: usize) {
         }
     }
     // Kept faces keep their id: the face's vertices' ids are consistent for protected faces.
-    let Some((_, Attribute::I32(fid))) = d.cell_data.iter().find(|(n, _)| n == "fid") else {
+    let Some(fid) = d.cell_attribute("fid").and_then(Attribute::as_i32) else {
         panic!("fid attribute lost")
     };
     assert_eq!(fid.len(), d.num_faces());

@@ -15,7 +15,17 @@ fn mc_of(name: &str, label: u16) -> (phantom::Phantom, Mesh) {
 
 /// Bounds (mm): two-sided Hausdorff vs the undecimated MC mesh and the increase of the
 /// max distance to the analytic truth (measured values in docs/decimate.md).
-fn phantom_case(name: &str, label: u16, max_vs_mc: f64, max_added_truth: f64) {
+/// `max_volume_change`: relative. `exhausted_after`: `None` when the run must reach the
+/// default 90 % target; `Some(f)` when (raw marching cubes, a known gap) it runs dry
+/// first, having removed at least the fraction `f` of the faces.
+fn phantom_case(
+    name: &str,
+    label: u16,
+    max_vs_mc: f64,
+    max_added_truth: f64,
+    max_volume_change: f64,
+    exhausted_after: Option<f64>,
+) {
     let (ph, m) = mc_of(name, label);
     let t0 = topology(&m);
     let (d, s) = decimate_schroeder(&m, &SchroederOptions::default());
@@ -37,11 +47,29 @@ fn phantom_case(name: &str, label: u16, max_vs_mc: f64, max_added_truth: f64) {
         t_dec.max,
         t_dec.max - t_mc.max
     );
-    assert_eq!(s.stop, StopReason::Target, "{s:?}");
-    assert!(d.num_faces() <= m.num_faces() / 10 + 1);
+    let removed = 1.0 - d.num_faces() as f64 / m.num_faces() as f64;
+    match exhausted_after {
+        None => {
+            assert_eq!(s.stop, StopReason::Target, "{s:?}");
+            assert!(d.num_faces() <= m.num_faces() / 10 + 1);
+        }
+        // The measured state of an open goal: if this starts reaching the target, the
+        // gap is closed; make the case `None` and update docs/decimate.md.
+        Some(min) => {
+            assert_eq!(s.stop, StopReason::Exhausted, "{s:?}");
+            assert!(
+                removed >= min && removed < 0.9,
+                "{name}/{label}: removed {removed:.4}, measured state ≥ {min} and < 0.9"
+            );
+        }
+    }
     assert!(t.closed() && t.manifold(), "{t:?}");
     assert_eq!(t.euler, t0.euler);
-    assert!(((v1 - v0) / v0).abs() < 0.01, "volume change");
+    assert!(
+        ((v1 - v0) / v0).abs() < max_volume_change,
+        "volume change {:+.4}",
+        (v1 - v0) / v0
+    );
     assert!(h < max_vs_mc, "hausdorff vs MC {h}");
     assert!(t_dec.max - t_mc.max < max_added_truth, "added vs truth");
     // Vertices are removed, never moved.
@@ -56,18 +84,24 @@ fn phantom_case(name: &str, label: u16, max_vs_mc: f64, max_added_truth: f64) {
         .all(|p| set.contains(&p.to_array().map(f32::to_bits))));
 }
 
+/// Known gap on raw (unsmoothed) marching cubes: Schroeder runs dry (`Exhausted`) at
+/// 83.0 % on the sphere (500 split refusals), before the 90 % target; on smoothed input
+/// it reaches 90 % (the `smoothed_*` tests). The test asserts that measured state (open
+/// goal in docs/decimate.md): measured 15 084 → 2 564 faces, volume −1.300 %, two-sided
+/// Hausdorff to the MC mesh 1.000 mm, 0.341 mm added to the distance to the truth.
 #[test]
-#[ignore = "known gap on raw (unsmoothed) MC: Schroeder runs dry (Exhausted) at 83.0 % on the sphere (500 split refusals) and 89.8 % on the vessel tree (1 245), before the 90 % target; on smoothed input it reaches 90 % (smoothed_* tests); see docs/decimate.md"]
-fn sphere_90_percent() {
-    phantom_case("sphere", 1, 1.0, 0.5);
+fn sphere_90_percent_runs_dry_at_83() {
+    phantom_case("sphere", 1, 1.01, 0.35, 0.0135, Some(0.825));
 }
 
+/// The same gap on the vessel tree: dry at 89.8 % (1 245 split refusals), and the
+/// shape pays: measured 17 724 → 1 804 faces, volume −12.26 %, Hausdorff to the MC mesh
+/// 1.682 mm, 1.414 mm added to the distance to the truth (the thin tubes' tips).
 #[test]
-#[ignore = "known gap on raw (unsmoothed) MC: Schroeder runs dry (Exhausted) at 83.0 % on the sphere (500 split refusals) and 89.8 % on the vessel tree (1 245), before the 90 % target; on smoothed input it reaches 90 % (smoothed_* tests); see docs/decimate.md"]
-fn vessel_tree_90_percent() {
+fn vessel_tree_90_percent_runs_dry_at_89_8() {
     let ph = phantom::load("vessel-tree").unwrap();
     for l in ph.labels() {
-        phantom_case("vessel-tree", l, 1.0, 0.5);
+        phantom_case("vessel-tree", l, 1.70, 1.42, 0.125, Some(0.895));
     }
 }
 
@@ -87,7 +121,7 @@ fn protected_kept_attributes_carried_deterministic() {
     eprintln!("{s:?}");
     let t = topology(&d);
     assert!(t.closed() && t.manifold() && t.euler == 2, "{t:?}");
-    let Some((_, Attribute::I32(ids))) = d.point_data.iter().find(|(n, _)| n == "id") else {
+    let Some(ids) = d.point_attribute("id").and_then(Attribute::as_i32) else {
         panic!("id lost")
     };
     let mut seen = vec![false; n];
@@ -99,7 +133,7 @@ fn protected_kept_attributes_carried_deterministic() {
         (0..n).all(|i| !protected[i] || seen[i]),
         "protected vertex removed"
     );
-    let Some((_, Attribute::I32(fid))) = d.cell_data.iter().find(|(n, _)| n == "fid") else {
+    let Some(fid) = d.cell_attribute("fid").and_then(Attribute::as_i32) else {
         panic!("fid lost")
     };
     assert_eq!(fid.len(), d.num_faces());

@@ -34,11 +34,8 @@ fn assert_attrs(a: &[(String, Attribute)], b: &[(String, Attribute)]) {
         b.iter().map(|x| &x.0).collect::<Vec<_>>()
     );
     for (name, attr) in a {
-        let got = b
-            .iter()
-            .find(|(n, _)| n == name)
+        let got = medsurf::mesh::attribute(b, name)
             .unwrap_or_else(|| panic!("attribute {name} lost"))
-            .1
             .clone();
         assert_eq!(&got, attr, "attribute {name}");
     }

@@ -146,9 +146,8 @@ fn check_contract(
             want,
             tol
         );
-        let nb = match m.cell_data.iter().find(|(n, _)| n == "neighbour_label") {
-            Some((_, medsurf::mesh::Attribute::I32(x))) => x.clone(),
-            _ => return Err(TestCaseError::fail("no neighbour_label")),
+        let Some(nb) = m.cell_attribute("neighbour_label").and_then(|a| a.as_i32()) else {
+            return Err(TestCaseError::fail("no neighbour_label"));
         };
         for (f, tri) in m.triangles.iter().enumerate() {
             let g = tri.map(|v| back[v as usize]);
@@ -608,7 +607,41 @@ fn faces_where(m: &medsurf::mesh::Mesh, keep: impl Fn(DVec3) -> bool) -> medsurf
 #[test]
 #[ignore = "slow: about 5 min on the shared 2-core machine (2.6 M faces, exact quadrature volumes and SDFs of 300 shapes); run with --ignored before changing the extractor"]
 fn blobs_256_phantom() {
-    let ph = phantom::load("blobs-256").unwrap();
+    blobs_case(&phantom::load("blobs-256").unwrap());
+}
+
+/// The production-scale invariants of [`blobs_256_phantom`] on a size CI runs: the same
+/// blob recipe (four labels painted over each other, radii 4–14 voxels, half of them
+/// ellipsoids) on an 80³ grid with 12 shapes.
+#[test]
+fn blobs_80_phantom() {
+    let dir = tempfile::tempdir().unwrap();
+    let def = dir.path().join("blobs-80.toml");
+    std::fs::write(
+        &def,
+        r#"name = "blobs-80"
+description = "blobs-256's recipe at 80^3: 12 seeded spheres/ellipsoids, labels 1-4"
+
+[grid]
+dims = [80, 80, 80]
+spacing = [1.0, 1.0, 1.0]
+origin = [-39.5, -39.5, -39.5]
+
+[[shapes]]
+kind = "blobs"
+labels = [1, 2, 3, 4]
+count = 12
+seed = 80
+radius = [4.0, 14.0]
+ellipsoid_fraction = 0.5
+"#,
+    )
+    .unwrap();
+    blobs_case(&phantom::load(def.to_str().unwrap()).unwrap());
+}
+
+fn blobs_case(ph: &phantom::Phantom) {
+    let name = ph.name.as_str();
     let map = ph.voxelise();
     let s = separating_surface(&map, &[], &MultilabelOptions::default());
     let bound = sub_face_bound(&ph.grid);
@@ -651,7 +684,7 @@ fn blobs_256_phantom() {
         let mc_sub = faces_where(&every_16th(&mc), far);
         let mc_m2t = metrics::distance_to_sdf(&mc_sub, &sdf);
         eprintln!(
-            "blobs-256#{label}: {} faces ({} vertices), volume {:+.3e} vs exact, {:+.3e} vs voxels (MC {:+.3e}); {} faces measured: mesh→truth mean {:.3} p95 {:.3} max {:.3} (bound {bound:.3}); MC {} faces ({} measured): mean {:.3} p95 {:.3} max {:.3}",
+            "{name}#{label}: {} faces ({} vertices), volume {:+.3e} vs exact, {:+.3e} vs voxels (MC {:+.3e}); {} faces measured: mesh→truth mean {:.3} p95 {:.3} max {:.3} (bound {bound:.3}); MC {} faces ({} measured): mean {:.3} p95 {:.3} max {:.3}",
             m.num_faces(), back.len(), (v - exact) / exact, (v - want) / want,
             (metrics::enclosed_volume(&mc) - exact) / exact,
             sub.num_faces(), m2t.mean, m2t.p95, m2t.max,
@@ -681,11 +714,11 @@ fn blobs_256_phantom() {
     }
     let total: usize = c.values().sum();
     eprintln!(
-        "blobs-256: total volume {:+.3e} vs voxels",
+        "{name}: total volume {:+.3e} vs voxels",
         (sum_v - total as f64 * vv) / (total as f64 * vv)
     );
     eprintln!(
-        "blobs-256: separating surface {} faces, {} vertices, {junctions} junction vertices; MC faces (sum over labels) {mc_faces}, ratio {:.1}",
+        "{name}: separating surface {} faces, {} vertices, {junctions} junction vertices; MC faces (sum over labels) {mc_faces}, ratio {:.1}",
         s.num_faces(),
         s.num_vertices(),
         s.num_faces() as f64 / mc_faces as f64

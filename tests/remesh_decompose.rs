@@ -68,7 +68,7 @@ fn vessel_tree_patches_have_tube_and_junction_topology() {
     }
     dec.label(&mut surf);
     assert!(matches!(
-        surf.cell_data.iter().find(|(n, _)| n == "region"),
-        Some((_, Attribute::I32(v))) if v.len() == surf.num_faces()
+        surf.cell_attribute("region"),
+        Some(Attribute::I32(v)) if v.len() == surf.num_faces()
     ));
 }

@@ -69,10 +69,10 @@ fn check_vessel_tree(ph: phantom::Phantom, parts: (usize, usize, usize), bound: 
     assert_eq!(topo.euler, 2, "genus 0: {topo:?}");
     assert!(metrics::enclosed_volume(&tri) > 0.0, "outward");
     // Every face has a region and a cell_type matching its size.
-    let ct = pm.cell_data.iter().find(|(n, _)| n == "cell_type").unwrap();
-    let medsurf::mesh::Attribute::I32(ct) = &ct.1 else {
-        panic!()
-    };
+    let ct = pm
+        .cell_attribute("cell_type")
+        .and_then(|a| a.as_i32())
+        .expect("cell_type");
     for (f, &c) in ct.iter().enumerate() {
         assert_eq!(c as usize, pm.face(f).len());
     }
@@ -221,10 +221,10 @@ fn junction_quads(
     pm: &medsurf::poly_mesh::PolyMesh,
     ids: std::ops::Range<i32>,
 ) -> (usize, usize, f64) {
-    let region = match pm.cell_data.iter().find(|(n, _)| n == "region") {
-        Some((_, medsurf::mesh::Attribute::I32(r))) => r.clone(),
-        _ => panic!("no region array"),
-    };
+    let region = pm
+        .cell_attribute("region")
+        .and_then(|a| a.as_i32())
+        .expect("no region array");
     let (mut faces, mut quads, mut dev, mut corners) = (0, 0, 0.0, 0);
     for (f, r) in region.iter().enumerate() {
         if !ids.contains(r) {

@@ -13,10 +13,9 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 fn i32s<'a>(m: &'a Mesh, name: &str) -> &'a [i32] {
-    match m.cell_data.iter().find(|(n, _)| n == name) {
-        Some((_, Attribute::I32(v))) => v,
-        _ => panic!("no I32 cell array {name}"),
-    }
+    m.cell_attribute(name)
+        .and_then(Attribute::as_i32)
+        .unwrap_or_else(|| panic!("no I32 cell array {name}"))
 }
 
 /// Faces of `m` whose neighbour is `other`, as sorted triples of position bits.
