@@ -512,11 +512,30 @@ fn report(
 /// and reports every component kept and dropped (voxel count and mm³).
 pub fn filter_mask_in_place(mask: &mut Volume<u8>, opts: &ComponentOptions) -> ComponentReport {
     let cl = label_components(mask, opts.connectivity);
-    let vv = mask.grid.voxel_volume();
-    let items: Vec<(u64, f64)> = cl.sizes.iter().map(|&c| (c, c as f64 * vv)).collect();
+    let items = component_volumes(&cl);
     let (flags, infos) = decide(&items, &opts.keep);
     apply(mask, &cl.labels, &flags, false);
     report(infos, &flags, &opts.keep, Some(opts.connectivity), "voxels")
+}
+
+/// Voxel count and volume (mm³) of each component: `count × voxel volume` on a uniform
+/// grid; on a rectilinear k axis each voxel counts its slice's voxel volume
+/// ([`crate::volume::Grid::voxel_volume_at`]).
+fn component_volumes(cl: &ComponentLabels) -> Vec<(u64, f64)> {
+    let grid = cl.labels.grid;
+    if grid.is_uniform() {
+        let vv = grid.voxel_volume();
+        return cl.sizes.iter().map(|&c| (c, c as f64 * vv)).collect();
+    }
+    let plane = grid.dims[0] * grid.dims[1];
+    let mut vol = vec![0.0f64; cl.sizes.len()];
+    for (k, slice) in cl.labels.as_fortran_slice().chunks(plane).enumerate() {
+        let vv = grid.voxel_volume_at(k);
+        for &l in slice.iter().filter(|&&l| l != 0) {
+            vol[l as usize - 1] += vv;
+        }
+    }
+    cl.sizes.iter().copied().zip(vol).collect()
 }
 
 /// Zeroes the voxels of dropped components; with `binarise`, kept voxels become 1.
@@ -547,8 +566,7 @@ fn apply(mask: &mut Volume<u8>, labels: &Volume<u32>, flags: &[bool], binarise: 
 /// The filtered copy of `mask` (kept voxels 1, everything else 0) and the report.
 pub fn filter_mask(mask: &Volume<u8>, opts: &ComponentOptions) -> (Volume<u8>, ComponentReport) {
     let cl = label_components(mask, opts.connectivity);
-    let vv = mask.grid.voxel_volume();
-    let items: Vec<(u64, f64)> = cl.sizes.iter().map(|&c| (c, c as f64 * vv)).collect();
+    let items = component_volumes(&cl);
     let (flags, infos) = decide(&items, &opts.keep);
     let mut out = mask.clone();
     apply(&mut out, &cl.labels, &flags, true);

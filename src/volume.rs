@@ -8,11 +8,21 @@
 //!   z-slabs contiguous for the slab-parallel extractors.
 //! - The world frame is **LPS in millimetres** (as DICOM and ITK). NIfTI's RAS is converted
 //!   on load; writers convert to RAS on request.
-//! - `index_to_world` maps the *centre* of voxel `(i, j, k)` to world:
-//!   `p = origin + direction * diag(spacing) * (i, j, k)`.
+//! - [`Grid::to_world`] maps the *centre* of voxel `(i, j, k)` to world:
+//!   `p = origin + direction * diag(spacing) * (i, j, k)` on a uniform grid.
+//! - The k axis may be **rectilinear**: a DICOM series whose slices are not evenly spaced
+//!   keeps its measured slice positions ([`SlicePositions`], `Grid::slice_positions`).
+//!   Then `p = origin + i · sx · dir_i + j · sy · dir_j + t(k) · dir_k`, with `t` piecewise
+//!   linear between the measured positions (and extrapolated with the end steps beyond
+//!   them). Every stage maps through [`Grid::to_world`] / [`Grid::to_index`] and takes the
+//!   local slice spacing from [`Grid::slice_spacing_at`]; the affine
+//!   [`Grid::index_to_world`] and `spacing[2]` then describe the *mean* step only.
 
 use glam::{DMat3, DMat4, DVec3};
 use ndarray::{Array3, ShapeBuilder};
+use std::collections::HashMap;
+use std::hash::{Hash, Hasher};
+use std::sync::{Mutex, OnceLock};
 
 /// Errors raised when a grid's geometry cannot be trusted.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -39,6 +49,197 @@ pub enum GridError {
     /// The origin has non-finite entries.
     #[error("origin is not finite: {0:?}")]
     BadOrigin([f64; 3]),
+    /// A table of slice positions that cannot describe a k axis.
+    #[error("slice positions: {0}")]
+    BadSlicePositions(String),
+}
+
+/// The measured positions of the slices of a rectilinear k axis: `offsets()[k]` is the
+/// distance in mm from the grid's origin, along its k direction (`direction.z_axis`), of
+/// slice k's plane. `offsets()[0] = 0`; strictly increasing; at least two slices.
+///
+/// Between slices the axis is piecewise linear ([`SlicePositions::offset_at`]); beyond the
+/// first and last slice it continues with the first and last step, so index positions
+/// `-0.5` and `n - 0.5` (the outer faces of the end voxels, and marching cubes' virtual
+/// padding at `-1` and `n`) map as on a uniform grid of that step.
+///
+/// The table is stored once per distinct table for the life of the process (interned), so
+/// a handle is one pointer and [`Grid`] stays `Copy`. The memory is not returned: 8 bytes
+/// per slice per distinct table (a 400-slice series: 3.2 KB; ten thousand distinct
+/// irregular series in one batch process: 32 MB).
+#[derive(Clone, Copy)]
+pub struct SlicePositions {
+    offsets: &'static [f64],
+}
+
+impl SlicePositions {
+    /// The table for `offsets` (mm along the k direction from slice 0): checks that there
+    /// are at least two, that the first is 0 and that they are finite and strictly
+    /// increasing.
+    pub fn new(offsets: &[f64]) -> Result<Self, GridError> {
+        let bad = |m: String| Err(GridError::BadSlicePositions(m));
+        if offsets.len() < 2 {
+            return bad(format!(
+                "{} position(s): a rectilinear axis needs at least two",
+                offsets.len()
+            ));
+        }
+        if offsets[0] != 0.0 {
+            return bad(format!("first offset is {} mm, expected 0", offsets[0]));
+        }
+        for (k, w) in offsets.windows(2).enumerate() {
+            if !(w[1].is_finite() && w[1] > w[0]) {
+                return bad(format!(
+                    "offset {} of slice {} does not follow {} of slice {k}: expected finite and \
+                     strictly increasing",
+                    w[1],
+                    k + 1,
+                    w[0]
+                ));
+            }
+        }
+        Ok(SlicePositions {
+            offsets: intern(offsets),
+        })
+    }
+
+    /// The offsets in mm (one per slice, the first 0).
+    pub fn offsets(&self) -> &'static [f64] {
+        self.offsets
+    }
+
+    /// Number of slices.
+    pub fn len(&self) -> usize {
+        self.offsets.len()
+    }
+
+    /// Always false (a table holds at least two slices).
+    pub fn is_empty(&self) -> bool {
+        false
+    }
+
+    /// Mean step between slices, mm.
+    pub fn mean_step(&self) -> f64 {
+        self.offsets[self.len() - 1] / (self.len() - 1) as f64
+    }
+
+    /// The cell `m` (slices `m`, `m + 1`) holding index position `k`, clamped to the
+    /// first and last cell.
+    fn cell(&self, k: f64) -> usize {
+        let last = self.len() - 2;
+        if k.is_nan() || k < 0.0 {
+            0
+        } else {
+            (k.floor() as usize).min(last)
+        }
+    }
+
+    /// Offset (mm along k) of the continuous index position `k`: piecewise linear between
+    /// the slices, continued with the end steps beyond them.
+    pub fn offset_at(&self, k: f64) -> f64 {
+        let t = self.offsets;
+        let m = self.cell(k);
+        t[m] + (k - m as f64) * (t[m + 1] - t[m])
+    }
+
+    /// The index position whose offset is `t` (inverse of [`SlicePositions::offset_at`]).
+    pub fn index_at(&self, t: f64) -> f64 {
+        let o = self.offsets;
+        let m = o
+            .partition_point(|&x| x <= t)
+            .saturating_sub(1)
+            .min(self.len() - 2);
+        m as f64 + (t - o[m]) / (o[m + 1] - o[m])
+    }
+
+    /// The local step (mm along k) at index position `k`: the steps of the cells
+    /// (`t[m + 1] − t[m]`, taken at the cell centres `m + ½`) interpolated linearly, and
+    /// constant beyond the first and last cell centre. At a cell centre it is that cell's
+    /// step; on slice `m` the mean of its two cells' steps (the slice's thickness).
+    pub fn step_at(&self, k: f64) -> f64 {
+        let t = self.offsets;
+        let n = self.len();
+        let c = |m: usize| t[m + 1] - t[m];
+        if n == 2 {
+            return c(0);
+        }
+        let x = k - 0.5;
+        if x.is_nan() || x <= 0.0 {
+            return c(0);
+        }
+        if x >= (n - 2) as f64 {
+            return c(n - 2);
+        }
+        let m = x.floor() as usize;
+        let f = x - m as f64;
+        c(m) + f * (c(m + 1) - c(m))
+    }
+
+    /// Thickness (mm along k) of slice `k`'s voxels: from the midpoint to the previous
+    /// slice to the midpoint to the next (an end slice: its one step), i.e.
+    /// `offset_at(k + ½) − offset_at(k − ½)`, the extent cuberille gives the voxel.
+    pub fn thickness(&self, k: usize) -> f64 {
+        let t = self.offsets;
+        let n = self.len();
+        match k {
+            0 => t[1] - t[0],
+            _ if k >= n - 1 => t[n - 1] - t[n - 2],
+            _ => 0.5 * (t[k + 1] - t[k - 1]),
+        }
+    }
+
+    /// Smallest and largest step between neighbouring slices, mm.
+    pub fn step_range(&self) -> (f64, f64) {
+        self.offsets
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .fold((f64::INFINITY, 0.0), |(lo, hi), s| (lo.min(s), hi.max(s)))
+    }
+}
+
+impl PartialEq for SlicePositions {
+    fn eq(&self, other: &Self) -> bool {
+        self.offsets == other.offsets
+    }
+}
+
+impl std::fmt::Debug for SlicePositions {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (lo, hi) = self.step_range();
+        write!(
+            f,
+            "SlicePositions({} slices, steps {lo:.4}..{hi:.4} mm)",
+            self.len()
+        )
+    }
+}
+
+/// The process-wide store of slice tables: each distinct table (by bits) is leaked once
+/// and handed out as `&'static` (see [`SlicePositions`]).
+fn intern(offsets: &[f64]) -> &'static [f64] {
+    static STORE: OnceLock<Mutex<HashMap<u64, Vec<&'static [f64]>>>> = OnceLock::new();
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    for x in offsets {
+        x.to_bits().hash(&mut h);
+    }
+    let key = h.finish();
+    let same = |a: &[f64]| {
+        a.len() == offsets.len()
+            && a.iter()
+                .zip(offsets)
+                .all(|(x, y)| x.to_bits() == y.to_bits())
+    };
+    let mut store = STORE
+        .get_or_init(Default::default)
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    let bucket = store.entry(key).or_default();
+    if let Some(t) = bucket.iter().find(|t| same(t)) {
+        return t;
+    }
+    let t: &'static [f64] = Box::leak(offsets.to_vec().into_boxed_slice());
+    bucket.push(t);
+    t
 }
 
 /// Geometry of a voxel lattice in the LPS world frame (mm).
@@ -53,6 +254,10 @@ pub struct Grid {
     /// Direction cosines: column `a` is the world (LPS) direction of index axis `a`.
     /// Unit columns, not necessarily orthogonal (a sheared affine is allowed), never singular.
     pub direction: DMat3,
+    /// `None`: a uniform k axis (slice k at `k · spacing[2]`). `Some`: the measured slice
+    /// positions of a rectilinear k axis (then `spacing[2]` is their mean step); set it
+    /// with [`Grid::with_slice_positions`].
+    pub slice_positions: Option<SlicePositions>,
 }
 
 impl Grid {
@@ -63,7 +268,31 @@ impl Grid {
             spacing,
             origin,
             direction: DMat3::IDENTITY,
+            slice_positions: None,
         }
+    }
+
+    /// This grid with a rectilinear k axis at `offsets` (mm along `direction.z_axis` from
+    /// the origin; one per slice, the first 0, strictly increasing); `spacing[2]` becomes
+    /// their mean step. Errors when the table does not fit the grid.
+    pub fn with_slice_positions(self, offsets: &[f64]) -> Result<Grid, GridError> {
+        if offsets.len() != self.dims[2] {
+            return Err(GridError::BadSlicePositions(format!(
+                "{} positions for {} slices",
+                offsets.len(),
+                self.dims[2]
+            )));
+        }
+        let t = SlicePositions::new(offsets)?;
+        let mut g = self;
+        g.spacing[2] = t.mean_step();
+        g.slice_positions = Some(t);
+        Ok(g)
+    }
+
+    /// True when the k axis is uniform (no table of slice positions).
+    pub fn is_uniform(&self) -> bool {
+        self.slice_positions.is_none()
     }
 
     /// Checks the geometry: non-zero dims, finite positive spacing, finite non-singular
@@ -90,6 +319,17 @@ impl Grid {
         if !self.origin.is_finite() {
             return Err(GridError::BadOrigin(self.origin.to_array()));
         }
+        if let Some(t) = self.slice_positions {
+            let mean = t.mean_step();
+            if t.len() != self.dims[2] || (self.spacing[2] - mean).abs() > 1e-9 * mean {
+                return Err(GridError::BadSlicePositions(format!(
+                    "{} positions (mean step {mean} mm) for {} slices of spacing {} mm",
+                    t.len(),
+                    self.dims[2],
+                    self.spacing[2]
+                )));
+            }
+        }
         Ok(())
     }
 
@@ -105,12 +345,15 @@ impl Grid {
         self.len() == 0
     }
 
-    /// Linear part of the index→world map: `direction * diag(spacing)`.
+    /// Linear part of the index→world map: `direction * diag(spacing)` (on a rectilinear
+    /// k axis, with the mean step: use [`Grid::to_world`] to map points).
     pub fn linear(&self) -> DMat3 {
         self.direction * DMat3::from_diagonal(DVec3::from_array(self.spacing))
     }
 
-    /// Homogeneous index→world matrix (f64): voxel-centre index `(i, j, k)` → LPS mm.
+    /// Homogeneous index→world matrix (f64): voxel-centre index `(i, j, k)` → LPS mm. On a
+    /// rectilinear k axis this is the mean-step affine, not the grid's map: code that maps
+    /// points calls [`Grid::to_world`] / [`Grid::to_index`].
     pub fn index_to_world(&self) -> DMat4 {
         let l = self.linear();
         DMat4::from_cols(
@@ -126,14 +369,89 @@ impl Grid {
         self.index_to_world().inverse()
     }
 
-    /// Maps a continuous index to world (LPS mm).
+    /// Maps a continuous index-space point to world (LPS mm): affine on a uniform grid,
+    /// piecewise linear in k between the measured slice positions on a rectilinear one
+    /// (see the module docs). The one index→world map every stage uses.
     pub fn to_world(&self, ijk: DVec3) -> DVec3 {
-        self.origin + self.linear() * ijk
+        match self.slice_positions {
+            None => self.origin + self.linear() * ijk,
+            Some(t) => {
+                let l = self.linear();
+                self.origin
+                    + l.x_axis * ijk.x
+                    + l.y_axis * ijk.y
+                    + self.direction.z_axis * t.offset_at(ijk.z)
+            }
+        }
     }
 
-    /// Volume of one voxel in mm³ (|det| of the linear part).
+    /// Maps a world point (LPS mm) to its continuous index-space position: the inverse of
+    /// [`Grid::to_world`] (points beyond the end slices continue with the end steps).
+    pub fn to_index(&self, p: DVec3) -> DVec3 {
+        match self.slice_positions {
+            None => self.linear().inverse() * (p - self.origin),
+            Some(t) => {
+                let l = self.linear();
+                let m = DMat3::from_cols(l.x_axis, l.y_axis, self.direction.z_axis);
+                let q = m.inverse() * (p - self.origin);
+                DVec3::new(q.x, q.y, t.index_at(q.z))
+            }
+        }
+    }
+
+    /// Local distance between slices along the slice normal (mm) at index position `k`:
+    /// [`Grid::slice_spacing`] on a uniform grid; on a rectilinear one the step of the cell
+    /// holding `k`, interpolated between cell centres ([`SlicePositions::step_at`]: at
+    /// `m + ½` the step from slice `m` to `m + 1`, on slice `m` the mean of its two steps).
+    pub fn slice_spacing_at(&self, k: f64) -> f64 {
+        match self.slice_positions {
+            None => self.slice_spacing(),
+            Some(t) => t.step_at(k) * self.direction.z_axis.dot(self.slice_normal()).abs(),
+        }
+    }
+
+    /// Smallest distance between neighbouring slices along the normal, mm
+    /// ([`Grid::slice_spacing`] on a uniform grid).
+    pub fn min_slice_spacing(&self) -> f64 {
+        match self.slice_positions {
+            None => self.slice_spacing(),
+            Some(t) => t.step_range().0 * self.direction.z_axis.dot(self.slice_normal()).abs(),
+        }
+    }
+
+    /// Volume of one voxel in mm³ (|det| of the linear part; on a rectilinear k axis the
+    /// mean voxel — [`Grid::voxel_volume_at`] gives slice k's).
     pub fn voxel_volume(&self) -> f64 {
         self.linear().determinant().abs()
+    }
+
+    /// Volume in mm³ of one voxel of slice `k`: [`Grid::voxel_volume`] on a uniform grid;
+    /// on a rectilinear one the in-plane cell times the slice's thickness
+    /// ([`SlicePositions::thickness`]).
+    pub fn voxel_volume_at(&self, k: usize) -> f64 {
+        match self.slice_positions {
+            None => self.voxel_volume(),
+            Some(t) => {
+                let l = self.linear();
+                DMat3::from_cols(l.x_axis, l.y_axis, self.direction.z_axis)
+                    .determinant()
+                    .abs()
+                    * t.thickness(k)
+            }
+        }
+    }
+
+    /// Volume in mm³ of `per_slice[k]` voxels in each slice k (`count × voxel volume` on
+    /// a uniform grid, summed slice by slice on a rectilinear one).
+    pub fn volume_of_counts(&self, per_slice: &[usize]) -> f64 {
+        match self.slice_positions {
+            None => per_slice.iter().sum::<usize>() as f64 * self.voxel_volume(),
+            Some(_) => per_slice
+                .iter()
+                .enumerate()
+                .map(|(k, &c)| c as f64 * self.voxel_volume_at(k))
+                .sum(),
+        }
     }
 
     /// True when the index→world map reverses orientation (det < 0). Extractors flip
@@ -157,19 +475,27 @@ impl Grid {
         }
     }
 
-    /// Distance between slices along the slice normal, in mm.
+    /// Distance between slices along the slice normal, in mm (on a rectilinear k axis the
+    /// mean; [`Grid::slice_spacing_at`] gives the local one).
     pub fn slice_spacing(&self) -> f64 {
         (self.linear().z_axis.dot(self.slice_normal())).abs()
     }
 
-    /// World position of the centroid of the grid's voxel centres.
+    /// World position of the centre of the grid's index box (the mid-point between the
+    /// first and last slice).
     pub fn centre(&self) -> DVec3 {
         let c = DVec3::new(
             (self.dims[0] as f64 - 1.0) * 0.5,
             (self.dims[1] as f64 - 1.0) * 0.5,
             (self.dims[2] as f64 - 1.0) * 0.5,
         );
-        self.to_world(c)
+        match self.slice_positions {
+            None => self.to_world(c),
+            Some(t) => {
+                let mid = 0.5 * t.offsets()[t.len() - 1];
+                self.to_world(DVec3::new(c.x, c.y, t.index_at(mid)))
+            }
+        }
     }
 }
 
@@ -220,6 +546,118 @@ impl<T> Volume<T> {
     /// Dims as `[nx, ny, nz]`.
     pub fn dims(&self) -> [usize; 3] {
         self.grid.dims
+    }
+}
+
+impl<T: Sync> Volume<T> {
+    /// Volume in mm³ of the voxels where `inside` holds, slice by slice
+    /// ([`Grid::volume_of_counts`]: on a rectilinear k axis each slice's own voxel volume).
+    pub fn volume_where(&self, inside: impl Fn(&T) -> bool + Sync) -> f64 {
+        use rayon::prelude::*;
+        let plane = self.grid.dims[0] * self.grid.dims[1];
+        if plane == 0 {
+            return 0.0;
+        }
+        let counts: Vec<usize> = self
+            .as_fortran_slice()
+            .par_chunks(plane)
+            .map(|s| s.iter().filter(|v| inside(v)).count())
+            .collect();
+        self.grid.volume_of_counts(&counts)
+    }
+}
+
+/// Largest voxel count [`Volume::resample_slices_linear`] and
+/// [`Volume::resample_slices_nearest`] produce (as NIfTI's reader: 2³² voxels).
+pub const MAX_RESAMPLED_VOXELS: u64 = 1 << 32;
+
+impl Grid {
+    /// The uniform grid with `step` mm between slices spanning the same first-to-last
+    /// slice extent (origin, direction and in-plane geometry unchanged; the last slice at
+    /// or before the old last one), and for each of its slices the continuous k index in
+    /// `self` it samples.
+    fn uniform_slices(&self, step: f64) -> Result<(Grid, Vec<f64>), GridError> {
+        if !(step.is_finite() && step > 0.0) {
+            return Err(GridError::BadSpacing {
+                axis: 2,
+                value: step,
+            });
+        }
+        let extent = match self.slice_positions {
+            None => (self.dims[2] - 1) as f64 * self.spacing[2],
+            Some(t) => t.offsets()[t.len() - 1],
+        };
+        let n = (extent / step + 1e-9).floor() + 1.0;
+        let voxels = n * (self.dims[0] * self.dims[1]) as f64;
+        if voxels > MAX_RESAMPLED_VOXELS as f64 {
+            return Err(GridError::BadSlicePositions(format!(
+                "resampling {extent:.3} mm at {step} mm gives {n} slices ({voxels:.3e} voxels, \
+                 more than {MAX_RESAMPLED_VOXELS})"
+            )));
+        }
+        let n = n as usize;
+        let mut g = *self;
+        g.dims[2] = n;
+        g.spacing[2] = step;
+        g.slice_positions = None;
+        let src = (0..n)
+            .map(|k| {
+                let t = k as f64 * step;
+                match self.slice_positions {
+                    None => t / self.spacing[2],
+                    Some(p) => p.index_at(t).clamp(0.0, (self.dims[2] - 1) as f64),
+                }
+            })
+            .collect();
+        Ok((g, src))
+    }
+}
+
+impl<T: Copy + Send + Sync> Volume<T> {
+    /// This volume on a uniform k axis of `step` mm ([`Grid`]'s first-to-last slice
+    /// extent), each new slice a copy of the nearest old slice (labels, masks). Errors for
+    /// a step that is not > 0 or a result over [`MAX_RESAMPLED_VOXELS`].
+    pub fn resample_slices_nearest(&self, step: f64) -> Result<Volume<T>, GridError> {
+        let (g, src) = self.grid.uniform_slices(step)?;
+        let plane = g.dims[0] * g.dims[1];
+        let old = self.as_fortran_slice();
+        let last = self.grid.dims[2] - 1;
+        let mut data = Vec::with_capacity(g.len());
+        for s in src {
+            let k = (s.round() as usize).min(last);
+            data.extend_from_slice(&old[k * plane..(k + 1) * plane]);
+        }
+        Ok(Volume::from_fortran_vec(g, data))
+    }
+}
+
+impl Volume<f32> {
+    /// This volume on a uniform k axis of `step` mm, linearly interpolated along k between
+    /// the two old slices around each new one (intensities). Errors as
+    /// [`Volume::resample_slices_nearest`].
+    pub fn resample_slices_linear(&self, step: f64) -> Result<Volume<f32>, GridError> {
+        use rayon::prelude::*;
+        let (g, src) = self.grid.uniform_slices(step)?;
+        let plane = g.dims[0] * g.dims[1];
+        let old = self.as_fortran_slice();
+        let last = self.grid.dims[2] - 1;
+        let mut data = vec![0f32; g.len()];
+        data.par_chunks_mut(plane)
+            .zip(src.par_iter())
+            .for_each(|(out, &s)| {
+                let m = (s.floor() as usize).min(last.saturating_sub(1));
+                let f = if last == 0 {
+                    0.0
+                } else {
+                    (s - m as f64) as f32
+                };
+                let a = &old[m * plane..(m + 1) * plane];
+                let b = &old[(m + 1).min(last) * plane..((m + 1).min(last) + 1) * plane];
+                for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
+                    *o = x + f * (y - x);
+                }
+            });
+        Ok(Volume::from_fortran_vec(g, data))
     }
 }
 
@@ -356,6 +794,116 @@ mod tests {
         g.spacing[1] = 1.0;
         g.direction = DMat3::from_cols(DVec3::X, DVec3::X, DVec3::Z);
         assert!(matches!(g.validate(), Err(GridError::BadDirection(_))));
+    }
+
+    /// Slices at 0, 1, 2, 4, 7, 8 mm along an oblique k direction.
+    fn rectilinear() -> Grid {
+        let mut g = Grid::new([3, 2, 6], [0.5, 0.8, 1.0], DVec3::new(5.0, -3.0, 10.0));
+        g.direction = DMat3::from_axis_angle(DVec3::new(1.0, 2.0, 2.0).normalize(), 0.5);
+        g.with_slice_positions(&[0.0, 1.0, 2.0, 4.0, 7.0, 8.0])
+            .unwrap()
+    }
+
+    #[test]
+    fn rectilinear_axis_maps_slices_to_their_positions_and_back() {
+        let g = rectilinear();
+        g.validate().unwrap();
+        assert!((g.spacing[2] - 1.6).abs() < 1e-12);
+        let dz = g.direction.z_axis;
+        for (k, t) in [0.0, 1.0, 2.0, 4.0, 7.0, 8.0].iter().enumerate() {
+            let p = g.to_world(DVec3::new(1.0, 1.0, k as f64));
+            let want = g.origin + g.linear().x_axis + g.linear().y_axis + dz * *t;
+            assert!((p - want).length() < 1e-12, "slice {k}");
+        }
+        // Between slices 3 (4 mm) and 4 (7 mm): linear; beyond the ends: the end steps.
+        let mid = g.to_world(DVec3::new(0.0, 0.0, 3.5));
+        assert!((mid - (g.origin + dz * 5.5)).length() < 1e-12);
+        assert!((g.to_world(DVec3::new(0.0, 0.0, -0.5)) - (g.origin - dz * 0.5)).length() < 1e-12);
+        assert!((g.to_world(DVec3::new(0.0, 0.0, 6.0)) - (g.origin + dz * 9.0)).length() < 1e-12);
+        for ijk in [
+            DVec3::new(0.3, 1.7, 2.9),
+            DVec3::new(-1.0, 0.0, -1.0),
+            DVec3::new(2.0, 1.0, 5.5),
+            DVec3::new(1.0, 1.0, 6.0),
+        ] {
+            let back = g.to_index(g.to_world(ijk));
+            assert!((back - ijk).length() < 1e-9, "{ijk} -> {back}");
+        }
+        // Local spacing: at a cell centre its step, on a slice the mean of its two steps.
+        let along = dz.dot(g.slice_normal()).abs();
+        assert!((g.slice_spacing_at(3.5) - 3.0 * along).abs() < 1e-12);
+        assert!((g.slice_spacing_at(3.0) - 2.5 * along).abs() < 1e-12);
+        assert!((g.slice_spacing_at(-4.0) - along).abs() < 1e-12);
+        assert!((g.min_slice_spacing() - along).abs() < 1e-12);
+        // Voxel volumes: thickness 1, 1, 1.5, 2.5, 2, 1 mm; they add up to the cuberille
+        // extent (from -0.5 to 8.5 mm).
+        let cell = g.voxel_volume_at(0);
+        let total = g.volume_of_counts(&[1; 6]);
+        assert!(
+            (total - 9.0 * cell).abs() < 1e-9,
+            "{total} vs {}",
+            9.0 * cell
+        );
+        assert!((g.voxel_volume_at(3) - 2.5 * cell).abs() < 1e-12);
+    }
+
+    #[test]
+    fn uniform_grid_maps_as_the_affine_matrix() {
+        let mut g = Grid::new([4, 5, 6], [0.5, 2.0, 3.0], DVec3::new(10.0, -20.0, 5.0));
+        g.direction = DMat3::from_axis_angle(DVec3::new(3.0, 1.0, 2.0).normalize(), 0.7);
+        let m = g.index_to_world();
+        let ijk = DVec3::new(1.25, -0.5, 4.5);
+        // Bit for bit the expression the extractors always used.
+        assert_eq!(g.to_world(ijk), g.origin + g.linear() * ijk);
+        assert!((m.transform_point3(ijk) - g.to_world(ijk)).length() < 1e-12);
+        assert!((g.to_index(g.to_world(ijk)) - ijk).length() < 1e-12);
+        assert_eq!(g.slice_spacing_at(2.3), g.slice_spacing());
+        assert_eq!(g.volume_of_counts(&[2, 3]), 5.0 * g.voxel_volume());
+    }
+
+    #[test]
+    fn slice_tables_are_checked_and_shared() {
+        let g = Grid::new([2, 2, 3], [1.0; 3], DVec3::ZERO);
+        assert!(g.with_slice_positions(&[0.0, 1.0]).is_err());
+        assert!(g.with_slice_positions(&[0.0, 2.0, 2.0]).is_err());
+        assert!(g.with_slice_positions(&[0.5, 1.0, 2.0]).is_err());
+        assert!(g.with_slice_positions(&[0.0, f64::NAN, 2.0]).is_err());
+        let a = g.with_slice_positions(&[0.0, 1.0, 3.0]).unwrap();
+        let b = g.with_slice_positions(&[0.0, 1.0, 3.0]).unwrap();
+        let (ta, tb) = (a.slice_positions.unwrap(), b.slice_positions.unwrap());
+        assert!(std::ptr::eq(ta.offsets(), tb.offsets()), "interned once");
+        assert_eq!(a, b);
+        let mut c = a;
+        c.spacing[2] = 1.0;
+        assert!(matches!(c.validate(), Err(GridError::BadSlicePositions(_))));
+    }
+
+    #[test]
+    fn resampling_a_rectilinear_axis() {
+        let g = rectilinear();
+        let plane = 6;
+        // Value = the slice's offset in mm: linear resampling reproduces the offset.
+        let t = [0.0f32, 1.0, 2.0, 4.0, 7.0, 8.0];
+        let v: Vec<f32> = t.iter().flat_map(|&x| [x; 6]).collect();
+        let vol = Volume::from_fortran_vec(g, v);
+        let r = vol.resample_slices_linear(0.5).unwrap();
+        assert!(r.grid.is_uniform());
+        assert_eq!(r.grid.dims[2], 17);
+        for k in 0..17 {
+            let x = r.as_fortran_slice()[k * plane];
+            assert!((x - 0.5 * k as f32).abs() < 1e-5, "slice {k}: {x}");
+            let w = r.grid.to_world(DVec3::new(0.0, 0.0, k as f64));
+            let back = g.to_index(w);
+            assert!((g.to_world(back) - w).length() < 1e-9);
+        }
+        let n = vol.resample_slices_nearest(3.0).unwrap();
+        let firsts: Vec<f32> = (0..n.grid.dims[2])
+            .map(|k| n.as_fortran_slice()[k * plane])
+            .collect();
+        // New slices at 0, 3 and 6 mm: 3 mm is as far from 2 as from 4 (index 2.5, rounded up).
+        assert_eq!(firsts, vec![0.0, 4.0, 7.0]);
+        assert!(vol.resample_slices_linear(0.0).is_err());
+        assert!(vol.resample_slices_linear(1e-9).is_err());
     }
 
     #[test]

@@ -87,6 +87,7 @@ fn enhanced_matches_the_nifti_round_trip() {
         spacing: [0.75, 1.25, 2.5],
         origin: DVec3::new(-100.25, 50.5, 300.125),
         direction: DMat3::from_cols(DVec3::NEG_Y, DVec3::Z, DVec3::NEG_X),
+        slice_positions: None,
     };
     let vol = ramp(g);
     let dir = tempfile::tempdir().unwrap();

@@ -16,6 +16,7 @@ fn valid_nii(dir: &Path, dims: [usize; 3]) -> Vec<u8> {
         spacing: [1.0, 2.0, 3.0],
         origin: DVec3::new(5.0, 6.0, 7.0),
         direction: DMat3::from_rotation_x(0.3),
+        slice_positions: None,
     };
     let n = grid.len();
     let vals: Vec<u16> = (0..n).map(|i| ((i * 31 + i / 7) % 11) as u16).collect();

@@ -78,6 +78,7 @@ fn oblique(dims: [usize; 3]) -> Grid {
         spacing: [0.6, 1.1, 2.75],
         origin: DVec3::new(120.5, -340.25, 890.0),
         direction: DMat3::from_axis_angle(DVec3::new(0.3, -1.0, 0.5).normalize(), 0.7),
+        slice_positions: None,
     }
 }
 

@@ -18,6 +18,7 @@ fn oblique_grid(dims: [usize; 3]) -> Grid {
         spacing: [0.7, 1.3, 2.5],
         origin: DVec3::new(-312.25, 1207.3, -845.1),
         direction: DMat3::from_axis_angle(axis, 0.4),
+        slice_positions: None,
     }
 }
 
@@ -195,6 +196,7 @@ fn qform_only_with_qfac_minus_one() {
         spacing: [2.0, 3.0, 4.0],
         origin: DVec3::new(-10.0, -20.0, 30.0),
         direction: DMat3::from_cols(-DVec3::Y, DVec3::X, -DVec3::Z),
+        slice_positions: None,
     };
     assert_grid_close(&vol.grid, &want, 1e-6);
     assert!(vol.grid.is_left_handed());
@@ -216,6 +218,7 @@ fn qfac_zero_is_read_as_one() {
         spacing: [1.5, 1.5, 2.0],
         origin: DVec3::ZERO,
         direction: DMat3::from_diagonal(DVec3::new(-1.0, -1.0, 1.0)),
+        slice_positions: None,
     };
     assert_grid_close(&vol.grid, &want, 1e-9);
 }
@@ -237,6 +240,7 @@ fn pixdim_only_geometry() {
         spacing: [0.5, 0.75, 3.0],
         origin: DVec3::ZERO,
         direction: DMat3::from_diagonal(DVec3::new(-1.0, -1.0, 1.0)),
+        slice_positions: None,
     };
     assert_grid_close(&vol.grid, &want, 1e-9);
 }
@@ -372,6 +376,7 @@ fn sform_grid(dims: [usize; 3]) -> Grid {
         spacing: [0.8, 1.2, 2.5],
         origin: DVec3::new(-1000.5, 2000.25, 123.125),
         direction: DMat3::from_cols(-DVec3::Y, DVec3::X, DVec3::Z),
+        slice_positions: None,
     }
 }
 

@@ -15,7 +15,10 @@
 //! - One quad (two triangles) per exposed face; vertices are shared between faces, one per
 //!   lattice corner and per *fan* there (see below). The surface is geometrically the
 //!   boundary of the union of the inside cubes, so the enclosed volume equals
-//!   `voxel count × voxel volume` (up to the `f32` rounding of the stored positions).
+//!   `voxel count × voxel volume` (up to the `f32` rounding of the stored positions). On a
+//!   rectilinear k axis the faces between two slices lie midway between their measured
+//!   positions, so a voxel of slice k is as thick as [`crate::volume::Grid::voxel_volume_at`]
+//!   says and the volume is the per-slice sum ([`crate::volume::Grid::volume_of_counts`]).
 //! - Output is deterministic and identical for any number of rayon threads.
 //!
 //! # Topology (where this departs from the paper)

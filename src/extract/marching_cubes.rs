@@ -21,7 +21,9 @@
 //! - One vertex per intersected lattice edge, shared by the four cells around it, placed
 //!   by linear interpolation of the two samples (for a 0/1 mask at iso 0.5: the edge
 //!   midpoint). An edge to a virtual padding sample gets its midpoint. Vertices are mapped
-//!   to world with [`crate::volume::Grid::to_world`] in `f64`, then stored as `f32`.
+//!   to world with [`crate::volume::Grid::to_world`] in `f64`, then stored as `f32`; on a
+//!   rectilinear k axis (slices at their measured positions) that map is linear within
+//!   each cell, so a z-edge vertex is interpolated between the two slices' true positions.
 //! - Triangles are counter-clockwise seen from outside (lower values) in world; the
 //!   winding is flipped when the grid is left-handed.
 //! - Output is deterministic and identical for any number of rayon threads.
@@ -523,7 +525,17 @@ pub fn marching_cubes<T: Sample>(vol: &Volume<T>, opts: &McOptions) -> Mesh {
     let lin: DMat3 = vol.grid.linear();
     let origin = vol.grid.origin;
     let flip = vol.grid.is_left_handed();
-    let world = |p: DVec3| -> Vec3 { (origin + lin * p).as_vec3() };
+    let grid = vol.grid;
+    // Uniform: the affine map inlined; rectilinear k axis: the grid's piecewise map (within
+    // a cell it is linear, so an edge vertex is still interpolated between the two true
+    // sample positions).
+    let world = |p: DVec3| -> Vec3 {
+        if grid.is_uniform() {
+            (origin + lin * p).as_vec3()
+        } else {
+            grid.to_world(p).as_vec3()
+        }
+    };
     jobs.into_par_iter().for_each(|(s, pos, tris)| {
         let k0 = (s * slab) as isize - 1;
         let k1 = (((s + 1) * slab).min(layers)) as isize - 1;

@@ -10,7 +10,9 @@
 //!   Gaussian of standard deviation `sigma_mm` in world mm along every axis (`σ / spacing`
 //!   samples per axis, so anisotropic grids get the same physical blur), truncated at 3σ and
 //!   normalised over the full kernel. Samples outside the volume count as 0, so an object
-//!   touching the border still closes. Values lie in `[0, 1]`; the surface is the `0.5`
+//!   touching the border still closes. On a rectilinear k axis (slices at their measured
+//!   positions) the k pass weighs each slice by its thickness times the Gaussian of its
+//!   distance in mm (a quadrature of the same continuous filter on the uneven lattice). Values lie in `[0, 1]`; the surface is the `0.5`
 //!   level set. `sigma_mm <= 0` returns the indicator unchanged.
 //! - Effect on the surface: flat parts stay in place; a convex part of curvature radius `R`
 //!   moves inward by about `σ² / (2R)` per principal curvature (for a sphere, `σ² / R`), so
@@ -84,11 +86,71 @@ pub fn gaussian_mask_field(mask: &Volume<u8>, sigma_mm: f64) -> Volume<f32> {
             }
         });
     // z: slabs of nx * ny, in parallel.
-    let wz = kernel(sigma_mm / grid.spacing[2]);
-    b.par_chunks_mut(nx * ny)
-        .enumerate()
-        .for_each(|(z, oz)| convolve_block(&a, nx * ny, z, &wz, oz));
+    match grid.slice_positions {
+        None => {
+            let wz = kernel(sigma_mm / grid.spacing[2]);
+            b.par_chunks_mut(nx * ny)
+                .enumerate()
+                .for_each(|(z, oz)| convolve_block(&a, nx * ny, z, &wz, oz));
+        }
+        Some(t) => {
+            let along = grid.direction.z_axis.dot(grid.slice_normal()).abs();
+            b.par_chunks_mut(nx * ny).enumerate().for_each(|(z, oz)| {
+                let w = rectilinear_weights(t.offsets(), z, sigma_mm / along);
+                oz.fill(0.0);
+                for (m, wm) in w {
+                    for (o, &v) in oz.iter_mut().zip(&a[m * nx * ny..(m + 1) * nx * ny]) {
+                        *o += wm * v;
+                    }
+                }
+            });
+        }
+    }
     Volume::from_fortran_vec(grid, b)
+}
+
+/// The weights of output slice `z` on a rectilinear k axis (`t`: slice offsets along k,
+/// `sigma` in the same unit): each slice `m` within 3σ gets `h_m · G(t_m − t_z)`, `h_m`
+/// its thickness (the quadrature weight of a non-uniform lattice), normalised over the
+/// lattice continued beyond the ends with the end steps, so that samples outside the
+/// volume count as 0 exactly as on a uniform axis (where this is the uniform kernel).
+fn rectilinear_weights(t: &[f64], z: usize, sigma: f64) -> Vec<(usize, f32)> {
+    let n = t.len();
+    let g = |d: f64| (-0.5 * d * d / (sigma * sigma)).exp();
+    let reach = (3.0 * sigma).max(1e-12);
+    let thick = |m: usize| match m {
+        0 => t[1] - t[0],
+        _ if m == n - 1 => t[n - 1] - t[n - 2],
+        _ => 0.5 * (t[m + 1] - t[m - 1]),
+    };
+    let mut w = Vec::new();
+    let mut total = 0.0;
+    for (m, &tm) in t.iter().enumerate() {
+        let d = tm - t[z];
+        if d.abs() <= reach {
+            let x = thick(m) * g(d);
+            total += x;
+            w.push((m, x));
+        }
+    }
+    // The virtual lattice beyond the ends (value 0, weight in the normaliser).
+    for (edge, step, dir) in [
+        (t[0], t[1] - t[0], -1.0),
+        (t[n - 1], t[n - 1] - t[n - 2], 1.0),
+    ] {
+        let mut j = 1.0;
+        loop {
+            let d = edge + dir * j * step - t[z];
+            if d.abs() > reach {
+                break;
+            }
+            total += step * g(d);
+            j += 1.0;
+        }
+    }
+    w.into_iter()
+        .map(|(m, x)| (m, (x / total) as f32))
+        .collect()
 }
 
 #[cfg(test)]
@@ -96,6 +158,30 @@ mod tests {
     use super::*;
     use crate::volume::Grid;
     use glam::DVec3;
+
+    #[test]
+    fn rectilinear_k_pass_is_the_uniform_kernel_on_even_positions_and_keeps_a_plane_edge() {
+        // Even offsets through the rectilinear path: the uniform kernel's weights.
+        let t: Vec<f64> = (0..12).map(|k| 1.5 * k as f64).collect();
+        let w = rectilinear_weights(&t, 6, 2.0);
+        let u = kernel(2.0 / 1.5);
+        let r = u.len() / 2;
+        for (m, x) in &w {
+            let want = u[(*m + r) - 6];
+            assert!((x - want).abs() < 1e-6, "slice {m}: {x} vs {want}");
+        }
+        // A mask filling slices with offset < 5 mm on the uneven axis 0,1,2,3,4,6,9,10,11:
+        // the 0.5 level stays between the slices at 4 and 6 mm.
+        let t = [0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 9.0, 10.0, 11.0];
+        let grid = Grid::new([3, 3, 9], [1.0; 3], DVec3::ZERO)
+            .with_slice_positions(&t)
+            .unwrap();
+        let data: Vec<u8> = (0..grid.len()).map(|n| (t[n / 9] < 5.0) as u8).collect();
+        let f = gaussian_mask_field(&Volume::from_fortran_vec(grid, data), 1.0);
+        let at = |k: usize| f.as_fortran_slice()[k * 9 + 4];
+        assert!(at(4) > 0.5 && at(5) < 0.5, "{} {}", at(4), at(5));
+        assert!((0..9).all(|k| (0.0..=1.0 + 1e-6).contains(&at(k))));
+    }
 
     #[test]
     fn half_space_edge_stays_at_the_voxel_boundary() {

@@ -894,6 +894,7 @@ fn geometry(path: &Path, h: &Header) -> Result<Grid> {
         spacing,
         origin,
         direction,
+        slice_positions: None,
     };
     grid.validate().map_err(|source| Error::Grid {
         path: path.to_path_buf(),
@@ -1071,6 +1072,13 @@ fn write_impl(
         path: path.to_path_buf(),
         source,
     })?;
+    if !grid.is_uniform() {
+        return Err(Error::Usage(format!(
+            "{}: NIfTI stores one affine, and this grid keeps its slices at measured \
+             (unevenly spaced) positions: resample the slice axis first",
+            path.display()
+        )));
+    }
     for (a, &d) in grid.dims.iter().enumerate() {
         if d > i16::MAX as usize {
             return Err(Error::header(

@@ -359,6 +359,7 @@ pub(crate) fn parse(text: &str, source: &str) -> Result<Parsed> {
             spacing: g.spacing,
             origin: v3(origin),
             direction,
+            slice_positions: None,
         },
         (None, None, Some(margin)) => {
             if shapes.is_empty() {
@@ -394,6 +395,7 @@ pub(crate) fn parse(text: &str, source: &str) -> Result<Parsed> {
                 spacing: g.spacing,
                 origin: lin * lo,
                 direction,
+                slice_positions: None,
             }
         }
         _ => {

@@ -17,6 +17,7 @@ pub fn oblique_grid(dims: [usize; 3]) -> Grid {
         spacing: [0.7, 1.3, 2.5],
         origin: DVec3::new(-312.25, 1207.3, -845.1),
         direction: DMat3::from_axis_angle(axis, 0.4),
+        slice_positions: None,
     }
 }
 

@@ -660,6 +660,7 @@ fn stack_grid(
         spacing: [ps0[1], ps0[0], kspacing],
         origin: slices[0].pos,
         direction: DMat3::from_cols(plane.row, plane.col, kdir),
+        slice_positions: None,
     };
     grid.validate().map_err(|source| Error::Grid {
         path: slices[0].path.clone(),

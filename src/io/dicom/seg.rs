@@ -318,6 +318,7 @@ pub fn read_seg(path: &Path) -> Result<(Vec<SegMask>, DicomInfo)> {
         spacing: [ps[1], ps[0], step],
         origin: p_ref,
         direction: DMat3::from_cols(row, col, normal),
+        slice_positions: None,
     };
     grid.validate().map_err(|source| Error::Grid {
         path: path.to_path_buf(),
