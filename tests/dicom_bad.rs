@@ -34,13 +34,43 @@ fn file_name(p: &std::path::Path) -> String {
 }
 
 #[test]
-fn duplicated_slice() {
+fn the_same_image_stored_twice_is_left_out_and_named() {
     let dir = tempfile::tempdir().unwrap();
     let files = series(dir.path());
     std::fs::copy(&files[2], dir.path().join("copy.dcm")).unwrap();
+    let (img, info) = dicom::read(dir.path(), &DicomReadOptions::default()).unwrap();
+    assert_eq!(img.grid().dims[2], 6);
+    assert!(img.grid().is_uniform());
+    let copies = info
+        .left_out
+        .iter()
+        .find(|l| l.reason.contains("same SOPInstanceUID"))
+        .unwrap_or_else(|| panic!("{:?}", info.left_out));
+    // Sorted by path, copy.dcm comes first and is kept; the other is the copy left out.
+    assert_eq!(copies.files.len(), 1);
+    assert!(
+        copies.files[0].contains(&file_name(&files[2])) && copies.files[0].contains("copy.dcm"),
+        "{copies:?}"
+    );
+    assert!(info.warnings.iter().any(|w| w.contains("left out 1 file")));
+}
+
+#[test]
+fn duplicated_position_with_another_image() {
+    let dir = tempfile::tempdir().unwrap();
+    let files = series(dir.path());
+    let copy = dir.path().join("copy.dcm");
+    std::fs::copy(&files[2], &copy).unwrap();
+    set_element(
+        &copy,
+        tags::SOP_INSTANCE_UID,
+        VR::UI,
+        "1.2.826.0.1.3680043.10.99",
+    );
     let err = read_err(dir.path());
     assert!(err.contains("duplicate slice position"), "{err}");
     assert!(err.contains("ImagePositionPatient (0020,0032)"), "{err}");
+    assert!(err.contains("EchoNumbers"), "{err}");
     assert!(
         err.contains("copy.dcm") && err.contains(&file_name(&files[2])),
         "{err}"
@@ -61,40 +91,75 @@ fn missing_slice() {
 }
 
 #[test]
-fn non_uniform_spacing() {
+fn uneven_spacing_keeps_the_measured_positions() {
     let dir = tempfile::tempdir().unwrap();
     let files = series(dir.path());
-    // Slice 3 moved by 0.3 mm along z (the normal): steps 2.3 / 1.7.
+    // Slice 3 moved by 0.3 mm along z (the normal): steps 2.3 / 1.7, 0.25 mm off the
+    // fitted uniform grid (more than 0.1 × the 2 mm step): kept where it is.
     set_element(
         &files[3],
         tags::IMAGE_POSITION_PATIENT,
         VR::DS,
         &ds(&[-100.0, 50.0, 306.3]),
     );
-    let err = read_err(dir.path());
-    assert!(err.contains("non-uniform slice spacing"), "{err}");
-    assert!(err.contains("ImagePositionPatient"), "{err}");
+    let (img, info) = dicom::read(dir.path(), &DicomReadOptions::default()).unwrap();
+    let g = img.grid();
+    let t = g.slice_positions.expect("a rectilinear k axis");
+    let want = [0.0, 2.0, 4.0, 6.3, 8.0, 10.0];
+    for (a, b) in t.offsets().iter().zip(want) {
+        assert!((a - b).abs() < 1e-9, "{:?}", t.offsets());
+    }
+    assert_eq!(info.slice_axis, "rectilinear");
+    assert!(
+        info.warnings
+            .iter()
+            .any(|w| w.contains("slice spacing varies")),
+        "{:?}",
+        info.warnings
+    );
+    let p = g.to_world(DVec3::new(0.0, 0.0, 3.0));
+    assert!((p - DVec3::new(-100.0, 50.0, 306.3)).length() < 1e-9);
 }
 
 #[test]
-fn differing_orientation() {
+fn a_slice_in_another_orientation_is_left_out() {
+    // The last slice rotated in-plane: left out (a localizer or another stack), named.
     let dir = tempfile::tempdir().unwrap();
     let files = series(dir.path());
     let c = 0.1f64.cos();
     let s = 0.1f64.sin();
     set_element(
-        &files[4],
+        &files[5],
+        tags::IMAGE_ORIENTATION_PATIENT,
+        VR::DS,
+        &ds(&[c, s, 0.0, -s, c, 0.0]),
+    );
+    let (img, info) = dicom::read(dir.path(), &DicomReadOptions::default()).unwrap();
+    assert_eq!(img.grid().dims[2], 5);
+    let l = &info.left_out[0];
+    assert!(
+        l.reason.contains("ImageOrientationPatient") && l.files[0].contains(&file_name(&files[5])),
+        "{l:?}"
+    );
+    // The same in the middle of the stack leaves a gap: refused, naming what was left out.
+    set_element(
+        &files[5],
+        tags::IMAGE_ORIENTATION_PATIENT,
+        VR::DS,
+        "1\\0\\0\\0\\1\\0",
+    );
+    set_element(
+        &files[3],
         tags::IMAGE_ORIENTATION_PATIENT,
         VR::DS,
         &ds(&[c, s, 0.0, -s, c, 0.0]),
     );
     let err = read_err(dir.path());
+    assert!(err.contains("gap of 4.0000 mm"), "{err}");
     assert!(
-        err.contains("ImageOrientationPatient (0020,0037)")
-            && err.contains("inconsistent orientation"),
+        err.contains("left out") && err.contains(&file_name(&files[3])),
         "{err}"
     );
-    assert!(err.contains(&file_name(&files[4])), "{err}");
 }
 
 #[test]

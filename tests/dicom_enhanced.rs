@@ -210,12 +210,14 @@ fn gap_between_frames_is_a_missing_slice() {
 }
 
 #[test]
-fn non_uniform_frame_spacing_is_refused() {
+fn uneven_frame_spacing_keeps_the_measured_positions() {
     let dir = tempfile::tempdir().unwrap();
     let f = plain(dir.path(), false);
     move_frame(&f, 3, [-100.0, 50.0, 306.3]);
-    let e = err(&f);
-    assert!(e.contains("non-uniform slice spacing"), "{e}");
+    let (img, info) = dicom::read(&f, &DicomReadOptions::default()).unwrap();
+    let t = img.grid().slice_positions.expect("a rectilinear k axis");
+    assert!((t.offsets()[3] - 6.3).abs() < 1e-9, "{:?}", t.offsets());
+    assert_eq!(info.slice_axis, "rectilinear");
 }
 
 #[test]

@@ -73,14 +73,16 @@
 
 mod scan;
 pub mod seg;
+mod series;
+mod stack;
 mod util;
 mod write;
 
 pub use seg::{read_seg, seg_overlaps, seg_to_labelmap, seg_union, SegMask, SegmentInfo};
 pub use util::{cielab_to_rgb, new_uid, rgb_to_cielab};
 pub use write::{
-    write_enhanced, write_seg, write_seg_masks, write_series, EnhancedWriteOptions, Modality,
-    SegWriteOptions, SeriesWriteOptions,
+    write_enhanced, write_localizer, write_seg, write_seg_masks, write_series,
+    EnhancedWriteOptions, Modality, SegWriteOptions, SeriesWriteOptions, SlicePositionQuirks,
 };
 
 use crate::error::{Error, Result};
@@ -88,30 +90,71 @@ use crate::io::Image;
 use crate::volume::{Grid, LabelMap, Volume};
 use dicom_dictionary_std::{tags, uids};
 use dicom_object::{DefaultDicomObject, OpenFileOptions};
-use glam::{DMat3, DVec3};
+use glam::DVec3;
+use series::{plan_series, Entry, SeriesPlan};
+use stack::{check_plane, same_iop, same_ps, stack_grid, Plane, Slice};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use util::{functional, items, opt_f64, opt_str, opt_uint, req_f64s, req_uint, seq_item, tag_name};
 
-/// Options for [`read`].
+/// Options for [`read`]. `Default` is the one home of every default.
 #[derive(Debug, Clone)]
 pub struct DicomReadOptions {
     /// Pick this SeriesInstanceUID when the input holds several series.
     pub series_uid: Option<String>,
-    /// Relative tolerance on slice steps (fraction of the mean step). Default 0.01.
-    pub spacing_tolerance: f64,
+    /// Pick this volume (1-based, as [`scan`] and `medsurf info` list them) of a series
+    /// whose slices are split into several volumes by EchoNumbers /
+    /// TemporalPositionIdentifier / AcquisitionNumber.
+    pub volume: Option<usize>,
     /// Build the sheared grid for a gantry-tilted stack instead of refusing it.
     pub allow_tilt: bool,
+    /// Accept gaps (a step longer than [`DicomReadOptions::gap_factor`] × its neighbours,
+    /// e.g. a missing slice): the slices stay at their measured positions. Default off:
+    /// a gap is refused naming the two slices.
+    pub allow_gaps: bool,
+    /// Resample the slice axis to this uniform step (mm) after reading: linear for
+    /// intensities, the nearest slice for labels and masks. `None`: no resampling.
+    pub resample_slices_mm: Option<f64>,
+    /// Jitter tolerance along the normal, as a fraction of the step: positions within
+    /// this (and [`DicomReadOptions::jitter_pixel_fraction`]) of the least-squares uniform
+    /// grid give that grid, with a warning. Default 0.1.
+    pub jitter_step_fraction: f64,
+    /// Jitter tolerance along the normal, as a fraction of the smallest pixel spacing.
+    /// Default 0.5.
+    pub jitter_pixel_fraction: f64,
+    /// In-plane tolerance of positions that are not exactly uniform, as a fraction of
+    /// the smallest pixel spacing: a position further than this from the line through
+    /// the stack is refused, and an in-plane drift over the whole stack up to this is no
+    /// tilt. Default 0.1.
+    pub line_pixel_fraction: f64,
+    /// A step is a gap when longer than this × the longer of its neighbouring steps (a
+    /// missing slice: 2 ×). Default 1.5.
+    pub gap_factor: f64,
 }
 
 impl Default for DicomReadOptions {
     fn default() -> Self {
         DicomReadOptions {
             series_uid: None,
-            spacing_tolerance: 0.01,
+            volume: None,
             allow_tilt: false,
+            allow_gaps: false,
+            resample_slices_mm: None,
+            jitter_step_fraction: 0.1,
+            jitter_pixel_fraction: 0.5,
+            line_pixel_fraction: 0.1,
+            gap_factor: 1.5,
         }
     }
+}
+
+/// Files left out of the volume read, and why (one entry per reason).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct LeftOut {
+    /// Why (e.g. "localizer: ImageType …\\LOCALIZER").
+    pub reason: String,
+    /// The files (paths as found).
+    pub files: Vec<String>,
 }
 
 /// What was found and how the geometry was derived (for `medsurf info`).
@@ -135,14 +178,43 @@ pub struct DicomInfo {
     pub orientation: [f64; 6],
     /// PixelSpacing as stored: (row spacing, column spacing).
     pub pixel_spacing: [f64; 2],
-    /// Distance between slice centres (mm).
+    /// Distance between slice centres (mm); the mean step on a rectilinear axis.
     pub slice_step: f64,
     /// How `slice_step` was derived.
     pub spacing_source: String,
+    /// `"uniform"`, or `"rectilinear"`: the slices at their measured positions
+    /// (`slice_positions_mm`).
+    pub slice_axis: String,
+    /// Smallest, median and largest step between neighbouring slices along the normal,
+    /// mm (zeros for one slice).
+    pub slice_steps_mm: [f64; 3],
+    /// Largest distance along the normal between a slice position and the uniform grid
+    /// fitted to the positions, mm.
+    pub slice_position_max_deviation_mm: f64,
+    /// Rectilinear axis: each slice's offset from the first along k, mm (empty when
+    /// uniform).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub slice_positions_mm: Vec<f64>,
     /// Gantry tilt: angle in degrees between the stack axis and the normal (0 if none).
     pub tilt_degrees: f64,
-    /// Non-fatal observations.
+    /// The volume read (1-based) when the series holds several (see
+    /// [`DicomReadOptions::volume`]); 1 otherwise.
+    pub volume: usize,
+    /// How many volumes the series holds.
+    pub volumes: usize,
+    /// What tells the volume apart (e.g. `EchoNumbers 2`); empty for a single volume.
+    #[serde(skip_serializing_if = "String::is_empty")]
+    pub volume_key: String,
+    /// The step after [`DicomReadOptions::resample_slices_mm`], when it ran.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub resampled_slice_step_mm: Option<f64>,
+    /// Non-fatal observations (jitter, irregular spacing, accepted gaps, tilt,
+    /// resampling, what was left out): each one line for stderr.
     pub warnings: Vec<String>,
+    /// Header values that contradict the positions and were ignored (positions win).
+    pub notes: Vec<String>,
+    /// Files left out of the volume, and why.
+    pub left_out: Vec<LeftOut>,
     /// Segments (SEG only).
     pub segments: Vec<SegmentInfo>,
     /// The file read (SEG only; empty otherwise).
@@ -151,13 +223,13 @@ pub struct DicomInfo {
 }
 
 /// One file's header fields that matter for grouping and sorting.
-struct Header {
-    path: PathBuf,
-    series_uid: String,
-    description: String,
-    modality: String,
-    sop_class: String,
-    transfer_syntax: String,
+pub(super) struct Header {
+    pub(super) path: PathBuf,
+    pub(super) series_uid: String,
+    pub(super) description: String,
+    pub(super) modality: String,
+    pub(super) sop_class: String,
+    pub(super) transfer_syntax: String,
 }
 
 const DICOMDIR_CLASS: &str = "1.2.840.10008.1.3.10";
@@ -265,6 +337,12 @@ impl DicomInput {
 /// Like [`read`], but a SEG with overlapping segments is not an error: it comes back
 /// with one mask per segment in [`DicomInput::masks`] (and a warning in the info).
 pub fn read_input(path: &Path, opts: &DicomReadOptions) -> Result<DicomInput> {
+    read_files_input(path, &input_files(path)?, opts)
+}
+
+/// The DICOM files of an input: a folder's (recursively, with the DICM magic), or the
+/// one file given.
+fn input_files(path: &Path) -> Result<Vec<PathBuf>> {
     let mut files = Vec::new();
     if path.is_dir() {
         collect_files(path, &mut files)?;
@@ -283,7 +361,7 @@ pub fn read_input(path: &Path, opts: &DicomReadOptions) -> Result<DicomInput> {
         }
         files.push(path.to_path_buf());
     }
-    read_files_input(path, &files, opts)
+    Ok(files)
 }
 
 /// What [`probe`] reads from headers alone: enough to size the load.
@@ -339,20 +417,62 @@ pub fn read_files(
     read_files_input(input, files, opts)?.into_image()
 }
 
-/// Like [`read_files`], keeping overlapping SEG segments as in [`read_input`].
-pub fn read_files_input(
-    input: &Path,
-    files: &[PathBuf],
-    opts: &DicomReadOptions,
-) -> Result<DicomInput> {
-    let path = input;
+/// One series as found in the input.
+struct Found {
+    uid: String,
+    description: String,
+    modality: String,
+    files: usize,
+    what: Kind,
+}
+
+enum Kind {
+    /// A DICOM SEG (its files).
+    Seg(Vec<Entry>),
+    /// An enhanced multi-frame image (the series' files; one expected).
+    Enhanced(Vec<Entry>),
+    /// Single-frame images: their volumes and what was left out.
+    Image(SeriesPlan),
+}
+
+impl Found {
+    fn kind(&self) -> &'static str {
+        match self.what {
+            Kind::Seg(_) => "seg",
+            Kind::Enhanced(_) => "enhanced",
+            Kind::Image(_) => "series",
+        }
+    }
+
+    /// Why this series holds nothing to read (a localizer series), if so.
+    fn no_stack(&self) -> Option<&str> {
+        match &self.what {
+            Kind::Image(p) => p.no_stack.as_deref(),
+            _ => None,
+        }
+    }
+
+    fn label(&self) -> String {
+        format!(
+            "{} ({} \"{}\", {} file{})",
+            self.uid,
+            self.modality,
+            self.description,
+            self.files,
+            if self.files == 1 { "" } else { "s" }
+        )
+    }
+}
+
+/// Reads every header, groups the files by SeriesInstanceUID and plans each series.
+fn find_series(input: &Path, files: &[PathBuf]) -> Result<Vec<Found>> {
     if files.is_empty() {
         return Err(Error::Usage(format!(
             "{}: no DICOM file given",
-            path.display()
+            input.display()
         )));
     }
-    let mut groups: BTreeMap<String, Vec<(Header, DefaultDicomObject)>> = BTreeMap::new();
+    let mut groups: BTreeMap<String, Vec<Entry>> = BTreeMap::new();
     for f in files {
         let (h, obj) = read_header(f)?;
         if h.sop_class == DICOMDIR_CLASS {
@@ -363,76 +483,334 @@ pub fn read_files_input(
             .or_default()
             .push((h, obj));
     }
-    let group = match &opts.series_uid {
-        Some(uid) => groups.remove(uid.trim()).ok_or_else(|| {
-            Error::Usage(format!(
-                "{}: series {uid} not found; present: {}",
-                path.display(),
-                list_series(&groups)
-            ))
-        })?,
-        None if groups.len() == 1 => groups.into_values().next().expect("one group"),
-        None if groups.is_empty() => {
-            return Err(Error::format(
-                path,
-                "no image series found (only DICOMDIR files)",
-            ));
-        }
-        None => {
+    if groups.is_empty() {
+        return Err(Error::format(
+            input,
+            "no image series found (only DICOMDIR files)",
+        ));
+    }
+    groups
+        .into_iter()
+        .map(|(uid, group)| {
+            let first = &group[0].0;
+            let (description, modality) = (first.description.clone(), first.modality.clone());
+            let files = group.len();
+            let what = if first.sop_class == uids::SEGMENTATION_STORAGE || first.modality == "SEG" {
+                Kind::Seg(group)
+            } else if group.iter().any(|(_, o)| is_enhanced(o)) {
+                Kind::Enhanced(group)
+            } else {
+                Kind::Image(plan_series(group)?)
+            };
+            Ok(Found {
+                uid,
+                description,
+                modality,
+                files,
+                what,
+            })
+        })
+        .collect()
+}
+
+/// The series to read: the one asked for, else the only one that is not a localizer
+/// series. The others come back as what was left out.
+fn choose_series(
+    input: &Path,
+    mut all: Vec<Found>,
+    opts: &DicomReadOptions,
+) -> Result<(Found, Vec<LeftOut>)> {
+    let list = |all: &[Found]| all.iter().map(Found::label).collect::<Vec<_>>().join("; ");
+    if let Some(uid) = &opts.series_uid {
+        let Some(i) = all.iter().position(|f| f.uid == uid.trim()) else {
             return Err(Error::Usage(format!(
-                "{}: {} series found, pick one with --series UID: {}",
-                path.display(),
-                groups.len(),
-                list_series(&groups)
+                "{}: series {uid} not found; present: {}",
+                input.display(),
+                list(&all)
             )));
+        };
+        return Ok((all.swap_remove(i), Vec::new()));
+    }
+    let usable: Vec<usize> = (0..all.len())
+        .filter(|&i| all[i].no_stack().is_none())
+        .collect();
+    match usable.len() {
+        0 if all.len() == 1 => {
+            let f = &all[0];
+            Err(Error::format(
+                input,
+                format!(
+                    "series {}: {}; nothing to read",
+                    f.label(),
+                    f.no_stack().unwrap_or("")
+                ),
+            ))
+        }
+        0 => Err(Error::format(
+            input,
+            format!(
+                "no series holds a stack of slices (each is a localizer): {}",
+                list(&all)
+            ),
+        )),
+        1 => {
+            let chosen = all.swap_remove(usable[0]);
+            let left = all
+                .iter()
+                .map(|f| LeftOut {
+                    reason: format!(
+                        "series {}: {}",
+                        f.label(),
+                        f.no_stack().unwrap_or("not chosen")
+                    ),
+                    files: Vec::new(),
+                })
+                .collect();
+            Ok((chosen, left))
+        }
+        n => {
+            let names: Vec<&Found> = usable.iter().map(|&i| &all[i]).collect();
+            Err(Error::Usage(format!(
+                "{}: {n} series found, pick one with --series UID: {}",
+                input.display(),
+                names
+                    .iter()
+                    .map(|f| f.label())
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            )))
+        }
+    }
+}
+
+/// The volume to read of an image series: the one asked for (1-based), else the only one.
+fn choose_volume(
+    uid: &str,
+    label: &str,
+    plan: &SeriesPlan,
+    opts: &DicomReadOptions,
+) -> Result<usize> {
+    let n = plan.volumes.len();
+    let listing = || {
+        plan.volumes
+            .iter()
+            .enumerate()
+            .map(|(i, v)| format!("{} = {} ({} slices)", i + 1, v.key, v.files.len()))
+            .collect::<Vec<_>>()
+            .join("; ")
+    };
+    match opts.volume {
+        Some(v) if (1..=n).contains(&v) => Ok(v - 1),
+        Some(v) => Err(Error::Usage(format!(
+            "--volume {v}: series {uid} holds {n} volume{}{}",
+            if n == 1 { "" } else { "s" },
+            if n > 1 {
+                format!(": {}", listing())
+            } else {
+                String::new()
+            }
+        ))),
+        None if n == 1 => Ok(0),
+        None => Err(Error::Usage(format!(
+            "series {label}: its images share slice positions and {} tell{} them apart into {n} \
+             volumes: {}; pick one with --volume N (medsurf info lists them)",
+            plan.split_by.join(" and "),
+            if plan.split_by.len() == 1 { "s" } else { "" },
+            listing()
+        ))),
+    }
+}
+
+/// One warning line for files left out.
+fn left_out_warning(l: &LeftOut) -> String {
+    let shown: Vec<&str> = l.files.iter().take(3).map(String::as_str).collect();
+    let more = l.files.len().saturating_sub(3);
+    if l.files.is_empty() {
+        format!("left out {}", l.reason)
+    } else {
+        format!(
+            "left out {} file{} ({}): {}{}",
+            l.files.len(),
+            if l.files.len() == 1 { "" } else { "s" },
+            l.reason,
+            shown.join(", "),
+            if more > 0 {
+                format!(" and {more} more")
+            } else {
+                String::new()
+            }
+        )
+    }
+}
+
+/// `e` with what was left out before it (a left-out file can leave a gap).
+fn noting_left_out(e: Error, left: &[LeftOut]) -> Error {
+    if left.is_empty() {
+        return e;
+    }
+    let what = left
+        .iter()
+        .map(left_out_warning)
+        .collect::<Vec<_>>()
+        .join("; ");
+    match e {
+        Error::Header {
+            path,
+            field,
+            message,
+        } => Error::Header {
+            path,
+            field,
+            message: format!("{message} (before this: {what})"),
+        },
+        Error::Format { path, message } => Error::Format {
+            path,
+            message: format!("{message} (before this: {what})"),
+        },
+        e => e,
+    }
+}
+
+/// Like [`read_files`], keeping overlapping SEG segments as in [`read_input`].
+pub fn read_files_input(
+    input: &Path,
+    files: &[PathBuf],
+    opts: &DicomReadOptions,
+) -> Result<DicomInput> {
+    let all = find_series(input, files)?;
+    let (chosen, left) = choose_series(input, all, opts)?;
+    let (uid, label) = (chosen.uid.clone(), chosen.label());
+    let mut d = match chosen.what {
+        Kind::Seg(group) => read_seg_series(group)?,
+        Kind::Enhanced(group) => {
+            let (h, o) = group
+                .iter()
+                .find(|(_, o)| is_enhanced(o))
+                .expect("enhanced series");
+            if group.len() != 1 {
+                return Err(Error::format(
+                    &h.path,
+                    format!(
+                        "series {} holds {} files, one of them an enhanced multi-frame image; \
+                         expected the multi-frame file alone",
+                        h.series_uid,
+                        group.len()
+                    ),
+                ));
+            }
+            plain(read_enhanced(h, o, opts)?)
+        }
+        Kind::Image(mut plan) => {
+            let v = choose_volume(&uid, &label, &plan, opts)?;
+            let nvol = plan.volumes.len();
+            let vol = plan.volumes.swap_remove(v);
+            let key = vol.key;
+            let (image, mut info) =
+                read_series(vol.files, opts).map_err(|e| noting_left_out(e, &plan.left_out))?;
+            info.volume = v + 1;
+            info.volumes = nvol;
+            if nvol > 1 {
+                info.warnings.push(format!(
+                    "series {uid} holds {nvol} volumes told apart by {}: read volume {} ({key})",
+                    plan.split_by.join(" and "),
+                    v + 1
+                ));
+            }
+            info.volume_key = key;
+            info.left_out = plan.left_out;
+            plain((image, info))
         }
     };
+    d.info.left_out.extend(left);
+    let lines: Vec<String> = d.info.left_out.iter().map(left_out_warning).collect();
+    d.info.warnings.extend(lines);
+    if let Some(step) = opts.resample_slices_mm {
+        resample(&mut d, step, input)?;
+    }
+    Ok(d)
+}
+
+/// A SEG series (one file expected) → the input, overlapping segments kept as masks.
+fn read_seg_series(group: Vec<Entry>) -> Result<DicomInput> {
     let first = &group[0].0;
-    if first.sop_class == uids::SEGMENTATION_STORAGE || first.modality == "SEG" {
-        if group.len() != 1 {
-            return Err(Error::format(
-                &first.path,
-                format!(
-                    "series {} holds {} SEG files; expected one",
-                    first.series_uid,
-                    group.len()
-                ),
-            ));
-        }
-        let p = first.path.clone();
-        let (masks, mut info) = read_seg(&p)?;
-        let overlaps = seg_overlaps(&masks);
-        if overlaps.is_empty() {
-            let lm = seg_to_labelmap(&p, &masks)?;
-            return Ok(plain((Image::Labels(lm), info)));
-        }
-        for ((a, b), n) in &overlaps {
-            info.warnings.push(format!(
-                "segments {a} and {b} overlap in {n} voxels: each segment is extracted as its own mask"
-            ));
-        }
-        let union = seg_union(&p, &masks)?;
-        return Ok(DicomInput {
-            image: Image::Labels(union),
-            info,
-            masks: Some(masks),
-        });
+    if group.len() != 1 {
+        return Err(Error::format(
+            &first.path,
+            format!(
+                "series {} holds {} SEG files; expected one",
+                first.series_uid,
+                group.len()
+            ),
+        ));
     }
-    if let Some((h, o)) = group.iter().find(|(_, o)| is_enhanced(o)) {
-        if group.len() != 1 {
-            return Err(Error::format(
-                &h.path,
-                format!(
-                    "series {} holds {} files, one of them an enhanced multi-frame image; \
-                     expected the multi-frame file alone",
-                    h.series_uid,
-                    group.len()
-                ),
-            ));
-        }
-        return read_enhanced(h, o, opts).map(plain);
+    let p = first.path.clone();
+    let (masks, mut info) = read_seg(&p)?;
+    let overlaps = seg_overlaps(&masks);
+    if overlaps.is_empty() {
+        let lm = seg_to_labelmap(&p, &masks)?;
+        return Ok(plain((Image::Labels(lm), info)));
     }
-    read_series(group, opts).map(plain)
+    for ((a, b), n) in &overlaps {
+        info.warnings.push(format!(
+            "segments {a} and {b} overlap in {n} voxels: each segment is extracted as its own mask"
+        ));
+    }
+    let union = seg_union(&p, &masks)?;
+    Ok(DicomInput {
+        image: Image::Labels(union),
+        info,
+        masks: Some(masks),
+    })
+}
+
+/// [`DicomReadOptions::resample_slices_mm`]: the image (and the SEG masks) on a uniform
+/// slice axis of `step` mm, with a warning saying so.
+fn resample(d: &mut DicomInput, step: f64, input: &Path) -> Result<()> {
+    if !(step.is_finite() && step > 0.0) {
+        return Err(Error::Usage(format!(
+            "--resample-slices {step}: expected a slice step > 0 mm"
+        )));
+    }
+    let grid_err = |source| Error::Grid {
+        path: input.to_path_buf(),
+        source,
+    };
+    let before = *d.image.grid();
+    d.image = match &d.image {
+        Image::Labels(l) => Image::Labels(LabelMap {
+            volume: l.volume.resample_slices_nearest(step).map_err(grid_err)?,
+            table: l.table.clone(),
+        }),
+        Image::Scalar(v) => Image::Scalar(v.resample_slices_linear(step).map_err(grid_err)?),
+    };
+    if let Some(masks) = &mut d.masks {
+        for m in masks.iter_mut() {
+            m.mask = m.mask.resample_slices_nearest(step).map_err(grid_err)?;
+        }
+    }
+    let after = d.image.grid();
+    let how = match d.image {
+        Image::Labels(_) => "nearest slice (labels)",
+        Image::Scalar(_) => "linear between slices (intensities)",
+    };
+    let from = match before.slice_positions {
+        Some(t) => {
+            let (lo, hi) = t.step_range();
+            format!("{} slices at steps {lo:.4}..{hi:.4} mm", before.dims[2])
+        }
+        None => format!(
+            "{} slices at {:.4} mm",
+            before.dims[2],
+            before.slice_spacing()
+        ),
+    };
+    d.info.warnings.push(format!(
+        "slice axis resampled (--resample-slices {step}): {from} → {} slices at {:.4} mm, {how}",
+        after.dims[2],
+        after.slice_spacing()
+    ));
+    d.info.resampled_slice_step_mm = Some(step);
+    Ok(())
 }
 
 fn plain((image, info): (Image, DicomInfo)) -> DicomInput {
@@ -443,230 +821,111 @@ fn plain((image, info): (Image, DicomInfo)) -> DicomInput {
     }
 }
 
-fn list_series(groups: &BTreeMap<String, Vec<(Header, DefaultDicomObject)>>) -> String {
-    groups
-        .iter()
-        .map(|(uid, g)| {
-            let h = &g[0].0;
-            format!(
-                "{uid} ({} \"{}\", {} file{})",
-                h.modality,
-                h.description,
-                g.len(),
-                if g.len() == 1 { "" } else { "s" }
-            )
+/// What [`survey`] found in a DICOM input: every series, its volumes and what was left
+/// out, from the headers alone (no pixel data is decoded).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct DicomSurvey {
+    /// The series, by SeriesInstanceUID.
+    pub series: Vec<SeriesSurvey>,
+}
+
+/// One series of a [`DicomSurvey`].
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SeriesSurvey {
+    /// SeriesInstanceUID.
+    pub series_uid: String,
+    /// SeriesDescription.
+    pub series_description: String,
+    /// Modality.
+    pub modality: String,
+    /// `series`, `enhanced` or `seg`.
+    pub kind: String,
+    /// Files of the series.
+    pub files: usize,
+    /// Its volumes (`series` only), numbered from 1 as [`DicomReadOptions::volume`] picks
+    /// them.
+    pub volumes: Vec<VolumeSurvey>,
+    /// The tags that split it into volumes (empty for one volume).
+    pub split_by: Vec<String>,
+    /// Why it holds no volume (a localizer series), if so.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub no_stack: Option<String>,
+    /// Files left out, and why.
+    pub left_out: Vec<LeftOut>,
+}
+
+/// One volume of a [`SeriesSurvey`]: its geometry as the reader would build it, or why
+/// it would be refused.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct VolumeSurvey {
+    /// 1-based index ([`DicomReadOptions::volume`]).
+    pub volume: usize,
+    /// What tells it apart (e.g. `EchoNumbers 2`); empty for a series of one volume.
+    pub key: String,
+    /// Slices.
+    pub slices: usize,
+    /// The geometry (as in [`DicomInfo`]: axis, steps, deviation, warnings, notes) when it
+    /// can be read with the options given.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub geometry: Option<DicomInfo>,
+    /// Why reading it would fail with the options given.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub problem: Option<String>,
+}
+
+/// Lists a DICOM input (a folder, searched recursively, or one file) without reading
+/// pixel data: every series with its kind, its volumes (with the geometry the reader would
+/// build, or the error it would give) and what is left out — what `medsurf info` prints.
+pub fn survey(path: &Path, opts: &DicomReadOptions) -> Result<DicomSurvey> {
+    let files = input_files(path)?;
+    let all = find_series(path, &files)?;
+    let series = all
+        .into_iter()
+        .map(|f| {
+            let kind = f.kind().to_string();
+            let (volumes, split_by, no_stack, left_out) = match f.what {
+                Kind::Image(plan) => {
+                    let vols = plan
+                        .volumes
+                        .iter()
+                        .enumerate()
+                        .map(|(i, v)| {
+                            let (geometry, problem) = match series_geometry(&v.files, opts) {
+                                Ok((_, _, _, info)) => (Some(info), None),
+                                Err(e) => (None, Some(e.to_string())),
+                            };
+                            VolumeSurvey {
+                                volume: i + 1,
+                                key: v.key.clone(),
+                                slices: v.files.len(),
+                                geometry,
+                                problem,
+                            }
+                        })
+                        .collect();
+                    (
+                        vols,
+                        plan.split_by.iter().map(|s| s.to_string()).collect(),
+                        plan.no_stack,
+                        plan.left_out,
+                    )
+                }
+                _ => (Vec::new(), Vec::new(), None, Vec::new()),
+            };
+            SeriesSurvey {
+                series_uid: f.uid,
+                series_description: f.description,
+                modality: f.modality,
+                kind,
+                files: f.files,
+                volumes,
+                split_by,
+                no_stack,
+                left_out,
+            }
         })
-        .collect::<Vec<_>>()
-        .join("; ")
-}
-
-/// One plane of a stack: a single-frame file or a frame of an enhanced file.
-struct Slice {
-    /// File holding it.
-    path: PathBuf,
-    /// How messages name it: the file (series) or `frame N` (enhanced).
-    what: String,
-    /// Suffix for tag names in messages (`""` or ` of frame N`).
-    ctx: String,
-    /// ImagePositionPatient.
-    pos: DVec3,
-    /// `pos · n`.
-    d: f64,
-    /// Frame index in the file (0 for single-frame files).
-    frame: usize,
-}
-
-/// Checked in-plane geometry shared by every plane of a stack.
-struct Plane {
-    row: DVec3,
-    col: DVec3,
-    normal: DVec3,
-    iop: Vec<f64>,
-    ps: Vec<f64>,
-    rows: u64,
-    cols: u64,
-}
-
-fn check_plane(
-    path: &Path,
-    ctx: &str,
-    iop: Vec<f64>,
-    ps: Vec<f64>,
-    rows: u64,
-    cols: u64,
-) -> Result<Plane> {
-    if rows == 0 || cols == 0 {
-        return Err(Error::header(
-            path,
-            tag_name(tags::ROWS),
-            format!("{rows} rows × {cols} columns"),
-        ));
-    }
-    if ps.iter().any(|&s| s <= 0.0) {
-        return Err(Error::header(
-            path,
-            format!("{}{ctx}", tag_name(tags::PIXEL_SPACING)),
-            format!("{ps:?}: expected > 0"),
-        ));
-    }
-    let row = DVec3::new(iop[0], iop[1], iop[2]);
-    let col = DVec3::new(iop[3], iop[4], iop[5]);
-    if (row.length() - 1.0).abs() > 1e-3
-        || (col.length() - 1.0).abs() > 1e-3
-        || row.dot(col).abs() > 1e-3
-    {
-        return Err(Error::header(
-            path,
-            format!("{}{ctx}", tag_name(tags::IMAGE_ORIENTATION_PATIENT)),
-            format!("{iop:?}: row and column cosines must be unit and orthogonal"),
-        ));
-    }
-    let row = row.normalize();
-    let col = col.normalize();
-    Ok(Plane {
-        row,
-        col,
-        normal: row.cross(col).normalize(),
-        iop,
-        ps,
-        rows,
-        cols,
-    })
-}
-
-fn same_iop(a: &[f64], b: &[f64]) -> bool {
-    a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-4)
-}
-
-fn same_ps(a: &[f64], b: &[f64]) -> bool {
-    a.iter()
-        .zip(b)
-        .all(|(x, y)| (x - y).abs() <= 1e-4 * y.abs().max(1.0))
-}
-
-/// Sorts `slices` along the normal and derives the grid, with every check of the module
-/// docs (duplicates, gaps, non-uniform steps, positions off a line, tilt). `single`
-/// is the SliceThickness used for a one-plane stack. Fills the geometry fields of `info`.
-fn stack_grid(
-    slices: &mut [Slice],
-    plane: &Plane,
-    single: Option<f64>,
-    opts: &DicomReadOptions,
-    info: &mut DicomInfo,
-) -> Result<Grid> {
-    slices.sort_by(|a, b| {
-        a.d.total_cmp(&b.d)
-            .then_with(|| a.path.cmp(&b.path))
-            .then_with(|| a.frame.cmp(&b.frame))
-    });
-    let n = slices.len();
-    let normal = plane.normal;
-    let ps0 = &plane.ps;
-    let ipp = tag_name(tags::IMAGE_POSITION_PATIENT);
-    let err = |s: &Slice, msg: String| Error::header(&s.path, format!("{ipp}{}", s.ctx), msg);
-    let (kdir, kspacing) = if n == 1 {
-        let t = single.filter(|t| *t > 0.0);
-        info.spacing_source = match t {
-            Some(_) => "single slice: SliceThickness".into(),
-            None => "single slice: no SliceThickness, 1 mm assumed".into(),
-        };
-        (normal, t.unwrap_or(1.0))
-    } else {
-        let steps: Vec<f64> = slices.windows(2).map(|w| w[1].d - w[0].d).collect();
-        let mut sorted = steps.clone();
-        sorted.sort_by(f64::total_cmp);
-        let median = sorted[sorted.len() / 2];
-        let scale = ps0[0].min(ps0[1]);
-        for (s, w) in steps.iter().zip(slices.windows(2)) {
-            if *s < 1e-3 * scale.max(median) {
-                return Err(err(
-                    &w[1],
-                    format!(
-                        "duplicate slice position {:?}: same as {} (distance along the normal {s:.6} mm)",
-                        w[1].pos.to_array(),
-                        w[0].what
-                    ),
-                ));
-            }
-        }
-        for (s, w) in steps.iter().zip(slices.windows(2)) {
-            if *s > 1.5 * median {
-                return Err(err(
-                    &w[1],
-                    format!(
-                        "gap of {s:.4} mm after {} where the median step is {median:.4} mm: missing slice(s)",
-                        w[0].what
-                    ),
-                ));
-            }
-        }
-        let first = slices[0].pos;
-        let last = slices[n - 1].pos;
-        let kvec = (last - first) / (n - 1) as f64;
-        let mean = kvec.dot(normal);
-        let tol = opts.spacing_tolerance * mean;
-        for (s, w) in steps.iter().zip(slices.windows(2)) {
-            if (s - mean).abs() > tol {
-                return Err(err(
-                    &w[1],
-                    format!(
-                        "non-uniform slice spacing: step {s:.4} mm after {} vs mean {mean:.4} mm (tolerance {:.1}%)",
-                        w[0].what,
-                        opts.spacing_tolerance * 100.0
-                    ),
-                ));
-            }
-        }
-        // In-plane drift of the positions: gantry tilt (or scattered positions).
-        let inplane = kvec - normal * mean;
-        for (s, sl) in slices.iter().enumerate() {
-            let dev = sl.pos - (first + kvec * s as f64);
-            let dev_n = dev.dot(normal);
-            let dev_p = (dev - normal * dev_n).length();
-            if dev_p > 1e-3 * scale.max(1.0) {
-                return Err(err(
-                    sl,
-                    format!("slice positions do not lie on a line (off by {dev_p:.4} mm in-plane)"),
-                ));
-            }
-        }
-        let tilt = inplane.length().atan2(mean).to_degrees();
-        info.tilt_degrees = tilt;
-        if inplane.length() > 1e-4 * mean.max(1.0) && inplane.length() > 1e-4 {
-            if !opts.allow_tilt {
-                return Err(err(
-                    &slices[n - 1],
-                    format!(
-                        "gantry tilt of {tilt:.3}°: slice positions move {:.4} mm in-plane per slice \
-                         (stack axis is not the normal row × column); refused — allow tilt \
-                         (--allow-tilt) to build the sheared grid",
-                        inplane.length()
-                    ),
-                ));
-            }
-            info.warnings.push(format!(
-                "gantry tilt {tilt:.3}°: sheared grid (k along the slice-position step, not the normal)"
-            ));
-            info.spacing_source = "ImagePositionPatient step vector (tilted stack)".into();
-            (kvec.normalize(), kvec.length())
-        } else {
-            info.spacing_source = "ImagePositionPatient projected on the normal".into();
-            (normal, mean)
-        }
-    };
-    info.slice_step = kspacing;
-    let grid = Grid {
-        dims: [plane.cols as usize, plane.rows as usize, n],
-        spacing: [ps0[1], ps0[0], kspacing],
-        origin: slices[0].pos,
-        direction: DMat3::from_cols(plane.row, plane.col, kdir),
-        slice_positions: None,
-    };
-    grid.validate().map_err(|source| Error::Grid {
-        path: slices[0].path.clone(),
-        source,
-    })?;
-    Ok(grid)
+        .collect();
+    Ok(DicomSurvey { series })
 }
 
 /// Label map when every value is a whole number in 0..=65535, else intensities.
@@ -692,10 +951,12 @@ fn check_greyscale(p: &Path, o: &DefaultDicomObject) -> Result<()> {
     Ok(())
 }
 
-fn read_series(
-    group: Vec<(Header, DefaultDicomObject)>,
+/// The header checks of one volume's files and its geometry, without the pixels: the
+/// plane, the slices sorted along the normal, the grid and the info.
+fn series_geometry(
+    group: &[Entry],
     opts: &DicomReadOptions,
-) -> Result<(Image, DicomInfo)> {
+) -> Result<(Plane, Vec<Slice>, Grid, DicomInfo)> {
     let (h0, o0) = &group[0];
     let p0 = &h0.path;
     let plane = check_plane(
@@ -708,7 +969,7 @@ fn read_series(
     )?;
     let (iop0, ps0, rows, cols) = (&plane.iop, &plane.ps, plane.rows, plane.cols);
     let mut slices = Vec::with_capacity(group.len());
-    for (h, o) in &group {
+    for (h, o) in group {
         let p = &h.path;
         if let Some(nf) = opt_uint(p, o, tags::NUMBER_OF_FRAMES)? {
             if nf > 1 {
@@ -773,11 +1034,51 @@ fn read_series(
         frames: n,
         orientation: iop0.clone().try_into().expect("6 values"),
         pixel_spacing: [ps0[0], ps0[1]],
+        volume: 1,
+        volumes: 1,
         ..Default::default()
     };
-    let single = opt_f64(p0, o0, tags::SLICE_THICKNESS)?;
-    let grid = stack_grid(&mut slices, &plane, single, opts, &mut info)?;
+    let thickness = opt_f64(p0, o0, tags::SLICE_THICKNESS)?;
+    let grid = stack_grid(&mut slices, &plane, thickness, opts, &mut info)?;
+    if n > 1 {
+        let between = opt_f64(p0, o0, tags::SPACING_BETWEEN_SLICES)?;
+        contradictions(&mut info, thickness, between);
+    }
+    Ok((plane, slices, grid, info))
+}
+
+/// Notes for SliceThickness / SpacingBetweenSlices that disagree (by more than 1 %) with
+/// the step the positions give: the positions are used.
+fn contradictions(info: &mut DicomInfo, thickness: Option<f64>, between: Option<f64>) {
+    let step = if info.slice_axis == "rectilinear" {
+        info.slice_steps_mm[1]
+    } else {
+        info.slice_step
+    };
+    let what = if info.slice_axis == "rectilinear" {
+        "median step"
+    } else {
+        "step"
+    };
+    let off = |v: f64| (v - step).abs() > 0.01 * step;
+    if let Some(b) = between.filter(|&b| off(b)) {
+        info.notes.push(format!(
+            "SpacingBetweenSlices (0018,0088) says {b} mm, the slice positions' {what} is \
+             {step:.4} mm: ignored (the positions give the spacing)"
+        ));
+    }
+    if let Some(t) = thickness.filter(|&t| off(t)) {
+        info.notes.push(format!(
+            "SliceThickness (0018,0050) is {t} mm, the slice positions' {what} is {step:.4} mm \
+             (gaps or overlap between the imaged slabs): the positions give the spacing"
+        ));
+    }
+}
+
+fn read_series(group: Vec<Entry>, opts: &DicomReadOptions) -> Result<(Image, DicomInfo)> {
+    let (plane, slices, grid, info) = series_geometry(&group, opts)?;
     drop(group);
+    let (rows, cols) = (plane.rows, plane.cols);
     let plane_len = grid.dims[0] * grid.dims[1];
     let mut data = vec![0f32; grid.len()];
     let mut integral = true;
@@ -909,6 +1210,8 @@ fn read_enhanced(
         frames: nframes,
         orientation: plane.iop.clone().try_into().expect("6 values"),
         pixel_spacing: [plane.ps[0], plane.ps[1]],
+        volume: 1,
+        volumes: 1,
         ..Default::default()
     };
     let grid = stack_grid(&mut slices, &plane, thickness, opts, &mut info)?;

@@ -361,6 +361,10 @@ pub fn read_seg(path: &Path) -> Result<(Vec<SegMask>, DicomInfo)> {
         warnings: Vec::new(),
         segments: segments.clone(),
         source: path.display().to_string(),
+        slice_axis: "uniform".into(),
+        volume: 1,
+        volumes: 1,
+        ..Default::default()
     };
     let out = segments
         .into_iter()

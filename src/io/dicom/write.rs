@@ -43,6 +43,44 @@ pub struct SeriesWriteOptions {
     /// When set, file names and InstanceNumbers are a permutation of the slice order
     /// derived from this seed (readers must sort by position, not by name or number).
     pub shuffle_seed: Option<u64>,
+    /// Slice positions as real scanners store them; [`SlicePositionQuirks::default`]
+    /// writes the exact positions.
+    pub positions: SlicePositionQuirks,
+    /// SliceThickness to write (mm); `None`: the slice spacing along the normal (the mean
+    /// on a rectilinear grid).
+    pub slice_thickness: Option<f64>,
+    /// SpacingBetweenSlices to write (mm); `None`: not written.
+    pub spacing_between_slices: Option<f64>,
+    /// EchoNumbers to write (`None`: not written): a second echo of a series is a second
+    /// call with the same `series_uid`, another echo and another `file_prefix`.
+    pub echo_number: Option<u32>,
+    /// TemporalPositionIdentifier to write (`None`: not written).
+    pub temporal_position: Option<u32>,
+    /// AcquisitionNumber to write (`None`: not written).
+    pub acquisition_number: Option<u32>,
+    /// ImageType (values joined by `\`). Default `ORIGINAL\PRIMARY\AXIAL`.
+    pub image_type: String,
+    /// File names are `{file_prefix}{InstanceNumber:05}.dcm`. Default `IM`.
+    pub file_prefix: String,
+    /// InstanceNumber of the first slice (then +1 per slice). Default 1.
+    pub first_instance: usize,
+}
+
+/// How [`write_series`] stores ImagePositionPatient: exact (the default), or as real
+/// folders hold it — positions rounded to a few decimals, jittered along the slice normal,
+/// slices left out.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SlicePositionQuirks {
+    /// Round each coordinate of ImagePositionPatient to this many decimals.
+    pub decimals: Option<u32>,
+    /// Move each slice's stored position along the slice normal by a uniform random
+    /// amount in ±`jitter_fraction` × the (local) slice spacing; the pixel data stay
+    /// those of the grid's slice (a scanner reporting its positions inexactly).
+    pub jitter_fraction: f64,
+    /// Seed of the jitter.
+    pub jitter_seed: u64,
+    /// Slices (k indices of the volume) not written: missing slices.
+    pub skip: Vec<usize>,
 }
 
 impl Default for SeriesWriteOptions {
@@ -56,6 +94,15 @@ impl Default for SeriesWriteOptions {
             rescale_slope: 1.0,
             rescale_intercept: 0.0,
             shuffle_seed: None,
+            positions: SlicePositionQuirks::default(),
+            slice_thickness: None,
+            spacing_between_slices: None,
+            echo_number: None,
+            temporal_position: None,
+            acquisition_number: None,
+            image_type: "ORIGINAL\\PRIMARY\\AXIAL".into(),
+            file_prefix: "IM".into(),
+            first_instance: 1,
         }
     }
 }
@@ -128,16 +175,21 @@ fn write_file(path: &Path, obj: InMemDicomObject) -> Result<()> {
     write_atomic(path, |w| file.write_all(w).map_err(std::io::Error::other))
 }
 
-/// A permutation of `0..n` from a seed (Fisher–Yates on a splitmix64 stream).
-fn permutation(n: usize, seed: u64) -> Vec<usize> {
+/// A splitmix64 stream from a seed.
+fn splitmix(seed: u64) -> impl FnMut() -> u64 {
     let mut s = seed;
-    let mut next = || {
+    move || {
         s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = s;
         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
         z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
         z ^ (z >> 31)
-    };
+    }
+}
+
+/// A permutation of `0..n` from a seed (Fisher–Yates on a splitmix64 stream).
+fn permutation(n: usize, seed: u64) -> Vec<usize> {
+    let mut next = splitmix(seed);
     let mut p: Vec<usize> = (0..n).collect();
     for i in (1..n).rev() {
         let j = (next() % (i as u64 + 1)) as usize;
@@ -146,16 +198,40 @@ fn permutation(n: usize, seed: u64) -> Vec<usize> {
     p
 }
 
+/// The ImagePositionPatient of each slice of `g` as [`SlicePositionQuirks`] asks:
+/// the world centre of voxel `(0, 0, k)`, moved along the normal by the jitter, rounded.
+fn stored_positions(g: &Grid, q: &SlicePositionQuirks) -> Vec<DVec3> {
+    let n = g.slice_normal();
+    let mut next = splitmix(q.jitter_seed);
+    (0..g.dims[2])
+        .map(|k| {
+            let mut p = g.to_world(DVec3::new(0.0, 0.0, k as f64));
+            if q.jitter_fraction != 0.0 {
+                let u = (next() >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
+                p += n * (u * q.jitter_fraction * g.slice_spacing_at(k as f64));
+            }
+            if let Some(d) = q.decimals {
+                let f = 10f64.powi(d as i32);
+                p = (p * f).round() / f;
+            }
+            p
+        })
+        .collect()
+}
+
 /// Writes `vol` as a single-frame CT or MR Image Storage series into `dir` (created if
 /// needed), one file per k slice, explicit VR little endian, each file written atomically.
 ///
-/// Per slice `k`: ImagePositionPatient = world centre of voxel `(0, 0, k)`;
-/// ImageOrientationPatient = (direction column i, direction column j); PixelSpacing =
-/// `[spacing_j, spacing_i]` (row spacing first); SliceThickness = the slice spacing along
-/// the normal. A grid whose k axis is not along the normal (sheared) is written as it is:
-/// a gantry-tilted stack. Values are stored as signed 16-bit through RescaleSlope /
-/// RescaleIntercept; a value that does not fit is an error. Returns the files written,
-/// in slice order.
+/// Per slice `k`: ImagePositionPatient = world centre of voxel `(0, 0, k)` (on a
+/// rectilinear k axis: at the slice's own position); ImageOrientationPatient = (direction
+/// column i, direction column j); PixelSpacing = `[spacing_j, spacing_i]` (row spacing
+/// first); SliceThickness = the slice spacing along the normal (or
+/// [`SeriesWriteOptions::slice_thickness`]). A grid whose k axis is not along the normal
+/// (sheared) is written as it is: a gantry-tilted stack. [`SlicePositionQuirks`] rounds,
+/// jitters or leaves out positions as scanners do; echo, temporal position and acquisition
+/// numbers, ImageType and file names come from the options. Values are stored as signed
+/// 16-bit through RescaleSlope / RescaleIntercept; a value that does not fit is an error.
+/// Returns the files written, in slice order.
 pub fn write_series(
     dir: &Path,
     vol: &Volume<f32>,
@@ -193,10 +269,13 @@ pub fn write_series(
         None => (0..nz).collect(),
     };
     let data = vol.as_fortran_slice();
-    let lin = g.linear();
-    let thickness = g.slice_spacing();
+    let positions = stored_positions(&g, &opts.positions);
+    let thickness = opts.slice_thickness.unwrap_or_else(|| g.slice_spacing());
     let mut out = Vec::with_capacity(nz);
     for k in 0..nz {
+        if opts.positions.skip.contains(&k) {
+            continue;
+        }
         let slice = &data[k * nx * ny..(k + 1) * nx * ny];
         let mut bytes = Vec::with_capacity(slice.len() * 2);
         let mut lo = i16::MAX;
@@ -213,7 +292,7 @@ pub fn write_series(
             hi = hi.max(s);
             bytes.extend_from_slice(&s.to_le_bytes());
         }
-        let number = order[k] + 1;
+        let number = order[k] + opts.first_instance;
         let mut obj = InMemDicomObject::new_empty();
         let sop = new_uid();
         common(
@@ -226,12 +305,24 @@ pub fn write_series(
             &frame_ref,
             &opts.description,
         );
-        let pos = g.origin + lin.z_axis * k as f64;
-        obj.put(el(tags::IMAGE_TYPE, VR::CS, "ORIGINAL\\PRIMARY\\AXIAL"));
+        let pos = positions[k];
+        obj.put(el(tags::IMAGE_TYPE, VR::CS, opts.image_type.as_str()));
         obj.put(el(tags::SERIES_NUMBER, VR::IS, "1"));
         obj.put(el(tags::INSTANCE_NUMBER, VR::IS, number.to_string()));
         obj.put(el(tags::PATIENT_ORIENTATION, VR::CS, ""));
         obj.put(el(tags::SLICE_THICKNESS, VR::DS, ds(thickness)));
+        if let Some(b) = opts.spacing_between_slices {
+            obj.put(el(tags::SPACING_BETWEEN_SLICES, VR::DS, ds(b)));
+        }
+        for (tag, v) in [
+            (tags::ECHO_NUMBERS, opts.echo_number),
+            (tags::TEMPORAL_POSITION_IDENTIFIER, opts.temporal_position),
+            (tags::ACQUISITION_NUMBER, opts.acquisition_number),
+        ] {
+            if let Some(v) = v {
+                obj.put(el(tag, VR::IS, v.to_string()));
+            }
+        }
         obj.put(el(tags::KVP, VR::DS, ""));
         obj.put(el(
             tags::IMAGE_POSITION_PATIENT,
@@ -276,11 +367,69 @@ pub fn write_series(
             VR::OW,
             PrimitiveValue::from(bytes),
         ));
-        let path = dir.join(format!("IM{number:05}.dcm"));
+        let path = dir.join(format!("{}{number:05}.dcm", opts.file_prefix));
         write_file(&path, obj)?;
         out.push(path);
     }
     Ok(out)
+}
+
+/// Writes a three-plane localizer (scout) into `dir`: one `size × size` image of `pixel`
+/// mm pixels in each of the axial, coronal and sagittal planes through `centre` (LPS
+/// mm), ImageType `ORIGINAL\PRIMARY\LOCALIZER` unless `opts.image_type` is changed from
+/// its default, files `{file_prefix}…` (default prefix `LOC`). Give `opts.series_uid` of
+/// an image series to mix it into that series, as some scanners do. Returns the files.
+pub fn write_localizer(
+    dir: &Path,
+    centre: DVec3,
+    size: usize,
+    pixel: f64,
+    opts: &SeriesWriteOptions,
+) -> Result<Vec<PathBuf>> {
+    use glam::DMat3;
+    let defaults = SeriesWriteOptions::default();
+    let image_type = if opts.image_type == defaults.image_type {
+        "ORIGINAL\\PRIMARY\\LOCALIZER".to_string()
+    } else {
+        opts.image_type.clone()
+    };
+    let prefix = if opts.file_prefix == defaults.file_prefix {
+        "LOC".to_string()
+    } else {
+        opts.file_prefix.clone()
+    };
+    // (row, column) directions: axial, coronal, sagittal (as scanners orient them).
+    let planes = [
+        (DVec3::X, DVec3::Y),
+        (DVec3::X, DVec3::NEG_Z),
+        (DVec3::Y, DVec3::NEG_Z),
+    ];
+    let mut files = Vec::new();
+    for (n, (r, c)) in planes.into_iter().enumerate() {
+        let half = (size as f64 - 1.0) * 0.5 * pixel;
+        let origin = centre - r * half - c * half;
+        let grid = Grid {
+            dims: [size, size, 1],
+            spacing: [pixel, pixel, pixel],
+            origin,
+            direction: DMat3::from_cols(r, c, r.cross(c)),
+            slice_positions: None,
+        };
+        let ramp: Vec<f32> = (0..size * size).map(|i| (i % 97) as f32).collect();
+        let o = SeriesWriteOptions {
+            image_type: image_type.clone(),
+            file_prefix: format!("{prefix}{}_", n + 1),
+            shuffle_seed: None,
+            positions: SlicePositionQuirks::default(),
+            ..opts.clone()
+        };
+        files.extend(write_series(
+            dir,
+            &Volume::from_fortran_vec(grid, ramp),
+            &o,
+        )?);
+    }
+    Ok(files)
 }
 
 /// Options for [`write_enhanced`].
@@ -345,7 +494,6 @@ pub fn write_enhanced(path: &Path, vol: &Volume<f32>, opts: &EnhancedWriteOption
         Modality::Mr => (uids::ENHANCED_MR_IMAGE_STORAGE, "MR"),
     };
     let data = vol.as_fortran_slice();
-    let lin = g.linear();
     let plane = nx * ny;
     let mut orient = InMemDicomObject::new_empty();
     orient.put(el(
@@ -387,7 +535,7 @@ pub fn write_enhanced(path: &Path, vol: &Volume<f32>, opts: &EnhancedWriteOption
     for &k in &order {
         let bytes = quantise(&data[k * plane..(k + 1) * plane], slope, inter)?;
         pixels.extend_from_slice(&bytes);
-        let pos = g.origin + lin.z_axis * k as f64;
+        let pos = g.to_world(DVec3::new(0.0, 0.0, k as f64));
         let mut pp = InMemDicomObject::new_empty();
         pp.put(el(
             tags::IMAGE_POSITION_PATIENT,
@@ -572,6 +720,13 @@ fn write_seg_with(
         source,
     })?;
     let (row, col) = plane_cosines(&g, path)?;
+    if !g.is_uniform() {
+        return Err(Error::Usage(format!(
+            "{}: a DICOM SEG is written on a uniform slice lattice (SpacingBetweenSlices); \
+             this grid keeps its slices at measured positions: resample it first",
+            path.display()
+        )));
+    }
     let [nx, ny, nz] = g.dims;
     if nx > 65535 || ny > 65535 {
         return Err(Error::Usage(format!(
