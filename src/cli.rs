@@ -130,6 +130,19 @@ struct RunArgs {
     /// slice-position step) instead of refusing it.
     #[arg(long)]
     allow_tilt: bool,
+    /// DICOM: the volume to read (1-based, as `medsurf info` lists them) of a series whose
+    /// images share slice positions (echoes, temporal positions, acquisitions).
+    #[arg(long, value_name = "N")]
+    volume: Option<usize>,
+    /// DICOM: accept gaps in the slice positions (missing slices): keep every slice at its
+    /// measured position instead of refusing the series.
+    #[arg(long)]
+    allow_gaps: bool,
+    /// DICOM: resample the slice axis to this uniform step in mm after reading (linear for
+    /// intensities, nearest slice for labels); needed by --remesh tubes on unevenly spaced
+    /// slices.
+    #[arg(long, value_name = "MM")]
+    resample_slices: Option<f64>,
     /// Output file: .vtp (XML PolyData), .vtk (legacy 4.2 binary), .stl (binary) or .vtm
     /// (one .vtp block per label in a folder beside it).
     #[arg(short, long)]
@@ -292,6 +305,19 @@ struct InfoArgs {
     /// Accept a gantry-tilted DICOM series (sheared grid) instead of refusing it.
     #[arg(long)]
     allow_tilt: bool,
+    /// DICOM: the volume to read (1-based, as `medsurf info` lists them) of a series whose
+    /// images share slice positions (echoes, temporal positions, acquisitions).
+    #[arg(long, value_name = "N")]
+    volume: Option<usize>,
+    /// DICOM: accept gaps in the slice positions (missing slices): keep every slice at its
+    /// measured position instead of refusing the series.
+    #[arg(long)]
+    allow_gaps: bool,
+    /// DICOM: resample the slice axis to this uniform step in mm after reading (linear for
+    /// intensities, nearest slice for labels); needed by --remesh tubes on unevenly spaced
+    /// slices.
+    #[arg(long, value_name = "MM")]
+    resample_slices: Option<f64>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -467,6 +493,15 @@ fn cmd_run(a: RunArgs) -> Result<()> {
     if a.allow_tilt {
         opts.allow_tilt = true;
     }
+    if a.volume.is_some() {
+        opts.volume = a.volume;
+    }
+    if a.allow_gaps {
+        opts.allow_gaps = true;
+    }
+    if a.resample_slices.is_some() {
+        opts.resample_slices_mm = a.resample_slices;
+    }
     if let Some(t) = a.threshold.as_deref() {
         let (lo, hi) = parse_threshold(t)?;
         opts.threshold = Some(pipeline::Threshold { lo, hi });
@@ -626,6 +661,16 @@ fn cmd_run(a: RunArgs) -> Result<()> {
     let report = pipeline::run(&a.input, Some(&a.output), a.report.as_deref(), &opts);
     pb.finish_and_clear();
     let report = report?;
+    let d = &report.input_details;
+    for w in d["warnings"].as_array().into_iter().flatten() {
+        eprintln!("warning: {}", w.as_str().unwrap_or(""));
+    }
+    for n in d["notes"].as_array().into_iter().flatten() {
+        eprintln!("note: {}", n.as_str().unwrap_or(""));
+    }
+    for w in &report.warnings {
+        eprintln!("warning: {w}");
+    }
     for s in &report.surfaces {
         let mut line = format!(
             "label {:>3} {:<16} {:>8} faces  volume {:>12.2} mm³ (voxels {:>12.2})  {}{}",
@@ -776,12 +821,115 @@ fn cmd_phantom(a: PhantomArgs) -> Result<()> {
     Ok(())
 }
 
+/// `medsurf info` on DICOM: what the folder holds (series, volumes, geometry, what is left
+/// out), and whether one volume is picked (by the flags, or because it is the only one)
+/// so that its grid and labels can follow.
+fn dicom_survey(
+    input: &str,
+    dopts: &io::dicom::DicomReadOptions,
+) -> Result<Option<(io::dicom::DicomSurvey, bool)>> {
+    if !pipeline::is_dicom_source(input) {
+        return Ok(None);
+    }
+    let sv = io::dicom::survey(Path::new(input), dopts)?;
+    let usable: Vec<&io::dicom::SeriesSurvey> =
+        sv.series.iter().filter(|s| s.no_stack.is_none()).collect();
+    let picked = match &dopts.series_uid {
+        Some(uid) => sv.series.iter().find(|s| s.series_uid == uid.trim()),
+        None if usable.len() == 1 => Some(usable[0]),
+        None => None,
+    };
+    let one = match picked {
+        // An unknown --series UID: the load names it.
+        None => dopts.series_uid.is_some(),
+        Some(s) => s.volumes.len() <= 1 || dopts.volume.is_some(),
+    };
+    Ok(Some((sv, one)))
+}
+
+fn print_survey(sv: &io::dicom::DicomSurvey) {
+    for s in &sv.series {
+        println!(
+            "series     {} ({} \"{}\", {}, {} file{})",
+            s.series_uid,
+            s.modality,
+            s.series_description,
+            s.kind,
+            s.files,
+            if s.files == 1 { "" } else { "s" }
+        );
+        if let Some(why) = &s.no_stack {
+            println!("  no volume: {why}");
+        }
+        for v in &s.volumes {
+            let key = if v.key.is_empty() {
+                String::new()
+            } else {
+                format!(" ({})", v.key)
+            };
+            match (&v.geometry, &v.problem) {
+                (Some(g), _) => {
+                    let [lo, med, hi] = g.slice_steps_mm;
+                    println!(
+                        "  volume {}{key}: {} slices, {} slice axis, step {:.4} mm (steps {lo:.4} / \
+                         {med:.4} / {hi:.4} min/median/max), largest position deviation {:.4} mm",
+                        v.volume,
+                        v.slices,
+                        g.slice_axis,
+                        g.slice_step,
+                        g.slice_position_max_deviation_mm
+                    );
+                    for w in &g.warnings {
+                        println!("    warning: {w}");
+                    }
+                    for n in &g.notes {
+                        println!("    note: {n}");
+                    }
+                }
+                (None, p) => println!(
+                    "  volume {}{key}: {} slices, refused: {}",
+                    v.volume,
+                    v.slices,
+                    p.as_deref().unwrap_or("")
+                ),
+            }
+        }
+        for l in &s.left_out {
+            println!(
+                "  left out {} file{}: {}: {}",
+                l.files.len(),
+                if l.files.len() == 1 { "" } else { "s" },
+                l.reason,
+                l.files.join(", ")
+            );
+        }
+    }
+}
+
 fn cmd_info(a: InfoArgs) -> Result<()> {
     let dopts = io::dicom::DicomReadOptions {
         series_uid: a.series.clone(),
+        volume: a.volume,
         allow_tilt: a.allow_tilt,
+        allow_gaps: a.allow_gaps,
+        resample_slices_mm: a.resample_slices,
         ..Default::default()
     };
+    let survey = dicom_survey(&a.input, &dopts)?;
+    if let Some((sv, one)) = &survey {
+        if !a.json {
+            print_survey(sv);
+        }
+        if !one {
+            if a.json {
+                let j = serde_json::json!({"input": a.input, "dicom": sv});
+                println!("{}", serde_json::to_string_pretty(&j).expect("json"));
+            } else {
+                println!("pick one volume (--series UID, --volume N) for its grid and labels");
+            }
+            return Ok(());
+        }
+    }
     let input = pipeline::load_input_with(&a.input, &dopts)?;
     let grid = pipeline::grid_json(input.image.grid());
     let vv = input.image.grid().voxel_volume();
@@ -818,6 +966,9 @@ fn cmd_info(a: InfoArgs) -> Result<()> {
     let mut j = serde_json::json!({
         "input": a.input, "details": input.details, "grid": grid, "kind": kind, "labels": labels,
     });
+    if let Some((sv, _)) = &survey {
+        j["dicom"] = serde_json::to_value(sv).expect("json");
+    }
     if let Image::Scalar(v) = &input.image {
         let s = v.as_fortran_slice();
         let (mut lo, mut hi, mut nan) = (f32::INFINITY, f32::NEG_INFINITY, 0usize);
@@ -836,6 +987,25 @@ fn cmd_info(a: InfoArgs) -> Result<()> {
         return Ok(());
     }
     let g = input.image.grid();
+    if survey.is_some() {
+        let d = &input.details;
+        let picked = d["volumes"].as_u64().unwrap_or(1) > 1;
+        println!(
+            "read       series {}{}",
+            d["series_uid"].as_str().unwrap_or(""),
+            if picked {
+                format!(", volume {}", d["volume"])
+            } else {
+                String::new()
+            }
+        );
+        for w in d["warnings"].as_array().into_iter().flatten() {
+            println!("warning    {}", w.as_str().unwrap_or(""));
+        }
+        for n in d["notes"].as_array().into_iter().flatten() {
+            println!("note       {}", n.as_str().unwrap_or(""));
+        }
+    }
     println!("input      {}", a.input);
     println!("kind       {kind}");
     println!("dims       {} x {} x {}", g.dims[0], g.dims[1], g.dims[2]);
@@ -852,11 +1022,18 @@ fn cmd_info(a: InfoArgs) -> Result<()> {
     }
     let n = g.slice_normal();
     println!(
-        "slice      normal ({:+.5}, {:+.5}, {:+.5}), spacing {:.4} mm",
+        "slice      normal ({:+.5}, {:+.5}, {:+.5}), spacing {:.4} mm{}",
         n.x,
         n.y,
         n.z,
-        g.slice_spacing()
+        g.slice_spacing(),
+        match g.slice_positions {
+            Some(t) => {
+                let (lo, hi) = t.step_range();
+                format!(" (mean: slices at their measured positions, steps {lo:.4}..{hi:.4} mm)")
+            }
+            None => String::new(),
+        }
     );
     if let Some(r) = j.get("range") {
         println!(

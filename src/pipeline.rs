@@ -166,6 +166,16 @@ pub struct RunOptions {
     pub series_uid: Option<String>,
     /// Accept a gantry-tilted DICOM series (sheared grid) instead of refusing it.
     pub allow_tilt: bool,
+    /// DICOM: the volume (1-based, as `medsurf info` lists them) of a series split by
+    /// EchoNumbers / TemporalPositionIdentifier / AcquisitionNumber.
+    pub volume: Option<usize>,
+    /// DICOM: accept gaps in the slice positions (missing slices) and keep the slices at
+    /// their measured positions, instead of refusing the series.
+    pub allow_gaps: bool,
+    /// DICOM: resample the slice axis to this uniform step (mm) after reading. Needed by
+    /// the stages that take a uniform slice axis (`remesh = "tubes"`) when the series'
+    /// spacing varies.
+    pub resample_slices_mm: Option<f64>,
     /// Frame of the written coordinates.
     pub space: Space,
     /// Connected-component filter per label: `all`, `largest`, `N` or `min=MM3`.
@@ -246,6 +256,9 @@ impl Default for RunOptions {
             labels: LabelSelection::All,
             series_uid: None,
             allow_tilt: false,
+            volume: None,
+            allow_gaps: false,
+            resample_slices_mm: None,
             space: Space::Lps,
             keep: KeepRule::All,
             connectivity: Connectivity::Six,
@@ -275,6 +288,14 @@ impl Default for RunOptions {
             remesh_relax_iterations: None,
         }
     }
+}
+
+/// True when `source` is read by the DICOM reader (a folder, or a file with the magic).
+pub fn is_dicom_source(source: &str) -> bool {
+    let path = Path::new(source);
+    let lower = source.to_ascii_lowercase();
+    let is_nifti = lower.ends_with(".nii") || lower.ends_with(".nii.gz");
+    !source.starts_with("phantom:") && (path.is_dir() || (!is_nifti && is_dicom_file(path)))
 }
 
 /// True when `path` is a file with the DICOM Part 10 preamble (`DICM` at byte 128).
@@ -315,8 +336,28 @@ pub fn load_input(source: &str, series_uid: Option<&str>) -> Result<Input> {
     load_input_with(source, &dopts)
 }
 
-/// [`load_input`] with every DICOM reading option (series, tilt, spacing tolerance).
+/// The DICOM reading options of a run (series, volume, tilt, gaps, resampling).
+pub fn dicom_options(opts: &RunOptions) -> io::dicom::DicomReadOptions {
+    io::dicom::DicomReadOptions {
+        series_uid: opts.series_uid.clone(),
+        volume: opts.volume,
+        allow_tilt: opts.allow_tilt,
+        allow_gaps: opts.allow_gaps,
+        resample_slices_mm: opts.resample_slices_mm,
+        ..Default::default()
+    }
+}
+
+/// [`load_input`] with every DICOM reading option (series, volume, tilt, gaps,
+/// resampling). Resampling applies to DICOM series only: asked for on another input it is
+/// an error, not ignored.
 pub fn load_input_with(source: &str, dopts: &io::dicom::DicomReadOptions) -> Result<Input> {
+    if let (Some(step), false) = (dopts.resample_slices_mm, is_dicom_source(source)) {
+        return Err(Error::Usage(format!(
+            "--resample-slices {step}: {source} is not a DICOM series (slice resampling \
+             applies to DICOM input, whose slices may be unevenly spaced)"
+        )));
+    }
     if let Some(name) = source.strip_prefix("phantom:") {
         let ph = phantom::load(name)?;
         let labels = ph.voxelise();
@@ -503,6 +544,9 @@ pub struct Report {
     pub timings_s: serde_json::Map<String, serde_json::Value>,
     /// One entry per surface.
     pub surfaces: Vec<SurfaceReport>,
+    /// What the stages chose that the user should know (the loader's own are in
+    /// `input_details.warnings`).
+    pub warnings: Vec<String>,
 }
 
 /// One extracted surface.
@@ -516,6 +560,8 @@ pub struct ExtractedSurface {
     pub mesh: Mesh,
     /// Voxels of the label after component filtering.
     pub voxel_count: usize,
+    /// Their volume, mm³ (count × voxel volume; slice by slice on a rectilinear k axis).
+    pub voxel_volume_mm3: f64,
     /// What the component filter kept and dropped (when `keep` is not `all`).
     pub components: Option<ComponentReport>,
     /// Smoothing statistics, when it ran.
@@ -539,12 +585,14 @@ pub struct Extracted {
     /// ([`MultiLabel::Shared`]); `surfaces[i].mesh` are its label meshes, rebuilt after
     /// every stage that moves it.
     pub shared: Option<SharedSurface>,
+    /// What the stages chose that the user should know (one line each, for stderr).
+    pub warnings: Vec<String>,
 }
 
 /// The grid as JSON (for reports and `info`).
 pub fn grid_json(g: &crate::volume::Grid) -> serde_json::Value {
     let d = g.direction.to_cols_array_2d();
-    serde_json::json!({
+    let mut j = serde_json::json!({
         "dims": g.dims,
         "spacing_mm": g.spacing,
         "origin_lps_mm": g.origin.to_array(),
@@ -553,7 +601,15 @@ pub fn grid_json(g: &crate::volume::Grid) -> serde_json::Value {
         "slice_spacing_mm": g.slice_spacing(),
         "voxel_volume_mm3": g.voxel_volume(),
         "frame": "LPS",
-    })
+    });
+    if let Some(t) = g.slice_positions {
+        // A rectilinear k axis: spacing_mm[2] and the volume above are the means.
+        j["slice_axis"] = "rectilinear".into();
+        j["slice_positions_mm"] = t.offsets().into();
+    } else {
+        j["slice_axis"] = "uniform".into();
+    }
+    j
 }
 
 fn select_labels(
@@ -618,7 +674,7 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
         }
         let t = Instant::now();
         let mut pmc = None;
-        let (mesh, count) = match (&input.image, opts.method) {
+        let (mesh, count, mm3) = match (&input.image, opts.method) {
             (img, Method::Pmc) => {
                 let f32v = match img {
                     Image::Scalar(v) => v.clone(),
@@ -638,26 +694,29 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
                     .count();
                 let (m, st) = precise_marching_cubes(&f32v, &pmc_options(opts, iso));
                 pmc = Some(st);
-                (m, count)
+                let mm3 = voxels_mm3(&f32v, count, |&x| x >= iso);
+                (m, count, mm3)
             }
-            (Image::Scalar(v), Method::Mc) => (
-                marching_cubes(v, &McOptions { iso }),
-                v.as_fortran_slice().iter().filter(|&&x| x >= iso).count(),
-            ),
+            (Image::Scalar(v), Method::Mc) => {
+                let count = v.as_fortran_slice().iter().filter(|&&x| x >= iso).count();
+                let mm3 = voxels_mm3(v, count, |&x| x >= iso);
+                (marching_cubes(v, &McOptions { iso }), count, mm3)
+            }
             (Image::Labels(l), Method::Mc) => {
                 let v = &l.volume;
-                (
-                    marching_cubes(v, &McOptions { iso }),
-                    v.as_fortran_slice()
-                        .iter()
-                        .filter(|&&x| x as f32 >= iso)
-                        .count(),
-                )
+                let count = v
+                    .as_fortran_slice()
+                    .iter()
+                    .filter(|&&x| x as f32 >= iso)
+                    .count();
+                let mm3 = voxels_mm3(v, count, |&x| x as f32 >= iso);
+                (marching_cubes(v, &McOptions { iso }), count, mm3)
             }
             (img, Method::Cuberille) => {
                 let mask = threshold_mask(img, iso, None);
                 let c = count_nonzero(&mask);
-                (cuberille(&mask, &CuberilleOptions::default()), c)
+                let mm3 = voxels_mm3(&mask, c, |&x| x != 0);
+                (cuberille(&mask, &CuberilleOptions::default()), c, mm3)
             }
         };
         timings.add("extract", t);
@@ -675,6 +734,7 @@ pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> R
             name: format!("iso_{iso}"),
             mesh,
             voxel_count: count,
+            voxel_volume_mm3: mm3,
             components,
             smoothing: None,
             decimation: None,
@@ -866,6 +926,7 @@ fn extract_shared(
             name: labels.name_of(label),
             mesh: shared.label_mesh(label).0,
             voxel_count,
+            voxel_volume_mm3: voxels_mm3(&map.volume, voxel_count, |&v| v == label),
             components,
             smoothing: None,
             decimation: None,
@@ -925,6 +986,7 @@ fn surface_of_mask(
         name: name.to_string(),
         mesh,
         voxel_count,
+        voxel_volume_mm3: voxels_mm3(mask, voxel_count, |&v| v != 0),
         components,
         smoothing: None,
         decimation: None,
@@ -956,7 +1018,18 @@ fn finish(surfaces: Vec<ExtractedSurface>, voxel_volume: f64, src: &str) -> Resu
         surfaces,
         voxel_volume,
         shared: None,
+        warnings: Vec::new(),
     })
+}
+
+/// Volume (mm³) of the `count` voxels of `v` where `inside` holds: `count × voxel volume`
+/// on a uniform grid (no pass over the data), slice by slice on a rectilinear k axis.
+fn voxels_mm3<T: Sync>(v: &Volume<T>, count: usize, inside: impl Fn(&T) -> bool + Sync) -> f64 {
+    if v.grid.is_uniform() {
+        count as f64 * v.grid.voxel_volume()
+    } else {
+        v.volume_where(inside)
+    }
 }
 
 fn count_nonzero(m: &Volume<u8>) -> usize {
@@ -1111,7 +1184,7 @@ pub fn measure(
     name: &str,
     mesh: &Mesh,
     voxel_count: usize,
-    voxel_volume: f64,
+    voxel_volume_mm3: f64,
     phantom: Option<&Phantom>,
 ) -> SurfaceReport {
     let topo = metrics::topology(mesh);
@@ -1134,7 +1207,7 @@ pub fn measure(
         vertices: mesh.num_vertices(),
         faces: mesh.num_faces(),
         voxel_count,
-        voxel_volume_mm3: voxel_count as f64 * voxel_volume,
+        voxel_volume_mm3,
         volume_mm3: volume,
         area_mm2: metrics::area(mesh),
         closed: topo.closed(),
@@ -1164,12 +1237,7 @@ pub fn run(
     }
     let mut timings = Timings::default();
     let t = Instant::now();
-    let dopts = io::dicom::DicomReadOptions {
-        series_uid: opts.series_uid.clone(),
-        allow_tilt: opts.allow_tilt,
-        ..Default::default()
-    };
-    let input = load_input_with(source, &dopts)?;
+    let input = load_input_with(source, &dicom_options(opts))?;
     timings.add("load", t);
     run_loaded(&input, output, report_path, opts, timings)
 }
@@ -1193,6 +1261,15 @@ pub fn run_loaded(
                 "--remesh-edge {e}: expected a positive edge length in mm"
             )));
         }
+    }
+    if let (Remesh::Tubes, Some(t)) = (opts.remesh, input.image.grid().slice_positions) {
+        let (lo, hi) = t.step_range();
+        return Err(Error::Usage(format!(
+            "{source}: --remesh tubes needs evenly spaced slices (its skeleton and distance \
+             transform step through a uniform grid), and this series keeps its slices at their \
+             measured positions (steps {lo:.4}..{hi:.4} mm); resample them first with \
+             --resample-slices MM"
+        )));
     }
     let mut ex = extract_all(input, opts, &mut timings)?;
     post_process(&mut ex, input.image.grid(), opts, &mut timings);
@@ -1226,7 +1303,7 @@ pub fn run_loaded(
                 &x.name,
                 &x.mesh,
                 x.voxel_count,
-                ex.voxel_volume,
+                x.voxel_volume_mm3,
                 ph,
             );
             r.file = f;
@@ -1253,6 +1330,7 @@ pub fn run_loaded(
             .map(|(k, v)| (k.clone(), serde_json::json!(v)))
             .collect(),
         surfaces,
+        warnings: ex.warnings.clone(),
     };
     if let Some(rp) = report_path {
         write_report(rp, &report)?;
@@ -1350,6 +1428,14 @@ pub fn post_process(
     let staircase = opts
         .staircase_aware
         .unwrap_or(grid.slice_spacing() > 1.5 * in_plane);
+    if let (true, Some(t)) = (staircase && smoothing_on, grid.slice_positions) {
+        let (lo, hi) = t.step_range();
+        ex.warnings.push(format!(
+            "staircase-aware smoothing on unevenly spaced slices (steps {lo:.4}..{hi:.4} mm): \
+             the bound along the slice normal is half the smallest step, {:.4} mm, everywhere",
+            0.5 * grid.min_slice_spacing()
+        ));
+    }
     if ex.shared.is_some() {
         let shared_opts = RunOptions {
             iterations: opts.shared_iterations.or(opts.iterations),
@@ -1366,7 +1452,7 @@ pub fn post_process(
         for i in 0..ex.surfaces.len() {
             let mesh = std::mem::take(&mut ex.surfaces[i].mesh);
             let volume_correction = if opts.volume_correction {
-                VolumeCorrection::ToValue(ex.surfaces[i].voxel_count as f64 * ex.voxel_volume)
+                VolumeCorrection::ToValue(ex.surfaces[i].voxel_volume_mm3)
             } else {
                 VolumeCorrection::Off
             };
@@ -1613,7 +1699,7 @@ fn post_process_shared(
             LabelVolumes::ToValues(
                 ex.surfaces
                     .iter()
-                    .map(|s| (s.label, s.voxel_count as f64 * ex.voxel_volume))
+                    .map(|s| (s.label, s.voxel_volume_mm3))
                     .collect(),
             )
         } else {

@@ -172,7 +172,7 @@ pub fn run_case(
                     let mut timings = Timings::default();
                     let t = Instant::now();
                     let mut input =
-                        pipeline::load_input(&case.input, cfg.run.series_uid.as_deref())?;
+                        pipeline::load_input_with(&case.input, &pipeline::dicom_options(&cfg.run))?;
                     timings.add("load", t);
                     if let Some(names) = &cfg.label_names {
                         apply_label_names(&mut input.image, names);

@@ -67,9 +67,11 @@ impl StaircaseAware {
         }
     }
 
-    /// Defaults from a grid's slice geometry.
+    /// Defaults from a grid's slice geometry. On a rectilinear k axis (unevenly spaced
+    /// slices) the smallest step, so the bound is nowhere looser than half the local step
+    /// (per-vertex: [`Grid::slice_spacing_at`] of [`Grid::to_index`]).
     pub fn from_grid(grid: &Grid) -> Self {
-        Self::new(grid.slice_normal(), grid.slice_spacing())
+        Self::new(grid.slice_normal(), grid.min_slice_spacing())
     }
 
     /// Defaults from a surface's recorded slice geometry.
