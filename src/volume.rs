@@ -217,7 +217,9 @@ impl std::fmt::Debug for SlicePositions {
 /// The process-wide store of slice tables: each distinct table (by bits) is leaked once
 /// and handed out as `&'static` (see [`SlicePositions`]).
 fn intern(offsets: &[f64]) -> &'static [f64] {
-    static STORE: OnceLock<Mutex<HashMap<u64, Vec<&'static [f64]>>>> = OnceLock::new();
+    /// Tables by the hash of their bits (a bucket holds the tables sharing a hash).
+    type Store = Mutex<HashMap<u64, Vec<&'static [f64]>>>;
+    static STORE: OnceLock<Store> = OnceLock::new();
     let mut h = std::collections::hash_map::DefaultHasher::new();
     for x in offsets {
         x.to_bits().hash(&mut h);

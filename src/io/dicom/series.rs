@@ -155,8 +155,11 @@ fn same_position(d: &[f64], tol: f64) -> Vec<Vec<usize>> {
     out
 }
 
+/// A sort key of one header value: absent, then numbers by value, then text.
+type ValueKey = (u8, f64, String);
+
 /// A sort key for a header value: numbers by value, then text.
-fn value_key(v: &Option<String>) -> (u8, f64, String) {
+fn value_key(v: &Option<String>) -> ValueKey {
     match v {
         None => (0, 0.0, String::new()),
         Some(s) => match s.trim().parse::<f64>() {
@@ -250,10 +253,10 @@ fn split_positions(
         {
             continue;
         }
-        let vkey = |i: usize| -> Vec<(u8, f64, String)> {
+        let vkey = |i: usize| -> Vec<ValueKey> {
             combo.iter().map(|&t| value_key(&values[i][t])).collect()
         };
-        let mut parts: Vec<(Vec<(u8, f64, String)>, Vec<usize>)> = Vec::new();
+        let mut parts: Vec<(Vec<ValueKey>, Vec<usize>)> = Vec::new();
         for &i in &keep {
             let k = vkey(i);
             match parts.iter_mut().find(|p| p.0 == k) {

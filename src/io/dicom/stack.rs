@@ -203,10 +203,10 @@ pub(super) fn stack_grid(
                 .fold(0.0, f64::max);
             exact_stack(slices, kvec, normal, opts, info, err)?
         } else {
-            let (dir, spacing, org, offs) = measured_stack(slices, &steps, plane, opts, info, err)?;
-            origin = org;
-            offsets = offs;
-            (dir, spacing)
+            let m = measured_stack(slices, &steps, plane, opts, info, err)?;
+            origin = m.origin;
+            offsets = m.offsets;
+            (m.kdir, m.spacing)
         }
     };
     info.slice_step = kspacing;
@@ -269,11 +269,21 @@ fn tilt_refusal(tilt: f64, per_slice: f64) -> String {
     )
 }
 
+/// The k axis [`measured_stack`] derives.
+struct Measured {
+    /// Unit k direction (the normal, or the tilted stack line).
+    kdir: DVec3,
+    /// The step (the mean step of a rectilinear axis), mm along `kdir`.
+    spacing: f64,
+    /// Position of slice 0's first pixel.
+    origin: DVec3,
+    /// A rectilinear axis: each slice's offset along `kdir` from slice 0, mm.
+    offsets: Option<Vec<f64>>,
+}
+
 /// Measured (not exactly uniform) positions. Along the normal, the least-squares line
 /// `d_k ≈ d_0 + a + b·k`; in-plane, the drift of each position per mm along the normal
-/// (least squares through the first slice). Returns the k direction, the (mean) step,
-/// the origin and, for a rectilinear axis, the slice offsets along k.
-#[allow(clippy::type_complexity)]
+/// (least squares through the first slice).
 fn measured_stack(
     slices: &[Slice],
     steps: &[f64],
@@ -281,7 +291,7 @@ fn measured_stack(
     opts: &DicomReadOptions,
     info: &mut DicomInfo,
     err: impl Fn(&Slice, String) -> Error,
-) -> Result<(DVec3, f64, DVec3, Option<Vec<f64>>)> {
+) -> Result<Measured> {
     let n = slices.len();
     let normal = plane.normal;
     let px = plane.ps[0].min(plane.ps[1]);
@@ -346,8 +356,12 @@ fn measured_stack(
         } else {
             "least-squares fit of ImagePositionPatient on the normal (jittered positions)".into()
         };
-        let origin = p0 + kdir * (per_mm * a);
-        return Ok((kdir, b * per_mm, origin, None));
+        return Ok(Measured {
+            kdir,
+            spacing: b * per_mm,
+            origin: p0 + kdir * (per_mm * a),
+            offsets: None,
+        });
     }
     // A rectilinear axis: every slice where it was acquired.
     let found = gaps(steps, opts.gap_factor);
@@ -390,6 +404,10 @@ fn measured_stack(
     info.slice_axis = "rectilinear".into();
     info.spacing_source = "ImagePositionPatient projected on the normal, per slice".into();
     let offsets: Vec<f64> = dd.iter().map(|d| d * per_mm).collect();
-    let mean = offsets[n - 1] / (n - 1) as f64;
-    Ok((kdir, mean, p0, Some(offsets)))
+    Ok(Measured {
+        kdir,
+        spacing: offsets[n - 1] / (n - 1) as f64,
+        origin: p0,
+        offsets: Some(offsets),
+    })
 }
