@@ -14,32 +14,69 @@
 //!   spacing = PixelSpacing\[1\];
 //! - index `j` = row index: direction = IOP\[3..6\], spacing = PixelSpacing\[0\];
 //! - index `k` = slice in sorted order: direction = the normal `n = row × column`,
-//!   spacing = the step between sorted slice positions;
+//!   spacing = the step between sorted slice positions (or, on a rectilinear axis, each
+//!   slice at its own position: [`crate::volume::SlicePositions`]);
 //! - origin = IPP of the first sorted slice.
 //!
-//! # Sorting rule and refusals
+//! # Series, localizers, copies, echoes (`series.rs`)
 //!
 //! Files are found recursively under a folder (anything without the `DICM` magic at byte
 //! 128 is skipped, as are DICOMDIRs), headers are read up to PixelData only, and grouped
-//! by SeriesInstanceUID. Several series → an error listing each UID with its
-//! SeriesDescription and file count, unless [`DicomReadOptions::series_uid`] picks one.
-//! Slices are sorted by `d = IPP · n` (never by InstanceNumber or file name). The slice
-//! step comes from those positions, **never** from SliceThickness or
-//! SpacingBetweenSlices (only a single-slice series falls back to SliceThickness, else
-//! 1 mm, and says so in [`DicomInfo::spacing_source`]). Refused, each with an
-//! [`Error::Header`] naming the file and the tag:
+//! by SeriesInstanceUID. Within an image series, as dcm2niix and 3D Slicer sort a folder:
 //!
-//! - a missing IPP, IOP, PixelSpacing, Rows or Columns; IOP rows not unit/orthogonal;
-//! - IOP, PixelSpacing, Rows or Columns differing between slices of the series;
-//! - two slices at the same position (duplicate);
-//! - a gap larger than 1.5 × the median step (missing slice);
-//! - any step differing from the mean step by more than
-//!   [`DicomReadOptions::spacing_tolerance`] (relative) — non-uniform spacing;
-//! - gantry tilt: slice positions that move within the plane from slice to slice (the
-//!   stack axis is not the normal). Refused by default with a message that says so; with
-//!   [`DicomReadOptions::allow_tilt`] the exact sheared grid is built instead (k direction
-//!   = the unit step vector between slice positions, k spacing = its length), no
-//!   resampling — [`crate::volume::Grid`] allows a sheared direction matrix.
+//! - files whose ImageType holds `LOCALIZER` are left out;
+//! - the files are grouped by ImageOrientationPatient; the largest group is the stack and
+//!   the others are left out (a localizer / scout, or another stack). When two groups tie
+//!   for the largest, the series has no stack (a 3-plane localizer series);
+//! - when no two files of the stack share a position it is one volume. Otherwise copies —
+//!   the same SOPInstanceUID twice — are left out, and the rest is split into volumes by
+//!   the first of EchoNumbers, TemporalPositionIdentifier, AcquisitionNumber (then pairs,
+//!   then all three) under which no volume holds two files at one position, numbered from
+//!   1 in the order of those values ([`DicomReadOptions::volume`] picks one; several and
+//!   none picked is an error listing them). No such tag: refused as a duplicate position,
+//!   naming both files.
+//!
+//! Several series → an error listing each UID with its SeriesDescription and file count,
+//! unless [`DicomReadOptions::series_uid`] picks one — but a series with no stack is left
+//! out when exactly one other series has one. Everything left out is named in
+//! [`DicomInfo::left_out`] and as one warning line per reason. [`survey`] lists all of it
+//! (series, volumes with their geometry or the refusal, left out) without reading pixels.
+//!
+//! # Slice positions (`stack.rs`)
+//!
+//! Slices are sorted by `d = IPP · n` (never by InstanceNumber or file name). The slice
+//! positions give the spacing, **never** SliceThickness or SpacingBetweenSlices (a value
+//! of those that differs from the positions' step by more than 1 % gives a note in
+//! [`DicomInfo::notes`]; only a single-slice series falls back to SliceThickness, else
+//! 1 mm, and says so in [`DicomInfo::spacing_source`]). Then:
+//!
+//! - **exact**: every position within 0.1 µm of `first + k · (last − first) / (n − 1)` →
+//!   that uniform grid (origin = first position), as before this rule existed;
+//! - **jitter**: every position within [`DicomReadOptions::jitter_step_fraction`] (0.1) ×
+//!   the step and [`DicomReadOptions::jitter_pixel_fraction`] (0.5) × the smallest pixel
+//!   spacing of the least-squares uniform grid `d_k = d_0 + a + b·k` → that grid, one
+//!   warning, and the largest deviation in
+//!   [`DicomInfo::slice_position_max_deviation_mm`] (positions stored with few decimals:
+//!   the GE series steps 6.96–7.07 mm);
+//! - **irregular** (a missing slice, a variable-spacing protocol): a rectilinear k axis,
+//!   every slice at its measured position ([`DicomInfo::slice_positions_mm`]), one
+//!   warning. A **gap** — a step longer than [`DicomReadOptions::gap_factor`] (1.5) × the
+//!   longer of its neighbouring steps, so a missing slice (2 ×) is one and a change from
+//!   1 mm to 3 mm steps is not — is refused naming the two slices, their positions and
+//!   the gap, unless [`DicomReadOptions::allow_gaps`];
+//! - in-plane, positions that are not exact must lie within
+//!   [`DicomReadOptions::line_pixel_fraction`] (0.1) × the pixel spacing of the line
+//!   through the stack, and drift along it over the whole stack by more than that to
+//!   count as gantry tilt. **Tilt** (the stack axis is not the normal) is refused by
+//!   default naming `--allow-tilt`; with [`DicomReadOptions::allow_tilt`] the exact
+//!   sheared grid is built instead (k direction = the unit vector along the stack, k
+//!   spacing = its step), no resampling;
+//! - refused, each with an [`Error::Header`] naming the file and the tag: a missing IPP,
+//!   IOP, PixelSpacing, Rows or Columns; IOP rows not unit/orthogonal; PixelSpacing, Rows
+//!   or Columns differing within the stack; two slices of one volume at one position.
+//!
+//! [`DicomReadOptions::resample_slices_mm`] resamples the slice axis to a uniform step
+//! after reading (labels: the nearest slice; intensities: linear), with a warning.
 //!
 //! # Pixel data
 //!
@@ -102,7 +139,7 @@ use util::{functional, items, opt_f64, opt_str, opt_uint, req_f64s, req_uint, se
 pub struct DicomReadOptions {
     /// Pick this SeriesInstanceUID when the input holds several series.
     pub series_uid: Option<String>,
-    /// Pick this volume (1-based, as [`scan`] and `medsurf info` list them) of a series
+    /// Pick this volume (1-based, as [`survey`] and `medsurf info` list them) of a series
     /// whose slices are split into several volumes by EchoNumbers /
     /// TemporalPositionIdentifier / AcquisitionNumber.
     pub volume: Option<usize>,
