@@ -861,6 +861,9 @@ fn print_survey(sv: &io::dicom::DicomSurvey) {
         if let Some(why) = &s.no_stack {
             println!("  no volume: {why}");
         }
+        if let Some(why) = &s.problem {
+            println!("  refused: {why}");
+        }
         for v in &s.volumes {
             let key = if v.key.is_empty() {
                 String::new()

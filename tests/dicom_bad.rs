@@ -226,3 +226,46 @@ fn unsupported_transfer_syntax_is_named() {
         "{err}"
     );
 }
+
+#[test]
+fn an_unsortable_series_does_not_block_picking_another() {
+    let dir = tempfile::tempdir().unwrap();
+    let g = Grid::new([4, 3, 4], [0.8, 0.9, 2.0], DVec3::new(-100.0, 50.0, 300.0));
+    let uid = |n: u32| format!("1.2.826.0.1.3680043.10.18.{n}");
+    for (n, sub) in [(11, "a"), (12, "b")] {
+        let o = SeriesWriteOptions {
+            series_uid: Some(uid(n)),
+            ..Default::default()
+        };
+        dicom::write_series(&dir.path().join(sub), &ramp(g), &o).unwrap();
+    }
+    let broken = std::fs::read_dir(dir.path().join("b"))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let mut obj = dicom_object::open_file(&broken).unwrap();
+    obj.remove_element(tags::IMAGE_ORIENTATION_PATIENT);
+    obj.write_to_file(&broken).unwrap();
+    // Two series: the choice is the user's, even though one cannot be read.
+    let err = read_err(dir.path());
+    assert!(
+        err.contains("2 series found") && err.contains(&uid(12)),
+        "{err}"
+    );
+    let pick = |n| DicomReadOptions {
+        series_uid: Some(uid(n)),
+        ..Default::default()
+    };
+    let (img, _) = dicom::read(dir.path(), &pick(11)).unwrap();
+    assert_eq!(img.grid().dims, [4, 3, 4]);
+    let err = dicom::read(dir.path(), &pick(12)).unwrap_err().to_string();
+    assert!(
+        err.contains("ImageOrientationPatient") && err.contains(&file_name(&broken)),
+        "{err}"
+    );
+    let s = dicom::survey(dir.path(), &DicomReadOptions::default()).unwrap();
+    let b = s.series.iter().find(|x| x.series_uid == uid(12)).unwrap();
+    assert!(b.problem.as_deref().unwrap().contains("missing"), "{b:?}");
+}

@@ -470,6 +470,9 @@ enum Kind {
     Enhanced(Vec<Entry>),
     /// Single-frame images: their volumes and what was left out.
     Image(SeriesPlan),
+    /// Single-frame images whose headers cannot be sorted (e.g. a file without
+    /// ImageOrientationPatient): the error, given when this series is the one to read.
+    Broken(Error),
 }
 
 impl Found {
@@ -477,7 +480,7 @@ impl Found {
         match self.what {
             Kind::Seg(_) => "seg",
             Kind::Enhanced(_) => "enhanced",
-            Kind::Image(_) => "series",
+            Kind::Image(_) | Kind::Broken(_) => "series",
         }
     }
 
@@ -537,7 +540,10 @@ fn find_series(input: &Path, files: &[PathBuf]) -> Result<Vec<Found>> {
             } else if group.iter().any(|(_, o)| is_enhanced(o)) {
                 Kind::Enhanced(group)
             } else {
-                Kind::Image(plan_series(group)?)
+                match plan_series(group) {
+                    Ok(plan) => Kind::Image(plan),
+                    Err(e) => Kind::Broken(e),
+                }
             };
             Ok(Found {
                 uid,
@@ -568,6 +574,8 @@ fn choose_series(
         };
         return Ok((all.swap_remove(i), Vec::new()));
     }
+    // A series with no stack (localizers only) is left out when another has one; a
+    // series that cannot be sorted still counts, so the choice is never a guess.
     let usable: Vec<usize> = (0..all.len())
         .filter(|&i| all[i].no_stack().is_none())
         .collect();
@@ -737,7 +745,14 @@ pub fn read_files_input(
             }
             plain(read_enhanced(h, o, opts)?)
         }
+        Kind::Broken(e) => return Err(e),
         Kind::Image(mut plan) => {
+            if let Some(why) = &plan.no_stack {
+                return Err(Error::format(
+                    input,
+                    format!("series {label}: {why}; nothing to read"),
+                ));
+            }
             let v = choose_volume(&uid, &label, &plan, opts)?;
             let nvol = plan.volumes.len();
             let vol = plan.volumes.swap_remove(v);
@@ -887,6 +902,9 @@ pub struct SeriesSurvey {
     /// Why it holds no volume (a localizer series), if so.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub no_stack: Option<String>,
+    /// Why its files cannot be sorted into volumes (reading it gives this error).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub problem: Option<String>,
     /// Files left out, and why.
     pub left_out: Vec<LeftOut>,
 }
@@ -920,6 +938,7 @@ pub fn survey(path: &Path, opts: &DicomReadOptions) -> Result<DicomSurvey> {
         .into_iter()
         .map(|f| {
             let kind = f.kind().to_string();
+            let mut problem = None;
             let (volumes, split_by, no_stack, left_out) = match f.what {
                 Kind::Image(plan) => {
                     let vols = plan
@@ -947,6 +966,10 @@ pub fn survey(path: &Path, opts: &DicomReadOptions) -> Result<DicomSurvey> {
                         plan.left_out,
                     )
                 }
+                Kind::Broken(e) => {
+                    problem = Some(e.to_string());
+                    (Vec::new(), Vec::new(), None, Vec::new())
+                }
                 _ => (Vec::new(), Vec::new(), None, Vec::new()),
             };
             SeriesSurvey {
@@ -958,6 +981,7 @@ pub fn survey(path: &Path, opts: &DicomReadOptions) -> Result<DicomSurvey> {
                 volumes,
                 split_by,
                 no_stack,
+                problem,
                 left_out,
             }
         })
