@@ -1002,10 +1002,29 @@ fn cmd_info(a: InfoArgs) -> Result<()> {
                 String::new()
             }
         );
-        for w in d["warnings"].as_array().into_iter().flatten() {
+        // The geometry's warnings and notes were listed with the volume above.
+        let listed: Vec<&String> = survey
+            .iter()
+            .flat_map(|(sv, _)| &sv.series)
+            .flat_map(|s| &s.volumes)
+            .flat_map(|v| &v.geometry)
+            .flat_map(|g| g.warnings.iter().chain(&g.notes))
+            .collect();
+        let new = |v: &serde_json::Value| !listed.iter().any(|l| Some(l.as_str()) == v.as_str());
+        for w in d["warnings"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter(|v| new(v))
+        {
             println!("warning    {}", w.as_str().unwrap_or(""));
         }
-        for n in d["notes"].as_array().into_iter().flatten() {
+        for n in d["notes"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter(|v| new(v))
+        {
             println!("note       {}", n.as_str().unwrap_or(""));
         }
     }
