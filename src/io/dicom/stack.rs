@@ -345,12 +345,15 @@ fn measured_stack(
     let step_tol = opts.jitter_step_fraction * b;
     let px_tol = opts.jitter_pixel_fraction * px;
     if dev <= step_tol && dev <= px_tol {
-        info.warnings.push(format!(
-            "slice positions deviate up to {dev:.4} mm from a uniform {b:.4} mm step (within \
-             {} × the step and {} × the pixel spacing: jitter, e.g. positions stored with few \
-             decimals): uniform grid used",
-            opts.jitter_step_fraction, opts.jitter_pixel_fraction
-        ));
+        // (Only the in-plane coordinates off by more than EXACT_MM: nothing to say.)
+        if dev > EXACT_MM {
+            info.warnings.push(format!(
+                "slice positions deviate up to {dev:.4} mm from a uniform {b:.4} mm step \
+                 (within {} × the step and {} × the pixel spacing: jitter, e.g. positions \
+                 stored with few decimals): uniform grid used",
+                opts.jitter_step_fraction, opts.jitter_pixel_fraction
+            ));
+        }
         info.spacing_source = if tilted {
             "least-squares line through ImagePositionPatient (jittered, tilted stack)".into()
         } else {
