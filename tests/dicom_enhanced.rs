@@ -87,6 +87,7 @@ fn enhanced_matches_the_nifti_round_trip() {
         spacing: [0.75, 1.25, 2.5],
         origin: DVec3::new(-100.25, 50.5, 300.125),
         direction: DMat3::from_cols(DVec3::NEG_Y, DVec3::Z, DVec3::NEG_X),
+        slice_positions: None,
     };
     let vol = ramp(g);
     let dir = tempfile::tempdir().unwrap();
@@ -209,12 +210,14 @@ fn gap_between_frames_is_a_missing_slice() {
 }
 
 #[test]
-fn non_uniform_frame_spacing_is_refused() {
+fn uneven_frame_spacing_keeps_the_measured_positions() {
     let dir = tempfile::tempdir().unwrap();
     let f = plain(dir.path(), false);
     move_frame(&f, 3, [-100.0, 50.0, 306.3]);
-    let e = err(&f);
-    assert!(e.contains("non-uniform slice spacing"), "{e}");
+    let (img, info) = dicom::read(&f, &DicomReadOptions::default()).unwrap();
+    let t = img.grid().slice_positions.expect("a rectilinear k axis");
+    assert!((t.offsets()[3] - 6.3).abs() < 1e-9, "{:?}", t.offsets());
+    assert_eq!(info.slice_axis, "rectilinear");
 }
 
 #[test]

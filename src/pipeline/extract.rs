@@ -39,6 +39,8 @@ pub struct ExtractedSurface {
     pub mesh: Mesh,
     /// Voxels of the label after component filtering.
     pub voxel_count: usize,
+    /// Their volume, mm³ (count × voxel volume; slice by slice on a rectilinear k axis).
+    pub voxel_volume_mm3: f64,
     /// What the component filter kept and dropped (when `keep` is not `all`).
     pub components: Option<ComponentReport>,
     /// Smoothing statistics, when it ran.
@@ -52,13 +54,21 @@ pub struct ExtractedSurface {
 }
 
 impl ExtractedSurface {
-    /// A surface as extraction left it (no later stage has run).
-    pub(crate) fn new(label: u16, name: String, mesh: Mesh, voxel_count: usize) -> Self {
+    /// A surface as extraction left it (no later stage has run): `voxel_count` voxels
+    /// of `voxel_volume_mm3` mm³ in all.
+    pub(crate) fn new(
+        label: u16,
+        name: String,
+        mesh: Mesh,
+        voxel_count: usize,
+        voxel_volume_mm3: f64,
+    ) -> Self {
         ExtractedSurface {
             label,
             name,
             mesh,
             voxel_count,
+            voxel_volume_mm3,
             components: None,
             smoothing: None,
             decimation: None,
@@ -79,6 +89,9 @@ pub struct Extracted {
     /// ([`MultiLabel::Shared`]); `surfaces[i].mesh` are its label meshes, rebuilt after
     /// every stage that moves it.
     pub shared: Option<SharedSurface>,
+    /// What the stages chose that the user should know (one line each; the library
+    /// records them in the report, the CLI prints them).
+    pub warnings: Vec<String>,
 }
 
 /// Extracts one surface per selected label (or one iso/threshold surface). `opts` must
@@ -137,7 +150,7 @@ fn extract_iso(
 ) -> ExtractedSurface {
     let t = Instant::now();
     let mut pmc = None;
-    let (mesh, count) = match (img, opts.method) {
+    let (mesh, count, mm3) = match (img, opts.method) {
         (img, Method::Pmc) => {
             let f32v = match img {
                 Image::Scalar(v) => v.clone(),
@@ -157,26 +170,29 @@ fn extract_iso(
                 .count();
             let (m, st) = precise_marching_cubes(&f32v, &pmc_options(opts, iso));
             pmc = Some(st);
-            (m, count)
+            let mm3 = voxels_mm3(&f32v, count, |&x| x >= iso);
+            (m, count, mm3)
         }
-        (Image::Scalar(v), Method::Mc) => (
-            marching_cubes(v, &McOptions { iso }),
-            v.as_fortran_slice().iter().filter(|&&x| x >= iso).count(),
-        ),
+        (Image::Scalar(v), Method::Mc) => {
+            let count = v.as_fortran_slice().iter().filter(|&&x| x >= iso).count();
+            let mm3 = voxels_mm3(v, count, |&x| x >= iso);
+            (marching_cubes(v, &McOptions { iso }), count, mm3)
+        }
         (Image::Labels(l), Method::Mc) => {
             let v = &l.volume;
-            (
-                marching_cubes(v, &McOptions { iso }),
-                v.as_fortran_slice()
-                    .iter()
-                    .filter(|&&x| x as f32 >= iso)
-                    .count(),
-            )
+            let count = v
+                .as_fortran_slice()
+                .iter()
+                .filter(|&&x| x as f32 >= iso)
+                .count();
+            let mm3 = voxels_mm3(v, count, |&x| x as f32 >= iso);
+            (marching_cubes(v, &McOptions { iso }), count, mm3)
         }
         (img, Method::Cuberille) => {
             let mask = threshold_mask(img, iso, None);
             let c = count_nonzero(&mask);
-            (cuberille(&mask, &CuberilleOptions::default()), c)
+            let mm3 = voxels_mm3(&mask, c, |&x| x != 0);
+            (cuberille(&mask, &CuberilleOptions::default()), c, mm3)
         }
     };
     timings.add("extract", t);
@@ -189,7 +205,7 @@ fn extract_iso(
             (m, Some(r))
         }
     };
-    let mut s = ExtractedSurface::new(1, format!("iso_{iso}"), mesh, count);
+    let mut s = ExtractedSurface::new(1, format!("iso_{iso}"), mesh, count, mm3);
     s.components = components;
     s.pmc = pmc;
     s
@@ -336,7 +352,8 @@ fn surface_of_mask(
         }
     };
     timings.add("extract", t);
-    let mut s = ExtractedSurface::new(label, name.to_string(), mesh, voxel_count);
+    let mm3 = voxels_mm3(mask, voxel_count, |&v| v != 0);
+    let mut s = ExtractedSurface::new(label, name.to_string(), mesh, voxel_count, mm3);
     s.components = components;
     s.pmc = pmc;
     s
@@ -366,7 +383,22 @@ fn finish(surfaces: Vec<ExtractedSurface>, voxel_volume: f64, src: &str) -> Resu
         surfaces,
         voxel_volume,
         shared: None,
+        warnings: Vec::new(),
     })
+}
+
+/// Volume (mm³) of the `count` voxels of `v` where `inside` holds: `count × voxel volume`
+/// on a uniform grid (no pass over the data), slice by slice on a rectilinear k axis.
+pub(super) fn voxels_mm3<T: Sync>(
+    v: &Volume<T>,
+    count: usize,
+    inside: impl Fn(&T) -> bool + Sync,
+) -> f64 {
+    if v.grid.is_uniform() {
+        count as f64 * v.grid.voxel_volume()
+    } else {
+        v.volume_where(inside)
+    }
 }
 
 fn count_nonzero(m: &Volume<u8>) -> usize {

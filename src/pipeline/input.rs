@@ -36,8 +36,23 @@ pub fn load_input(source: &str, series_uid: Option<&str>) -> Result<Input> {
     load_input_with(source, &dopts)
 }
 
-/// [`load_input`] with every DICOM reading option (series, tilt, spacing tolerance).
+/// True when `source` is read by the DICOM reader (a folder, or a file with the magic).
+pub fn is_dicom_source(source: &str) -> bool {
+    let path = Path::new(source);
+    !source.starts_with("phantom:")
+        && (path.is_dir() || (!io::is_nifti_name(path) && io::is_dicom_file(path)))
+}
+
+/// [`load_input`] with every DICOM reading option (series, volume, tilt, gaps,
+/// resampling). Resampling applies to DICOM series only: asked for on another input it is
+/// an error, not ignored.
 pub fn load_input_with(source: &str, dopts: &io::dicom::DicomReadOptions) -> Result<Input> {
+    if let (Some(step), false) = (dopts.resample_slices_mm, is_dicom_source(source)) {
+        return Err(Error::Usage(format!(
+            "--resample-slices {step}: {source} is not a DICOM series (slice resampling \
+             applies to DICOM input, whose slices may be unevenly spaced)"
+        )));
+    }
     if let Some(name) = source.strip_prefix("phantom:") {
         return load_phantom(source, name);
     }

@@ -34,7 +34,7 @@ pub mod write;
 
 pub use crate::metrics::truth_distances;
 pub use extract::{extract_all, threshold_mask, Extracted, ExtractedSurface};
-pub use input::{load_input, load_input_with, Input};
+pub use input::{is_dicom_source, load_input, load_input_with, Input};
 pub use options::{
     Decimator, LabelSelection, Method, MultiLabel, RunOptions, SmoothChoice, Threshold,
 };
@@ -99,6 +99,7 @@ pub fn run_loaded(
     mut timings: Timings,
 ) -> Result<Report> {
     check(output, opts)?;
+    remesh_stage::check_uniform_slices(input, opts)?;
     let mut ex = extract_all(input, opts, &mut timings)?;
     post_process(&mut ex, input.image.grid(), opts, &mut timings)?;
     let remeshed = remesh_stage::remesh_surfaces(input, &ex.surfaces, opts, &mut timings);
@@ -108,7 +109,7 @@ pub fn run_loaded(
     };
     let surfaces =
         report::measure_surfaces(input, &ex, files, remeshed.as_deref(), opts, &mut timings);
-    let report = Report::new(input, output, opts, &timings, surfaces);
+    let report = Report::new(input, output, opts, &timings, surfaces, ex.warnings);
     if let Some(rp) = report_path {
         write_report(rp, &report)?;
     }
@@ -151,6 +152,9 @@ pub fn post_process(
         return Ok(());
     }
     decimate_stage::check_shared_decimator(ex, opts)?;
+    if smoothing {
+        smooth_stage::warn_uneven_staircase(ex, grid, opts);
+    }
     let originals: Vec<Mesh> = ex.surfaces.iter().map(|s| s.mesh.clone()).collect();
     if let Some(mut sh) = ex.shared.take() {
         if smoothing {

@@ -147,6 +147,16 @@ pub struct RunOptions {
     pub series_uid: Option<String>,
     /// Accept a gantry-tilted DICOM series (sheared grid) instead of refusing it.
     pub allow_tilt: bool,
+    /// DICOM: the volume (1-based, as `medsurf info` lists them) of a series split by
+    /// EchoNumbers / TemporalPositionIdentifier / AcquisitionNumber.
+    pub volume: Option<usize>,
+    /// DICOM: accept gaps in the slice positions (missing slices) and keep the slices at
+    /// their measured positions, instead of refusing the series.
+    pub allow_gaps: bool,
+    /// DICOM: resample the slice axis to this uniform step (mm) after reading. Needed by
+    /// the stages that take a uniform slice axis (`remesh = "tubes"`) when the series'
+    /// spacing varies.
+    pub resample_slices_mm: Option<f64>,
     /// Frame of the written coordinates.
     pub space: Space,
     /// Connected-component filter per label: `all`, `largest`, `N` or `min=MM3`.
@@ -228,6 +238,9 @@ impl Default for RunOptions {
             labels: LabelSelection::default(),
             series_uid: None,
             allow_tilt: false,
+            volume: None,
+            allow_gaps: false,
+            resample_slices_mm: None,
             space: Space::default(),
             keep: KeepRule::default(),
             connectivity: Connectivity::default(),
@@ -282,6 +295,25 @@ impl RunOptions {
             if !iso.is_finite() {
                 return Err(bad("--iso", "iso", iso, "a finite value"));
             }
+        }
+        if self.volume == Some(0) {
+            return Err(bad(
+                "--volume",
+                "volume",
+                0,
+                "a volume number ≥ 1 (as `medsurf info` lists them)",
+            ));
+        }
+        if let Some(s) = self
+            .resample_slices_mm
+            .filter(|s| !(s.is_finite() && *s > 0.0))
+        {
+            return Err(bad(
+                "--resample-slices",
+                "resample_slices_mm",
+                s,
+                "a slice step > 0 mm",
+            ));
         }
         if let Some(Threshold { lo, hi }) = self.threshold {
             if !lo.is_finite() || hi.is_some_and(|h| !h.is_finite() || h < lo) {
@@ -381,12 +413,15 @@ impl RunOptions {
         Ok(())
     }
 
-    /// The DICOM reader's options these options ask for (series, gantry tilt; the
-    /// reader's defaults for the rest).
+    /// The DICOM reader's options these options ask for (series, volume, gantry tilt,
+    /// gaps, slice resampling; the reader's defaults for the rest).
     pub fn dicom_read_options(&self) -> crate::io::dicom::DicomReadOptions {
         crate::io::dicom::DicomReadOptions {
             series_uid: self.series_uid.clone(),
+            volume: self.volume,
             allow_tilt: self.allow_tilt,
+            allow_gaps: self.allow_gaps,
+            resample_slices_mm: self.resample_slices_mm,
             ..Default::default()
         }
     }

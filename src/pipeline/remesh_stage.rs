@@ -85,6 +85,23 @@ impl From<&TubeMeshReport> for RemeshReport {
     }
 }
 
+/// Refuses `--remesh tubes` on a rectilinear slice axis (slices kept at their measured,
+/// unevenly spaced positions): the skeleton and the distance transform step through a
+/// uniform grid. The error names `--resample-slices`, which makes the axis uniform.
+pub(super) fn check_uniform_slices(input: &Input, opts: &RunOptions) -> Result<()> {
+    if let (Remesh::Tubes, Some(t)) = (opts.remesh, input.image.grid().slice_positions) {
+        let (lo, hi) = t.step_range();
+        return Err(Error::Usage(format!(
+            "{}: --remesh tubes needs evenly spaced slices (its skeleton and distance \
+             transform step through a uniform grid), and this series keeps its slices at their \
+             measured positions (steps {lo:.4}..{hi:.4} mm); resample them first with \
+             --resample-slices MM",
+            input.source
+        )));
+    }
+    Ok(())
+}
+
 /// The binary mask a surface was extracted from.
 fn surface_mask(input: &Input, s: &ExtractedSurface, opts: &RunOptions) -> Volume<u8> {
     let mut mask = match (&input.image, opts.iso, opts.threshold) {

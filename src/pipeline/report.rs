@@ -52,7 +52,8 @@ pub struct SurfaceReport {
     pub faces: usize,
     /// Voxels of the label.
     pub voxel_count: usize,
-    /// Voxel count × voxel volume, mm³.
+    /// Volume of those voxels, mm³: count × voxel volume (slice by slice on a
+    /// rectilinear k axis).
     pub voxel_volume_mm3: f64,
     /// Enclosed volume of the mesh (signed tetrahedra), mm³.
     pub volume_mm3: f64,
@@ -103,12 +104,15 @@ pub struct Report {
     pub timings_s: serde_json::Map<String, serde_json::Value>,
     /// One entry per surface.
     pub surfaces: Vec<SurfaceReport>,
+    /// What the stages chose that the user should know (the loader's own are in
+    /// `input_details.warnings`).
+    pub warnings: Vec<String>,
 }
 
 /// The grid as JSON (for reports and `info`).
 pub fn grid_json(g: &crate::volume::Grid) -> serde_json::Value {
     let d = g.direction.to_cols_array_2d();
-    serde_json::json!({
+    let mut j = serde_json::json!({
         "dims": g.dims,
         "spacing_mm": g.spacing,
         "origin_lps_mm": g.origin.to_array(),
@@ -117,7 +121,15 @@ pub fn grid_json(g: &crate::volume::Grid) -> serde_json::Value {
         "slice_spacing_mm": g.slice_spacing(),
         "voxel_volume_mm3": g.voxel_volume(),
         "frame": "LPS",
-    })
+    });
+    if let Some(t) = g.slice_positions {
+        // A rectilinear k axis: spacing_mm[2] and the volume above are the means.
+        j["slice_axis"] = "rectilinear".into();
+        j["slice_positions_mm"] = t.offsets().into();
+    } else {
+        j["slice_axis"] = "uniform".into();
+    }
+    j
 }
 
 /// Measures a surface (and its truth error when the input is a phantom).
@@ -126,7 +138,7 @@ pub fn measure(
     name: &str,
     mesh: &Mesh,
     voxel_count: usize,
-    voxel_volume: f64,
+    voxel_volume_mm3: f64,
     phantom: Option<&Phantom>,
 ) -> SurfaceReport {
     let topo = metrics::topology(mesh);
@@ -149,7 +161,7 @@ pub fn measure(
         vertices: mesh.num_vertices(),
         faces: mesh.num_faces(),
         voxel_count,
-        voxel_volume_mm3: voxel_count as f64 * voxel_volume,
+        voxel_volume_mm3,
         volume_mm3: volume,
         area_mm2: metrics::area(mesh),
         closed: topo.closed(),
@@ -193,7 +205,7 @@ pub(super) fn measure_surfaces(
                 &x.name,
                 &x.mesh,
                 x.voxel_count,
-                ex.voxel_volume,
+                x.voxel_volume_mm3,
                 ph,
             );
             with_stage_reports(&mut r, x);
@@ -223,6 +235,7 @@ impl Report {
         opts: &RunOptions,
         timings: &Timings,
         surfaces: Vec<SurfaceReport>,
+        warnings: Vec<String>,
     ) -> Report {
         Report {
             medsurf_version: env!("CARGO_PKG_VERSION").to_string(),
@@ -233,6 +246,7 @@ impl Report {
             output: output.map(|o| o.display().to_string()),
             timings_s: timings.to_json(),
             surfaces,
+            warnings,
         }
     }
 }

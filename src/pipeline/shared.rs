@@ -5,7 +5,7 @@
 //! of this route (smoothing, decimation) move that surface once
 //! ([`super::smooth_stage`], [`super::decimate_stage`]) and rebuild the label meshes.
 
-use super::extract::ExtractedSurface;
+use super::extract::{voxels_mm3, ExtractedSurface};
 use super::options::RunOptions;
 use super::Timings;
 use crate::components::{self, ComponentOptions, ComponentReport, KeepRule};
@@ -93,7 +93,8 @@ pub(super) fn extract_shared(
         .into_iter()
         .map(|(label, voxel_count, components)| {
             let mesh = shared.label_mesh(label).0;
-            let mut s = ExtractedSurface::new(label, labels.name_of(label), mesh, voxel_count);
+            let mm3 = voxels_mm3(&map.volume, voxel_count, |&v| v == label);
+            let mut s = ExtractedSurface::new(label, labels.name_of(label), mesh, voxel_count, mm3);
             s.components = components;
             s
         })

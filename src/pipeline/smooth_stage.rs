@@ -66,6 +66,20 @@ pub(super) fn staircase_on(grid: &Grid, opts: &RunOptions) -> bool {
         .unwrap_or(grid.slice_spacing() > 1.5 * in_plane)
 }
 
+/// The warning of a staircase-aware run on a rectilinear slice axis (slices at their
+/// measured, unevenly spaced positions), pushed onto `ex.warnings`: the constraint takes
+/// one bound along the slice normal, half the smallest step, everywhere.
+pub(super) fn warn_uneven_staircase(ex: &mut Extracted, grid: &Grid, opts: &RunOptions) {
+    if let (true, Some(t)) = (staircase_on(grid, opts), grid.slice_positions) {
+        let (lo, hi) = t.step_range();
+        ex.warnings.push(format!(
+            "staircase-aware smoothing on unevenly spaced slices (steps {lo:.4}..{hi:.4} mm): \
+             the bound along the slice normal is half the smallest step, {:.4} mm, everywhere",
+            0.5 * grid.min_slice_spacing()
+        ));
+    }
+}
+
 /// Smooths every surface of `ex` on its own, in place, recording its statistics.
 pub(super) fn smooth_surfaces(
     ex: &mut Extracted,
@@ -81,7 +95,7 @@ pub(super) fn smooth_surfaces(
     for i in 0..ex.surfaces.len() {
         let mesh = std::mem::take(&mut ex.surfaces[i].mesh);
         let volume_correction = if opts.volume_correction {
-            VolumeCorrection::ToValue(ex.surfaces[i].voxel_count as f64 * ex.voxel_volume)
+            VolumeCorrection::ToValue(ex.surfaces[i].voxel_volume_mm3)
         } else {
             VolumeCorrection::Off
         };
@@ -131,7 +145,7 @@ pub(super) fn smooth_shared(
         LabelVolumes::ToValues(
             ex.surfaces
                 .iter()
-                .map(|s| (s.label, s.voxel_count as f64 * ex.voxel_volume))
+                .map(|s| (s.label, s.voxel_volume_mm3))
                 .collect(),
         )
     } else {

@@ -318,6 +318,7 @@ pub fn read_seg(path: &Path) -> Result<(Vec<SegMask>, DicomInfo)> {
         spacing: [ps[1], ps[0], step],
         origin: p_ref,
         direction: DMat3::from_cols(row, col, normal),
+        slice_positions: None,
     };
     grid.validate().map_err(|source| Error::Grid {
         path: path.to_path_buf(),
@@ -360,6 +361,10 @@ pub fn read_seg(path: &Path) -> Result<(Vec<SegMask>, DicomInfo)> {
         warnings: Vec::new(),
         segments: segments.clone(),
         source: path.display().to_string(),
+        slice_axis: "uniform".into(),
+        volume: 1,
+        volumes: 1,
+        ..Default::default()
     };
     let out = segments
         .into_iter()
