@@ -11,7 +11,7 @@
 use crate::components::{self, ComponentOptions, ComponentReport, Connectivity, KeepRule};
 use crate::decimate::balance::BalanceStats;
 use crate::decimate::{
-    decimate_qem, decimate_schroeder, DecimationStats, QemOptions, SchroederOptions,
+    decimate_qem_mapped, decimate_schroeder, DecimationStats, QemOptions, SchroederOptions,
 };
 use crate::error::{Error, Result};
 use crate::extract::cuberille::{cuberille, CuberilleOptions};
@@ -1358,7 +1358,7 @@ pub fn post_process(
         };
         let method = smooth_method(&shared_opts);
         post_process_shared(ex, grid, opts, method, staircase, timings);
-        hausdorff_to_originals(ex, &originals, timings);
+        hausdorff_to_originals(ex, &originals, &vec![None; originals.len()], timings);
         return;
     }
     if smoothing_on {
@@ -1398,32 +1398,23 @@ pub fn post_process(
         }
         timings.add("smooth", t);
     }
+    // Where decimation put every extracted vertex (QEM only), for the measurement.
+    let mut maps: Vec<Option<Vec<u32>>> = vec![None; ex.surfaces.len()];
     if decimating {
         let t = Instant::now();
-        let protected: Vec<Vec<bool>> = (0..ex.surfaces.len())
-            .map(|i| match (opts.distance_aware, multi) {
-                (Some(margin), true) => {
-                    let others: Vec<metrics::TriangleIndex> = ex
-                        .surfaces
-                        .iter()
-                        .enumerate()
-                        .filter(|(j, _)| *j != i)
-                        .map(|(_, s)| metrics::TriangleIndex::new(&s.mesh))
-                        .collect();
-                    ex.surfaces[i]
-                        .mesh
-                        .positions
-                        .par_iter()
-                        .map(|p| others.iter().any(|o| o.distance(p.as_dvec3()) <= margin))
-                        .collect()
-                }
-                _ => Vec::new(),
-            })
-            .collect();
+        // Vertices within the distance-aware margin of another label stay where they are.
+        let protected: Vec<Vec<bool>> = match (opts.distance_aware, multi) {
+            (Some(margin), true) => {
+                let meshes: Vec<&Mesh> = ex.surfaces.iter().map(|s| &s.mesh).collect();
+                metrics::within_margin_of_others(&meshes, margin)
+            }
+            _ => vec![Vec::new(); ex.surfaces.len()],
+        };
         ex.surfaces
             .par_iter_mut()
             .zip(protected)
-            .for_each(|(s, protected)| {
+            .zip(&mut maps)
+            .for_each(|((s, protected), merged)| {
                 let reduction = match (opts.decimate, opts.target_faces) {
                     (Some(r), _) => Some(r),
                     (None, None) => Some(1.0),
@@ -1441,7 +1432,8 @@ pub fn post_process(
                         q.reduction = reduction.unwrap_or(q.reduction);
                         q.region_faces = opts.qem_region_faces.unwrap_or(q.region_faces);
                         q.balance = opts.qem_balance.unwrap_or(smoothing_on);
-                        let (m, st) = decimate_qem(&s.mesh, &q);
+                        let (m, st, map) = decimate_qem_mapped(&s.mesh, &q);
+                        *merged = Some(map);
                         (m, DecimationStats::Qem(st))
                     }
                     Decimator::Schroeder => {
@@ -1461,16 +1453,29 @@ pub fn post_process(
             });
         timings.add("decimate", t);
     }
-    hausdorff_to_originals(ex, &originals, timings);
+    hausdorff_to_originals(ex, &originals, &maps, timings);
 }
 
-/// `hausdorff_to_extracted_mm` of every surface against its extracted original.
-fn hausdorff_to_originals(ex: &mut Extracted, originals: &[Mesh], timings: &mut Timings) {
+/// `hausdorff_to_extracted_mm` of every surface against its extracted original; where a
+/// decimation map is given (QEM), through it (`metrics::decimation_hausdorff`: the same
+/// vertex-sampled value, found with bounded queries).
+fn hausdorff_to_originals(
+    ex: &mut Extracted,
+    originals: &[Mesh],
+    maps: &[Option<Vec<u32>>],
+    timings: &mut Timings,
+) {
     let t = Instant::now();
     ex.surfaces
         .par_iter_mut()
         .zip(originals.par_iter())
-        .for_each(|(s, o)| s.hausdorff_to_extracted_mm = Some(vertex_hausdorff(&s.mesh, o)));
+        .zip(maps.par_iter())
+        .for_each(|((s, o), map)| {
+            s.hausdorff_to_extracted_mm = Some(match map {
+                Some(map) => metrics::decimation_hausdorff(o, &s.mesh, map),
+                None => vertex_hausdorff(&s.mesh, o),
+            })
+        });
     timings.add("measure", t);
 }
 

@@ -147,6 +147,16 @@ impl Default for QemOptions {
     }
 }
 
+impl QemOptions {
+    /// These options with an empty `protected` list (without copying it).
+    pub(crate) fn without_protected(&self) -> QemOptions {
+        QemOptions {
+            protected: Vec::new(),
+            ..*self
+        }
+    }
+}
+
 /// Why decimation stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
 pub enum StopReason {
@@ -556,6 +566,9 @@ struct State<'a> {
     progressed: bool,
     /// Heap fills so far.
     passes_run: usize,
+    /// The vertex each removed vertex was collapsed into (`NONE` while alive): followed
+    /// to its end, it tells which output vertex stands for an input vertex.
+    merged_into: Vec<u32>,
 }
 
 enum Refusal {
@@ -876,6 +889,7 @@ impl State<'_> {
         vu.refn += gone.refn;
         let qv = self.quadric[vi];
         self.quadric[ui].add(&qv);
+        self.merged_into[vi] = u;
         self.requeue_edges(u);
         removed
     }
@@ -907,30 +921,34 @@ impl State<'_> {
 /// Returns the decimated mesh (unused vertices dropped, attributes carried) and what was
 /// done. Deterministic: the same input and options give the same output.
 pub fn decimate_qem(mesh: &Mesh, opts: &QemOptions) -> (Mesh, QemStats) {
-    let (mut out, mut stats) = decimate_collapses(mesh, opts);
-    if opts.balance && stats.collapses > 0 {
-        // Protected vertices survive bit-identical: find them in the output by position.
-        let key = |p: Vec3| [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()];
-        let protected: std::collections::HashSet<[u32; 3]> = mesh
-            .positions
-            .iter()
-            .zip(&opts.protected)
-            .filter(|(_, &p)| p)
-            .map(|(&p, _)| key(p))
-            .collect();
-        let fixed: Vec<bool> = out
-            .positions
-            .iter()
-            .map(|&p| protected.contains(&key(p)))
-            .collect();
-        stats.balance =
-            super::balance::balance_to_input(mesh, &mut out, &fixed, opts.max_normal_change_deg);
-    }
+    let (out, stats, _) = decimate_qem_mapped(mesh, opts);
     (out, stats)
 }
 
-/// The collapses of [`decimate_qem`] (region-parallel or one run), before balancing.
-fn decimate_collapses(mesh: &Mesh, opts: &QemOptions) -> (Mesh, QemStats) {
+/// [`decimate_qem`], also returning for every input vertex the output vertex it was
+/// collapsed into (itself, moved, when it survived; `u32::MAX` for an input vertex no
+/// face used). Every input vertex `v` with a face ends in a vertex `map[v]` whose faces
+/// cover the part of the input `v` was merged into, which is what
+/// [`crate::metrics::decimation_hausdorff`] uses to bound its distance queries.
+pub fn decimate_qem_mapped(mesh: &Mesh, opts: &QemOptions) -> (Mesh, QemStats, Vec<u32>) {
+    let (mut out, mut stats, map) = decimate_collapses(mesh, opts);
+    if opts.balance && stats.collapses > 0 {
+        // Protected vertices are never collapsed away: each is its own output vertex.
+        let mut fixed = vec![false; out.num_vertices()];
+        for (v, _) in opts.protected.iter().enumerate().filter(|(_, &p)| p) {
+            if let Some(&o) = map.get(v).filter(|&&o| o != NONE) {
+                fixed[o as usize] = true;
+            }
+        }
+        stats.balance =
+            super::balance::balance_to_input(mesh, &mut out, &fixed, opts.max_normal_change_deg);
+    }
+    (out, stats, map)
+}
+
+/// The collapses of [`decimate_qem`] (region-parallel or one run), before balancing, and
+/// the output vertex of every input vertex.
+fn decimate_collapses(mesh: &Mesh, opts: &QemOptions) -> (Mesh, QemStats, Vec<u32>) {
     let nf = mesh.num_faces();
     let target = super::face_target(nf, opts.reduction, opts.target_faces);
     // (A reduction too small for the region phase to do anything goes the single way.)
@@ -950,10 +968,10 @@ fn decimate_collapses(mesh: &Mesh, opts: &QemOptions) -> (Mesh, QemStats) {
         is_cut: None,
     };
     let (st, mut stats) = run(mesh, opts, target, start);
-    let out = build_output(mesh, &st);
+    let (out, ends) = build_output(mesh, &st);
     stats.faces_after = out.num_faces();
     stats.vertices_after = out.num_vertices();
-    (out, stats)
+    (out, stats, ends)
 }
 
 /// Per-vertex quadrics and merged area vectors a run starts from instead of computing
@@ -1231,6 +1249,7 @@ fn setup<'a>(
         filled: false,
         progressed: false,
         passes_run: 0,
+        merged_into: vec![NONE; nv],
     };
     (st, stats)
 }
@@ -1317,7 +1336,9 @@ impl State<'_> {
     }
 }
 
-fn build_output(mesh: &Mesh, st: &State) -> Mesh {
+/// The output mesh of a finished run (unused vertices dropped, attributes carried) and,
+/// per vertex of `mesh`, the output vertex it ended in (`NONE` for a vertex no face used).
+fn build_output(mesh: &Mesh, st: &State) -> (Mesh, Vec<u32>) {
     let nv = st.verts.len();
     let mut map = vec![u32::MAX; nv];
     let mut used = vec![false; nv];
@@ -1350,10 +1371,47 @@ fn build_output(mesh: &Mesh, st: &State) -> Mesh {
         })
         .collect();
     let (point_data, cell_data) = mesh.attributes_at(&old_of_new, &kept_faces);
-    Mesh {
+    let out = Mesh {
         positions,
         triangles,
         point_data,
         cell_data,
+    };
+    let ends = follow_merges(&st.merged_into, &map);
+    (out, ends)
+}
+
+/// For every vertex, `map` of the vertex it was finally merged into (itself when it
+/// survived): follows the `merged_into` links (`NONE` = alive) to their end, compressing
+/// the paths as it goes.
+fn follow_merges(merged_into: &[u32], map: &[u32]) -> Vec<u32> {
+    let mut root = merged_into.to_vec();
+    let mut path = Vec::new();
+    for i in 0..root.len() {
+        let mut r = i as u32;
+        while root[r as usize] != NONE {
+            path.push(r);
+            r = root[r as usize];
+        }
+        for &p in &path {
+            if p != r {
+                root[p as usize] = r;
+            }
+        }
+        path.clear();
     }
+    (0..root.len())
+        .map(|i| {
+            let r = if root[i] == NONE { i } else { root[i] as usize };
+            map[r]
+        })
+        .collect()
+}
+
+/// `second[first[v]]` for every `v` (`NONE` stays `NONE`).
+fn compose(first: &[u32], second: &[u32]) -> Vec<u32> {
+    first
+        .iter()
+        .map(|&x| if x == NONE { NONE } else { second[x as usize] })
+        .collect()
 }

@@ -13,11 +13,11 @@
 //! (consistent winding for the collapse checks) and is decimated by the same reduction
 //! ratio; a face target for the whole case is turned into that ratio.
 
-use super::qem::{decimate_qem, QemOptions, QemStats, StopReason};
-use crate::mesh::{EdgeMap, Mesh};
+use super::qem::{decimate_qem_mapped, QemOptions, QemStats, StopReason};
+use crate::mesh::Mesh;
 use glam::Vec3;
 use rayon::prelude::*;
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 
 /// What a decimation of a complex did.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
@@ -90,64 +90,57 @@ pub fn decimate_complex(
             }
         }
     }
+    // The options every patch shares (the caller's protected list is looked up, not
+    // copied into each patch).
+    let base = QemOptions {
+        reduction,
+        target_faces: None,
+        protected: Vec::new(),
+        // A patch is open wherever it meets another: its rim is outline, kept in place.
+        lock_boundary: true,
+        ..opts.without_protected()
+    };
     let results: Vec<([u16; 2], Mesh, Vec<u32>, QemStats)> = patches
         .par_iter()
         .map(|(&pair, fs)| {
-            // Compact patch mesh, faces oriented as [pair[0] inside, pair[1] outside].
-            let mut local: HashMap<u32, u32> = HashMap::with_capacity(fs.len());
-            let mut back: Vec<u32> = Vec::new();
-            let mut tris = Vec::with_capacity(fs.len());
-            for &f in fs {
-                let mut t = triangles[f];
-                if face_labels[f][0] != pair[0] {
-                    t.swap(1, 2);
-                }
-                let t = t.map(|v| {
-                    *local.entry(v).or_insert_with(|| {
-                        back.push(v);
-                        (back.len() - 1) as u32
-                    })
-                });
-                tris.push(t);
-            }
+            // Compact patch mesh (vertices in global order), faces oriented as
+            // [pair[0] inside, pair[1] outside].
+            let mut back: Vec<u32> = fs.iter().flat_map(|&f| triangles[f]).collect();
+            back.sort_unstable();
+            back.dedup();
+            let local = |v: u32| back.binary_search(&v).expect("vertex of a patch face") as u32;
+            let tris = fs
+                .iter()
+                .map(|&f| {
+                    let mut t = triangles[f];
+                    if face_labels[f][0] != pair[0] {
+                        t.swap(1, 2);
+                    }
+                    t.map(local)
+                })
+                .collect();
             let mesh = Mesh {
                 positions: back.iter().map(|&v| positions[v as usize]).collect(),
                 triangles: tris,
                 ..Default::default()
             };
-            // A patch's own boundary edges are outline too (a patch is open wherever it
-            // meets another); protect every vertex on them and on shared outlines.
-            let em = EdgeMap::new(&mesh);
-            let mut protected: Vec<bool> = back
+            let protected: Vec<bool> = back
                 .iter()
                 .map(|&v| outline[v as usize] || opts.protected.get(v as usize) == Some(&true))
                 .collect();
-            for (&(a, b), fs) in &em.edges {
-                if fs.len() != 2 {
-                    protected[a as usize] = true;
-                    protected[b as usize] = true;
+            let q = QemOptions {
+                protected,
+                ..base.clone()
+            };
+            let (out, stats, map) = decimate_qem_mapped(&mesh, &q);
+            // Protected vertices are never moved or removed: each is its own output
+            // vertex and keeps its global id.
+            let mut ids = vec![u32::MAX; out.num_vertices()];
+            for (v, _) in q.protected.iter().enumerate().filter(|(_, &p)| p) {
+                if map[v] != u32::MAX {
+                    ids[map[v] as usize] = back[v];
                 }
             }
-            let q = QemOptions {
-                reduction,
-                target_faces: None,
-                protected: protected.clone(),
-                ..opts.clone()
-            };
-            let (out, stats) = decimate_qem(&mesh, &q);
-            // Map protected (unmoved, bit-identical) vertices back to their global ids.
-            let key = |p: Vec3| [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()];
-            let fixed: HashMap<[u32; 3], u32> = back
-                .iter()
-                .zip(&protected)
-                .filter(|(_, &p)| p)
-                .map(|(&v, _)| (key(positions[v as usize]), v))
-                .collect();
-            let ids: Vec<u32> = out
-                .positions
-                .iter()
-                .map(|&p| fixed.get(&key(p)).copied().unwrap_or(u32::MAX))
-                .collect();
             (pair, out, ids, stats)
         })
         .collect();

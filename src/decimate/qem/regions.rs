@@ -51,7 +51,9 @@
 //! the smoothed phantoms cut into 2 048-face regions, within the single run's bounds; raw MC phantoms cut that small (7–10 % of the vertices on a border) come out
 //! up to 14 % worse at the worst point (docs/decimate.md).
 
-use super::{build_output, run, setup, Carry, Halt, Quadric, Start, State, NONE};
+use super::{
+    build_output, compose, follow_merges, run, setup, Carry, Halt, Quadric, Start, State, NONE,
+};
 use super::{QemOptions, QemStats};
 use crate::mesh::Mesh;
 use glam::{DVec3, Vec3};
@@ -80,6 +82,8 @@ struct RegionOut {
     faces: Vec<(u32, [u32; 3])>,
     /// Vertices those faces use: (input index, position, quadric, area vector).
     verts: Vec<(u32, DVec3, Quadric, DVec3)>,
+    /// Collapses as (removed vertex, vertex it went into), input indices.
+    merges: Vec<(u32, u32)>,
     stats: QemStats,
 }
 
@@ -159,9 +163,14 @@ impl<'a, 'f> Region<'a, 'f> {
                 (self.verts[i], v.pos, st.quadric[i], v.refn.as_dvec3())
             })
             .collect();
+        let merges = (0..self.verts.len())
+            .filter(|&i| st.merged_into[i] != NONE)
+            .map(|i| (self.verts[i], self.verts[st.merged_into[i] as usize]))
+            .collect();
         RegionOut {
             faces,
             verts,
+            merges,
             stats: self.stats,
         }
     }
@@ -186,14 +195,14 @@ pub(super) fn decimate_in_regions(
     mesh: &Mesh,
     opts: &QemOptions,
     target: usize,
-) -> (Mesh, QemStats) {
+) -> (Mesh, QemStats, Vec<u32>) {
     let nv = mesh.num_vertices();
     let nf = mesh.num_faces();
     let protected: Vec<bool> = (0..nv)
         .map(|i| opts.protected.get(i).copied().unwrap_or(false))
         .collect();
     let mut acc = QemStats::default();
-    let first = region_phase(
+    let mut first = region_phase(
         mesh,
         None,
         &protected,
@@ -206,13 +215,14 @@ pub(super) fn decimate_in_regions(
     );
     // The second phase coarsens the first one's frozen strips in parallel (its cuts
     // cross them); it resumes the cost order at the first phase's last cap.
+    let mut ends = std::mem::take(&mut first.map);
     let last = if first.mesh.num_faces() > 2 * opts.region_faces
         && first.mesh.num_faces() as f64 > SECOND_KEEP * target as f64
     {
         let carry = (&first.quadric[..], &first.refn[..]);
         let cap0 = 0.5 * first.cap;
         let (m, p) = (&first.mesh, &first.protected[..]);
-        region_phase(
+        let second = region_phase(
             m,
             Some(carry),
             p,
@@ -222,7 +232,9 @@ pub(super) fn decimate_in_regions(
             Frame::Rotated,
             cap0,
             &mut acc,
-        )
+        );
+        ends = compose(&ends, &second.map);
+        second
     } else {
         first
     };
@@ -236,14 +248,15 @@ pub(super) fn decimate_in_regions(
         is_cut: None,
     };
     let (st, mut stats) = run(&last.mesh, opts, target, start);
-    let out = build_output(&last.mesh, &st);
+    let (out, global) = build_output(&last.mesh, &st);
+    let ends = compose(&ends, &global);
     stats.faces_before = nf;
     stats.vertices_before = nv;
     stats.faces_after = out.num_faces();
     stats.vertices_after = out.num_vertices();
     stats.regions = acc.regions;
     add_counts(&mut stats, &acc);
-    (out, stats)
+    (out, stats, ends)
 }
 
 /// Adds the collapse and refusal counts of `s` to `acc` (and its largest error).
@@ -270,6 +283,8 @@ enum Frame {
 /// cost cap used.
 struct PhaseOut {
     mesh: Mesh,
+    /// Per vertex of the phase's input mesh, the stitched vertex it ended in.
+    map: Vec<u32>,
     quadric: Vec<Quadric>,
     refn: Vec<DVec3>,
     protected: Vec<bool>,
@@ -404,12 +419,20 @@ fn region_phase(
         cell_data,
     };
     let protected = old_v.iter().map(|&w| protected[w]).collect();
+    let mut merged_into = vec![NONE; nv];
+    for o in &outs {
+        for &(gone, keep) in &o.merges {
+            merged_into[gone as usize] = keep;
+        }
+    }
+    let map = follow_merges(&merged_into, &vmap);
     acc.regions += parts.len();
     for o in &outs {
         add_counts(acc, &o.stats);
     }
     PhaseOut {
         mesh: stitched,
+        map,
         quadric,
         refn,
         protected,
