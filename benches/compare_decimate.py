@@ -1,18 +1,27 @@
 #!/usr/bin/env python3
 """Peer comparison of decimators: the same surface, 90 % reduction, same run.
 
-Inputs (default: smoothed:sphere smoothed:vessel-tree phantom:blobs-256): `phantom:NAME`
-is the raw marching-cubes surface of all labels of a phantom (blobs-256: ~0.86 M
-triangles), `smoothed:NAME` the same after medsurf's default smoothing; each is written
+Inputs (default: smoothed:sphere smoothed:vessel-tree phantom:blobs-256 phantom:blobs-512):
+`phantom:NAME` is the raw marching-cubes surface of all labels of a phantom (blobs-256:
+~0.86 M triangles, blobs-512: ~3.4 M), `smoothed:NAME` the same after medsurf's default smoothing; each is written
 once by `examples/decimate_bench.rs none`.
 
 Decimators (each timed in-process, I/O excluded, median of --repeats runs):
+  medsurf-cli        `medsurf run CASE.nii.gz --decimate 0.9` (the phantom written as NIfTI;
+                     labels separate, no distance-aware protection, the input's smoothing,
+                     chord balancing off so it decimates as the library default does):
+                     the report's `decimate` + `measure` stage times (`timings_s`), i.e. what
+                     a user waits for beyond extraction, including the report's measurement
+                     of the decimated surface; its distances are to the CLI's own
+                     undecimated surface (same run without --decimate)
   medsurf-qem        medsurf::decimate::decimate_qem, default options
   medsurf-schroeder  medsurf::decimate::decimate_schroeder, default options
   vtk-quadric        vtkQuadricDecimation, TargetReduction 0.9
   vtk-pro-topo       vtkDecimatePro, TargetReduction 0.9, PreserveTopology on
   vtk-pro            vtkDecimatePro, TargetReduction 0.9, PreserveTopology off (defaults)
   fast-simpl         fast_simplification.simplify(target_reduction=0.9)
+  meshoptimizer      meshoptimizer.simplify (meshopt_simplify, C++, one thread) to 10 % of
+                     the indices with target_error 1.0 (relative: no error bound)
   pymeshlab          meshing_decimation_quadric_edge_collapse(targetperc=0.1), defaults
 
 For every output: faces, time, M input triangles/s, boundary and non-manifold edges
@@ -25,10 +34,12 @@ its throughput as a ratio to fast-simplification's, measured in the same run.
 
 Usage: /work/main/.venv/bin/python benches/compare_decimate.py
        [--inputs smoothed:sphere ...] [--repeats 3] [--skip NAME ...] [--no-build]
+       [--binary target/release/examples/decimate_bench] [--cli target/release/medsurf]
        (pip install -r benches/requirements.txt for the peers)
 """
 
 import argparse
+import json
 import re
 import statistics
 import subprocess
@@ -126,6 +137,21 @@ def fast_simpl(pts, faces):
     return p.astype(np.float64), f.astype(np.int64), time.perf_counter() - t
 
 
+def meshopt(pts, faces):
+    import meshoptimizer
+
+    idx = np.ascontiguousarray(faces.astype(np.uint32).ravel())
+    pos = np.ascontiguousarray(pts.astype(np.float32))
+    dest = np.zeros_like(idx)
+    target = 3 * (len(faces) // 10)
+    t = time.perf_counter()
+    n = meshoptimizer.simplify(dest, idx, pos, target_index_count=target, target_error=1.0)
+    secs = time.perf_counter() - t
+    f = dest[:n].reshape(-1, 3).astype(np.int64)
+    used, inv = np.unique(f, return_inverse=True)
+    return pts[used], inv.reshape(-1, 3), secs
+
+
 def pymeshlab_qem(pts, faces):
     import pymeshlab
 
@@ -149,7 +175,42 @@ def medsurf(binary, method, mesh_path, repeats, tmp):
     return pts, faces, float(m.group(1))
 
 
-def compare(binary, inp_name, a, tmp):
+CLI_SMOOTHING = {
+    # decimate_bench's `smoothed:NAME`: smooth::SmoothOptions::default() (windowed sinc,
+    # pass band 0.01, 20 terms); the CLI restores the voxel volume where the library
+    # default restores the input's, so the CLI row is measured against its own surface.
+    "smoothed": ["--smooth", "sinc", "--pass-band", "0.01", "--iterations", "20"],
+    "phantom": ["--smooth", "none"],
+}
+
+
+def medsurf_cli(cli, inp_name, repeats, tmp):
+    """The CLI row: (points, faces, median seconds, undecimated surface)."""
+    kind, name = inp_name.split(":", 1)
+    case = Path(tmp) / f"{name}.nii.gz"
+    if not case.exists():
+        subprocess.run([str(cli), "phantom", name, "-o", str(case)], check=True,
+                       capture_output=True)
+    flags = ["--multilabel", "separate", "--no-distance-aware", "--qem-balance", "false",
+             *CLI_SMOOTHING[kind]]
+    undec = Path(tmp) / "cli-undecimated.vtp"
+    subprocess.run([str(cli), "run", str(case), *flags, "-o", str(undec)], check=True,
+                   capture_output=True)
+    out = Path(tmp) / "cli-decimated.vtp"
+    rep = Path(tmp) / "cli-report.json"
+    times = []
+    for _ in range(repeats):
+        subprocess.run([str(cli), "run", str(case), *flags, "--decimate", "0.9", "-o", str(out),
+                        "--report", str(rep)], check=True, capture_output=True)
+        ts = json.loads(rep.read_text())["timings_s"]
+        times.append(ts["decimate"] + ts["measure"])
+        print(f"    cli timings_s decimate {ts['decimate']:.3f} measure {ts['measure']:.3f}",
+              flush=True)
+    pts, faces = to_numpy(read_vtp(out))
+    return pts, faces, statistics.median(times), read_vtp(undec)
+
+
+def compare(binary, cli, inp_name, a, tmp):
     src = Path(tmp) / "input.vtp"
     subprocess.run([str(binary), "none", inp_name, "1", str(src)], check=True)
     inp = read_vtp(src)
@@ -158,9 +219,11 @@ def compare(binary, inp_name, a, tmp):
     print(f"input {inp_name}: {nf} faces, {len(pts)} vertices, edges (boundary, non-manifold) "
           f"= {edge_counts(faces)}", flush=True)
     peers = [
+        ("medsurf-cli", None),
         ("medsurf-qem", None),
         ("medsurf-schroeder", None),
         ("fast-simpl", fast_simpl),
+        ("meshoptimizer", meshopt),
         ("vtk-quadric", vtk_filter(quadric)),
         ("vtk-pro-topo", vtk_filter(pro(True))),
         ("vtk-pro", vtk_filter(pro(False))),
@@ -170,8 +233,13 @@ def compare(binary, inp_name, a, tmp):
     for name, run in peers:
         if name in a.skip:
             continue
+        ref_in, ref_pts, ref_nf = inp, pts, nf
         try:
-            if run is None:
+            if name == "medsurf-cli":
+                p, f, secs, ref_in = medsurf_cli(cli, inp_name, a.repeats, tmp)
+                ref_pts, _ = to_numpy(ref_in)
+                ref_nf = ref_in.GetNumberOfPolys()
+            elif run is None:
                 p, f, secs = medsurf(binary, name.split("-")[1], src, a.repeats, tmp)
             else:
                 times = []
@@ -184,21 +252,23 @@ def compare(binary, inp_name, a, tmp):
             continue
         b, nm = edge_counts(f)
         out_pd = to_polydata(p, f)
-        d_out = max_dist(p, inp)
-        d_in = max_dist(pts, out_pd)
-        rows.append((name, len(f), secs, nf / secs / 1e6, b, nm, d_out, d_in))
+        d_out = max_dist(p, ref_in)
+        d_in = max_dist(ref_pts, out_pd)
+        rows.append((name, len(f), secs, ref_nf / secs / 1e6, b, nm, d_out, d_in))
         print(f"  {name}: done in {secs:.3f} s", flush=True)
     ref = next((r[3] for r in rows if r[0] == "fast-simpl"), None)
+    mo = next((r[3] for r in rows if r[0] == "meshoptimizer"), None)
     print()
     print(f"{inp_name}, {nf} faces, 90 %:")
     print()
-    print("| decimator | faces | time s (median) | M input tri/s | × fast-simpl | boundary edges | "
-          "non-manifold edges | max dist out→in mm | max dist in→out mm |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| decimator | faces | time s (median) | M input tri/s | × fast-simpl | × meshopt | "
+          "boundary edges | non-manifold edges | max dist out→in mm | max dist in→out mm |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         ratio = f"{r[3] / ref:.2f}" if ref else "–"
-        print(f"| {r[0]} | {r[1]} | {r[2]:.3f} | {r[3]:.2f} | {ratio} | {r[4]} | {r[5]} | "
-              f"{r[6]:.3f} | {r[7]:.3f} |")
+        ratio_mo = f"{r[3] / mo:.2f}" if mo else "–"
+        print(f"| {r[0]} | {r[1]} | {r[2]:.3f} | {r[3]:.2f} | {ratio} | {ratio_mo} | {r[4]} | "
+              f"{r[5]} | {r[6]:.3f} | {r[7]:.3f} |")
     print(flush=True)
 
 
@@ -206,22 +276,27 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument(
         "--inputs", nargs="*",
-        default=["smoothed:sphere", "smoothed:vessel-tree", "phantom:blobs-256"],
+        default=["smoothed:sphere", "smoothed:vessel-tree", "phantom:blobs-256",
+                 "phantom:blobs-512"],
     )
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--skip", nargs="*", default=[])
     ap.add_argument("--no-build", action="store_true")
     ap.add_argument("--binary", help="decimate_bench binary to use (skips the build)")
+    ap.add_argument("--cli", help="medsurf binary for the CLI row (default: beside --binary's "
+                    "examples/ folder)")
     a = ap.parse_args()
     if a.binary:
         binary = Path(a.binary)
+        cli = Path(a.cli) if a.cli else binary.parent.parent / "medsurf"
         for inp_name in a.inputs:
             with tempfile.TemporaryDirectory() as tmp:
-                compare(binary, inp_name, a, tmp)
+                compare(binary, cli, inp_name, a, tmp)
         return
     if not a.no_build:
         subprocess.run(
-            ["cargo", "build", "--release", "--example", "decimate_bench"], cwd=ROOT, check=True
+            ["cargo", "build", "--release", "--example", "decimate_bench", "--bin", "medsurf"],
+            cwd=ROOT, check=True,
         )
     meta = subprocess.run(
         ["cargo", "metadata", "--format-version", "1", "--no-deps"],
@@ -229,9 +304,10 @@ def main():
     ).stdout
     target = Path(re.search(r'"target_directory":"([^"]+)"', meta).group(1))
     binary = target / "release" / "examples" / "decimate_bench"
+    cli = Path(a.cli) if a.cli else target / "release" / "medsurf"
     for inp_name in a.inputs:
         with tempfile.TemporaryDirectory() as tmp:
-            compare(binary, inp_name, a, tmp)
+            compare(binary, cli, inp_name, a, tmp)
 
 
 if __name__ == "__main__":

@@ -8,8 +8,10 @@
 //! surface after the default smoothing (`smooth::smooth` with `SmoothOptions::default()`,
 //! no constraint), label by label. With `OUT.vtp` the result
 //! of the last run is written (used by `benches/compare_decimate.py`); method `none`
-//! just writes the input mesh there.
-use medsurf::decimate::{decimate_qem, decimate_schroeder, QemOptions, SchroederOptions};
+//! just writes the input mesh there. For QEM it also times the pipeline's measurement of
+//! the result (`metrics::decimation_hausdorff` through the collapse map, as the report's
+//! `hausdorff_to_extracted_mm`) and prints it with its share of the decimation time.
+use medsurf::decimate::{decimate_qem_mapped, decimate_schroeder, QemOptions, SchroederOptions};
 use medsurf::extract::marching_cubes::{marching_cubes, McOptions};
 use medsurf::io::vtk::{read_mesh, write_vtp, VtkWriteOptions};
 use medsurf::mesh::Mesh;
@@ -66,6 +68,7 @@ fn main() {
     }
     let mut times = Vec::new();
     let mut last = None;
+    let mut last_map = None;
     for _ in 0..runs {
         let t = Instant::now();
         let (d, faces) = match method {
@@ -86,8 +89,9 @@ fn main() {
                 } else if q != "qem" {
                     panic!("unknown decimator {q}");
                 }
-                let (d, s) = decimate_qem(&m, &o);
+                let (d, s, map) = decimate_qem_mapped(&m, &o);
                 eprintln!("{s:?}");
+                last_map = Some(map);
                 (d, s.faces_after)
             }
             "schroeder" => {
@@ -110,6 +114,15 @@ fn main() {
         last.as_ref().map_or(0, |d| d.num_faces()),
         m.num_faces() as f64 / med / 1e6
     );
+    if let (Some(d), Some(map)) = (&last, &last_map) {
+        let t = Instant::now();
+        let h = medsurf::metrics::decimation_hausdorff(&m, d, map);
+        let secs = t.elapsed().as_secs_f64();
+        println!(
+            "measure: two-sided vertex Hausdorff {h:.4} mm in {secs:.3} s = {:.1} % of the median decimation",
+            100.0 * secs / med
+        );
+    }
     if let (Some(o), Some(d)) = (out, last) {
         write_vtp(Path::new(o), &d, &VtkWriteOptions::default()).expect("write");
     }
