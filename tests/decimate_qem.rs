@@ -516,6 +516,15 @@ fn locked_patch_case(region_faces: usize) {
     assert_eq!(t1.inconsistent_edges, 0);
     assert!(d.num_faces() < cap.num_faces() / 2, "{}", d.num_faces());
     assert_eq!(boundary_loop(&d), before);
+    // No new edge between two rim vertices: another mesh sharing the rim (a neighbouring
+    // interface patch of a multi-label complex) may hold that edge already.
+    let (c0, c1) = (rim_chords(&cap), rim_chords(&d));
+    eprintln!("rim chords: {} before, {} after", c0.len(), c1.len());
+    assert!(
+        c1.is_subset(&c0),
+        "new rim chords: {:?}",
+        c1.difference(&c0)
+    );
     // Without the lock the rim is simplified but stays a single loop.
     let (d2, _) = decimate_qem(
         &cap,
@@ -528,6 +537,31 @@ fn locked_patch_case(region_faces: usize) {
     let t2 = topology(&d2);
     assert!(t2.manifold() && t2.euler == 1, "{t2:?}");
     assert!(boundary_loop(&d2).len() < before.len());
+}
+
+/// Interior edges (two faces) whose ends are both on the boundary, by end positions.
+fn rim_chords(m: &Mesh) -> std::collections::BTreeSet<[[u32; 3]; 2]> {
+    let em = medsurf::mesh::EdgeMap::new(m);
+    let mut on_rim = vec![false; m.num_vertices()];
+    for (&(a, b), fs) in &em.edges {
+        if fs.len() == 1 {
+            on_rim[a as usize] = true;
+            on_rim[b as usize] = true;
+        }
+    }
+    let key = |v: u32| {
+        let p = m.positions[v as usize];
+        [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()]
+    };
+    em.edges
+        .iter()
+        .filter(|(&(a, b), fs)| fs.len() == 2 && on_rim[a as usize] && on_rim[b as usize])
+        .map(|(&(a, b), _)| {
+            let mut e = [key(a), key(b)];
+            e.sort();
+            e
+        })
+        .collect()
 }
 
 /// Two closed MC spheres glued at one vertex (a non-manifold "bowtie" vertex) and a

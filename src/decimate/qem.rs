@@ -43,7 +43,9 @@
 //!   more than two faces, with more than two boundary edges, or whose faces form more
 //!   than one fan) are locked like protected vertices: never moved or removed, so open meshes
 //!   and meshes with non-manifold spots decimate around them and no new ones appear.
-//!   With [`QemOptions::lock_boundary`] every boundary vertex is locked too.
+//!   With [`QemOptions::lock_boundary`] every boundary vertex is locked too, and no
+//!   collapse joins two boundary vertices by a new edge (a locked rim can be shared with
+//!   another mesh, which may hold that edge already).
 //! - **Flip**: every surviving face around the edge must keep its normal within
 //!   [`QemOptions::max_normal_change_deg`] of the old one and stay non-degenerate.
 //! - **Fold**: the surviving face's normal must also stay within
@@ -106,8 +108,11 @@ pub struct QemOptions {
     /// shorter = the rest unprotected). Default empty.
     pub protected: Vec<bool>,
     /// Never move or remove boundary vertices (open meshes, e.g. shared multi-label
-    /// interfaces cut along their rim): the boundary loops come out bit-identical.
-    /// Default false (boundaries are kept by the penalty quadrics but may be simplified).
+    /// interfaces cut along their rim): the boundary loops come out bit-identical, and no
+    /// collapse creates an edge between two boundary vertices (the rim's other side may
+    /// hold that edge: a multi-label patch would otherwise give its label a non-manifold
+    /// edge). Default false (boundaries are kept by the penalty quadrics but may be
+    /// simplified).
     pub lock_boundary: bool,
     /// Maximum number of heap rebuilds after it runs dry (retrying refused edges whose
     /// neighbourhood changed). Default 3.
@@ -725,14 +730,24 @@ impl State<'_> {
             return Err(Refusal::Link); // would pinch the boundary
         }
         // Link condition: the common neighbours are exactly the opposite vertices.
+        // With a locked rim (the rim may be shared with other meshes, as the interface
+        // patches of `decimate::shared` are), a collapse into a rim vertex may not join it
+        // to another rim vertex by a new edge: that edge could already exist in the mesh
+        // on the other side of the rim, which would then hold it four times.
+        let rim_guard = self.opts.lock_boundary && vu.boundary;
         let nb_u = self.epool.get(vu.edges);
         let mut common = 0;
         for &[w, _] in self.epool.get(vv.edges) {
-            if w != u && nb_u.iter().any(|&[x, _]| x == w) {
+            if w == u {
+                continue;
+            }
+            if nb_u.iter().any(|&[x, _]| x == w) {
                 if !opp[..n_edge_faces].contains(&w) {
                     return Err(Refusal::Link);
                 }
                 common += 1;
+            } else if rim_guard && self.verts[w as usize].boundary {
+                return Err(Refusal::Link);
             }
         }
         if common != n_edge_faces {
