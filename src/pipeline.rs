@@ -1357,8 +1357,8 @@ pub fn post_process(
             ..opts.clone()
         };
         let method = smooth_method(&shared_opts);
-        post_process_shared(ex, grid, opts, method, staircase, timings);
-        hausdorff_to_originals(ex, &originals, &vec![None; originals.len()], timings);
+        let maps = post_process_shared(ex, grid, opts, method, staircase, timings);
+        hausdorff_to_originals(ex, &originals, &maps, timings);
         return;
     }
     if smoothing_on {
@@ -1593,7 +1593,8 @@ fn smooth_method(opts: &RunOptions) -> smoothing::Method {
 
 /// Smoothing and decimation of the shared multi-label surface: every shared vertex moves
 /// once for all its labels (`smooth::shared`), every interface patch is decimated once
-/// (`decimate::shared`); the label meshes are rebuilt from it.
+/// (`decimate::shared`); the label meshes are rebuilt from it. Returns, per surface when
+/// it was decimated, where each vertex of its label mesh went (for the measurement).
 fn post_process_shared(
     ex: &mut Extracted,
     grid: &crate::volume::Grid,
@@ -1601,13 +1602,13 @@ fn post_process_shared(
     method: smoothing::Method,
     staircase: bool,
     timings: &mut Timings,
-) {
+) -> Vec<Option<Vec<u32>>> {
     use crate::decimate::shared::decimate_complex;
     use smoothing::shared::{
         nontouching_distances, smooth_complex, LabelVolumes, SharedConstraint,
     };
     let Some(mut sh) = ex.shared.take() else {
-        return;
+        return vec![None; ex.surfaces.len()];
     };
     let smoothing_on = opts.smooth != SmoothChoice::None || opts.volume_correction;
     let decimating =
@@ -1656,6 +1657,8 @@ fn post_process_shared(
         }
         timings.add("smooth", t);
     }
+    let mut backs: Vec<Vec<u32>> = Vec::new();
+    let mut vertex_map: Vec<u32> = Vec::new();
     if decimating {
         let t = Instant::now();
         let protected: Vec<bool> = match opts.distance_aware {
@@ -1688,7 +1691,15 @@ fn post_process_shared(
             q.max_error_mm = e;
         }
         let before: Vec<usize> = ex.surfaces.iter().map(|s| s.mesh.num_faces()).collect();
+        // Complex vertex of every label-mesh vertex before decimation (the label meshes
+        // were built by `label_mesh` from this complex; smoothing moved, not renumbered).
+        backs = ex
+            .surfaces
+            .iter()
+            .map(|s| sh.label_mesh(s.label).1)
+            .collect();
         let (d, st) = decimate_complex(&sh.positions, &sh.triangles, &sh.face_labels, &q);
+        vertex_map = d.vertex_map;
         sh.positions = d.positions;
         sh.triangles = d.triangles;
         sh.face_labels = d.face_labels;
@@ -1721,10 +1732,20 @@ fn post_process_shared(
         }
         timings.add("decimate", t);
     }
-    for s in &mut ex.surfaces {
-        s.mesh = sh.label_mesh(s.label).0;
+    let mut maps = vec![None; ex.surfaces.len()];
+    for (i, s) in ex.surfaces.iter_mut().enumerate() {
+        let (mesh, after) = sh.label_mesh(s.label);
+        s.mesh = mesh;
+        if let Some(before) = backs.get(i) {
+            maps[i] = Some(crate::decimate::shared::label_vertex_map(
+                before,
+                &vertex_map,
+                &after,
+            ));
+        }
     }
     ex.shared = Some(sh);
+    maps
 }
 
 #[cfg(test)]

@@ -46,6 +46,30 @@ pub struct DecimatedComplex {
     pub triangles: Vec<[u32; 3]>,
     /// `[inside, outside]` per face (the input's rule kept: the larger label inside).
     pub face_labels: Vec<[u16; 2]>,
+    /// Per input vertex, the output vertex it was collapsed into (`u32::MAX` for an input
+    /// vertex no face used), as [`super::qem::decimate_qem_mapped`] gives per patch.
+    pub vertex_map: Vec<u32>,
+}
+
+/// Where every vertex of a label mesh of the complex ended after decimation: `before[i]`
+/// is the complex vertex of label-mesh vertex `i` before (as
+/// [`crate::shared_surface::SharedSurface::label_mesh`] returns), `after` the same for the
+/// label mesh rebuilt from the decimated complex, `vertex_map` the complex's map. The
+/// result maps label-mesh vertices before to label-mesh vertices after (`u32::MAX` where
+/// unknown), for [`crate::metrics::decimation_hausdorff`].
+pub fn label_vertex_map(before: &[u32], vertex_map: &[u32], after: &[u32]) -> Vec<u32> {
+    let n = after.iter().map(|&c| c as usize + 1).max().unwrap_or(0);
+    let mut inv = vec![u32::MAX; n];
+    for (i, &c) in after.iter().enumerate() {
+        inv[c as usize] = i as u32;
+    }
+    before
+        .iter()
+        .map(|&c| {
+            let o = vertex_map.get(c as usize).copied().unwrap_or(u32::MAX);
+            inv.get(o as usize).copied().unwrap_or(u32::MAX)
+        })
+        .collect()
 }
 
 /// Decimates the complex by `opts.reduction` per patch (or the ratio that reaches
@@ -100,7 +124,8 @@ pub fn decimate_complex(
         lock_boundary: true,
         ..opts.without_protected()
     };
-    let results: Vec<([u16; 2], Mesh, Vec<u32>, QemStats)> = patches
+    type PatchOut = ([u16; 2], Mesh, Vec<u32>, QemStats, Vec<u32>, Vec<u32>);
+    let results: Vec<PatchOut> = patches
         .par_iter()
         .map(|(&pair, fs)| {
             // Compact patch mesh (vertices in global order), faces oriented as
@@ -141,7 +166,7 @@ pub fn decimate_complex(
                     ids[map[v] as usize] = back[v];
                 }
             }
-            (pair, out, ids, stats)
+            (pair, out, ids, stats, back, map)
         })
         .collect();
 
@@ -156,7 +181,9 @@ pub fn decimate_complex(
         outline_vertices: outline.iter().filter(|&&o| o).count(),
         ..Default::default()
     };
-    for (pair, mesh, ids, st) in results {
+    // Where each input vertex went, before the final compaction.
+    let mut went = vec![u32::MAX; positions.len()];
+    for (pair, mesh, ids, st, back, map) in results {
         let local: Vec<u32> = mesh
             .positions
             .iter()
@@ -174,6 +201,11 @@ pub fn decimate_complex(
                 }
             })
             .collect();
+        for (&v, &o) in back.iter().zip(&map) {
+            if o != u32::MAX {
+                went[v as usize] = local[o as usize];
+            }
+        }
         for t in &mesh.triangles {
             out_tris.push(t.map(|v| local[v as usize]));
             out_labels.push(pair);
@@ -202,12 +234,17 @@ pub fn decimate_complex(
     for t in &mut out_tris {
         *t = t.map(|v| remap[v as usize]);
     }
+    let vertex_map = went
+        .into_iter()
+        .map(|o| if o == u32::MAX { o } else { remap[o as usize] })
+        .collect();
     stats.faces_after = out_tris.len();
     (
         DecimatedComplex {
             positions: positions_c,
             triangles: out_tris,
             face_labels: out_labels,
+            vertex_map,
         },
         stats,
     )
