@@ -3,7 +3,8 @@
 
 Inputs (default: smoothed:sphere smoothed:vessel-tree phantom:blobs-256 phantom:blobs-512):
 `phantom:NAME` is the raw marching-cubes surface of all labels of a phantom (blobs-256:
-~0.86 M triangles, blobs-512: ~3.4 M), `smoothed:NAME` the same after medsurf's default smoothing; each is written
+~0.86 M triangles, blobs-512: ~2.89 M), `smoothed:NAME` the same after medsurf's default
+smoothing; each is written
 once by `examples/decimate_bench.rs none`.
 
 Decimators (each timed in-process, I/O excluded, median of --repeats runs):
