@@ -14,9 +14,10 @@ use super::options::{Decimator, RunOptions};
 use super::Timings;
 use crate::decimate::balance::BalanceStats;
 use crate::decimate::{
-    decimate_qem, decimate_schroeder, DecimationStats, QemOptions, SchroederOptions,
+    decimate_qem_mapped, decimate_schroeder, DecimationStats, QemOptions, SchroederOptions,
 };
 use crate::error::{Error, Result};
+use crate::mesh::Mesh;
 use crate::metrics;
 use crate::shared_surface::SharedSurface;
 use rayon::prelude::*;
@@ -84,43 +85,39 @@ pub(super) fn check_shared_decimator(ex: &Extracted, opts: &RunOptions) -> Resul
 }
 
 /// Per label: the vertices within the distance-aware margin of another label's surface
-/// (none when the constraint is off or there is one label).
+/// (none when the constraint is off or there is one label); one index per label and
+/// margin-bounded queries (`metrics::within_margin_of_others`).
 fn protected_vertices(ex: &Extracted, opts: &RunOptions) -> Vec<Vec<bool>> {
-    let multi = ex.surfaces.len() > 1;
-    (0..ex.surfaces.len())
-        .map(|i| match (opts.distance_aware, multi) {
-            (Some(margin), true) => {
-                let others: Vec<metrics::TriangleIndex> = ex
-                    .surfaces
-                    .iter()
-                    .enumerate()
-                    .filter(|(j, _)| *j != i)
-                    .map(|(_, s)| metrics::TriangleIndex::new(&s.mesh))
-                    .collect();
-                ex.surfaces[i]
-                    .mesh
-                    .positions
-                    .par_iter()
-                    .map(|p| others.iter().any(|o| o.distance(p.as_dvec3()) <= margin))
-                    .collect()
-            }
-            _ => Vec::new(),
-        })
-        .collect()
+    match (opts.distance_aware, ex.surfaces.len() > 1) {
+        (Some(margin), true) => {
+            let meshes: Vec<&Mesh> = ex.surfaces.iter().map(|s| &s.mesh).collect();
+            metrics::within_margin_of_others(&meshes, margin)
+        }
+        _ => vec![Vec::new(); ex.surfaces.len()],
+    }
 }
 
-/// Decimates every surface of `ex` on its own (in parallel), in place.
-pub(super) fn decimate_surfaces(ex: &mut Extracted, opts: &RunOptions, timings: &mut Timings) {
+/// Decimates every surface of `ex` on its own (in parallel), in place. Returns, per
+/// surface, where decimation put every vertex of its input (QEM only; `None` for
+/// Schroeder), for the measurement (`metrics::decimation_hausdorff`).
+pub(super) fn decimate_surfaces(
+    ex: &mut Extracted,
+    opts: &RunOptions,
+    timings: &mut Timings,
+) -> Vec<Option<Vec<u32>>> {
     let t = Instant::now();
     let protected = protected_vertices(ex, opts);
+    let mut maps: Vec<Option<Vec<u32>>> = vec![None; ex.surfaces.len()];
     ex.surfaces
         .par_iter_mut()
         .zip(protected)
-        .for_each(|(s, protected)| {
+        .zip(&mut maps)
+        .for_each(|((s, protected), merged)| {
             let (m, stats) = match opts.decimator {
                 Decimator::Qem => {
                     let q = qem_options(opts, protected, opts.target_faces);
-                    let (m, st) = decimate_qem(&s.mesh, &q);
+                    let (m, st, map) = decimate_qem_mapped(&s.mesh, &q);
+                    *merged = Some(map);
                     (m, DecimationStats::Qem(st))
                 }
                 Decimator::Schroeder => {
@@ -133,17 +130,34 @@ pub(super) fn decimate_surfaces(ex: &mut Extracted, opts: &RunOptions, timings: 
             s.decimation = Some(stats);
         });
     timings.add("decimate", t);
+    maps
+}
+
+/// Where the shared route's decimation put every vertex of the label meshes, for the
+/// measurement: per surface, the complex vertex of each label-mesh vertex before
+/// decimation, and the complex's own collapse map.
+pub(super) struct SharedVertexMap {
+    before: Vec<Vec<u32>>,
+    vertex_map: Vec<u32>,
+}
+
+impl SharedVertexMap {
+    /// Surface `i`'s map from its label mesh before decimation to the rebuilt one, whose
+    /// vertices are the complex vertices `after` (as `SharedSurface::label_mesh` gives).
+    pub(super) fn label_map(&self, i: usize, after: &[u32]) -> Vec<u32> {
+        crate::decimate::shared::label_vertex_map(&self.before[i], &self.vertex_map, after)
+    }
 }
 
 /// Decimates the shared surface `sh` once per interface patch (QEM, junction lines
 /// fixed), recording each label's statistics. A per-label `target_faces` becomes one
-/// target for the whole surface.
+/// target for the whole surface. Returns where every label-mesh vertex went.
 pub(super) fn decimate_shared(
     sh: &mut SharedSurface,
     ex: &mut Extracted,
     opts: &RunOptions,
     timings: &mut Timings,
-) {
+) -> SharedVertexMap {
     use crate::decimate::shared::decimate_complex;
     use crate::smooth::shared::nontouching_distances;
     let t = Instant::now();
@@ -163,7 +177,15 @@ pub(super) fn decimate_shared(
     });
     let q = qem_options(opts, protected, target_faces);
     let before: Vec<usize> = ex.surfaces.iter().map(|s| s.mesh.num_faces()).collect();
+    // Complex vertex of every label-mesh vertex before decimation (the label meshes were
+    // built by `label_mesh` from this complex; smoothing moved, not renumbered).
+    let backs: Vec<Vec<u32>> = ex
+        .surfaces
+        .iter()
+        .map(|s| sh.label_mesh(s.label).1)
+        .collect();
     let (d, st) = decimate_complex(&sh.positions, &sh.triangles, &sh.face_labels, &q);
+    let vertex_map = d.vertex_map;
     sh.positions = d.positions;
     sh.triangles = d.triangles;
     sh.face_labels = d.face_labels;
@@ -195,4 +217,8 @@ pub(super) fn decimate_shared(
         }));
     }
     timings.add("decimate", t);
+    SharedVertexMap {
+        before: backs,
+        vertex_map,
+    }
 }
