@@ -9,8 +9,10 @@ use crate::union_find::UnionFind;
 use glam::DVec3;
 use rayon::prelude::*;
 
+mod decimation_hausdorff;
 mod truth;
 mod vertex_hausdorff;
+pub use decimation_hausdorff::decimation_hausdorff;
 pub use truth::truth_distances;
 pub use vertex_hausdorff::vertex_hausdorff;
 
@@ -792,6 +794,68 @@ pub fn min_distance_between(a: &Mesh, b: &Mesh) -> f64 {
             .reduce(|| f64::INFINITY, f64::min)
     };
     u.min(edge_min(a, &ib)).min(edge_min(b, &ia))
+}
+
+/// For every vertex of every mesh: is it within `margin` (mm, inclusive) of another of
+/// the meshes? Exact (point-to-triangle). One [`TriangleIndex`] per mesh, built once; a
+/// vertex only queries the meshes whose bounding box comes within `margin` of it, each
+/// with a query bounded by `margin`, so the cost grows with the vertices near other
+/// meshes, not with the number of mesh pairs.
+pub fn within_margin_of_others(meshes: &[&Mesh], margin: f64) -> Vec<Vec<bool>> {
+    let boxes: Vec<(DVec3, DVec3)> = meshes
+        .iter()
+        .map(|m| {
+            m.positions.iter().fold(
+                (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
+                |(lo, hi), p| (lo.min(p.as_dvec3()), hi.max(p.as_dvec3())),
+            )
+        })
+        .collect();
+    let near_box = |p: DVec3, (lo, hi): (DVec3, DVec3)| {
+        let d = (lo - p).max(p - hi).max(DVec3::ZERO);
+        d.length() <= margin
+    };
+    // Index only the meshes some other mesh's box comes near.
+    let needed: Vec<bool> = (0..meshes.len())
+        .map(|j| {
+            (0..meshes.len()).any(|i| {
+                i != j && {
+                    let (a, b) = (boxes[i], boxes[j]);
+                    let gap = (a.0 - b.1).max(b.0 - a.1).max(DVec3::ZERO);
+                    gap.length() <= margin
+                }
+            })
+        })
+        .collect();
+    let index: Vec<Option<TriangleIndex>> = meshes
+        .par_iter()
+        .zip(&needed)
+        .map(|(m, &n)| n.then(|| TriangleIndex::new(m)))
+        .collect();
+    // A hair above the margin, so a distance equal to it is found.
+    let reach = margin * (1.0 + 1e-12) + 1e-12;
+    (0..meshes.len())
+        .map(|i| {
+            let others: Vec<usize> = (0..meshes.len())
+                .filter(|&j| j != i && index[j].is_some())
+                .collect();
+            meshes[i]
+                .positions
+                .par_iter()
+                .with_min_len(1024)
+                .map(|p| {
+                    let p = p.as_dvec3();
+                    others.iter().any(|&j| {
+                        near_box(p, boxes[j])
+                            && index[j]
+                                .as_ref()
+                                .and_then(|x| x.nearest_within(p, reach))
+                                .is_some_and(|n| n.distance <= margin)
+                    })
+                })
+                .collect()
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -35,7 +35,7 @@ pub fn vertex_hausdorff(a: &Mesh, b: &Mesh) -> f64 {
 
 /// Vertex → incident faces of `m` as CSR: the faces of vertex `i` are
 /// `faces[start[i]..start[i + 1]]`.
-fn vertex_faces(m: &Mesh) -> (Vec<u32>, Vec<u32>) {
+pub(super) fn vertex_faces(m: &Mesh) -> (Vec<u32>, Vec<u32>) {
     let n = m.positions.len();
     let mut start = vec![0u32; n + 1];
     for t in &m.triangles {

@@ -156,15 +156,19 @@ pub fn post_process(
         smooth_stage::warn_uneven_staircase(ex, grid, opts);
     }
     let originals: Vec<Mesh> = ex.surfaces.iter().map(|s| s.mesh.clone()).collect();
+    // Where decimation put every extracted vertex (QEM only), for the measurement.
+    let mut maps: Vec<Option<Vec<u32>>> = vec![None; ex.surfaces.len()];
     if let Some(mut sh) = ex.shared.take() {
         if smoothing {
             smooth_stage::smooth_shared(&mut sh, ex, grid, opts, timings);
         }
-        if decimating {
-            decimate_stage::decimate_shared(&mut sh, ex, opts, timings);
-        }
-        for s in &mut ex.surfaces {
-            s.mesh = sh.label_mesh(s.label).0;
+        let moved = decimating.then(|| decimate_stage::decimate_shared(&mut sh, ex, opts, timings));
+        for (i, s) in ex.surfaces.iter_mut().enumerate() {
+            let (mesh, after) = sh.label_mesh(s.label);
+            s.mesh = mesh;
+            if let Some(m) = &moved {
+                maps[i] = Some(m.label_map(i, &after));
+            }
         }
         ex.shared = Some(sh);
     } else {
@@ -172,21 +176,32 @@ pub fn post_process(
             smooth_stage::smooth_surfaces(ex, grid, opts, timings);
         }
         if decimating {
-            decimate_stage::decimate_surfaces(ex, opts, timings);
+            maps = decimate_stage::decimate_surfaces(ex, opts, timings);
         }
     }
-    hausdorff_to_originals(ex, &originals, timings);
+    hausdorff_to_originals(ex, &originals, &maps, timings);
     Ok(())
 }
 
-/// `hausdorff_to_extracted_mm` of every surface against its extracted original.
-fn hausdorff_to_originals(ex: &mut Extracted, originals: &[Mesh], timings: &mut Timings) {
+/// `hausdorff_to_extracted_mm` of every surface against its extracted original; where a
+/// decimation map is given (QEM), through it (`metrics::decimation_hausdorff`: the same
+/// vertex-sampled value, found with bounded queries).
+fn hausdorff_to_originals(
+    ex: &mut Extracted,
+    originals: &[Mesh],
+    maps: &[Option<Vec<u32>>],
+    timings: &mut Timings,
+) {
     let t = Instant::now();
     ex.surfaces
         .par_iter_mut()
         .zip(originals.par_iter())
-        .for_each(|(s, o)| {
-            s.hausdorff_to_extracted_mm = Some(metrics::vertex_hausdorff(&s.mesh, o))
+        .zip(maps.par_iter())
+        .for_each(|((s, o), map)| {
+            s.hausdorff_to_extracted_mm = Some(match map {
+                Some(map) => metrics::decimation_hausdorff(o, &s.mesh, map),
+                None => metrics::vertex_hausdorff(&s.mesh, o),
+            })
         });
     timings.add("measure", t);
 }
