@@ -269,14 +269,24 @@ fn anisotropic(mut ph: Phantom) -> Phantom {
 
 fn main() {
     let out_dir = std::env::args().nth(1);
-    let cases = [
-        ("vessel-tree", phantom::load("vessel-tree").unwrap()),
-        ("y", phantom::load("vessel-y").unwrap()),
+    let mut cases = vec![
         (
-            "vessel-tree-aniso",
+            "vessel-tree".to_string(),
+            phantom::load("vessel-tree").unwrap(),
+        ),
+        ("y".to_string(), phantom::load("vessel-y").unwrap()),
+        (
+            "vessel-tree-aniso".to_string(),
             anisotropic(phantom::load("vessel-tree").unwrap()),
         ),
     ];
+    // `PHANTOMS=a,b`: these phantoms instead (built-in names or .toml paths).
+    if let Ok(list) = std::env::var("PHANTOMS") {
+        cases = list
+            .split(',')
+            .map(|n| (n.to_string(), phantom::load(n).unwrap()))
+            .collect();
+    }
     for (name, ph) in cases {
         let mask = ph.voxelise().mask_of(1);
         let surf = vessels_smoothed(&marching_cubes(&mask, &McOptions::default()));

@@ -16,6 +16,7 @@
 //! | `two-spheres` | labels 1 and 2 whose surfaces are exactly 2 mm apart: multi-label, gaps |
 //! | `three-labels` | three boxes sharing faces: touching labels, sharp edges |
 //! | `vessel-tree` | a capsule union (a Y plus a second bifurcation, radii 1.5–4 mm, 0.5 mm voxels): thin tubular structures, union truth |
+//! | `vessel-thin`, `vessel-ring`, `vessel-kissing`, `vessel-noisy` | vessels as segmentations give them (issue 20): thin branches on an oblique 0.45 mm grid, a ring with inflows and outflows (genus 1), two tubes touching over 10 mm, a tree with 5 % of its boundary voxels flipped |
 //! | `blobs-256`, `blobs-512` | a few hundred random spheres/ellipsoids in 256³ / 512³ label volumes: benchmarks |
 //! | `islands` | a main body plus detached spheres and edge-/corner-touching blocks: connected-component filtering (6/18/26) |
 //!
@@ -90,6 +91,22 @@ const BUILTIN: &[(&str, &str)] = &[
         "vessel-cross",
         include_str!("../../phantoms/vessel-cross.toml"),
     ),
+    (
+        "vessel-thin",
+        include_str!("../../phantoms/vessel-thin.toml"),
+    ),
+    (
+        "vessel-ring",
+        include_str!("../../phantoms/vessel-ring.toml"),
+    ),
+    (
+        "vessel-kissing",
+        include_str!("../../phantoms/vessel-kissing.toml"),
+    ),
+    (
+        "vessel-noisy",
+        include_str!("../../phantoms/vessel-noisy.toml"),
+    ),
     ("blobs-256", include_str!("../../phantoms/blobs-256.toml")),
     ("blobs-512", include_str!("../../phantoms/blobs-512.toml")),
     ("islands", include_str!("../../phantoms/islands.toml")),
@@ -119,6 +136,19 @@ pub struct IntensityParams {
     pub supersample: usize,
 }
 
+/// Label noise applied by [`Phantom::voxelise`] (the `[mask_noise]` table of a
+/// definition): a corrupted segmentation of the same truth, as a noisy threshold or a
+/// hand-drawn mask gives.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MaskNoise {
+    /// Probability that a boundary voxel (one with a 6-neighbour of another label, in
+    /// the clean map) takes the label of one of those neighbours, chosen at random: for
+    /// a binary mask, a surface voxel flipped in or out (single-voxel bumps and dents).
+    pub flip: f64,
+    /// Seed; the decision for a voxel depends only on the seed and its index.
+    pub seed: u64,
+}
+
 /// A phantom: a grid and labelled shapes with analytic truth (see the module docs).
 #[derive(Debug, Clone)]
 pub struct Phantom {
@@ -134,6 +164,9 @@ pub struct Phantom {
     pub table: Vec<LabelInfo>,
     /// The shapes in painting order, with their labels.
     pub shapes: Vec<(u16, Shape)>,
+    /// Label noise on the voxelised map (`None`: the clean painting). The truth (SDF,
+    /// volume, surface samples) stays that of the shapes.
+    pub mask_noise: Option<MaskNoise>,
     by_label: BTreeMap<u16, Vec<usize>>,
 }
 
@@ -192,6 +225,10 @@ pub fn from_toml(text: &str, source: &str) -> Result<Phantom> {
         },
         table: p.table,
         shapes: p.shapes,
+        mask_noise: p.mask_noise.map(|n| MaskNoise {
+            flip: n.flip,
+            seed: n.seed,
+        }),
         by_label,
     })
 }
@@ -516,6 +553,9 @@ impl Phantom {
                     }
                 }
             });
+        if let Some(noise) = self.mask_noise {
+            data = flip_boundary_voxels(&data, g.dims, noise);
+        }
         let used = self.labels();
         let table = self
             .table
@@ -629,6 +669,47 @@ impl Phantom {
             });
         Volume::from_fortran_vec(g, data)
     }
+}
+
+/// [`MaskNoise`] on a painted map (x fastest): every voxel whose label differs from one
+/// of its 6-neighbours' in `data` takes, with probability `flip`, the label of one of
+/// those neighbours (uniformly chosen); decisions are made on the clean map, so flips do
+/// not cascade. Deterministic per (seed, voxel index).
+fn flip_boundary_voxels(data: &[u16], dims: [usize; 3], noise: MaskNoise) -> Vec<u16> {
+    let [nx, ny, nz] = dims;
+    let mut out = data.to_vec();
+    for k in 0..nz {
+        for j in 0..ny {
+            for i in 0..nx {
+                let idx = i + nx * (j + ny * k);
+                let here = data[idx];
+                let mut other = [0u16; 6];
+                let mut n = 0;
+                let mut look = |ok: bool, at: usize| {
+                    if ok && data[at] != here {
+                        other[n] = data[at];
+                        n += 1;
+                    }
+                };
+                look(i > 0, idx.wrapping_sub(1));
+                look(i + 1 < nx, idx + 1);
+                look(j > 0, idx.wrapping_sub(nx));
+                look(j + 1 < ny, idx + nx);
+                look(k > 0, idx.wrapping_sub(nx * ny));
+                look(k + 1 < nz, idx + nx * ny);
+                if n == 0 {
+                    continue;
+                }
+                let mut r =
+                    spec::SplitMix(noise.seed ^ (idx as u64).wrapping_mul(0x9E6C_63D0_676A_9A99));
+                r.next_u64();
+                if r.unit() < noise.flip {
+                    out[idx] = other[(r.next_u64() % n as u64) as usize];
+                }
+            }
+        }
+    }
+    out
 }
 
 /// Standard normal deviate depending only on `(seed, index)` (Box–Muller on SplitMix64).

@@ -69,6 +69,16 @@ impl Default for IntensitySpec {
     }
 }
 
+/// `[mask_noise]`: label noise on the voxelised map (see `Phantom::mask_noise`).
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct MaskNoiseSpec {
+    /// Probability that a boundary voxel takes a differing 6-neighbour's label.
+    pub flip: f64,
+    #[serde(default)]
+    pub seed: u64,
+}
+
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub(crate) struct RegionSpec {
@@ -138,6 +148,7 @@ pub(crate) struct PhantomSpec {
     #[serde(default)]
     pub labels: Vec<LabelSpec>,
     pub intensity: Option<IntensitySpec>,
+    pub mask_noise: Option<MaskNoiseSpec>,
     pub shapes: Vec<ShapeSpec>,
 }
 
@@ -148,6 +159,7 @@ pub(crate) struct Parsed {
     pub grid: Grid,
     pub table: Vec<LabelInfo>,
     pub intensity: IntensitySpec,
+    pub mask_noise: Option<MaskNoiseSpec>,
     pub shapes: Vec<(u16, Shape)>,
 }
 
@@ -530,12 +542,21 @@ pub(crate) fn parse(text: &str, source: &str) -> Result<Parsed> {
             "intensity: need 1 ≤ supersample ≤ 16 and noise_sigma ≥ 0".into(),
         ));
     }
+    if let Some(n) = spec.mask_noise {
+        if !(0.0..=1.0).contains(&n.flip) {
+            return Err(err(format!(
+                "mask_noise.flip must be a probability in [0, 1], got {}",
+                n.flip
+            )));
+        }
+    }
     Ok(Parsed {
         name: spec.name,
         description: spec.description,
         grid,
         table,
         intensity,
+        mask_noise: spec.mask_noise,
         shapes,
     })
 }

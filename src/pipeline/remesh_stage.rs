@@ -63,6 +63,11 @@ pub struct RemeshReport {
     /// Two-sided Hausdorff distance of the remeshed surface (fan-triangulated) to the
     /// analytic truth, mm (phantom input with truth measurement only).
     pub hausdorff_to_truth_mm: Option<f64>,
+    /// Mean distance of the remeshed surface's sample points to the analytic truth, mm
+    /// (phantom input with truth measurement only).
+    pub mesh_to_truth_mean_mm: Option<f64>,
+    /// Mean distance of the truth's surface samples to the remeshed surface, mm.
+    pub truth_to_mesh_mean_mm: Option<f64>,
 }
 
 impl From<&TubeMeshReport> for RemeshReport {
@@ -81,6 +86,8 @@ impl From<&TubeMeshReport> for RemeshReport {
             junction_fallbacks: r.junction_fallbacks.clone(),
             component_fallbacks: r.component_fallbacks.clone(),
             hausdorff_to_truth_mm: None,
+            mesh_to_truth_mean_mm: None,
+            truth_to_mesh_mean_mm: None,
         }
     }
 }
@@ -134,6 +141,8 @@ pub fn remesh_surfaces(
                 if p.labels().contains(&s.label) {
                     let (m2t, t2m) = super::truth_distances(p, s.label, &triangulate(&pm));
                     rep.hausdorff_to_truth_mm = Some(m2t.max.max(t2m.max));
+                    rep.mesh_to_truth_mean_mm = Some(m2t.mean);
+                    rep.truth_to_mesh_mean_mm = Some(t2m.mean);
                 }
             }
             (pm, rep)

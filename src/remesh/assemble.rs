@@ -47,7 +47,9 @@
 //! [`relax_tangential`]: super::relax::relax_tangential
 //! [`place_on_reference`]: super::snap::place_on_reference
 
-use super::centreline::{centreline_graph, CentrelineGraph, CentrelineOptions, NodeKind};
+use super::centreline::{
+    centreline_graph, short_cycle_branches, CentrelineGraph, CentrelineOptions, NodeKind,
+};
 use super::decompose::{decompose, Decomposition};
 use super::distance_transform::distance_to_background;
 use super::hull_layout::hull_layout;
@@ -55,7 +57,7 @@ use super::pants_layout::pants_layout;
 use super::relax::{relax_tangential, RelaxOptions};
 use super::skeleton::{prune_spurs, skeletonize, PruneOptions};
 use super::snap::{place_on_reference, MaskSurface, SnapOptions};
-use super::tubes::{target_edge, tube_rings, TubeOptions};
+use super::tubes::{median_radius, target_edge, tube_rings, TubeOptions};
 use crate::components::{label_components, Connectivity};
 use crate::mesh::{Attribute, Mesh};
 use crate::metrics::{self, closest_point_on_triangle, TriangleIndex};
@@ -105,6 +107,8 @@ pub struct TubeMeshReport {
     pub junction_fallbacks: Vec<String>,
     /// Components of a multi-component surface that kept their triangles, with why.
     pub component_fallbacks: Vec<String>,
+    /// Short skeleton cycles (noise handles) removed before meshing.
+    pub handles_removed: usize,
 }
 
 impl TubeMeshReport {
@@ -130,6 +134,37 @@ pub struct Parts {
     /// Junctions meshed with triangles from the smoothed patch instead of the quad layout,
     /// with why.
     pub junction_fallbacks: Vec<String>,
+    /// Short skeleton cycles (noise handles) cut before meshing.
+    pub handles_removed: usize,
+}
+
+/// Why [`assemble`] refused, and the junction the failure is next to when it is located
+/// (the nearest junction node to the faces that folded, or the junction whose patch could
+/// not be joined): the caller can mesh that junction alone with triangles and retry.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AssembleFailure {
+    /// What went wrong.
+    pub reason: String,
+    /// Junction index (into `Decomposition::junction_nodes`) it is blamed on.
+    pub junction: Option<usize>,
+}
+
+impl std::fmt::Display for AssembleFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.junction {
+            Some(j) => write!(f, "{} (at junction {j})", self.reason),
+            None => f.write_str(&self.reason),
+        }
+    }
+}
+
+impl From<String> for AssembleFailure {
+    fn from(reason: String) -> Self {
+        AssembleFailure {
+            reason,
+            junction: None,
+        }
+    }
 }
 
 /// The full chain for one binary mask and its smoothed surface: skeleton, pruning,
@@ -205,6 +240,7 @@ pub fn remesh_tubes(
         rep.tubes += r.tubes;
         rep.junctions += r.junctions;
         rep.caps += r.caps;
+        rep.handles_removed += r.handles_removed;
         rep.junction_fallbacks.extend(
             r.junction_fallbacks
                 .iter()
@@ -276,7 +312,26 @@ fn remesh_component(
     let dist = distance_to_background(mask);
     let mut skel = skeletonize(mask);
     prune_spurs(&mut skel, &dist, &opts.prune);
-    let graph = centreline_graph(&skel, &dist, &opts.centreline);
+    let mut graph = centreline_graph(&skel, &dist, &opts.centreline);
+    // Noise handles: short cycles are cut out of the skeleton (their branch voxels) and the
+    // graph rebuilt, so a bump bridging a dent does not become a tiny loop of tubes.
+    let mut handles_removed = 0;
+    for _ in 0..4 {
+        let short = short_cycle_branches(&graph, opts.centreline.short_loop_factor);
+        let cut: Vec<&[usize; 3]> = short
+            .iter()
+            .flat_map(|&b| graph.branches[b].voxels.iter())
+            .collect();
+        if cut.is_empty() {
+            break;
+        }
+        for &[i, j, k] in cut {
+            skel.data[[i, j, k]] = 0;
+        }
+        handles_removed += short.len();
+        prune_spurs(&mut skel, &dist, &opts.prune);
+        graph = centreline_graph(&skel, &dist, &opts.centreline);
+    }
     let dec = decompose(surface, &graph, &opts.tubes.decompose);
     let reference = (opts.snap.sigma_mm > 0.0).then(|| {
         let tube = MaskSurface::new(mask, opts.snap.sigma_mm);
@@ -288,7 +343,7 @@ fn remesh_component(
     let snap = reference
         .as_ref()
         .map(|(t, j)| ([t, j.as_ref().unwrap_or(t)], &opts.snap));
-    let run = |layouts: bool| {
+    let run = |layouts: &[bool]| {
         assemble(
             surface,
             &dec,
@@ -299,20 +354,44 @@ fn remesh_component(
             layouts,
         )
     };
-    // A junction layout that folds sends the whole component to triangles; before
-    // that, the junctions get the triangle patch instead (if that was not what failed).
-    let (pm, parts, fallback) = match run(true) {
-        Ok((pm, parts)) => (pm, parts, None),
-        Err(reason) => match run(false) {
-            Ok((pm, mut parts)) if parts.junctions > 0 => {
-                for f in &mut parts.junction_fallbacks {
-                    *f = format!("{f} (the quad layouts gave: {reason})");
+    // A failure near a junction with the quad layout (a fold the relaxation does not
+    // undo) turns that junction alone into a triangle patch, and the assembly is run
+    // again; the component keeps its triangles only when no junction is left to blame.
+    let nj = dec.junction_nodes.len();
+    let mut layouts = vec![true; nj];
+    let mut blamed: Vec<String> = Vec::new();
+    let (pm, mut parts, fallback) = loop {
+        match run(&layouts) {
+            Ok((pm, parts)) => break (pm, parts, None),
+            Err(f) => match f.junction.filter(|&j| layouts[j]) {
+                Some(j) => {
+                    layouts[j] = false;
+                    blamed.push(format!("junction {j}: the quad layout gave: {}", f.reason));
                 }
-                (pm, parts, None)
-            }
-            _ => (triangles_as_poly(surface), Parts::default(), Some(reason)),
-        },
+                None => match layouts.iter().position(|&l| l) {
+                    // Not located: every junction's layout is suspect (as before).
+                    Some(_) if f.junction.is_none() && blamed.is_empty() => {
+                        blamed.push(format!(
+                            "all junctions: the quad layouts gave: {}",
+                            f.reason
+                        ));
+                        layouts.iter_mut().for_each(|l| *l = false);
+                    }
+                    _ => {
+                        break (triangles_as_poly(surface), Parts::default(), Some(f.reason));
+                    }
+                },
+            },
+        }
     };
+    if fallback.is_none() {
+        for b in &blamed {
+            parts.junction_fallbacks.push(b.clone());
+        }
+    }
+    if handles_removed > 0 {
+        parts.handles_removed = handles_removed;
+    }
     let topo = metrics::topology(&triangulate(&pm));
     let report = TubeMeshReport {
         faces: pm.num_faces(),
@@ -327,6 +406,7 @@ fn remesh_component(
         caps: parts.caps,
         junction_fallbacks: parts.junction_fallbacks.clone(),
         component_fallbacks: Vec::new(),
+        handles_removed: parts.handles_removed,
         fallback,
     };
     (pm, report)
@@ -698,9 +778,10 @@ fn boundary_loops(tris: &[[u32; 3]]) -> Result<Vec<Vec<u32>>, String> {
 }
 
 /// Tubes, junctions and caps joined into one closed mesh; see the module docs. `Err`
-/// carries the reason the vessel cannot be meshed this way. With `layouts` false every
-/// junction is meshed with triangles from its smoothed patch (the retry after a layout
-/// that folded).
+/// carries the reason the vessel cannot be meshed this way, and the junction it is
+/// blamed on when located. `layouts[j]` false meshes junction `j` with triangles from
+/// its smoothed patch (the retry after its layout folded); a missing entry is `true`.
+/// The graph may have cycles through junctions (a ring): they are meshed like a tree.
 pub fn assemble(
     surface: &Mesh,
     dec: &Decomposition,
@@ -708,19 +789,20 @@ pub fn assemble(
     opts: &TubeOptions,
     relax: &RelaxOptions,
     reference: Option<([&MaskSurface; 2], &SnapOptions)>,
-    layouts: bool,
-) -> Result<(PolyMesh, Parts), String> {
-    if graph.loops > 0 {
+    layouts: &[bool],
+) -> Result<(PolyMesh, Parts), AssembleFailure> {
+    if graph.node_free_loops > 0 {
         return Err(format!(
-            "centreline graph has {} loop(s) (not a tree)",
-            graph.loops
-        ));
+            "centreline graph has {} loop(s) without a junction (a ring with no branch)",
+            graph.node_free_loops
+        )
+        .into());
     }
     if graph.branches.is_empty() {
-        return Err("no centreline branch (not tubular)".into());
+        return Err(String::from("no centreline branch (not tubular)").into());
     }
     if let Some(b) = graph.branches.iter().position(|b| b.nodes[0] == b.nodes[1]) {
-        return Err(format!("branch {b} starts and ends at the same node"));
+        return Err(format!("branch {b} starts and ends at the same node").into());
     }
     let (mut pm, tubes) = tube_rings(surface, dec, graph, opts);
     if tubes.len() != graph.branches.len() {
@@ -729,17 +811,33 @@ pub fn assemble(
             .unwrap_or(0);
         return Err(format!(
             "branch {missing} too short for a tube between its cuts (not tubular)"
-        ));
+        )
+        .into());
     }
     let mut region = match pm.cell_data.iter().find(|(n, _)| n == "region") {
         Some((_, Attribute::I32(r))) => r.clone(),
-        _ => return Err("tube mesh without region".into()),
+        _ => return Err(String::from("tube mesh without region").into()),
     };
     pm.cell_data.clear();
     // Ring vertex ids per (branch, end), in ring order (k increasing).
     let mut base = 0u32;
     let mut rings: Vec<[Vec<u32>; 2]> = Vec::new();
+    // Thin branches are placed on the finer (junction) field, see
+    // `SnapOptions::thin_radius_factor`; their tube vertices are listed here.
+    let thin: Vec<bool> = graph
+        .branches
+        .iter()
+        .map(|br| {
+            reference.is_some_and(|(_, so)| {
+                median_radius(&br.radii) < so.thin_radius_factor * so.sigma_mm
+            })
+        })
+        .collect();
+    let mut fine_vertices: Vec<u32> = Vec::new();
     for t in &tubes {
+        if thin[t.branch] {
+            fine_vertices.extend(base..base + (t.rings * t.ring_vertices) as u32);
+        }
         let n = t.ring_vertices as u32;
         let first: Vec<u32> = (0..n).map(|k| base + k).collect();
         let last: Vec<u32> = (0..n)
@@ -783,7 +881,7 @@ pub fn assemble(
         } else {
             hull_layout
         };
-        let laid = if layouts {
+        let laid = if layouts.get(j).copied().unwrap_or(true) {
             layout(
                 &mut pm,
                 &all_tris,
@@ -823,17 +921,21 @@ pub fn assemble(
             .map(|&(b, e)| RingPlane::new(&pm, &rings[b][e], graph.nodes[node].position))
             .collect();
         let patch = clip_to_rings(surface, &tris, &ring_planes, 0.5 * edge);
+        let blame = |reason: String| AssembleFailure {
+            reason,
+            junction: Some(j),
+        };
         if patch.triangles.is_empty() {
-            return Err(format!("junction {j} has an empty patch"));
+            return Err(blame(format!("junction {j} has an empty patch")));
         }
         let patch = coarsen_patch(patch, edge);
-        let loops = boundary_loops(&patch.triangles)?;
+        let loops = boundary_loops(&patch.triangles).map_err(blame)?;
         if loops.len() != ends.len() {
-            return Err(format!(
+            return Err(blame(format!(
                 "junction {j}: {} boundary loops for {} incident tubes",
                 loops.len(),
                 ends.len()
-            ));
+            )));
         }
         let first = pm.positions.len() as u32;
         pm.positions.extend(&patch.positions);
@@ -865,9 +967,9 @@ pub fn assemble(
             let (b, e) = ends[ei];
             let r = graph.nodes[node].radius;
             if d > 2.0 * r {
-                return Err(format!(
+                return Err(blame(format!(
                     "junction {j}: boundary loop {d:.2} mm from the ring of branch {b}"
-                ));
+                )));
             }
             lu[li] = true;
             eu[ei] = true;
@@ -889,16 +991,19 @@ pub fn assemble(
                 continue;
             }
             let id = (nb + nj + caps) as i32;
+            let field = reference.map(|(refs, so)| (refs[usize::from(thin[b])], so.reach_mm));
             let new = cap(
                 &mut pm,
                 &mut region,
                 id,
-                surface,
-                dec,
-                b,
+                (surface, dec, b),
                 &strip_order(b, end),
+                field,
             )
             .map_err(|e| format!("cap of branch {b}: {e}"))?;
+            if thin[b] {
+                fine_vertices.extend(&new);
+            }
             free.extend(new);
             caps += 1;
         }
@@ -912,32 +1017,44 @@ pub fn assemble(
     relax_tangential(&mut pm, &is_free, &index, relax);
     let mut folds = folded_edges(&pm);
     for _ in 0..3 {
-        if folds == 0 {
+        if folds.is_empty() {
             break;
         }
         relax_tangential(&mut pm, &is_free, &index, relax);
         folds = folded_edges(&pm);
     }
-    if folds > 0 {
-        return Err(format!(
-            "{folds} folded edge(s) (faces turned by more than {FOLD_DEG}°) left after relaxation"
-        ));
+    let near = |pm: &PolyMesh, folds: &[usize]| -> Option<usize> {
+        nearest_junction(pm, folds, graph, dec)
+    };
+    if !folds.is_empty() {
+        return Err(AssembleFailure {
+            reason: format!(
+                "{} folded edge(s) (faces turned by more than {FOLD_DEG}°) left after relaxation",
+                folds.len() / 2
+            ),
+            junction: near(&pm, &folds),
+        });
     }
     // Every vertex onto the blurred-mask reference, chord error balanced.
     if let Some((refs, so)) = reference {
         let mut which = vec![0usize; pm.positions.len()];
         junction_vertices
             .iter()
+            .chain(&fine_vertices)
             .for_each(|&v| which[v as usize] = 1);
         place_on_reference(&mut pm, &refs, &which, so.reach_mm, so.balance_passes);
     }
     let (pm, region) = split_bad_quads(&pm, &region, 30.0, 150.0);
     let (mut pm, region) = pair_triangles(&pm, &region, opts_pair_max_deviation());
     let folds = folded_edges(&pm);
-    if folds > 0 {
-        return Err(format!(
-            "{folds} folded edge(s) (faces turned by more than {FOLD_DEG}°) in the assembled mesh"
-        ));
+    if !folds.is_empty() {
+        return Err(AssembleFailure {
+            reason: format!(
+                "{} folded edge(s) (faces turned by more than {FOLD_DEG}°) in the assembled mesh",
+                folds.len() / 2
+            ),
+            junction: near(&pm, &folds),
+        });
     }
     let nf = pm.num_faces();
     let cell_type: Vec<i32> = (0..nf).map(|f| pm.face(f).len() as i32).collect();
@@ -948,17 +1065,17 @@ pub fn assemble(
     let tri = triangulate(&pm);
     let topo = metrics::topology(&tri);
     if !topo.closed() || !topo.manifold() || topo.inconsistent_edges > 0 {
-        return Err(format!(
+        return Err(AssembleFailure::from(format!(
             "assembled mesh not closed/manifold/oriented: {} boundary, {} non-manifold edges, \
              {} non-manifold vertices, {} inconsistent edges",
             topo.boundary_edges,
             topo.nonmanifold_edges,
             topo.nonmanifold_vertices,
             topo.inconsistent_edges
-        ));
+        )));
     }
     if metrics::enclosed_volume(&tri) <= 0.0 {
-        return Err("assembled mesh faces inward".into());
+        return Err(String::from("assembled mesh faces inward").into());
     }
     Ok((
         pm,
@@ -967,21 +1084,50 @@ pub fn assemble(
             junctions: nj,
             caps,
             junction_fallbacks,
+            handles_removed: 0,
         },
     ))
 }
 
+/// The junction whose node is nearest to the centroid of the faces on `edges` (the two
+/// faces of each folded edge, as [`folded_edges`] lists them); `None` without junctions.
+fn nearest_junction(
+    pm: &PolyMesh,
+    faces: &[usize],
+    graph: &CentrelineGraph,
+    dec: &Decomposition,
+) -> Option<usize> {
+    if faces.is_empty() {
+        return None;
+    }
+    let c = faces
+        .iter()
+        .map(|&f| centroid(pm, pm.face(f)))
+        .sum::<DVec3>()
+        / faces.len() as f64;
+    (0..dec.junction_nodes.len()).min_by(|&a, &b| {
+        let da = (graph.nodes[dec.junction_nodes[a]].position - c).length_squared();
+        let db = (graph.nodes[dec.junction_nodes[b]].position - c).length_squared();
+        da.total_cmp(&db)
+    })
+}
+
 /// Closes the ring `ring` (in the order the cap uses its edges) with a quad disc on the
-/// cap of branch `b`'s patch; returns the new vertex ids.
+/// cap of branch `b`'s patch (`patch` = the smoothed surface, its decomposition and `b`);
+/// returns the new vertex ids. The cap's height beyond the ring is where the mask ends:
+/// with `field` (the reference the cap will be placed on and its reach), the level point
+/// of the field on the ring's axis nearest the patch's tip, its curvature shift put back
+/// (a smoothed thin tip can be eroded or a skeleton end short of the true one); without
+/// it, the patch's extent beyond the ring.
 fn cap(
     pm: &mut PolyMesh,
     region: &mut Vec<i32>,
     id: i32,
-    surface: &Mesh,
-    dec: &Decomposition,
-    b: usize,
+    patch: (&Mesh, &Decomposition, usize),
     ring: &[u32],
+    field: Option<(&MaskSurface, f64)>,
 ) -> Result<Vec<u32>, String> {
+    let (surface, dec, b) = patch;
     use std::f64::consts::FRAC_PI_2;
     let n = ring.len();
     let pts: Vec<DVec3> = ring
@@ -1013,6 +1159,16 @@ fn cap(
     if tris.is_empty() || h <= 0.0 {
         return Err("no surface beyond the end ring".into());
     }
+    // The tip on the mask's reference: searched along the axis within the reach around
+    // the patch's tip (and not back behind the ring).
+    let h = match field {
+        Some((ms, reach)) => ms
+            .snap_along(c + t * h, t, reach.max(h))
+            .map(|q| (q - c).dot(t))
+            .filter(|&x| x > 0.25 * h)
+            .unwrap_or(h),
+        None => h,
+    };
     let project = |g: DVec3| -> DVec3 {
         let mut best = (f64::INFINITY, g);
         for tr in &tris {
@@ -1130,8 +1286,8 @@ fn cap(
 const FOLD_DEG: f64 = 120.0;
 
 /// Edges whose two faces' (Newell) normals turn by more than [`FOLD_DEG`]: a face
-/// folded back over its neighbour.
-fn folded_edges(pm: &PolyMesh) -> usize {
+/// folded back over its neighbour. Returns the two faces of each such edge.
+fn folded_edges(pm: &PolyMesh) -> Vec<usize> {
     let normal: Vec<DVec3> = (0..pm.num_faces())
         .map(|f| {
             let v = pm.face(f);
@@ -1153,10 +1309,13 @@ fn folded_edges(pm: &PolyMesh) -> usize {
         }
     }
     let cos_max = FOLD_DEG.to_radians().cos();
-    by_edge
+    let mut out: Vec<usize> = by_edge
         .values()
         .filter(|fs| fs.len() == 2 && normal[fs[0]].dot(normal[fs[1]]) < cos_max)
-        .count()
+        .flat_map(|fs| [fs[0], fs[1]])
+        .collect();
+    out.sort_unstable();
+    out
 }
 
 /// Splits every quad with a corner below `min_deg` or above `max_deg` into two

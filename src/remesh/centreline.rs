@@ -21,8 +21,10 @@
 //!   a local search bounded by the field at the nearest voxel; interpolating the field
 //!   instead would cut the ridge and underestimate radii off the lattice. Node radii
 //!   (the largest field value over the node's voxels) at the ends.
-//! - `loops` counts independent cycles (skeleton loops): a tree has 0; the remesher falls
-//!   back to triangles when it is not 0.
+//! - `loops` counts independent cycles (skeleton loops): a tree has 0, a ring 1. Cycles
+//!   through junctions are meshed like a tree; the remesher falls back to triangles only
+//!   for loops without any node (`node_free_loops`, a torus). Short cycles
+//!   ([`short_cycle_branches`]) are noise handles, removed by the remesher before meshing.
 
 use super::skeleton::Padded;
 use crate::volume::Volume;
@@ -36,6 +38,9 @@ pub struct CentrelineOptions {
     pub smoothing_iterations: usize,
     /// Junctions closer than `merge_factor` × (r_a + r_b) are merged.
     pub merge_factor: f64,
+    /// A branch on a cycle shorter than `short_loop_factor` × (r_a + r_b) of its two nodes
+    /// is a noise handle and is removed ([`short_cycle_branches`]; 0 keeps every cycle).
+    pub short_loop_factor: f64,
 }
 
 impl Default for CentrelineOptions {
@@ -43,6 +48,7 @@ impl Default for CentrelineOptions {
         CentrelineOptions {
             smoothing_iterations: 10,
             merge_factor: 1.0,
+            short_loop_factor: 1.5,
         }
     }
 }
@@ -98,6 +104,9 @@ pub struct CentrelineGraph {
     pub branches: Vec<Branch>,
     /// Independent cycles (0 for a tree).
     pub loops: usize,
+    /// Of those, skeleton loops without any node (a torus-like closed curve: no junction
+    /// to start a branch from, so no branch represents them).
+    pub node_free_loops: usize,
     /// 26-connected skeleton components.
     pub components: usize,
 }
@@ -393,8 +402,62 @@ pub fn centreline_graph(
         nodes: out_nodes,
         branches: out_branches,
         loops: cycles + node_free,
+        node_free_loops: node_free,
         components,
     }
+}
+
+/// Branches that close a cycle of the graph (removing one keeps its component connected:
+/// a self-loop, or an edge of a cycle) and are short for their nodes: length below
+/// `factor` × (r_a + r_b). A noise handle on the mask (two flipped voxels bridging a dent)
+/// thins to such a short loop beside the true centreline; a real ring (an anastomosis)
+/// has branches many radii long. Of the branches of one short cycle the one with the
+/// smallest median radius is returned first; at most one per independent cycle, chosen
+/// greedily (each removal is checked to leave the graph connected).
+pub fn short_cycle_branches(graph: &CentrelineGraph, factor: f64) -> Vec<usize> {
+    let nn = graph.nodes.len();
+    let median = |b: &Branch| {
+        let mut r = b.radii.clone();
+        r.sort_by(f64::total_cmp);
+        r.get(r.len() / 2).copied().unwrap_or(0.0)
+    };
+    let mut cand: Vec<(f64, usize)> = graph
+        .branches
+        .iter()
+        .enumerate()
+        .filter(|(_, b)| {
+            let [a, c] = b.nodes;
+            b.length() < factor * (graph.nodes[a].radius + graph.nodes[c].radius)
+        })
+        .map(|(i, b)| (median(b), i))
+        .collect();
+    cand.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+    let mut removed: Vec<usize> = Vec::new();
+    for (_, b) in cand {
+        // Still on a cycle once the earlier removals are made: its ends stay connected
+        // without it.
+        let [a, c] = graph.branches[b].nodes;
+        let mut seen = vec![false; nn];
+        let mut stack = vec![a];
+        seen[a] = true;
+        while let Some(n) = stack.pop() {
+            for &e in &graph.nodes[n].branches {
+                if e == b || removed.contains(&e) {
+                    continue;
+                }
+                for &m in &graph.branches[e].nodes {
+                    if !seen[m] {
+                        seen[m] = true;
+                        stack.push(m);
+                    }
+                }
+            }
+        }
+        if seen[c] {
+            removed.push(b);
+        }
+    }
+    removed
 }
 
 /// Exact distance (mm) from a world point to the nearest voxel centre where `dist` is 0,

@@ -162,8 +162,14 @@ impl MaskSurface {
     /// The corrected reference point for `p`: the level-set point along the field's
     /// normal at `p`, moved outward by `σ²·(κ₁ + κ₂)/2` (when `correct_curvature`).
     pub fn snap(&self, p: DVec3, reach: f64) -> Option<DVec3> {
-        let n = self.normal(p);
-        let mut q = self.level_point(p, n, reach)?;
+        self.snap_along(p, self.normal(p), reach)
+    }
+
+    /// [`MaskSurface::snap`] along a given line: the level point on the line through `p`
+    /// along `dir` nearest `p` within `reach`, then the curvature shift along the field's
+    /// normal there.
+    pub fn snap_along(&self, p: DVec3, dir: DVec3, reach: f64) -> Option<DVec3> {
+        let mut q = self.level_point(p, dir, reach)?;
         if self.correct_curvature {
             let nq = self.normal(q);
             let shift = 0.5 * self.sigma * self.sigma * self.curvature_sum(q);
@@ -298,6 +304,12 @@ pub struct SnapOptions {
     pub reach_mm: f64,
     /// Chord-balancing passes after the snap (0: vertices on the reference).
     pub balance_passes: usize,
+    /// Branches whose median radius is below `thin_radius_factor` × `sigma_mm` are placed
+    /// (tube, cap and tip) on the junction field instead: a blur comparable to the radius
+    /// pulls the level set of a thin tube's rounded end back by most of a radius, beyond
+    /// what the curvature shift can put back (issue 20: the r 1.2 mm tips of a thin tree
+    /// sat 0.7–0.9 mm inside the truth with σ 0.75 mm).
+    pub thin_radius_factor: f64,
 }
 
 impl Default for SnapOptions {
@@ -307,6 +319,7 @@ impl Default for SnapOptions {
             junction_sigma_mm: 0.35,
             reach_mm: 1.0,
             balance_passes: 2,
+            thin_radius_factor: 2.5,
         }
     }
 }

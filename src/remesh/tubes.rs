@@ -61,7 +61,7 @@ pub struct Tube {
 }
 
 /// Median of the interior radii of a branch.
-fn median_radius(r: &[f64]) -> f64 {
+pub(crate) fn median_radius(r: &[f64]) -> f64 {
     let mut v: Vec<f64> = if r.len() > 2 {
         r[1..r.len() - 1].to_vec()
     } else {
