@@ -305,6 +305,9 @@ fn main() {
         if let Some(x) = env("SNAP_JSIGMA") {
             opts.snap.junction_sigma_mm = x;
         }
+        if let Some(x) = env("SNAP_THIN") {
+            opts.snap.thin_radius_factor = x;
+        }
         if let Some(x) = env("SNAP_PASSES") {
             opts.snap.balance_passes = x as usize;
         }

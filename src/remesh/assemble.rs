@@ -822,8 +822,8 @@ pub fn assemble(
     // Ring vertex ids per (branch, end), in ring order (k increasing).
     let mut base = 0u32;
     let mut rings: Vec<[Vec<u32>; 2]> = Vec::new();
-    // Thin branches are placed on the finer (junction) field, see
-    // `SnapOptions::thin_radius_factor`; their tube vertices are listed here.
+    // The caps of thin branches are placed on the finer (junction) field, see
+    // `SnapOptions::thin_radius_factor`.
     let thin: Vec<bool> = graph
         .branches
         .iter()
@@ -835,9 +835,6 @@ pub fn assemble(
         .collect();
     let mut fine_vertices: Vec<u32> = Vec::new();
     for t in &tubes {
-        if thin[t.branch] {
-            fine_vertices.extend(base..base + (t.rings * t.ring_vertices) as u32);
-        }
         let n = t.ring_vertices as u32;
         let first: Vec<u32> = (0..n).map(|k| base + k).collect();
         let last: Vec<u32> = (0..n)
@@ -991,14 +988,14 @@ pub fn assemble(
                 continue;
             }
             let id = (nb + nj + caps) as i32;
-            let field = reference.map(|(refs, so)| (refs[usize::from(thin[b])], so.reach_mm));
             let new = cap(
                 &mut pm,
                 &mut region,
                 id,
-                (surface, dec, b),
+                surface,
+                dec,
+                b,
                 &strip_order(b, end),
-                field,
             )
             .map_err(|e| format!("cap of branch {b}: {e}"))?;
             if thin[b] {
@@ -1113,21 +1110,16 @@ fn nearest_junction(
 }
 
 /// Closes the ring `ring` (in the order the cap uses its edges) with a quad disc on the
-/// cap of branch `b`'s patch (`patch` = the smoothed surface, its decomposition and `b`);
-/// returns the new vertex ids. The cap's height beyond the ring is where the mask ends:
-/// with `field` (the reference the cap will be placed on and its reach), the level point
-/// of the field on the ring's axis nearest the patch's tip, its curvature shift put back
-/// (a smoothed thin tip can be eroded or a skeleton end short of the true one); without
-/// it, the patch's extent beyond the ring.
+/// cap of branch `b`'s patch; returns the new vertex ids.
 fn cap(
     pm: &mut PolyMesh,
     region: &mut Vec<i32>,
     id: i32,
-    patch: (&Mesh, &Decomposition, usize),
+    surface: &Mesh,
+    dec: &Decomposition,
+    b: usize,
     ring: &[u32],
-    field: Option<(&MaskSurface, f64)>,
 ) -> Result<Vec<u32>, String> {
-    let (surface, dec, b) = patch;
     use std::f64::consts::FRAC_PI_2;
     let n = ring.len();
     let pts: Vec<DVec3> = ring
@@ -1159,16 +1151,6 @@ fn cap(
     if tris.is_empty() || h <= 0.0 {
         return Err("no surface beyond the end ring".into());
     }
-    // The tip on the mask's reference: searched along the axis within the reach around
-    // the patch's tip (and not back behind the ring).
-    let h = match field {
-        Some((ms, reach)) => ms
-            .snap_along(c + t * h, t, reach.max(h))
-            .map(|q| (q - c).dot(t))
-            .filter(|&x| x > 0.25 * h)
-            .unwrap_or(h),
-        None => h,
-    };
     let project = |g: DVec3| -> DVec3 {
         let mut best = (f64::INFINITY, g);
         for tr in &tris {

@@ -304,11 +304,13 @@ pub struct SnapOptions {
     pub reach_mm: f64,
     /// Chord-balancing passes after the snap (0: vertices on the reference).
     pub balance_passes: usize,
-    /// Branches whose median radius is below `thin_radius_factor` × `sigma_mm` are placed
-    /// (tube, cap and tip) on the junction field instead: a blur comparable to the radius
-    /// pulls the level set of a thin tube's rounded end back by most of a radius, beyond
-    /// what the curvature shift can put back (issue 20: the r 1.2 mm tips of a thin tree
-    /// sat 0.7–0.9 mm inside the truth with σ 0.75 mm).
+    /// The caps of branches whose median radius is below `thin_radius_factor` ×
+    /// `sigma_mm` are placed on the junction field instead: a blur comparable to the
+    /// radius pulls the level set of a thin tube's rounded end back by most of a radius,
+    /// beyond what the curvature shift can put back. Measured (docs/remesh.md): an r 1.2
+    /// mm branch on 0.45 mm voxels has its tip 0.63 mm inside the truth on σ 0.75 and
+    /// 0.23 mm on σ 0.35 (σ/r 0.65), while the r 1.5 mm branch of the vessel tree is
+    /// better on σ 0.75 (0.269 vs 0.339 mm over the tree, σ/r 0.51); 1.8 sits between.
     pub thin_radius_factor: f64,
 }
 
@@ -319,7 +321,7 @@ impl Default for SnapOptions {
             junction_sigma_mm: 0.35,
             reach_mm: 1.0,
             balance_passes: 2,
-            thin_radius_factor: 2.5,
+            thin_radius_factor: 1.8,
         }
     }
 }
