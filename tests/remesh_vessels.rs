@@ -186,7 +186,12 @@ fn every_vessel_phantom_stays_closed_and_whole_with_both_presets() {
         for preset in ["vessels", "surgical-planning"] {
             let dir = tempfile::tempdir().unwrap();
             let out = dir.path().join("m.vtp");
-            let (r, _) = case(name, preset, Some(&out));
+            let mut opts = load_preset(preset).unwrap();
+            opts.remesh = Remesh::Tubes;
+            opts.measure_truth = false;
+            let rep = run(&format!("phantom:{name}"), Some(&out), None, &opts).unwrap();
+            let r = rep.surfaces[0].remesh.clone().expect("remesh report");
+            eprintln!("{name} / {preset}: {r:?}");
             assert!(
                 r.closed && r.manifold && r.oriented,
                 "{name}/{preset}: {r:?}"
