@@ -7,7 +7,9 @@
 //! `cargo run --release --example remesh_tubes_quality [out_dir]` (writes `<name>.vtp`
 //! to `out_dir` when given). Timings are printed, never asserted. Environment overrides
 //! of the relaxation options for experiments: `RELAX_IT`, `RELAX_STEP`, `RELAX_SHAPE`;
-//! `NO_DEC` skips the QEM comparison (the slow part).
+//! of the placement: `SNAP_SIGMA`, `SNAP_JSIGMA`, `SNAP_PASSES`, `SNAP_THIN`
+//! (`thin_radius_factor`); `EDGE`; `PHANTOMS=a,b` runs those phantoms (built-in names or
+//! `.toml` paths) instead of the three; `NO_DEC` skips the QEM comparison (the slow part).
 
 use glam::DVec3;
 use medsurf::decimate::{decimate_qem, QemOptions};
