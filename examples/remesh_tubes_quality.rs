@@ -7,7 +7,9 @@
 //! `cargo run --release --example remesh_tubes_quality [out_dir]` (writes `<name>.vtp`
 //! to `out_dir` when given). Timings are printed, never asserted. Environment overrides
 //! of the relaxation options for experiments: `RELAX_IT`, `RELAX_STEP`, `RELAX_SHAPE`;
-//! `NO_DEC` skips the QEM comparison (the slow part).
+//! of the placement: `SNAP_SIGMA`, `SNAP_JSIGMA`, `SNAP_PASSES`, `SNAP_THIN`
+//! (`thin_radius_factor`); `EDGE`; `PHANTOMS=a,b` runs those phantoms (built-in names or
+//! `.toml` paths) instead of the three; `NO_DEC` skips the QEM comparison (the slow part).
 
 use glam::DVec3;
 use medsurf::decimate::{decimate_qem, QemOptions};
@@ -269,14 +271,24 @@ fn anisotropic(mut ph: Phantom) -> Phantom {
 
 fn main() {
     let out_dir = std::env::args().nth(1);
-    let cases = [
-        ("vessel-tree", phantom::load("vessel-tree").unwrap()),
-        ("y", phantom::load("vessel-y").unwrap()),
+    let mut cases = vec![
         (
-            "vessel-tree-aniso",
+            "vessel-tree".to_string(),
+            phantom::load("vessel-tree").unwrap(),
+        ),
+        ("y".to_string(), phantom::load("vessel-y").unwrap()),
+        (
+            "vessel-tree-aniso".to_string(),
             anisotropic(phantom::load("vessel-tree").unwrap()),
         ),
     ];
+    // `PHANTOMS=a,b`: these phantoms instead (built-in names or .toml paths).
+    if let Ok(list) = std::env::var("PHANTOMS") {
+        cases = list
+            .split(',')
+            .map(|n| (n.to_string(), phantom::load(n).unwrap()))
+            .collect();
+    }
     for (name, ph) in cases {
         let mask = ph.voxelise().mask_of(1);
         let surf = vessels_smoothed(&marching_cubes(&mask, &McOptions::default()));
@@ -294,6 +306,9 @@ fn main() {
         }
         if let Some(x) = env("SNAP_JSIGMA") {
             opts.snap.junction_sigma_mm = x;
+        }
+        if let Some(x) = env("SNAP_THIN") {
+            opts.snap.thin_radius_factor = x;
         }
         if let Some(x) = env("SNAP_PASSES") {
             opts.snap.balance_passes = x as usize;
