@@ -24,7 +24,9 @@ use std::hash::Hasher;
 use std::path::{Path, PathBuf};
 
 /// (case, model fingerprint, report fingerprint): models recorded on `1b6bc0f`, reports
-/// re-recorded with issue 18 (the report gained `slice_axis` and `warnings`).
+/// re-recorded with issue 18 (the report gained `slice_axis` and `warnings`); the two
+/// shared-route decimation cases re-recorded with issue 22 (no collapse joins two rim
+/// vertices by a new edge, 53e6386), the two remesh reports with issue 20 (truth means).
 const EXPECTED: &[(&str, u64, u64)] = &[
     ("islands", 0x7ae229a2512b14ac, 0x18a26258f94e2c58),
     ("sphere", 0x2476608e8219edae, 0x6c25ed445e120606),
@@ -55,8 +57,8 @@ const EXPECTED: &[(&str, u64, u64)] = &[
     ("sphere-schroeder", 0x2bb2c4b75e20bcdb, 0xc05ac85eb0388260),
     (
         "three-labels-dual-cells-ras",
-        0x2f7ec919c967acbe,
-        0x4501d5abaaac05bc,
+        0x107fdf75114734a3,
+        0xd51f6b028fcbd50f,
     ),
     (
         "three-labels-raw-vtk",
@@ -65,8 +67,8 @@ const EXPECTED: &[(&str, u64, u64)] = &[
     ),
     (
         "three-labels-shared-target-faces",
-        0xc6a6278bbc658bad,
-        0xf7bcef8688dd0878,
+        0x0eb00f923d54879b,
+        0xb56304d835f79671,
     ),
     (
         "three-labels-threshold",
@@ -93,11 +95,11 @@ const EXPECTED: &[(&str, u64, u64)] = &[
         0x019761a7ff3e854e,
         0xebb934c2f9dd5e58,
     ),
-    ("vessel-tree-remesh", 0xd1850e63ea5bf895, 0x34757b6db910ea45),
+    ("vessel-tree-remesh", 0xd1850e63ea5bf895, 0x83083d4a1fab91df),
     (
         "vessel-y-remesh-vtm",
         0x7dfdc24bf6f484b6,
-        0x2ffd7872c791468f,
+        0x8c3f5198a094cfbe,
     ),
     ("blobs-256", 0x709923d9f526d271, 0x684c442a29c7c0c3),
     ("blobs-512", 0xe440ce5df7789ade, 0xa109c8892d5f158e),
