@@ -9,7 +9,8 @@
 //! it has square-root behaviour, so the quadrature is adaptive: 4×4 Gauss–Legendre per
 //! cell; a cell's error estimate is |sum of its four children − its own estimate|, and
 //! the leaves carrying the largest errors are split (globally greedy, in parallel rounds)
-//! until the summed estimate is below `INTERNAL_REL_TOL × V`.
+//! until the summed estimate is below `V` times the phantom's `volume_rel_tol` / 100
+//! (1e-7 by default).
 //! The estimate cannot see footprint slivers that no Gauss point of a coarse cell touches;
 //! that error scales with the initial cell size, which is 1/25 of the smallest shape
 //! footprint. Measured errors (tests/phantom_truth.rs: three lens cases, oblique and
@@ -20,8 +21,9 @@
 use super::shapes::Shape;
 use rayon::prelude::*;
 
-/// Target of the adaptive refinement, relative to the volume (100× below the contract).
-const INTERNAL_REL_TOL: f64 = 1e-7;
+/// The refinement targets this fraction of the contracted relative error (a phantom's
+/// `volume_rel_tol`, by default [`super::UNION_VOLUME_REL_TOL`] = 1e-5, so 1e-7).
+pub(crate) const CONTRACT_MARGIN: f64 = 100.0;
 const MAX_ROUNDS: usize = 200;
 const MAX_LEAVES: usize = 3_000_000;
 /// Cells are not split below this size (mm).
@@ -41,7 +43,9 @@ const GL_W: [f64; 4] = [
 
 struct Problem<'a> {
     shapes: &'a [(u16, Shape)],
-    label: u16,
+    /// Whether shape `i` is one of the targets (the measured region is where the last
+    /// painter is a target).
+    target: Vec<bool>,
     /// Relevant shape ids per xy bucket.
     buckets: Vec<Vec<u32>>,
     aabb_xy: Vec<[f64; 4]>,
@@ -65,11 +69,10 @@ impl Problem<'_> {
                 continue;
             }
             tmp.clear();
-            let (l, sh) = &self.shapes[s as usize];
-            sh.z_chords(x, y, &mut tmp);
+            self.shapes[s as usize].1.z_chords(x, y, &mut tmp);
             for &(t0, t1) in &tmp {
                 scratch.push((t0, t1, s));
-                all_own &= *l == self.label;
+                all_own &= self.target[s as usize];
             }
         }
         if scratch.is_empty() {
@@ -107,7 +110,7 @@ impl Problem<'_> {
                 .map(|&(_, _, id)| id)
                 .max();
             if let Some(id) = top {
-                if self.shapes[id as usize].0 == self.label {
+                if self.target[id as usize] {
                     len += b - a;
                 }
             }
@@ -158,17 +161,30 @@ struct Leaf {
     err: f64,
 }
 
-/// Volume (mm³) of the region painted with `label`.
-pub(crate) fn painted_volume(shapes: &[(u16, Shape)], label: u16) -> f64 {
+/// Volume (mm³) of the region painted with `label`, with the internal refinement target
+/// `rel_tol` (relative to the volume; the contract divided by [`CONTRACT_MARGIN`]).
+pub(crate) fn painted_volume(shapes: &[(u16, Shape)], label: u16, rel_tol: f64) -> f64 {
+    let targets: Vec<usize> = (0..shapes.len())
+        .filter(|&i| shapes[i].0 == label)
+        .collect();
+    last_painter_volume(shapes, &targets, rel_tol)
+}
+
+/// Volume (mm³) of the points whose last painter (the highest-index shape containing
+/// them) is one of `targets`: the region painted with a label when `targets` are its
+/// shapes, the part of one shape left visible when `targets` is that shape alone.
+pub(crate) fn last_painter_volume(shapes: &[(u16, Shape)], targets: &[usize], rel_tol: f64) -> f64 {
     // Volume is rotation invariant. Integrating along a fixed generic direction (the
     // world z of a rotated copy) avoids walls parallel to the lines (axis-aligned box
     // faces, capsules along z), where the chord length would jump.
     let r = glam::DMat3::from_axis_angle(glam::DVec3::new(0.31, -0.52, 0.79).normalize(), 0.61);
     let rotated: Vec<(u16, Shape)> = shapes.iter().map(|(l, s)| (*l, s.rotated(r))).collect();
     let shapes = &rotated[..];
-    let own: Vec<usize> = (0..shapes.len())
-        .filter(|&i| shapes[i].0 == label)
-        .collect();
+    let mut target = vec![false; shapes.len()];
+    for &i in targets {
+        target[i] = true;
+    }
+    let own: Vec<usize> = (0..shapes.len()).filter(|&i| target[i]).collect();
     if own.is_empty() {
         return 0.0;
     }
@@ -183,7 +199,7 @@ pub(crate) fn painted_volume(shapes: &[(u16, Shape)], label: u16) -> f64 {
     let rel: Vec<u32> = (first..shapes.len())
         .filter(|&i| {
             let (a, b) = boxes[i];
-            shapes[i].0 == label
+            target[i]
                 || (a.x < hi.x
                     && b.x > lo.x
                     && a.y < hi.y
@@ -212,7 +228,7 @@ pub(crate) fn painted_volume(shapes: &[(u16, Shape)], label: u16) -> f64 {
     }
     let pb = Problem {
         shapes,
-        label,
+        target,
         buckets,
         aabb_xy,
         nb,
@@ -250,7 +266,7 @@ pub(crate) fn painted_volume(shapes: &[(u16, Shape)], label: u16) -> f64 {
     // Greedy global refinement: while the summed error estimate exceeds the target, split
     // the leaves carrying the largest half of it (in parallel, deterministic order).
     let v0: f64 = leaves.iter().map(|l| l.val).sum();
-    let target = INTERNAL_REL_TOL * v0.abs();
+    let target = rel_tol * v0.abs();
     for _round in 0..MAX_ROUNDS {
         let total: f64 = leaves.iter().map(|l| l.err).sum();
         if total <= target || leaves.len() > MAX_LEAVES {
@@ -314,4 +330,108 @@ pub(crate) fn painted_volume(shapes: &[(u16, Shape)], label: u16) -> f64 {
             .then(a.h.total_cmp(&b.h))
     });
     leaves.iter().map(|l| l.val).sum()
+}
+
+/// How the visible part of one shape (its points whose last painter it is) is measured.
+enum Visible {
+    /// No later shape's box meets it: the whole closed-form volume.
+    Whole,
+    /// Every later shape whose box meets it lies provably inside it
+    /// ([`Shape::within`]): its volume minus the visible parts of those shapes.
+    Complement(Vec<usize>),
+    /// Quadrature.
+    Quadrature,
+}
+
+fn boxes_overlap(a: (glam::DVec3, glam::DVec3), b: (glam::DVec3, glam::DVec3)) -> bool {
+    a.1.x > b.0.x
+        && b.1.x > a.0.x
+        && a.1.y > b.0.y
+        && b.1.y > a.0.y
+        && a.1.z > b.0.z
+        && b.1.z > a.0.z
+}
+
+/// Volume (mm³) of the region painted with `label`, decomposed by last painter.
+///
+/// A point's label is its last painter's, so the region is the disjoint union of the
+/// visible parts `Vᵢ = Sᵢ ∖ ∪_{j>i} Sⱼ` of the label's shapes. When every later shape
+/// meeting `Sᵢ` lies inside it (a brain ellipsoid and the cells painted over it), the
+/// points of `Sᵢ` painted over are exactly the visible parts of those shapes, so
+/// `|Vᵢ| = |Sᵢ| − Σⱼ |Vⱼ|` (each `|Vⱼ|` again by this rule), with absolute error at most
+/// `rel_tol · Σⱼ |Vⱼ|`; it is used when that sum is at most `|Sᵢ| / 2`, so the relative
+/// error stays below `rel_tol`. The label's other shapes go through one quadrature
+/// ([`painted_volume`]'s, restricted to them), exactly as without the decomposition.
+pub(crate) fn decomposed_volume(shapes: &[(u16, Shape)], label: u16, rel_tol: f64) -> f64 {
+    let n = shapes.len();
+    let boxes: Vec<_> = shapes.iter().map(|(_, s)| s.aabb()).collect();
+    let plan = |i: usize| -> Visible {
+        let later: Vec<usize> = (i + 1..n)
+            .filter(|&j| boxes_overlap(boxes[i], boxes[j]))
+            .collect();
+        if later.is_empty() {
+            Visible::Whole
+        } else if later.iter().all(|&j| shapes[j].1.within(&shapes[i].1)) {
+            Visible::Complement(later)
+        } else {
+            Visible::Quadrature
+        }
+    };
+    let own: Vec<usize> = (0..n).filter(|&i| shapes[i].0 == label).collect();
+    let (mut grouped, mut single) = (Vec::new(), Vec::new());
+    for &i in &own {
+        match plan(i) {
+            Visible::Complement(_) => single.push(i),
+            _ => grouped.push(i),
+        }
+    }
+    if single.is_empty() {
+        return last_painter_volume(shapes, &grouped, rel_tol);
+    }
+    // Every shape whose visible volume the complements need, with its plan.
+    let mut plans: std::collections::BTreeMap<usize, Visible> = Default::default();
+    let mut stack = single.clone();
+    while let Some(i) = stack.pop() {
+        if plans.contains_key(&i) {
+            continue;
+        }
+        let p = plan(i);
+        if let Visible::Complement(later) = &p {
+            stack.extend(later.iter().copied().filter(|j| !plans.contains_key(j)));
+        }
+        plans.insert(i, p);
+    }
+    let quad: Vec<usize> = plans
+        .iter()
+        .filter(|(_, p)| matches!(p, Visible::Quadrature))
+        .map(|(&i, _)| i)
+        .collect();
+    let quad_vol: Vec<(usize, f64)> = quad
+        .par_iter()
+        .map(|&i| (i, last_painter_volume(shapes, &[i], rel_tol)))
+        .collect();
+    let mut vis: std::collections::BTreeMap<usize, f64> = quad_vol.into_iter().collect();
+    // Complements from the last shape back: each needs only later shapes.
+    for (&i, p) in plans.iter().rev() {
+        let v = match p {
+            Visible::Whole => shapes[i].1.volume(),
+            Visible::Quadrature => continue,
+            Visible::Complement(later) => {
+                let covered: f64 = later.iter().map(|j| vis[j]).sum();
+                let whole = shapes[i].1.volume();
+                if covered <= 0.5 * whole {
+                    whole - covered
+                } else {
+                    last_painter_volume(shapes, &[i], rel_tol)
+                }
+            }
+        };
+        vis.insert(i, v);
+    }
+    let rest = if grouped.is_empty() {
+        0.0
+    } else {
+        last_painter_volume(shapes, &grouped, rel_tol)
+    };
+    rest + single.iter().map(|i| vis[i]).sum::<f64>()
 }

@@ -1,7 +1,8 @@
 //! Synthetic phantoms with analytic ground truth.
 //!
 //! A phantom is a grid plus an ordered list of labelled primitive solids (sphere,
-//! ellipsoid, torus, box, capsule, and generated "blobs"), defined in a readable TOML file
+//! ellipsoid, torus, box, capsule, ellipsoidal shell, and the generated "blobs" and
+//! "atlas" kinds), defined in a readable TOML file
 //! (`phantoms/*.toml`, embedded in the binary; any other `.toml` path loads too — the
 //! format is documented in `docs/phantoms.md`).
 //!
@@ -18,17 +19,24 @@
 //! | `vessel-tree` | a capsule union (a Y plus a second bifurcation, radii 1.5–4 mm, 0.5 mm voxels): thin tubular structures, union truth |
 //! | `blobs-256`, `blobs-512` | a few hundred random spheres/ellipsoids in 256³ / 512³ label volumes: benchmarks |
 //! | `islands` | a main body plus detached spheres and edge-/corner-touching blocks: connected-component filtering (6/18/26) |
+//! | `thin-shell` | a closed spheroidal shell 2.36–3.65 voxels thick along its normal on a 1 × 1 × 2.5 mm grid: thin plates, holes |
+//! | `atlas-like` | 121 labels tiling a brain-sized ellipsoid at 1 mm (touching cells, 1 and 2 mm sulci, thin capsules and plates): scale |
+//! | `atlas-large` | the same recipe at TotalSegmentator size (512 × 512 × 400, 0.8 × 0.8 × 1.5 mm): benchmarks |
 //!
 //! # The truth contract
 //!
 //! - **Painting order.** Shapes are closed sets, applied in file order: a point's label is
-//!   the label of the *last* listed shape that contains it (0 if none). [`Phantom::voxelise`]
-//!   applies this to voxel centres, [`Phantom::exact_volume`] integrates exactly this region.
+//!   the label of the *last* listed shape that contains it (0 if none). A label-0 shape
+//!   paints background over what came before it (a sulcus) and is no label of its own.
+//!   [`Phantom::voxelise`] applies this to voxel centres, [`Phantom::exact_volume`]
+//!   integrates exactly this region.
 //! - **Volume.** [`Phantom::exact_volume`] is analytic (sum of closed-form primitive
 //!   volumes) when the label's shapes are pairwise disjoint (disjoint bounding boxes) and
 //!   no later shape of another label overlaps them; otherwise it is computed by adaptive
-//!   quadrature of exact chord lengths (see `integrate.rs`) with relative error ≤
-//!   [`UNION_VOLUME_REL_TOL`] (measured ≤ 1.2e-6 in the tests).
+//!   quadrature of exact chord lengths (see `integrate.rs`) with relative error ≤ the
+//!   phantom's `volume_rel_tol` (default [`UNION_VOLUME_REL_TOL`]; measured ≤ 1.2e-6 at
+//!   the default in the tests), decomposed by last painter where later shapes lie inside
+//!   earlier ones (an atlas' cells inside its ellipsoid).
 //! - **Signed distance.** [`Phantom::sdf`] of a label is the minimum of its shapes' exact
 //!   signed distances, i.e. the SDF of the *union of the label's own shapes* (overrides by
 //!   later shapes of other labels are ignored; the built-ins other than `blobs-*` have no
@@ -45,6 +53,7 @@
 //! - **World frame.** Everything is in LPS millimetres; the grid maps voxel-centre index
 //!   `(i, j, k)` to `origin + direction · diag(spacing) · (i, j, k)`.
 
+mod atlas;
 mod integrate;
 mod shapes;
 mod spec;
@@ -93,6 +102,12 @@ const BUILTIN: &[(&str, &str)] = &[
     ("blobs-256", include_str!("../../phantoms/blobs-256.toml")),
     ("blobs-512", include_str!("../../phantoms/blobs-512.toml")),
     ("islands", include_str!("../../phantoms/islands.toml")),
+    ("thin-shell", include_str!("../../phantoms/thin-shell.toml")),
+    ("atlas-like", include_str!("../../phantoms/atlas-like.toml")),
+    (
+        "atlas-large",
+        include_str!("../../phantoms/atlas-large.toml"),
+    ),
 ];
 
 /// How [`Phantom::exact_volume`] obtains a label's volume.
@@ -130,11 +145,33 @@ pub struct Phantom {
     pub grid: Grid,
     /// Intensity-image parameters.
     pub intensity_params: IntensityParams,
+    /// Contracted relative error of [`Phantom::exact_volume`] where it integrates (the
+    /// `[truth] volume_rel_tol` of the definition, default [`UNION_VOLUME_REL_TOL`]).
+    pub volume_rel_tol: f64,
     /// Label names and colours from the definition.
     pub table: Vec<LabelInfo>,
-    /// The shapes in painting order, with their labels.
+    /// The shapes in painting order, with their labels (label 0 paints background).
     pub shapes: Vec<(u16, Shape)>,
     by_label: BTreeMap<u16, Vec<usize>>,
+    gap_cells: Vec<atlas::GapCell>,
+}
+
+/// A sulcus of a generated atlas: `label` (a gap cell) was painted after a background
+/// ball that cleared everything within `width_mm` of it, so the regions painted with
+/// `label` and with `other` (painted before it) are at least `width_mm` apart, and
+/// exactly that where the sulcus survives (see [`Phantom::gaps`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Gap {
+    /// The gap cell (painted later).
+    pub label: u16,
+    /// A label painted before the gap cell and bordering its sulcus.
+    pub other: u16,
+    /// The sulcus width (mm): the exact minimum distance between the two painted regions.
+    pub width_mm: f64,
+    /// How many of the probing rays (about the smallest voxel spacing apart on
+    /// the cell's sphere) cross an intact sulcus from `label` into `other`: where the
+    /// distance `width_mm` is attained.
+    pub rays: usize,
 }
 
 /// Built-in phantoms as `(name, description)`, in a fixed order.
@@ -176,13 +213,17 @@ pub fn from_toml(text: &str, source: &str) -> Result<Phantom> {
     let p = spec::parse(text, source)?;
     let mut by_label: BTreeMap<u16, Vec<usize>> = BTreeMap::new();
     for (i, (l, _)) in p.shapes.iter().enumerate() {
-        by_label.entry(*l).or_default().push(i);
+        // Label 0 shapes paint background: they cut other labels but are no label.
+        if *l != 0 {
+            by_label.entry(*l).or_default().push(i);
+        }
     }
     let ip = p.intensity;
     Ok(Phantom {
         name: p.name,
         description: p.description,
         grid: p.grid,
+        volume_rel_tol: p.volume_rel_tol,
         intensity_params: IntensityParams {
             inside: ip.inside,
             outside: ip.outside,
@@ -193,6 +234,7 @@ pub fn from_toml(text: &str, source: &str) -> Result<Phantom> {
         table: p.table,
         shapes: p.shapes,
         by_label,
+        gap_cells: p.gap_cells,
     })
 }
 
@@ -231,11 +273,18 @@ impl PaintedRegion<'_> {
                 break;
             }
             let (i, cut) = &self.parts[n];
-            let c = cut
-                .iter()
-                .map(|&j| sh[j].1.sdf(p))
-                .fold(f64::INFINITY, f64::min);
-            best = best.min(sh[*i].1.sdf(p).max(-c));
+            let d = sh[*i].1.sdf(p);
+            // max(d, −c) with c = min_j d_j only depends on the cutters with d_j < −d:
+            // c' = min(−d, min_j d_j) gives the same value. Cheap upper bounds first, then
+            // exact values only for cutters whose lower bound can beat the running c'.
+            let bounds: Vec<(f64, f64)> = cut.iter().map(|&j| sh[j].1.sdf_bounds(p)).collect();
+            let mut c = bounds.iter().fold(-d, |m, b| m.min(b.1));
+            for (&j, &(lo, _)) in cut.iter().zip(&bounds) {
+                if lo < c {
+                    c = c.min(sh[j].1.sdf(p));
+                }
+            }
+            best = best.min(d.max(-c));
         }
         best
     }
@@ -245,7 +294,8 @@ impl PaintedRegion<'_> {
 type IndexBox = Option<[usize; 6]>;
 
 impl Phantom {
-    /// Sorted distinct labels used by the shapes.
+    /// Sorted distinct labels used by the shapes (never 0: label-0 shapes paint
+    /// background).
     pub fn labels(&self) -> Vec<u16> {
         self.by_label.keys().copied().collect()
     }
@@ -284,7 +334,8 @@ impl Phantom {
 
     /// Exact volume (mm³) of the region painted with `label` (see the module docs):
     /// analytic for disjoint primitives, else adaptive quadrature of exact chords with
-    /// relative error ≤ [`UNION_VOLUME_REL_TOL`]. 0 for an absent label.
+    /// relative error ≤ [`Phantom::volume_rel_tol`] (default [`UNION_VOLUME_REL_TOL`]),
+    /// decomposed by last painter where it can be. 0 for an absent label.
     pub fn exact_volume(&self, label: u16) -> f64 {
         match self.volume_method(label) {
             VolumeMethod::Analytic => self
@@ -292,14 +343,22 @@ impl Phantom {
                 .iter()
                 .map(|&i| self.shapes[i].1.volume())
                 .sum(),
-            VolumeMethod::Integrated => self.integrated_volume(label),
+            VolumeMethod::Integrated => {
+                integrate::decomposed_volume(&self.shapes, label, self.quadrature_tol())
+            }
         }
     }
 
     /// The quadrature of [`Phantom::exact_volume`], forced even where a closed form exists
-    /// (for validating the integrator against formulas).
+    /// (for validating the integrator against formulas), over the label's whole region
+    /// (no decomposition by last painter).
     pub fn integrated_volume(&self, label: u16) -> f64 {
-        integrate::painted_volume(&self.shapes, label)
+        integrate::painted_volume(&self.shapes, label, self.quadrature_tol())
+    }
+
+    /// The quadrature's internal refinement target: 1/100 of the contracted error.
+    fn quadrature_tol(&self) -> f64 {
+        self.volume_rel_tol / integrate::CONTRACT_MARGIN
     }
 
     /// Analytic centroid of the label's solid when its volume is analytic (disjoint
@@ -364,6 +423,81 @@ impl Phantom {
             })
             .collect();
         per.into_iter().flatten().collect()
+    }
+
+    /// The sulci of generated atlases (the `gaps` of an `atlas` entry): one [`Gap`] per gap
+    /// cell and label painted before it that borders its intact sulcus, sorted by
+    /// `(label, other)`; empty when the phantom has no gap cells.
+    ///
+    /// Found by probing rays from the cell's centre, one per point of a Fibonacci lattice
+    /// about the smallest voxel spacing apart on the sulcus' outer sphere: a ray counts
+    /// for `other` when the painted label is the cell just inside the cell's sphere,
+    /// background halfway through the sulcus, and `other` just beyond it (1e-6 mm either
+    /// side). Its two ends are then `width_mm` (+2e-6 mm) apart, and no two points of the
+    /// two regions are closer (the painting argument in `atlas.rs`), so `width_mm` is
+    /// their exact minimum distance. Labels whose only contact with the sulcus is
+    /// missed by every ray are not listed; they are still at least `width_mm` away.
+    pub fn gaps(&self) -> Vec<Gap> {
+        let s = self
+            .grid
+            .spacing
+            .iter()
+            .cloned()
+            .fold(f64::INFINITY, f64::min);
+        let boxes: Vec<_> = self.shapes.iter().map(|(_, sh)| sh.aabb()).collect();
+        let mut out: Vec<Gap> = self
+            .gap_cells
+            .par_iter()
+            .flat_map_iter(|g| {
+                let reach = g.radius + g.width + 1.0;
+                // Shapes whose boxes meet the probed ball, in painting order.
+                let cands: Vec<usize> = (0..self.shapes.len())
+                    .filter(|&j| {
+                        let (a, b) = boxes[j];
+                        (g.centre.clamp(a, b) - g.centre).length() <= reach
+                    })
+                    .collect();
+                let label_at = |p: DVec3| -> u16 {
+                    cands
+                        .iter()
+                        .rev()
+                        .find(|&&j| {
+                            let (a, b) = boxes[j];
+                            p.cmpge(a).all() && p.cmple(b).all() && self.shapes[j].1.sdf(p) < -1e-9
+                        })
+                        .map_or(0, |&j| self.shapes[j].0)
+                };
+                let probe = Shape::Sphere {
+                    c: DVec3::ZERO,
+                    r: g.radius + g.width,
+                };
+                let eps = 1e-6;
+                let mut rays: BTreeMap<u16, usize> = BTreeMap::new();
+                for q in probe.surface_samples(s) {
+                    let u = q.normalize();
+                    if label_at(g.centre + u * (g.radius - eps)) != g.label
+                        || label_at(g.centre + u * (g.radius + 0.5 * g.width)) != 0
+                    {
+                        continue;
+                    }
+                    let other = label_at(g.centre + u * (g.radius + g.width + eps));
+                    if other != 0
+                        && other != g.label
+                        && self.own(other).iter().all(|&i| i < g.shape)
+                    {
+                        *rays.entry(other).or_default() += 1;
+                    }
+                }
+                rays.into_iter().map(move |(other, rays)| Gap {
+                    label: g.label,
+                    other,
+                    width_mm: g.width,
+                    rays,
+                })
+            })
+            .collect();
+        out.sort_by_key(|g| (g.label, g.other));
+        out
     }
 
     /// The label painted at `p`: that of the last shape (in definition order) containing

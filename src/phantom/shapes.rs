@@ -51,6 +51,20 @@ pub enum Shape {
         /// Radius.
         r: f64,
     },
+    /// Concentric ellipsoidal shell: the closed outer ellipsoid minus the open inner one,
+    /// both centred at `c` with semi-axes along the columns of `rot`. The inner semi-axes
+    /// are strictly smaller than the outer ones on every axis, so the inner ellipsoid lies
+    /// strictly inside the outer and the two boundaries are disjoint.
+    Shell {
+        /// Centre.
+        c: DVec3,
+        /// Outer semi-axes (local x, y, z).
+        outer: DVec3,
+        /// Inner semi-axes (local x, y, z), each `<` the outer one.
+        inner: DVec3,
+        /// Local → world rotation (columns are the local axes in world).
+        rot: DMat3,
+    },
 }
 
 /// Orthonormal frame whose third column is `axis` (normalised).
@@ -93,6 +107,17 @@ impl Shape {
                 b: r * b,
                 r: rad,
             },
+            Shape::Shell {
+                c,
+                outer,
+                inner,
+                rot,
+            } => Shape::Shell {
+                c: r * c,
+                outer,
+                inner,
+                rot: r * rot,
+            },
         }
     }
 
@@ -116,16 +141,37 @@ impl Shape {
                 q.max(DVec3::ZERO).length() + q.max_element().min(0.0)
             }
             Shape::Capsule { a, b, r } => (p - closest_on_segment(p, a, b)).length() - r,
+            Shape::Shell {
+                c,
+                outer,
+                inner,
+                rot,
+            } => {
+                // Exact for nested sets with disjoint boundaries (docs/phantoms.md, "Shell").
+                let q = rot.transpose() * (p - c);
+                ellipsoid_sdf(q, outer).max(-ellipsoid_sdf(q, inner))
+            }
         }
     }
 
-    /// Cheap bounds `(lo, hi)` with `lo ≤ sdf(p) ≤ hi` (equal for all but ellipsoids).
+    /// Cheap bounds `(lo, hi)` with `lo ≤ sdf(p) ≤ hi` (equal for all but ellipsoids and
+    /// shells).
     pub fn sdf_bounds(&self, p: DVec3) -> (f64, f64) {
         match *self {
             Shape::Ellipsoid { c, radii, .. } => {
                 // Inscribed ball ⊂ ellipsoid ⊂ circumscribed ball.
                 let d = (p - c).length();
                 (d - radii.max_element(), d - radii.min_element())
+            }
+            Shape::Shell {
+                c, outer, inner, ..
+            } => {
+                // max(d_out, −d_in) is increasing in d_out and decreasing in d_in, so the
+                // ball bounds of both ellipsoids bound it.
+                let d = (p - c).length();
+                let (o_lo, o_hi) = (d - outer.max_element(), d - outer.min_element());
+                let (i_lo, i_hi) = (d - inner.max_element(), d - inner.min_element());
+                (o_lo.max(-i_hi), o_hi.max(-i_lo))
             }
             _ => {
                 let d = self.sdf(p);
@@ -150,6 +196,15 @@ impl Shape {
                 (p - closest_on_segment(p, a, b)).length_squared() <= r * r
             }
             Shape::Torus { .. } => self.sdf(p) <= 0.0,
+            Shape::Shell {
+                c,
+                outer,
+                inner,
+                rot,
+            } => {
+                let q = rot.transpose() * (p - c);
+                (q / outer).length_squared() <= 1.0 && (q / inner).length_squared() >= 1.0
+            }
         }
     }
 
@@ -157,7 +212,13 @@ impl Shape {
     pub fn aabb(&self) -> (DVec3, DVec3) {
         let (c, e) = match *self {
             Shape::Sphere { c, r } => (c, DVec3::splat(r)),
-            Shape::Ellipsoid { c, radii, rot } => {
+            Shape::Ellipsoid { c, radii, rot }
+            | Shape::Shell {
+                c,
+                outer: radii,
+                rot,
+                ..
+            } => {
                 // Extent along world axis i: sqrt(Σ_j (rot_ij · radius_j)²).
                 let m = rot * DMat3::from_diagonal(radii);
                 let rows = m.transpose();
@@ -196,6 +257,42 @@ impl Shape {
         (c - e, c + e)
     }
 
+    /// Whether this shape provably lies inside `outer` (a sufficient test, never a false
+    /// yes). `outer` must be convex with an exact SDF (sphere, ellipsoid, box, capsule;
+    /// anything else answers `false`); then a ball `B(c, r)` is inside it when
+    /// `outer.sdf(c) ≤ −r`, and so is the convex hull of balls that are. Each shape is
+    /// covered by such a hull: a sphere is one ball, an ellipsoid or shell lies in the
+    /// ball of its largest semi-axis, a capsule is the hull of its two end balls, a box
+    /// the hull of its eight corners, a torus lies in the ball of radius major + minor.
+    pub fn within(&self, outer: &Shape) -> bool {
+        if !matches!(
+            outer,
+            Shape::Sphere { .. } | Shape::Ellipsoid { .. } | Shape::Box { .. } | Shape::Capsule { .. }
+        ) {
+            return false;
+        }
+        let inside = |c: DVec3, r: f64| outer.sdf(c) <= -r;
+        match *self {
+            Shape::Sphere { c, r } => inside(c, r),
+            Shape::Ellipsoid { c, radii, .. }
+            | Shape::Shell {
+                c, outer: radii, ..
+            } => inside(c, radii.max_element()),
+            Shape::Torus {
+                c, major, minor, ..
+            } => inside(c, major + minor),
+            Shape::Capsule { a, b, r } => inside(a, r) && inside(b, r),
+            Shape::Box { c, half, rot } => (0..8).all(|n| {
+                let s = DVec3::new(
+                    if n & 1 == 0 { -1.0 } else { 1.0 },
+                    if n & 2 == 0 { -1.0 } else { 1.0 },
+                    if n & 4 == 0 { -1.0 } else { 1.0 },
+                );
+                inside(c + rot * (s * half), 0.0)
+            }),
+        }
+    }
+
     /// Analytic volume, mm³.
     pub fn volume(&self) -> f64 {
         use std::f64::consts::PI;
@@ -207,6 +304,9 @@ impl Shape {
             Shape::Capsule { a, b, r } => {
                 PI * r * r * (b - a).length() + 4.0 / 3.0 * PI * r.powi(3)
             }
+            Shape::Shell { outer, inner, .. } => {
+                4.0 / 3.0 * PI * (outer.x * outer.y * outer.z - inner.x * inner.y * inner.z)
+            }
         }
     }
 
@@ -216,7 +316,8 @@ impl Shape {
             Shape::Sphere { c, .. }
             | Shape::Ellipsoid { c, .. }
             | Shape::Torus { c, .. }
-            | Shape::Box { c, .. } => c,
+            | Shape::Box { c, .. }
+            | Shape::Shell { c, .. } => c,
             Shape::Capsule { a, b, .. } => (a + b) * 0.5,
         }
     }
@@ -229,11 +330,17 @@ impl Shape {
             Shape::Sphere { c, r } => fibonacci(area_count(4.0 * PI * r * r, s))
                 .map(|u| c + u * r)
                 .collect(),
-            Shape::Ellipsoid { c, radii, rot } => {
-                let e = radii.max_element();
-                fibonacci(area_count(4.0 * PI * e * e, s))
-                    .map(|u| c + rot * (u * radii))
-                    .collect()
+            Shape::Ellipsoid { c, radii, rot } => ellipsoid_samples(c, radii, rot, s),
+            Shape::Shell {
+                c,
+                outer,
+                inner,
+                rot,
+            } => {
+                // Both boundaries: the outer ellipsoid's, then the inner one's.
+                let mut out = ellipsoid_samples(c, outer, rot, s);
+                out.extend(ellipsoid_samples(c, inner, rot, s));
+                out
             }
             Shape::Torus {
                 c,
@@ -311,13 +418,27 @@ impl Shape {
                 }
             }
             Shape::Ellipsoid { c, radii, rot } => {
-                let rt = rot.transpose();
-                let q = (rt * (o - c)) / radii;
-                let d = (rt * DVec3::Z) / radii;
-                if let Some(iv) =
-                    quadratic_interval(d.length_squared(), q.dot(d), q.length_squared() - 1.0)
-                {
+                if let Some(iv) = ellipsoid_z_chord(c, radii, rot, o) {
                     out.push(iv);
+                }
+            }
+            Shape::Shell {
+                c,
+                outer,
+                inner,
+                rot,
+            } => {
+                // The outer chord minus the inner one. The inner ellipsoid is strictly
+                // inside the outer, so its chord (when there is one) lies strictly inside
+                // the outer chord: 0, 1 or 2 intervals.
+                if let Some((s0, e0)) = ellipsoid_z_chord(c, outer, rot, o) {
+                    match ellipsoid_z_chord(c, inner, rot, o) {
+                        Some((s1, e1)) => {
+                            out.push((s0, s1.max(s0)));
+                            out.push((e1.min(e0), e0));
+                        }
+                        None => out.push((s0, e0)),
+                    }
                 }
             }
             Shape::Box { c, half, rot } => {
@@ -434,6 +555,23 @@ impl Shape {
             }
         }
     }
+}
+
+/// Points on the ellipsoid's boundary, at most about `s` apart (a Fibonacci lattice on the
+/// circumscribed sphere's area, mapped onto the ellipsoid).
+fn ellipsoid_samples(c: DVec3, radii: DVec3, rot: DMat3, s: f64) -> Vec<DVec3> {
+    let e = radii.max_element();
+    fibonacci(area_count(4.0 * std::f64::consts::PI * e * e, s))
+        .map(|u| c + rot * (u * radii))
+        .collect()
+}
+
+/// Inside interval of the world line `o + t·z` in the ellipsoid, if any.
+fn ellipsoid_z_chord(c: DVec3, radii: DVec3, rot: DMat3, o: DVec3) -> Option<(f64, f64)> {
+    let rt = rot.transpose();
+    let q = (rt * (o - c)) / radii;
+    let d = (rt * DVec3::Z) / radii;
+    quadratic_interval(d.length_squared(), q.dot(d), q.length_squared() - 1.0)
 }
 
 /// Sample count so each sample owns about `s²` of a surface of area `area`.

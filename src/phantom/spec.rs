@@ -1,5 +1,6 @@
 //! The TOML phantom definition format (see `docs/phantoms.md`) and its validation.
 
+use super::atlas::{self, AtlasParams, GapCell};
 use super::shapes::{frame_from_axis, Shape};
 use crate::error::{Error, Result};
 use crate::volume::{Grid, LabelInfo};
@@ -109,6 +110,13 @@ pub(crate) enum ShapeSpec {
         b: [f64; 3],
         radius: f64,
     },
+    Shell {
+        label: u16,
+        centre: [f64; 3],
+        outer_radii: [f64; 3],
+        inner_radii: [f64; 3],
+        rotation: Option<RotationSpec>,
+    },
     Blobs {
         labels: Vec<u16>,
         count: usize,
@@ -120,6 +128,74 @@ pub(crate) enum ShapeSpec {
         max_aspect: f64,
         region: Option<RegionSpec>,
     },
+    Atlas {
+        centre: [f64; 3],
+        radii: [f64; 3],
+        rotation: Option<RotationSpec>,
+        #[serde(default = "fill_label")]
+        label: u16,
+        cells: usize,
+        seed: u64,
+        cell_radius: [f64; 2],
+        #[serde(default = "half")]
+        ellipsoid_fraction: f64,
+        #[serde(default = "atlas_aspect")]
+        max_aspect: f64,
+        #[serde(default = "atlas_separation")]
+        min_separation: f64,
+        #[serde(default)]
+        gaps: Vec<GapSpec>,
+        #[serde(default)]
+        capsules: usize,
+        #[serde(default = "capsule_radius")]
+        capsule_radius: [f64; 2],
+        #[serde(default = "capsule_length")]
+        capsule_length: [f64; 2],
+        #[serde(default)]
+        plates: usize,
+        #[serde(default = "plate_thickness")]
+        plate_thickness: f64,
+        #[serde(default = "plate_size")]
+        plate_size: [f64; 2],
+    },
+}
+
+/// One sulcus class of an atlas: this fraction of the cells sit behind a background
+/// shell this wide (mm).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct GapSpec {
+    pub fraction: f64,
+    pub width: f64,
+}
+
+/// `[truth]`: the contract of the integrated volumes.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct TruthSpec {
+    pub volume_rel_tol: f64,
+}
+
+fn fill_label() -> u16 {
+    1
+}
+fn atlas_aspect() -> f64 {
+    1.6
+}
+fn atlas_separation() -> f64 {
+    0.7
+}
+fn capsule_radius() -> [f64; 2] {
+    [1.0, 1.5]
+}
+fn capsule_length() -> [f64; 2] {
+    [20.0, 40.0]
+}
+fn plate_thickness() -> f64 {
+    2.0
+}
+fn plate_size() -> [f64; 2] {
+    [10.0, 16.0]
 }
 
 fn half() -> f64 {
@@ -138,6 +214,7 @@ pub(crate) struct PhantomSpec {
     #[serde(default)]
     pub labels: Vec<LabelSpec>,
     pub intensity: Option<IntensitySpec>,
+    pub truth: Option<TruthSpec>,
     pub shapes: Vec<ShapeSpec>,
 }
 
@@ -149,7 +226,14 @@ pub(crate) struct Parsed {
     pub table: Vec<LabelInfo>,
     pub intensity: IntensitySpec,
     pub shapes: Vec<(u16, Shape)>,
+    /// Contracted relative error of integrated volumes.
+    pub volume_rel_tol: f64,
+    /// The gap cells of generated atlases, their shape indices into `shapes`.
+    pub gap_cells: Vec<GapCell>,
 }
+
+/// Allowed `[truth] volume_rel_tol` range.
+const VOLUME_REL_TOL_RANGE: std::ops::RangeInclusive<f64> = 1e-7..=1e-2;
 
 /// SplitMix64: small, seedable, platform-independent.
 pub(crate) struct SplitMix(pub u64);
@@ -241,22 +325,17 @@ pub(crate) fn parse(text: &str, source: &str) -> Result<Parsed> {
 
     let mut shapes = Vec::new();
     let mut blob_specs = Vec::new();
+    let mut gap_cells: Vec<GapCell> = Vec::new();
     for (n, s) in spec.shapes.iter().enumerate() {
         let what = format!("shapes[{n}]");
-        let lab = |l: u16| {
-            if l == 0 {
-                Err(err(format!("{what}: label 0 is the background")))
-            } else {
-                Ok(l)
-            }
-        };
+        // Any label, 0 included: label 0 paints background over earlier shapes.
         let sh = match s {
             ShapeSpec::Sphere {
                 label,
                 centre,
                 radius,
             } => (
-                lab(*label)?,
+                *label,
                 Shape::Sphere {
                     c: v3(*centre),
                     r: positive(*radius, &format!("{what}.radius"), err)?,
@@ -272,7 +351,7 @@ pub(crate) fn parse(text: &str, source: &str) -> Result<Parsed> {
                     positive(*v, &format!("{what}.radii[{i}]"), err)?;
                 }
                 (
-                    lab(*label)?,
+                    *label,
                     Shape::Ellipsoid {
                         c: v3(*centre),
                         radii: v3(*radii),
@@ -298,7 +377,7 @@ pub(crate) fn parse(text: &str, source: &str) -> Result<Parsed> {
                     return Err(err(format!("{what}.axis must be non-zero")));
                 }
                 (
-                    lab(*label)?,
+                    *label,
                     Shape::Torus {
                         c: v3(*centre),
                         rot: frame_from_axis(ax),
@@ -317,7 +396,7 @@ pub(crate) fn parse(text: &str, source: &str) -> Result<Parsed> {
                     positive(*v, &format!("{what}.half_extents[{i}]"), err)?;
                 }
                 (
-                    lab(*label)?,
+                    *label,
                     Shape::Box {
                         c: v3(*centre),
                         half: v3(*half_extents),
@@ -333,7 +412,7 @@ pub(crate) fn parse(text: &str, source: &str) -> Result<Parsed> {
             } => {
                 let r = positive(*radius, &format!("{what}.radius"), err)?;
                 (
-                    lab(*label)?,
+                    *label,
                     Shape::Capsule {
                         a: v3(*a),
                         b: v3(*b),
@@ -341,8 +420,47 @@ pub(crate) fn parse(text: &str, source: &str) -> Result<Parsed> {
                     },
                 )
             }
+            ShapeSpec::Shell {
+                label,
+                centre,
+                outer_radii,
+                inner_radii,
+                rotation: r,
+            } => {
+                for i in 0..3 {
+                    positive(outer_radii[i], &format!("{what}.outer_radii[{i}]"), err)?;
+                    positive(inner_radii[i], &format!("{what}.inner_radii[{i}]"), err)?;
+                    if inner_radii[i] >= outer_radii[i] {
+                        return Err(err(format!(
+                            "{what}: inner_radii[{i}] = {} must be < outer_radii[{i}] = {} \
+                             (the inner ellipsoid strictly inside the outer)",
+                            inner_radii[i], outer_radii[i]
+                        )));
+                    }
+                }
+                (
+                    *label,
+                    Shape::Shell {
+                        c: v3(*centre),
+                        outer: v3(*outer_radii),
+                        inner: v3(*inner_radii),
+                        rot: rotation(r, &what, err)?,
+                    },
+                )
+            }
             ShapeSpec::Blobs { .. } => {
                 blob_specs.push((shapes.len(), n, s.clone()));
+                continue;
+            }
+            ShapeSpec::Atlas { .. } => {
+                let params = atlas_params(s, &what, err)?;
+                let gen = atlas::generate(&params).map_err(|m| err(format!("{what}: {m}")))?;
+                let base = shapes.len();
+                gap_cells.extend(gen.gap_cells.into_iter().map(|g| GapCell {
+                    shape: g.shape + base,
+                    ..g
+                }));
+                shapes.extend(gen.shapes);
                 continue;
             }
         };
@@ -505,6 +623,9 @@ pub(crate) fn parse(text: &str, source: &str) -> Result<Parsed> {
         // `pos` counts explicit shapes before this entry; earlier blobs shift it.
         let at = pos + inserted;
         inserted += gen.len();
+        for g in gap_cells.iter_mut().filter(|g| g.shape >= at) {
+            g.shape += gen.len();
+        }
         shapes.splice(at..at, gen);
     }
 
@@ -530,6 +651,18 @@ pub(crate) fn parse(text: &str, source: &str) -> Result<Parsed> {
             "intensity: need 1 ≤ supersample ≤ 16 and noise_sigma ≥ 0".into(),
         ));
     }
+    let volume_rel_tol = match &spec.truth {
+        None => super::UNION_VOLUME_REL_TOL,
+        Some(t) if VOLUME_REL_TOL_RANGE.contains(&t.volume_rel_tol) => t.volume_rel_tol,
+        Some(t) => {
+            return Err(err(format!(
+                "truth.volume_rel_tol = {} must lie in [{:e}, {:e}]",
+                t.volume_rel_tol,
+                VOLUME_REL_TOL_RANGE.start(),
+                VOLUME_REL_TOL_RANGE.end()
+            )))
+        }
+    };
     Ok(Parsed {
         name: spec.name,
         description: spec.description,
@@ -537,5 +670,115 @@ pub(crate) fn parse(text: &str, source: &str) -> Result<Parsed> {
         table,
         intensity,
         shapes,
+        volume_rel_tol,
+        gap_cells,
+    })
+}
+
+/// A `[min, max]` range with `0 < min ≤ max`.
+fn range(v: [f64; 2], what: &str, err: &dyn Fn(String) -> Error) -> Result<[f64; 2]> {
+    positive(v[0], what, err)?;
+    positive(v[1], what, err)?;
+    if v[0] > v[1] {
+        return Err(err(format!("{what} = {v:?}: min > max")));
+    }
+    Ok(v)
+}
+
+/// Validates an `atlas` entry (everything but whether its cells fit, which the
+/// generator reports).
+fn atlas_params(s: &ShapeSpec, what: &str, err: &dyn Fn(String) -> Error) -> Result<AtlasParams> {
+    let ShapeSpec::Atlas {
+        centre,
+        radii,
+        rotation: rot,
+        label,
+        cells,
+        seed,
+        cell_radius,
+        ellipsoid_fraction,
+        max_aspect,
+        min_separation,
+        gaps,
+        capsules,
+        capsule_radius,
+        capsule_length,
+        plates,
+        plate_thickness,
+        plate_size,
+    } = s
+    else {
+        unreachable!()
+    };
+    let what = format!("{what} (atlas)");
+    for (i, v) in radii.iter().enumerate() {
+        positive(*v, &format!("{what}.radii[{i}]"), err)?;
+    }
+    if *label == 0 {
+        return Err(err(format!(
+            "{what}: label (the fill) must be non-zero; 0 is the background"
+        )));
+    }
+    let last = *label as usize + cells + capsules + plates;
+    if last > u16::MAX as usize {
+        return Err(err(format!(
+            "{what}: label {label} + cells + capsules + plates = {last} exceeds {}",
+            u16::MAX
+        )));
+    }
+    let cell_radius = range(*cell_radius, &format!("{what}.cell_radius"), err)?;
+    let capsule_radius = range(*capsule_radius, &format!("{what}.capsule_radius"), err)?;
+    let capsule_length = range(*capsule_length, &format!("{what}.capsule_length"), err)?;
+    let plate_size = range(*plate_size, &format!("{what}.plate_size"), err)?;
+    positive(*plate_thickness, &format!("{what}.plate_thickness"), err)?;
+    if !(0.0..=1.0).contains(ellipsoid_fraction) {
+        return Err(err(format!("{what}.ellipsoid_fraction must lie in [0, 1]")));
+    }
+    if !(1.0..=10.0).contains(max_aspect) {
+        return Err(err(format!("{what}.max_aspect must lie in [1, 10]")));
+    }
+    if !(*min_separation > 0.0 && *min_separation <= 2.0) {
+        return Err(err(format!("{what}.min_separation must lie in (0, 2]")));
+    }
+    let mut sum = 0.0;
+    for (i, g) in gaps.iter().enumerate() {
+        if !(0.0..=1.0).contains(&g.fraction) {
+            return Err(err(format!("{what}.gaps[{i}].fraction must lie in [0, 1]")));
+        }
+        positive(g.width, &format!("{what}.gaps[{i}].width"), err)?;
+        sum += g.fraction;
+    }
+    if sum > 1.0 + 1e-12 {
+        return Err(err(format!(
+            "{what}.gaps: fractions sum to {sum} > 1"
+        )));
+    }
+    let max_width = gaps.iter().map(|g| g.width).fold(0.0, f64::max);
+    let min_radius = radii.iter().cloned().fold(f64::INFINITY, f64::min);
+    if *cells > 0 && cell_radius[1] + max_width >= min_radius {
+        return Err(err(format!(
+            "{what}: cells (cell_radius up to {} plus a {max_width} mm sulcus) do not fit \
+             the ellipsoid's smallest semi-axis {min_radius}",
+            cell_radius[1]
+        )));
+    }
+    Ok(AtlasParams {
+        centre: v3(*centre),
+        radii: v3(*radii),
+        rot: rotation(rot, &what, err)?,
+        label: *label,
+        cells: *cells,
+        seed: *seed,
+        cell_radius,
+        ellipsoid_fraction: *ellipsoid_fraction,
+        max_aspect: *max_aspect,
+        min_separation: *min_separation,
+        gaps: gaps.iter().map(|g| (g.fraction, g.width)).collect(),
+        capsules: *capsules,
+        capsule_radius,
+        capsule_length,
+        plates: *plates,
+        plate_thickness: *plate_thickness,
+        plate_size,
     })
 }
