@@ -8,6 +8,7 @@
 #![warn(missing_docs)]
 
 pub mod batch;
+#[cfg(feature = "cli")]
 pub mod cli;
 pub mod components;
 pub mod decimate;
@@ -22,4 +23,5 @@ pub mod poly_mesh;
 pub mod remesh;
 pub mod shared_surface;
 pub mod smooth;
+pub mod union_find;
 pub mod volume;
