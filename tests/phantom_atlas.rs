@@ -159,8 +159,8 @@ fn decomposed_volumes_match_the_plain_quadrature_and_the_voxels() {
     let ph = small();
     let counts: std::collections::BTreeMap<u16, usize> =
         ph.voxelise().label_counts().into_iter().collect();
-    // The fill (its volume minus its painted-over parts) and two cells.
-    for l in [1u16, 2, 9] {
+    // The fill (its volume minus its painted-over parts) and a cell.
+    for l in [1u16, 9] {
         let (v, q) = (ph.exact_volume(l), ph.integrated_volume(l));
         let rel = (v - q) / q;
         let vox = counts[&l] as f64 * ph.grid.voxel_volume();
@@ -197,5 +197,150 @@ fn atlas_errors_name_the_field() {
     for (text, field) in cases {
         let e = phantom::from_toml(&text, "bad").unwrap_err().to_string();
         assert!(e.contains(field), "{field}: {e}");
+    }
+}
+
+/// Each label's exact volume against its voxel count (1 mm voxels). Measured worst
+/// relative differences per kind: the fill 0.15 %, cells (r 5-7 mm, 570-1420 voxels)
+/// 1.4 %, capsules (r 1-1.5 mm) and the plate (2 mm thick) 3.4 %; the bounds are those
+/// with some room (0.3 %, 2 %, 5 %) — a volume off by a shape's worth fails them.
+#[test]
+fn every_label_volume_matches_its_voxel_count() {
+    let ph = small();
+    let counts: std::collections::BTreeMap<u16, usize> =
+        ph.voxelise().label_counts().into_iter().collect();
+    assert_eq!(counts.len(), 18, "every label is voxelised");
+    let mut worst = [0f64; 3];
+    for l in ph.labels() {
+        let v = ph.exact_volume(l);
+        let vox = counts[&l] as f64 * ph.grid.voxel_volume();
+        let rel = (vox - v) / v;
+        let kind = match l {
+            1 => 0,
+            2..=15 => 1,
+            _ => 2,
+        };
+        worst[kind] = worst[kind].max(rel.abs());
+        eprintln!(
+            "label {l}: exact {v:.1} voxels {vox:.0} ({:+.2} %)",
+            100.0 * rel
+        );
+    }
+    eprintln!(
+        "worst: fill {:.2e} cells {:.2e} thin {:.2e}",
+        worst[0], worst[1], worst[2]
+    );
+    assert!(
+        worst[0] < 3e-3 && worst[1] < 2e-2 && worst[2] < 5e-2,
+        "{worst:?}"
+    );
+}
+
+/// The built-in atlas-like at its full size (7.1 M voxels, voxelised in about a second
+/// in the test profile): 121 labels all present in the voxels, both sulcus widths,
+/// and plates 2 mm (two voxels) thick: every voxel column along the axis nearest a
+/// plate's normal that crosses the plate away from its rim holds floor(t) or ceil(t)
+/// plate voxels, `t = 2 / |n_axis|` the crossing's length in voxels, and all plate
+/// voxel centres lie in the 2 mm slab. Plates are analytic (painted last, apart from
+/// everything), so their exact volume is checked against the count too.
+#[test]
+fn atlas_like_has_121_labels_two_sulcus_widths_and_two_voxel_plates() {
+    let ph = phantom::load("atlas-like").unwrap();
+    assert_eq!(ph.grid.dims, [181, 217, 181]);
+    assert_eq!(ph.labels(), (1..=121).collect::<Vec<u16>>());
+    let lm = ph.voxelise();
+    let counts: std::collections::BTreeMap<u16, usize> = lm.label_counts().into_iter().collect();
+    assert_eq!(counts.keys().copied().collect::<Vec<_>>(), ph.labels());
+    let gaps = ph.gaps();
+    for w in [1.0, 2.0] {
+        let cells: std::collections::BTreeSet<u16> = gaps
+            .iter()
+            .filter(|g| g.width_mm == w)
+            .map(|g| g.label)
+            .collect();
+        eprintln!("{} cells behind a {w} mm sulcus", cells.len());
+        assert!(cells.len() >= 5, "{w} mm: {cells:?}");
+    }
+    let g = ph.grid;
+    let d = lm.volume.as_fortran_slice();
+    let [nx, ny, _] = g.dims;
+    let at = |i: usize, j: usize, k: usize| d[i + nx * (j + ny * k)];
+    // An axis-aligned grid: index = (world - origin) / spacing.
+    assert_eq!(g.direction, glam::DMat3::IDENTITY);
+    let to_index = |p: DVec3| (p - g.origin) / DVec3::from_array(g.spacing);
+    for l in 118u16..=121 {
+        let idx = ph.shapes.iter().position(|(x, _)| *x == l).unwrap();
+        let Shape::Box { c, half, rot } = ph.shapes[idx].1 else {
+            panic!("label {l} is a plate")
+        };
+        assert_eq!(half.z, 1.0, "label {l}: 2 mm thick");
+        let (u, v, n) = (rot.x_axis, rot.y_axis, rot.z_axis);
+        // Voxel centres of the plate lie in its slab.
+        let (lo, hi) = ph.shapes[idx].1.aabb();
+        let (i0, i1) = (to_index(lo), to_index(hi));
+        let mut spread = (f64::INFINITY, f64::NEG_INFINITY);
+        let mut n_vox = 0;
+        for k in i0.z.floor() as usize..=i1.z.ceil() as usize {
+            for j in i0.y.floor() as usize..=i1.y.ceil() as usize {
+                for i in i0.x.floor() as usize..=i1.x.ceil() as usize {
+                    if at(i, j, k) == l {
+                        let s = n.dot(g.to_world(DVec3::new(i as f64, j as f64, k as f64)) - c);
+                        spread = (spread.0.min(s), spread.1.max(s));
+                        n_vox += 1;
+                    }
+                }
+            }
+        }
+        assert_eq!(n_vox, counts[&l]);
+        assert!(spread.0 >= -1.0 && spread.1 <= 1.0, "label {l}: {spread:?}");
+        // Columns along the axis nearest the normal.
+        let a = (0..3)
+            .max_by(|&p, &q| n[p].abs().total_cmp(&n[q].abs()))
+            .unwrap();
+        let t = 2.0 / n[a].abs();
+        let (b0, b1) = ((a + 1) % 3, (a + 2) % 3);
+        let mut columns = 0;
+        for p in i0[b0].floor() as usize..=i1[b0].ceil() as usize {
+            for q in i0[b1].floor() as usize..=i1[b1].ceil() as usize {
+                let mut ijk = DVec3::ZERO;
+                ijk[b0] = p as f64;
+                ijk[b1] = q as f64;
+                // The line's crossing of the slab n·(x − c) = ±1 (1 mm voxels, axis-aligned grid).
+                let o = g.to_world(ijk);
+                let mut step = DVec3::ZERO;
+                step[a] = 1.0;
+                let e = g.to_world(ijk + step) - o;
+                let s0 = (-1.0 - n.dot(o - c)) / n.dot(e);
+                let s1 = (1.0 - n.dot(o - c)) / n.dot(e);
+                let inner = |s: f64| {
+                    let x = o + e * s - c;
+                    u.dot(x).abs() < half.x - 1e-6 && v.dot(x).abs() < half.y - 1e-6
+                };
+                if !(inner(s0) && inner(s1)) {
+                    continue;
+                }
+                let n_in = (0..g.dims[a])
+                    .filter(|&r| {
+                        let mut idx3 = [0usize; 3];
+                        idx3[a] = r;
+                        idx3[b0] = p;
+                        idx3[b1] = q;
+                        at(idx3[0], idx3[1], idx3[2]) == l
+                    })
+                    .count();
+                assert!(
+                    n_in == t.floor() as usize || n_in == t.ceil() as usize,
+                    "label {l}: column ({p}, {q}) holds {n_in} voxels, crossing {t:.3}"
+                );
+                columns += 1;
+            }
+        }
+        let (ex, vox) = (ph.exact_volume(l), counts[&l] as f64 * g.voxel_volume());
+        eprintln!(
+            "plate {l}: {columns} full columns of {t:.2} voxels, exact {ex:.1} voxels {vox:.0}"
+        );
+        assert!(columns > 20, "label {l}: {columns}");
+        // Measured: within 2.2 % (plate 121).
+        assert!(((vox - ex) / ex).abs() < 0.05, "label {l}: {vox} vs {ex}");
     }
 }

@@ -35,8 +35,8 @@
 //!   no later shape of another label overlaps them; otherwise it is computed by adaptive
 //!   quadrature of exact chord lengths (see `integrate.rs`) with relative error ≤ the
 //!   phantom's `volume_rel_tol` (default [`UNION_VOLUME_REL_TOL`]; measured ≤ 1.2e-6 at
-//!   the default in the tests), decomposed by last painter where later shapes lie inside
-//!   earlier ones (an atlas' cells inside its ellipsoid).
+//!   the default in the tests); in phantoms with an `atlas` entry it is decomposed by
+//!   last painter where later shapes lie inside earlier ones (cells in the ellipsoid).
 //! - **Signed distance.** [`Phantom::sdf`] of a label is the minimum of its shapes' exact
 //!   signed distances, i.e. the SDF of the *union of the label's own shapes* (overrides by
 //!   later shapes of other labels are ignored; the built-ins other than `blobs-*` have no
@@ -154,6 +154,9 @@ pub struct Phantom {
     pub shapes: Vec<(u16, Shape)>,
     by_label: BTreeMap<u16, Vec<usize>>,
     gap_cells: Vec<atlas::GapCell>,
+    /// Whether the definition has an `atlas` entry ([`Phantom::exact_volume`] decomposes
+    /// by last painter only then).
+    has_atlas: bool,
 }
 
 /// A sulcus of a generated atlas: `label` (a gap cell) was painted after a background
@@ -235,6 +238,7 @@ pub fn from_toml(text: &str, source: &str) -> Result<Phantom> {
         shapes: p.shapes,
         by_label,
         gap_cells: p.gap_cells,
+        has_atlas: p.has_atlas,
     })
 }
 
@@ -335,7 +339,7 @@ impl Phantom {
     /// Exact volume (mm³) of the region painted with `label` (see the module docs):
     /// analytic for disjoint primitives, else adaptive quadrature of exact chords with
     /// relative error ≤ [`Phantom::volume_rel_tol`] (default [`UNION_VOLUME_REL_TOL`]),
-    /// decomposed by last painter where it can be. 0 for an absent label.
+    /// decomposed by last painter where it can be in atlas phantoms. 0 for an absent label.
     pub fn exact_volume(&self, label: u16) -> f64 {
         match self.volume_method(label) {
             VolumeMethod::Analytic => self
@@ -343,9 +347,13 @@ impl Phantom {
                 .iter()
                 .map(|&i| self.shapes[i].1.volume())
                 .sum(),
-            VolumeMethod::Integrated => {
+            // The decomposition is for generated atlases (later shapes generated inside
+            // earlier ones); other phantoms keep the plain quadrature, so their recorded
+            // truth (tests/bit_identity.rs) does not move by rounding.
+            VolumeMethod::Integrated if self.has_atlas => {
                 integrate::decomposed_volume(&self.shapes, label, self.quadrature_tol())
             }
+            VolumeMethod::Integrated => self.integrated_volume(label),
         }
     }
 
@@ -356,9 +364,15 @@ impl Phantom {
         integrate::painted_volume(&self.shapes, label, self.quadrature_tol())
     }
 
-    /// The quadrature's internal refinement target: 1/100 of the contracted error.
+    /// The quadrature's internal refinement target: 1/100 of the contracted error. At the
+    /// default contract it is the literal 1e-7 the quadrature always used (1e-5 / 100 is
+    /// one ulp above it), so the truth of phantoms without `[truth]` stays bit for bit.
     fn quadrature_tol(&self) -> f64 {
-        self.volume_rel_tol / integrate::CONTRACT_MARGIN
+        if self.volume_rel_tol == UNION_VOLUME_REL_TOL {
+            1e-7
+        } else {
+            self.volume_rel_tol / integrate::CONTRACT_MARGIN
+        }
     }
 
     /// Analytic centroid of the label's solid when its volume is analytic (disjoint

@@ -267,7 +267,10 @@ impl Shape {
     pub fn within(&self, outer: &Shape) -> bool {
         if !matches!(
             outer,
-            Shape::Sphere { .. } | Shape::Ellipsoid { .. } | Shape::Box { .. } | Shape::Capsule { .. }
+            Shape::Sphere { .. }
+                | Shape::Ellipsoid { .. }
+                | Shape::Box { .. }
+                | Shape::Capsule { .. }
         ) {
             return false;
         }

@@ -230,6 +230,8 @@ pub(crate) struct Parsed {
     pub volume_rel_tol: f64,
     /// The gap cells of generated atlases, their shape indices into `shapes`.
     pub gap_cells: Vec<GapCell>,
+    /// Whether an `atlas` entry generated some of the shapes.
+    pub has_atlas: bool,
 }
 
 /// Allowed `[truth] volume_rel_tol` range.
@@ -326,6 +328,7 @@ pub(crate) fn parse(text: &str, source: &str) -> Result<Parsed> {
     let mut shapes = Vec::new();
     let mut blob_specs = Vec::new();
     let mut gap_cells: Vec<GapCell> = Vec::new();
+    let mut has_atlas = false;
     for (n, s) in spec.shapes.iter().enumerate() {
         let what = format!("shapes[{n}]");
         // Any label, 0 included: label 0 paints background over earlier shapes.
@@ -456,6 +459,7 @@ pub(crate) fn parse(text: &str, source: &str) -> Result<Parsed> {
                 let params = atlas_params(s, &what, err)?;
                 let gen = atlas::generate(&params).map_err(|m| err(format!("{what}: {m}")))?;
                 let base = shapes.len();
+                has_atlas = true;
                 gap_cells.extend(gen.gap_cells.into_iter().map(|g| GapCell {
                     shape: g.shape + base,
                     ..g
@@ -672,6 +676,7 @@ pub(crate) fn parse(text: &str, source: &str) -> Result<Parsed> {
         shapes,
         volume_rel_tol,
         gap_cells,
+        has_atlas,
     })
 }
 
@@ -749,9 +754,7 @@ fn atlas_params(s: &ShapeSpec, what: &str, err: &dyn Fn(String) -> Error) -> Res
         sum += g.fraction;
     }
     if sum > 1.0 + 1e-12 {
-        return Err(err(format!(
-            "{what}.gaps: fractions sum to {sum} > 1"
-        )));
+        return Err(err(format!("{what}.gaps: fractions sum to {sum} > 1")));
     }
     let max_width = gaps.iter().map(|g| g.width).fold(0.0, f64::max);
     let min_radius = radii.iter().cloned().fold(f64::INFINITY, f64::min);
