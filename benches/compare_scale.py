@@ -8,8 +8,7 @@ Cases (built-in phantoms, written once with `medsurf phantom NAME -o NAME.nii.gz
                 1 and 2 mm sulci, thin capsules and plates)
   atlas-large   512 x 512 x 400, 0.8 x 0.8 x 1.5 mm, 121 labels (TotalSegmentator-sized)
 
-Tools, each in its own process (wall time = load to write; peak RSS of the child from
-os.wait4's rusage):
+Tools, each in its own process (wall time = load to write; peak RSS from GNU time):
 
   medsurf       `medsurf run X.nii.gz -o X.vtm --report X.json` (the default preset; the
                 report's timings_s gives the stages)
@@ -107,10 +106,14 @@ w.SetDataModeToAppended(); w.SetCompressorTypeToZLib(); w.Write()
 
 
 def timed(cmd, timeout):
-    """Runs cmd in its own process group; (seconds, peak RSS MiB) or None on timeout."""
+    """Runs cmd in its own process group; (seconds, peak RSS MiB) or None on timeout.
+
+    The peak RSS is GNU time's (`/usr/bin/time -f %M`): the rusage of a child forked from
+    this (large) Python process can carry the parent's pages copied before the exec
+    (measured: 766 MiB for the VTK export forked after the checks, 320 MiB alone)."""
     t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True)
+    p = subprocess.Popen(["/usr/bin/time", "-f", "maxrss_kib %M"] + cmd, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.PIPE, text=True, start_new_session=True)
     while True:
         pid, status, ru = os.wait4(p.pid, os.WNOHANG)
         if pid:
@@ -124,7 +127,10 @@ def timed(cmd, timeout):
     err = p.stderr.read()
     if os.waitstatus_to_exitcode(status) != 0:
         raise SystemExit(f"{cmd[0]} failed:\n{err}")
-    return dt, ru.ru_maxrss / 1024.0
+    m = re.findall(r"^maxrss_kib (\d+)$", err, re.M)
+    if not m:
+        raise SystemExit(f"no /usr/bin/time output for {cmd[0]}:\n{err}")
+    return dt, int(m[-1]) / 1024.0
 
 
 def polys(pd):
@@ -380,7 +386,9 @@ def main():
           "| unclaimed fg voxels (at interfaces) | Dice min / median | sensitivity min | precision min |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
-        if "median_s" not in r or "faces" not in r:
+        if "median_s" in r and "faces" not in r:
+            continue  # --no-check: timings only, in the ratio table below
+        if "median_s" not in r:
             print(f"| {r['case']} | {r['tool']} | stopped after {r['stopped_after_s']:.0f} s | | | | | | | | |")
             continue
         n = f" (of {len(r['times_s'])})" if "stopped_after_s" in r else ""
