@@ -1,8 +1,9 @@
-//! The generated `atlas` kind on a small case (CI-sized; the built-in atlas-like and
-//! atlas-large are measured by examples/phantom_bench.rs): deterministic generation inside
+//! The generated `atlas` kind on a small case (CI-sized): deterministic generation inside
 //! the ellipsoid, label-0 (background) painting under the truth contract, the sulci that
 //! `Phantom::gaps()` reports, the last-painter volume decomposition against the plain
-//! quadrature, and errors naming the field.
+//! quadrature, every label's volume against its voxel count, and errors naming the field;
+//! and the built-in atlas-like's labels, sulci and plates (atlas-large is for
+//! benchmarks/compare_scale.py only).
 use glam::DVec3;
 use medsurf::phantom::{self, Phantom, Shape};
 
