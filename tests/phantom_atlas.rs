@@ -3,7 +3,7 @@
 //! `Phantom::gaps()` reports, the last-painter volume decomposition against the plain
 //! quadrature, every label's volume against its voxel count, and errors naming the field;
 //! and the built-in atlas-like's labels, sulci and plates (atlas-large is for
-//! benchmarks/compare_scale.py only).
+//! benches/compare_scale.py only).
 use glam::DVec3;
 use medsurf::phantom::{self, Phantom, Shape};
 
