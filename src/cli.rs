@@ -200,6 +200,17 @@ struct RunArgs {
     /// Turn the staircase-aware constraint off.
     #[arg(long)]
     no_staircase_aware: bool,
+    /// Voxel-consistency constraint (default on): every vertex stays between the voxel
+    /// centres around it, so the surface keeps every centre on the side the mask puts it.
+    #[arg(long, overrides_with = "no_voxel_consistency")]
+    voxel_consistency: bool,
+    /// Turn the voxel-consistency constraint off.
+    #[arg(long)]
+    no_voxel_consistency: bool,
+    /// Where volume correction moves the surface: `displacement` (where smoothing moved
+    /// it, default) or `uniform` (one offset everywhere).
+    #[arg(long, value_parser = ["displacement", "uniform"])]
+    volume_correction_weights: Option<String>,
     /// Decimate: remove this fraction of the faces (e.g. 0.9).
     #[arg(long)]
     decimate: Option<f64>,
@@ -585,6 +596,18 @@ fn cmd_run(a: RunArgs) -> Result<()> {
     }
     if a.no_staircase_aware {
         opts.staircase_aware = Some(false);
+    }
+    if a.voxel_consistency {
+        opts.voxel_consistency = true;
+    }
+    if a.no_voxel_consistency {
+        opts.voxel_consistency = false;
+    }
+    if let Some(w) = a.volume_correction_weights.as_deref() {
+        opts.volume_correction_weights = match w {
+            "uniform" => crate::smooth::CorrectionWeights::Uniform,
+            _ => crate::smooth::CorrectionWeights::Displacement,
+        };
     }
     if let Some(r) = a.decimate {
         if !(r > 0.0 && r < 1.0) {

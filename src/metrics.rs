@@ -8,6 +8,8 @@ use crate::mesh::{EdgeMap, Mesh};
 use glam::DVec3;
 use rayon::prelude::*;
 
+pub mod voxel;
+
 /// Enclosed volume by signed tetrahedra (f64), mm³.
 ///
 /// The tetrahedra are taken from the centre of the mesh's bounding box rather than from

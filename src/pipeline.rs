@@ -195,6 +195,13 @@ pub struct RunOptions {
     pub shared_pass_band: Option<f64>,
     /// Restore the label's voxel volume (count × voxel volume) after smoothing.
     pub volume_correction: bool,
+    /// Where the volume correction moves the surface: `displacement` (where smoothing
+    /// moved it) or `uniform` (one offset everywhere).
+    pub volume_correction_weights: smoothing::CorrectionWeights,
+    /// Voxel-consistency constraint while smoothing (`smooth::voxel_band`): every vertex
+    /// stays between the voxel centres around it and the result classifies every voxel
+    /// centre as the extraction did.
+    pub voxel_consistency: bool,
     /// Distance-aware constraint: safety margin in mm to the other labels (multi-label
     /// cases); `None` off.
     pub distance_aware: Option<f64>,
@@ -258,6 +265,8 @@ impl Default for RunOptions {
             shared_iterations: None,
             shared_pass_band: None,
             volume_correction: false,
+            volume_correction_weights: Default::default(),
+            voxel_consistency: true,
             distance_aware: None,
             staircase_aware: None,
             decimate: None,
@@ -1373,6 +1382,7 @@ pub fn post_process(
             let sopts = SmoothOptions {
                 method: method.clone(),
                 volume_correction,
+                correction_weights: opts.volume_correction_weights,
             };
             let (smoothed, stats) = {
                 let neighbours: Vec<&Mesh> = ex
@@ -1390,6 +1400,9 @@ pub fn post_process(
                 }
                 if staircase {
                     c.staircase = Some(StaircaseAware::from_grid(grid));
+                }
+                if opts.voxel_consistency {
+                    c.voxel = Some(smoothing::VoxelConsistency::new(*grid));
                 }
                 smoothing::smooth(&mesh, &sopts, &c)
             };
@@ -1623,6 +1636,10 @@ fn post_process_shared(
             distance_margin_mm: opts.distance_aware,
             staircase: staircase.then(|| smoothing::StaircaseAware::from_grid(grid)),
             weights: None,
+            voxel: opts
+                .voxel_consistency
+                .then(|| smoothing::VoxelConsistency::new(*grid)),
+            correction_weights: opts.volume_correction_weights,
         };
         let (p, st) = smooth_complex(
             &sh.positions,
@@ -1646,7 +1663,9 @@ fn post_process_shared(
                 min_distance_after: l.and_then(|x| x.min_distance_after),
                 guard_clamps: st.guard_clamps,
                 staircase_share: st.staircase_share,
-                bounded_vertices: 0,
+                bounded_vertices: st.bounded_vertices,
+                volume_correction: None,
+                voxel_repair: st.voxel_repair,
             });
         }
         timings.add("smooth", t);

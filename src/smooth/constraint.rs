@@ -1,6 +1,7 @@
 //! The constraint layer: context → per-vertex weight `w ∈ [0, 1]` and displacement
 //! bounds (see the module docs of [`crate::smooth`] for the contract).
 
+use super::voxel_band::{Band, VoxelBand};
 use super::{face_normals, Adjacency};
 use crate::mesh::{Mesh, Surface};
 use crate::metrics::TriangleIndex;
@@ -78,6 +79,27 @@ impl StaircaseAware {
     }
 }
 
+/// Voxel-consistency constraint (see [`super::voxel_band`]): every vertex stays in the
+/// band of the lattice element it was extracted on and, with `repair`, the smoothed
+/// surface is repaired until it classifies every voxel centre as the extraction did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VoxelConsistency {
+    /// The band.
+    pub band: VoxelBand,
+    /// Run the exact check and repair after smoothing. Default true.
+    pub repair: bool,
+}
+
+impl VoxelConsistency {
+    /// The constraint on `grid` with its defaults.
+    pub fn new(grid: Grid) -> Self {
+        VoxelConsistency {
+            band: VoxelBand::new(grid),
+            repair: true,
+        }
+    }
+}
+
 /// Everything that constrains a smoothing run. `Default` is unconstrained.
 #[derive(Debug, Clone, Default)]
 pub struct Constraint<'a> {
@@ -85,6 +107,8 @@ pub struct Constraint<'a> {
     pub distance: Option<DistanceAware<'a>>,
     /// Staircase-aware constraint.
     pub staircase: Option<StaircaseAware>,
+    /// Voxel-consistency constraint.
+    pub voxel: Option<VoxelConsistency>,
     /// Extra per-vertex weights in [0, 1] (multiplied in), e.g. protected vertices = 0.
     pub weights: Option<Vec<f64>>,
     /// Isotropic displacement bound for every vertex, mm.
@@ -293,6 +317,7 @@ pub(crate) struct Resolved {
     pub toward: Option<Vec<(DVec3, f64)>>,
     iso: Option<f64>,
     dir: Option<(DVec3, f64)>,
+    pub(crate) band: Option<Band>,
     guard: Option<Guard>,
     pub guard_clamps: usize,
     pub staircase_share: Option<f64>,
@@ -300,7 +325,7 @@ pub(crate) struct Resolved {
 
 impl Resolved {
     /// Clamps the displacement `q − o` to vertex i's bounds.
-    pub fn bound(&self, _i: usize, o: DVec3, q: DVec3) -> DVec3 {
+    pub fn bound(&self, i: usize, o: DVec3, q: DVec3) -> DVec3 {
         let mut d = q - o;
         if let Some((n, b)) = self.dir {
             let a = d.dot(n);
@@ -312,15 +337,28 @@ impl Resolved {
                 d *= r / l;
             }
         }
-        o + d
+        match &self.band {
+            Some(b) => b.clamp(i, o + d),
+            None => o + d,
+        }
     }
 
     /// True when vertex i's displacement sits at one of its bounds.
-    pub fn at_bound(&self, _i: usize, o: DVec3, q: DVec3) -> bool {
+    pub fn at_bound(&self, i: usize, o: DVec3, q: DVec3) -> bool {
         let d = q - o;
         let eps = 1e-4;
         self.dir.is_some_and(|(n, b)| d.dot(n).abs() >= b - eps)
             || self.iso.is_some_and(|r| d.length() >= r - eps)
+            || self.band.as_ref().is_some_and(|b| b.at_bound(i, q))
+    }
+
+    /// The distance guard of vertex `i` on the way from `prev` to `cand` (see
+    /// [`Resolved::guard`]), without counting: for the voxel repair.
+    pub(crate) fn guard_quiet(&mut self, i: usize, orig: DVec3, prev: DVec3, cand: DVec3) -> DVec3 {
+        let before = self.guard_clamps;
+        let q = self.guard(i, orig, prev, cand);
+        self.guard_clamps = before;
+        q
     }
 
     /// Distance guard: returns `cand` if it keeps vertex i at least its allowed distance
@@ -432,6 +470,7 @@ impl Constraint<'_> {
             toward,
             iso: self.max_displacement_mm,
             dir,
+            band: self.voxel.as_ref().map(|v| Band::new(&v.band, p)),
             guard,
             guard_clamps: 0,
             staircase_share,

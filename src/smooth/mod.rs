@@ -80,13 +80,15 @@ pub mod laplace;
 pub mod shared;
 pub mod taubin;
 pub mod volume_correction;
+pub mod voxel_band;
 pub mod windowed_sinc;
 
-pub use constraint::{Constraint, DistanceAware, StaircaseAware};
+pub use constraint::{Constraint, DistanceAware, StaircaseAware, VoxelConsistency};
+pub use voxel_band::{RepairStats, VoxelBand};
 pub use hc::HcOptions;
 pub use laplace::{LaplaceOptions, LaplaceWeights};
 pub use taubin::TaubinOptions;
-pub use volume_correction::VolumeCorrection;
+pub use volume_correction::{CorrectionStats, CorrectionWeights, VolumeCorrection};
 pub use windowed_sinc::SincOptions;
 
 use crate::mesh::Mesh;
@@ -126,8 +128,11 @@ impl Method {
 pub struct SmoothOptions {
     /// Base smoother. Default: windowed sinc with its defaults.
     pub method: Method,
-    /// Global volume correction after smoothing. Default: restore the original volume.
+    /// Volume correction after smoothing. Default: restore the original volume.
     pub volume_correction: VolumeCorrection,
+    /// Where the volume correction moves the surface. Default: where smoothing moved it
+    /// ([`CorrectionWeights::Displacement`]).
+    pub correction_weights: CorrectionWeights,
 }
 
 impl Default for SmoothOptions {
@@ -135,6 +140,7 @@ impl Default for SmoothOptions {
         SmoothOptions {
             method: Method::WindowedSinc(SincOptions::default()),
             volume_correction: VolumeCorrection::ToOriginal,
+            correction_weights: CorrectionWeights::default(),
         }
     }
 }
@@ -156,6 +162,7 @@ impl SmoothOptions {
                 Some(v) => VolumeCorrection::ToValue(v),
                 None => VolumeCorrection::ToOriginal,
             },
+            correction_weights: CorrectionWeights::default(),
         }
     }
 }
@@ -185,6 +192,10 @@ pub struct SmoothStats {
     pub staircase_share: Option<f64>,
     /// Number of vertices whose displacement hit their bound at the end.
     pub bounded_vertices: usize,
+    /// What the volume correction did (when on).
+    pub volume_correction: Option<CorrectionStats>,
+    /// Voxel consistency: what the repair did (when on with a mask).
+    pub voxel_repair: Option<RepairStats>,
 }
 
 /// One-ring adjacency in CSR form (sorted neighbours per vertex).
@@ -380,9 +391,9 @@ pub fn smooth(mesh: &Mesh, opts: &SmoothOptions, constraint: &Constraint) -> (Me
         VolumeCorrection::ToOriginal => Some(volume_before),
         VolumeCorrection::ToValue(v) => Some(v),
     };
-    if let Some(v) = target {
-        volume_correction::correct(&mut ctx, &mut p, v);
-    }
+    let volume_correction = target
+        .map(|v| volume_correction::correct(&mut ctx, &mut p, v, opts.correction_weights));
+    let voxel_repair = repair_voxels(&mut ctx, constraint, &mesh.triangles, &mut p);
     let mut out = mesh.clone();
     out.positions = p
         .iter()
@@ -410,6 +421,32 @@ pub fn smooth(mesh: &Mesh, opts: &SmoothOptions, constraint: &Constraint) -> (Me
         bounded_vertices: (0..after.len())
             .filter(|&i| ctx.res.at_bound(i, orig[i], after[i]))
             .count(),
+        volume_correction,
+        voxel_repair,
     };
     (out, stats)
+}
+
+/// The voxel-consistency repair of a single surface (when the constraint asks for it).
+fn repair_voxels(
+    ctx: &mut Ctx,
+    constraint: &Constraint,
+    tris: &[[u32; 3]],
+    p: &mut [DVec3],
+) -> Option<RepairStats> {
+    let v = constraint.voxel.as_ref().filter(|v| v.repair)?;
+    let mut band = ctx.res.band.take()?;
+    let grid = &v.band.grid;
+    let surfaces = [voxel_band::CheckedSurface::new(
+        std::borrow::Cow::Borrowed(tris),
+        &voxel_band::to_index(grid, &ctx.orig),
+        grid.dims,
+    )];
+    let orig = &ctx.orig;
+    let res = &mut ctx.res;
+    let st = voxel_band::repair(&mut band, grid, &surfaces, orig, p, |i, prev, cand| {
+        res.guard_quiet(i, orig[i], prev, cand)
+    });
+    ctx.res.band = Some(band);
+    Some(st)
 }

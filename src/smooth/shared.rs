@@ -49,6 +49,10 @@ pub struct SharedConstraint {
     pub staircase: Option<StaircaseAware>,
     /// Extra per-vertex weights in [0, 1] (multiplied in).
     pub weights: Option<Vec<f64>>,
+    /// Voxel-consistency constraint (every label's surface checked and repaired).
+    pub voxel: Option<super::VoxelConsistency>,
+    /// Where the per-label volume correction moves the interfaces.
+    pub correction_weights: super::CorrectionWeights,
 }
 
 /// Per-label volume correction of [`smooth_complex`].
@@ -98,6 +102,10 @@ pub struct ComplexSmoothStats {
     pub guard_clamps: usize,
     /// Staircase-aware: fraction of vertices on staircases.
     pub staircase_share: Option<f64>,
+    /// Vertices whose displacement sits at one of its bounds at the end.
+    pub bounded_vertices: usize,
+    /// Voxel consistency: what the repair did (over every label's surface).
+    pub voxel_repair: Option<super::RepairStats>,
     /// Per label.
     pub labels: Vec<LabelSmoothStats>,
 }
@@ -232,36 +240,59 @@ fn box_gap(a: (DVec3, DVec3), b: (DVec3, DVec3)) -> f64 {
     d.length()
 }
 
-/// Dense Gaussian elimination with partial pivoting; `None` when singular.
-fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
+/// Solves the symmetric positive definite system `A x = b` with `A = diag + Σ off`
+/// (`off[(r, c)]` with `r < c`, mirrored) by conjugate gradients with a Jacobi
+/// preconditioner: the label-adjacency Jacobian of the volume correction is sparse (a
+/// label touches a few others), so a case with thousands of labels costs what its
+/// interfaces cost. `None` when it does not converge.
+fn solve_sparse(diag: &[f64], off: &HashMap<(usize, usize), f64>, b: &[f64]) -> Option<Vec<f64>> {
     let n = b.len();
-    for c in 0..n {
-        let piv = (c..n).max_by(|&i, &j| a[i][c].abs().total_cmp(&a[j][c].abs()))?;
-        if a[piv][c].abs() < 1e-300 {
+    let entries: Vec<(usize, usize, f64)> = off.iter().map(|(&(r, c), &v)| (r, c, v)).collect();
+    let mul = |x: &[f64]| -> Vec<f64> {
+        let mut y: Vec<f64> = diag.iter().zip(x).map(|(d, v)| d * v).collect();
+        for &(r, c, v) in &entries {
+            y[r] += v * x[c];
+            y[c] += v * x[r];
+        }
+        y
+    };
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+    let pre: Vec<f64> = diag
+        .iter()
+        .map(|&d| if d > 0.0 { 1.0 / d } else { 1.0 })
+        .collect();
+    let mut x = vec![0.0; n];
+    let mut r = b.to_vec();
+    let bn = dot(b, b).sqrt();
+    if bn == 0.0 {
+        return Some(x);
+    }
+    let mut z: Vec<f64> = r.iter().zip(&pre).map(|(a, p)| a * p).collect();
+    let mut d = z.clone();
+    let mut rz = dot(&r, &z);
+    for _ in 0..(4 * n + 100) {
+        let ad = mul(&d);
+        let dad = dot(&d, &ad);
+        if dad <= 0.0 || !dad.is_finite() {
             return None;
         }
-        a.swap(c, piv);
-        b.swap(c, piv);
-        let pivot_row = a[c].clone();
-        for r in c + 1..n {
-            let f = a[r][c] / pivot_row[c];
-            if f != 0.0 {
-                for (x, y) in a[r][c..].iter_mut().zip(&pivot_row[c..]) {
-                    *x -= f * y;
-                }
-                b[r] -= f * b[c];
-            }
+        let alpha = rz / dad;
+        for i in 0..n {
+            x[i] += alpha * d[i];
+            r[i] -= alpha * ad[i];
+        }
+        if dot(&r, &r).sqrt() <= 1e-12 * bn {
+            return Some(x);
+        }
+        z = r.iter().zip(&pre).map(|(a, p)| a * p).collect();
+        let rz2 = dot(&r, &z);
+        let beta = rz2 / rz;
+        rz = rz2;
+        for i in 0..n {
+            d[i] = z[i] + beta * d[i];
         }
     }
-    let mut x = vec![0.0; n];
-    for r in (0..n).rev() {
-        let mut s = b[r];
-        for k in r + 1..n {
-            s -= a[r][k] * x[k];
-        }
-        x[r] = s / a[r][r];
-    }
-    Some(x)
+    x.iter().all(|v| v.is_finite()).then_some(x)
 }
 
 /// Per-label volume correction (module docs).
@@ -272,6 +303,7 @@ fn correct_volumes(
     junction: &[bool],
     targets: &BTreeMap<u16, f64>,
     centre: DVec3,
+    weights: super::CorrectionWeights,
 ) {
     let labels: Vec<u16> = targets.keys().copied().collect();
     let slot: HashMap<u16, usize> = labels.iter().enumerate().map(|(i, &l)| (l, i)).collect();
@@ -279,22 +311,9 @@ fn correct_volumes(
     if k == 0 {
         return;
     }
-    for _ in 0..4 {
-        let vols = label_volumes(ctx.tris, face_labels, p, centre);
-        let rhs: Vec<f64> = labels
-            .iter()
-            .map(|l| targets[l] - vols.get(l).copied().unwrap_or(0.0))
-            .collect();
-        let worst = labels
-            .iter()
-            .zip(&rhs)
-            .map(|(l, r)| (r / targets[l].abs().max(1e-12)).abs())
-            .fold(0.0, f64::max);
-        if worst < 1e-7 {
-            break;
-        }
-        // Per-vertex area normals oriented from the lower label into the higher one, the
-        // pair of every non-junction vertex, and the Jacobian.
+    // Per-vertex pair (lower label, higher label) and area normal from the lower label
+    // into the higher one.
+    let pair_normals = |p: &[DVec3]| -> (Vec<DVec3>, Vec<[u16; 2]>) {
         let fnrm = face_normals(ctx.tris, p);
         let mut nrm = vec![DVec3::ZERO; p.len()];
         let mut pair = vec![[0u16; 2]; p.len()];
@@ -310,30 +329,67 @@ fn correct_volumes(
                 pair[v as usize] = [lo, hi];
             }
         }
-        let mut jac = vec![vec![0.0; k]; k];
+        (nrm, pair)
+    };
+    // Displacement weights: how far smoothing moved each vertex across its interface.
+    let w: Vec<f64> = match weights {
+        super::CorrectionWeights::Uniform => vec![1.0; p.len()],
+        super::CorrectionWeights::Displacement => {
+            let (nrm, _) = pair_normals(p);
+            let d: Vec<f64> = (0..p.len())
+                .map(|i| (p[i] - ctx.orig[i]).dot(nrm[i].normalize_or_zero()))
+                .collect();
+            let mut w: Vec<f64> = super::volume_correction::low_pass(&ctx.adj, d)
+                .into_iter()
+                .map(f64::abs)
+                .collect();
+            let mean = w.iter().sum::<f64>() / w.len().max(1) as f64;
+            let floor = if mean > 0.0 { 0.05 * mean } else { 1.0 };
+            w.iter_mut().for_each(|x| *x += floor);
+            w
+        }
+    };
+    for _ in 0..4 {
+        let vols = label_volumes(ctx.tris, face_labels, p, centre);
+        let rhs: Vec<f64> = labels
+            .iter()
+            .map(|l| targets[l] - vols.get(l).copied().unwrap_or(0.0))
+            .collect();
+        let worst = labels
+            .iter()
+            .zip(&rhs)
+            .map(|(l, r)| (r / targets[l].abs().max(1e-12)).abs())
+            .fold(0.0, f64::max);
+        if worst < 1e-7 {
+            break;
+        }
+        let (nrm, pair) = pair_normals(p);
+        let mut diag = vec![0.0; k];
+        let mut off: HashMap<(usize, usize), f64> = HashMap::new();
         for i in 0..p.len() {
             if junction[i] {
                 continue;
             }
-            let a = nrm[i].length();
+            let a = nrm[i].length() * w[i];
             let [lo, hi] = pair[i];
             let (sl, sh) = (slot.get(&lo).copied(), slot.get(&hi).copied());
             if let Some(h) = sh {
-                jac[h][h] += a;
+                diag[h] += a;
             }
             if let Some(l) = sl {
-                jac[l][l] += a;
+                diag[l] += a;
             }
             if let (Some(l), Some(h)) = (sl, sh) {
-                jac[l][h] -= a;
-                jac[h][l] -= a;
+                *off.entry((l.min(h), l.max(h))).or_default() -= a;
             }
         }
-        let trace: f64 = (0..k).map(|i| jac[i][i]).sum();
-        for (i, row) in jac.iter_mut().enumerate() {
-            row[i] += 1e-9 * trace.max(1e-300);
+        let trace: f64 = diag.iter().sum();
+        for d in &mut diag {
+            *d += 1e-9 * trace.max(1e-300);
         }
-        let Some(t) = solve(jac, rhs) else { break };
+        let Some(t) = solve_sparse(&diag, &off, &rhs) else {
+            break;
+        };
         for i in 0..p.len() {
             if junction[i] || ctx.res.w[i] <= 0.0 {
                 continue;
@@ -343,7 +399,7 @@ fn correct_volumes(
             let th = slot.get(&hi).map_or(0.0, |&s| t[s]);
             let n = nrm[i].normalize_or_zero();
             // Growing `hi` (t_hi > 0) pushes the interface towards `lo`, i.e. along −n.
-            let cand = p[i] + (tl - th) * n;
+            let cand = p[i] + ((tl - th) * w[i]) * n;
             let b = ctx.res.bound(i, ctx.orig[i], cand);
             let prev = p[i];
             p[i] = ctx.res.guard(i, ctx.orig[i], prev, b);
@@ -461,6 +517,7 @@ pub fn smooth_complex(
     let c = Constraint {
         staircase: constraint.staircase.clone(),
         weights: Some(weights),
+        voxel: constraint.voxel.clone(),
         ..Default::default()
     };
     let mut res = c.resolve(&all, &adj, &orig);
@@ -509,7 +566,43 @@ pub fn smooth_complex(
             t
         }
     };
-    correct_volumes(&mut ctx, &mut p, face_labels, &junction, &targets, centre);
+    correct_volumes(
+        &mut ctx,
+        &mut p,
+        face_labels,
+        &junction,
+        &targets,
+        centre,
+        constraint.correction_weights,
+    );
+    let voxel_repair = constraint.voxel.as_ref().filter(|v| v.repair).and_then(|v| {
+        let mut band = ctx.res.band.take()?;
+        let grid = &v.band.grid;
+        let orig_index = super::voxel_band::to_index(grid, &orig);
+        let surfaces: Vec<super::voxel_band::CheckedSurface> = labels
+            .iter()
+            .map(|&l| {
+                // Wound outwards for label l (faces where it is `outside` reversed).
+                let tris: Vec<[u32; 3]> = triangles
+                    .iter()
+                    .zip(face_labels)
+                    .filter(|(_, fl)| fl[0] == l || fl[1] == l)
+                    .map(|(t, fl)| if fl[0] == l { *t } else { [t[0], t[2], t[1]] })
+                    .collect();
+                super::voxel_band::CheckedSurface::new(
+                    std::borrow::Cow::Owned(tris),
+                    &orig_index,
+                    grid.dims,
+                )
+            })
+            .collect();
+        let res = &mut ctx.res;
+        let st = super::voxel_band::repair(&mut band, grid, &surfaces, &orig, &mut p, |i, prev, cand| {
+            res.guard_quiet(i, orig[i], prev, cand)
+        });
+        ctx.res.band = Some(band);
+        Some(st)
+    });
 
     let out: Vec<Vec3> = p.iter().map(|q| q.as_vec3()).collect();
     let after: Vec<DVec3> = out.iter().map(|q| q.as_dvec3()).collect();
@@ -581,6 +674,10 @@ pub fn smooth_complex(
         fixed_vertices: fixed.iter().filter(|&&f| f).count(),
         guard_clamps: ctx.res.guard_clamps,
         staircase_share: ctx.res.staircase_share,
+        bounded_vertices: (0..after.len())
+            .filter(|&i| ctx.res.at_bound(i, orig[i], after[i]))
+            .count(),
+        voxel_repair,
         labels: label_stats,
     };
     (out, stats)

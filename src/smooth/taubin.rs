@@ -50,6 +50,7 @@ pub fn single_pass(mesh: &Mesh, factor: f64) -> Mesh {
                 weights: LaplaceWeights::Uniform,
             }),
             volume_correction: super::VolumeCorrection::Off,
+            ..Default::default()
         },
         &super::Constraint::default(),
     );
