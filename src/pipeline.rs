@@ -1662,6 +1662,7 @@ fn post_process_shared(
                 min_distance_before: l.and_then(|x| x.min_distance_before),
                 min_distance_after: l.and_then(|x| x.min_distance_after),
                 guard_clamps: st.guard_clamps,
+                guard: st.guard,
                 staircase_share: st.staircase_share,
                 bounded_vertices: st.bounded_vertices,
                 volume_correction: None,
@@ -1673,7 +1674,12 @@ fn post_process_shared(
     if decimating {
         let t = Instant::now();
         let protected: Vec<bool> = match opts.distance_aware {
-            Some(margin) => nontouching_distances(&sh.positions, &sh.triangles, &sh.face_labels)
+            Some(margin) => nontouching_distances(
+                &sh.positions,
+                &sh.triangles,
+                &sh.face_labels,
+                margin,
+            )
                 .into_iter()
                 .map(|d| d <= margin)
                 .collect(),

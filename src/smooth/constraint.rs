@@ -1,18 +1,17 @@
 //! The constraint layer: context → per-vertex weight `w ∈ [0, 1]` and displacement
 //! bounds (see the module docs of [`crate::smooth`] for the contract).
 
+use super::guard::{FaceGrid, Guard, GuardRule, GuardStats, GridSource};
 use super::voxel_band::{Band, VoxelBand};
 use super::{face_normals, Adjacency};
 use crate::mesh::{Mesh, Surface};
-use crate::metrics::TriangleIndex;
 use crate::volume::Grid;
 use glam::DVec3;
-use rayon::prelude::*;
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
 /// Distance-aware constraint (Mönch et al.): keep the distance to neighbouring
-/// structures.
+/// structures (see [`super::guard`]).
 #[derive(Debug, Clone)]
 pub struct DistanceAware<'a> {
     /// Surfaces of the neighbouring structures (other labels), world LPS mm.
@@ -20,6 +19,10 @@ pub struct DistanceAware<'a> {
     /// Safety margin, mm: w = 0 within it of a neighbour, rising linearly to 1 at twice
     /// it. Default 1.0 mm (the CLI's `--distance-aware` without a value).
     pub margin_mm: f64,
+    /// Instead of `neighbours`: every label's surface in one prebuilt grid and the label
+    /// of the surface being smoothed (its own faces in the grid are skipped). Many labels
+    /// then share one grid instead of each building one of all the others.
+    pub shared: Option<(&'a NeighbourGrid, u16)>,
 }
 
 impl<'a> DistanceAware<'a> {
@@ -28,6 +31,44 @@ impl<'a> DistanceAware<'a> {
         DistanceAware {
             neighbours,
             margin_mm: 1.0,
+            shared: None,
+        }
+    }
+
+    /// The constraint against every other label of `grid`, for the surface of `label`.
+    pub fn in_grid(grid: &'a NeighbourGrid, label: u16) -> Self {
+        DistanceAware {
+            neighbours: Vec::new(),
+            margin_mm: 1.0,
+            shared: Some((grid, label)),
+        }
+    }
+}
+
+/// The surfaces of several labels in one grid, for [`DistanceAware::in_grid`].
+pub struct NeighbourGrid {
+    pub(crate) grid: FaceGrid,
+}
+
+impl std::fmt::Debug for NeighbourGrid {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "NeighbourGrid({} faces)", self.grid.len())
+    }
+}
+
+impl NeighbourGrid {
+    /// The grid of `surfaces` (mesh, label), cells of about `cell_mm`.
+    pub fn new(surfaces: &[(&Mesh, u16)], cell_mm: f64) -> Self {
+        let mut tris = Vec::new();
+        let mut labels = Vec::new();
+        for (m, l) in surfaces {
+            for f in 0..m.num_faces() {
+                tris.push(m.tri(f));
+                labels.push(*l);
+            }
+        }
+        NeighbourGrid {
+            grid: FaceGrid::new(tris, labels, cell_mm),
         }
     }
 }
@@ -158,159 +199,8 @@ pub fn edge_path_distance(adj: &Adjacency, p: &[DVec3], seeds: &[bool], cutoff: 
     d
 }
 
-pub(crate) struct Guard {
-    indices: Vec<TriangleIndex>,
-    /// Per vertex, the group whose index set it is guarded against (`u32::MAX`: none);
-    /// per group, the indices. `None`: every vertex against every index.
-    groups: Option<(Vec<u32>, Vec<Vec<usize>>)>,
-    /// Original distances, exact below `reach` and `reach` (a lower bound) above it.
-    d0: Vec<f64>,
-    allowed: Vec<f64>,
-}
-
-impl Guard {
-    /// The indices vertex `i` is guarded against.
-    fn set_of(&self, i: usize) -> &[usize] {
-        match &self.groups {
-            None => &[],
-            Some((g, sets)) => sets.get(g[i] as usize).map_or(&[], |s| s.as_slice()),
-        }
-    }
-
-    /// Vertex `i`'s nearest point from `q` on the surfaces it is guarded against when
-    /// closer than `reach`.
-    fn nearest_within(&self, i: usize, q: DVec3, reach: f64) -> Option<(f64, DVec3)> {
-        let mut r = reach;
-        let mut best = None;
-        let mut visit = |k: usize| {
-            if let Some(n) = self.indices[k].nearest_within(q, r) {
-                r = n.distance;
-                best = Some((n.distance, n.point));
-            }
-        };
-        match &self.groups {
-            None => (0..self.indices.len()).for_each(&mut visit),
-            Some(_) => self.set_of(i).iter().for_each(|&k| visit(k)),
-        }
-        best
-    }
-
-    /// `min(d_i(q), reach)`: vertex `i`'s distance from `q` to its guarded surfaces, exact
-    /// below `reach`.
-    fn dist_within(&self, i: usize, q: DVec3, reach: f64) -> f64 {
-        self.nearest_within(i, q, reach).map_or(reach, |n| n.0)
-    }
-
-    /// The smallest distance over the vertices at `p`, with a shared shrinking reach (far
-    /// vertices then cost one empty range query each).
-    fn min_over(&self, p: &[DVec3]) -> f64 {
-        use std::sync::atomic::{AtomicU64, Ordering};
-        // Seed with one vertex's exact distance so no query starts unbounded.
-        let seed = (0..p.len())
-            .find(|&i| self.groups.is_none() || !self.set_of(i).is_empty())
-            .map_or(f64::INFINITY, |i| {
-                let ks: Vec<usize> = match &self.groups {
-                    None => (0..self.indices.len()).collect(),
-                    Some(_) => self.set_of(i).to_vec(),
-                };
-                ks.iter()
-                    .map(|&k| self.indices[k].distance(p[i]))
-                    .fold(f64::INFINITY, f64::min)
-            });
-        let best = AtomicU64::new(seed.to_bits());
-        (0..p.len()).into_par_iter().for_each(|i| {
-            let r = f64::from_bits(best.load(Ordering::Relaxed));
-            if let Some((d, _)) = self.nearest_within(i, p[i], r) {
-                // Non-negative f64 bit patterns order like the values.
-                best.fetch_min(d.to_bits(), Ordering::Relaxed);
-            }
-        });
-        f64::from_bits(best.into_inner())
-    }
-
-    /// Builds the guard: `D⁰` exactly first, then every `d_i⁰` exactly below
-    /// `max(D⁰ + margin, 2·margin)` — beyond it neither the weight (1 from 2·margin) nor the
-    /// allowed distance (`min(d_i⁰, D⁰ + margin)`) depends on the exact value, and the slack
-    /// test only needs a lower bound.
-    fn build(
-        indices: Vec<TriangleIndex>,
-        groups: Option<(Vec<u32>, Vec<Vec<usize>>)>,
-        p: &[DVec3],
-        margin_mm: f64,
-    ) -> Guard {
-        let mut g = Guard {
-            indices,
-            groups,
-            d0: Vec::new(),
-            allowed: Vec::new(),
-        };
-        let m = margin_mm.max(0.0);
-        let dmin = g.min_over(p);
-        let reach = if dmin.is_finite() {
-            (dmin + m).max(2.0 * m) * (1.0 + 1e-9) + 1e-9
-        } else {
-            f64::INFINITY
-        };
-        g.d0 = (0..p.len())
-            .into_par_iter()
-            .map(|i| {
-                let unguarded = g.groups.is_some() && g.set_of(i).is_empty();
-                if unguarded || !reach.is_finite() {
-                    f64::INFINITY
-                } else {
-                    g.dist_within(i, p[i], reach)
-                }
-            })
-            .collect();
-        g.allowed = g.d0.iter().map(|&d| d.min(dmin + m)).collect();
-        g
-    }
-
-    /// Original distance of every vertex (`INFINITY` when unguarded; values at or beyond
-    /// `max(D⁰ + margin, 2·margin)` are that bound).
-    pub(crate) fn distances(&self) -> &[f64] {
-        &self.d0
-    }
-
-    /// Per vertex: the unit direction towards its nearest neighbour point (zero when none
-    /// within `2·margin`) and the distance-aware weight of motion along it,
-    /// `clamp((d − m)/m, 0, 1)`.
-    pub(crate) fn toward(&self, p: &[DVec3], margin_mm: f64) -> Vec<(DVec3, f64)> {
-        let m = margin_mm.max(0.0);
-        (0..p.len())
-            .into_par_iter()
-            .map(|i| {
-                if m <= 0.0 {
-                    return (DVec3::ZERO, 1.0);
-                }
-                match self.nearest_within(i, p[i], 2.0 * m) {
-                    None => (DVec3::ZERO, 1.0),
-                    Some((d, q)) => (
-                        (q - p[i]).normalize_or_zero(),
-                        ((d - m) / m).clamp(0.0, 1.0),
-                    ),
-                }
-            })
-            .collect()
-    }
-
-    /// A guard for vertices `p` where vertex `i` keeps its distance to the surfaces
-    /// `sets[groups[i]]` of `indices` (`groups[i] == u32::MAX`: unguarded), with the rule
-    /// of the module docs: allowed distance `min(d_i⁰, D⁰ + margin)`, `D⁰` the minimum
-    /// over the guarded vertices.
-    pub(crate) fn grouped(
-        indices: Vec<TriangleIndex>,
-        groups: Vec<u32>,
-        sets: Vec<Vec<usize>>,
-        p: &[DVec3],
-        margin_mm: f64,
-    ) -> Guard {
-        Guard::build(indices, Some((groups, sets)), p, margin_mm)
-    }
-}
-
 /// A constraint resolved on one mesh.
-pub(crate) struct Resolved {
+pub(crate) struct Resolved<'a> {
     pub w: Vec<f64>,
     /// Distance-aware: per vertex, the direction towards the nearest neighbour and the
     /// weight of motion towards it (motion away is not damped).
@@ -318,12 +208,16 @@ pub(crate) struct Resolved {
     iso: Option<f64>,
     dir: Option<(DVec3, f64)>,
     pub(crate) band: Option<Band>,
-    guard: Option<Guard>,
-    pub guard_clamps: usize,
+    pub(crate) guard: Option<Guard>,
+    /// The neighbours' grid the guard was built on (single-mesh runs against other
+    /// meshes; `None` for the complex, whose guard checks its own moved faces).
+    neighbour_grid: Option<NeighbourSource<'a>>,
+    /// Largest displacement a vertex may make in the run, mm.
+    pub(crate) motion: f64,
     pub staircase_share: Option<f64>,
 }
 
-impl Resolved {
+impl Resolved<'_> {
     /// Clamps the displacement `q − o` to vertex i's bounds.
     pub fn bound(&self, i: usize, o: DVec3, q: DVec3) -> DVec3 {
         let mut d = q - o;
@@ -352,47 +246,43 @@ impl Resolved {
             || self.band.as_ref().is_some_and(|b| b.at_bound(i, q))
     }
 
-    /// The distance guard of vertex `i` on the way from `prev` to `cand` (see
-    /// [`Resolved::guard`]), without counting: for the voxel repair.
+    /// The distance guard of vertex `i` on the way from `prev` to `cand`, for the voxel
+    /// repair (counted like any other step).
     pub(crate) fn guard_quiet(&mut self, i: usize, orig: DVec3, prev: DVec3, cand: DVec3) -> DVec3 {
-        let before = self.guard_clamps;
-        let q = self.guard(i, orig, prev, cand);
-        self.guard_clamps = before;
-        q
+        self.guard(i, orig, prev, cand)
     }
 
-    /// Distance guard: returns `cand` if it keeps vertex i at least its allowed distance
-    /// from every neighbour, else the furthest point towards it from `prev` that does
-    /// (bisection; `prev` is valid by induction).
-    pub fn guard(&mut self, i: usize, orig: DVec3, prev: DVec3, cand: DVec3) -> DVec3 {
-        let Some(g) = &self.guard else { return cand };
-        // Triangle inequality: d(cand) ≥ d0 − |cand − orig|, so only moves longer than
-        // the slack can violate; those are checked exactly.
-        if (cand - orig).length() < g.d0[i] - g.allowed[i] {
-            return cand;
+    /// Distance guard: `cand` projected into vertex `i`'s half-space (see
+    /// [`super::guard`]); the exact check comes after the run ([`Resolved::verify`]).
+    pub fn guard(&mut self, i: usize, _orig: DVec3, _prev: DVec3, cand: DVec3) -> DVec3 {
+        match &mut self.guard {
+            Some(g) => g.project(i, cand),
+            None => cand,
         }
-        let allowed = g.allowed[i];
-        if g.dist_within(i, cand, allowed) >= allowed {
-            return cand;
-        }
-        self.guard_clamps += 1;
-        let (mut lo, mut hi) = (0.0, 1.0);
-        for _ in 0..10 {
-            let mid = 0.5 * (lo + hi);
-            if g.dist_within(i, prev + mid * (cand - prev), allowed) >= allowed {
-                lo = mid;
-            } else {
-                hi = mid;
-            }
-        }
-        prev + lo * (cand - prev)
     }
 
-    /// Installs a distance guard built elsewhere (the multi-label complex's) with its
-    /// directional weights for `margin_mm`.
-    pub(crate) fn set_guard(&mut self, guard: Guard, p: &[DVec3], margin_mm: f64) {
-        self.toward = Some(guard.toward(p, margin_mm));
+    /// Installs a distance guard built elsewhere (the multi-label complex's).
+    pub(crate) fn set_guard(&mut self, guard: Guard) {
+        self.toward = Some(guard.toward());
         self.guard = Some(guard);
+    }
+
+    /// The exact final check of a single-mesh run against its fixed neighbours.
+    pub(crate) fn verify(&mut self, orig: &[DVec3], p: &mut [DVec3]) {
+        let (Some(g), Some(src)) = (&mut self.guard, &self.neighbour_grid) else {
+            return;
+        };
+        let grid = match src {
+            NeighbourSource::Owned(f) => f,
+            NeighbourSource::Shared(n) => &n.grid,
+        };
+        // SAFETY of the borrow: `grid` is a shared reference independent of `g`.
+        g.verify(GridSource::Fixed(grid), orig, p);
+    }
+
+    /// What the guard did (`None` when off).
+    pub fn guard_stats(&self) -> Option<GuardStats> {
+        self.guard.as_ref().map(|g| g.stats)
     }
 
     /// The weighted step of vertex `i` from `cur` towards `cand`: the scalar weight, then
@@ -409,19 +299,33 @@ impl Resolved {
         cur + step
     }
 
+    /// Start minimum distance to the guarded surfaces.
     pub fn min_distance_before(&self) -> Option<f64> {
-        self.guard
-            .as_ref()
-            .map(|g| g.d0.iter().cloned().fold(f64::INFINITY, f64::min))
-    }
-
-    pub fn min_distance_of(&self, p: &[DVec3]) -> Option<f64> {
-        self.guard.as_ref().map(|g| g.min_over(p))
+        self.guard.as_ref().and_then(|g| g.stats.min_distance_before)
     }
 }
 
-impl Constraint<'_> {
-    pub(crate) fn resolve(&self, mesh: &Mesh, adj: &Adjacency, p: &[DVec3]) -> Resolved {
+/// Where a single-mesh guard's neighbour faces live.
+pub(crate) enum NeighbourSource<'a> {
+    Owned(FaceGrid),
+    Shared(&'a NeighbourGrid),
+}
+
+/// Largest displacement a vertex may make in the run (mm): the voxel band's largest box
+/// reach; without a band 5 mm, or the isotropic bound when smaller.
+fn motion_bound(c: &Constraint, band: Option<&Band>, p: &[DVec3]) -> f64 {
+    let band = band.map(|b| b.max_motion(p));
+    let iso = c.max_displacement_mm;
+    match (band, iso) {
+        (Some(b), Some(i)) => b.min(i),
+        (Some(b), None) => b,
+        (None, Some(i)) => i.min(5.0),
+        (None, None) => 5.0,
+    }
+}
+
+impl<'a> Constraint<'a> {
+    pub(crate) fn resolve(&self, mesh: &Mesh, adj: &Adjacency, p: &[DVec3]) -> Resolved<'a> {
         let n = p.len();
         let mut w = match &self.weights {
             Some(u) => {
@@ -449,20 +353,39 @@ impl Constraint<'_> {
             }
             dir = Some((nrm, s.bound_fraction * s.slice_spacing));
         }
+        let band = self.voxel.as_ref().map(|v| Band::new(&v.band, p));
+        let motion = motion_bound(self, band.as_ref(), p);
         let mut guard = None;
         let mut toward = None;
+        let mut neighbour_grid = None;
         if let Some(da) = &self.distance {
-            let indices: Vec<TriangleIndex> = da
-                .neighbours
-                .iter()
-                .filter(|m| m.num_faces() > 0)
-                .map(|m| TriangleIndex::new(m))
-                .collect();
-            if !indices.is_empty() {
-                let m = da.margin_mm.max(0.0);
-                let g = Guard::build(indices, None, p, m);
-                toward = Some(g.toward(p, m));
+            let m = da.margin_mm.max(0.0);
+            let cell = (0.5 * (m + motion)).clamp(0.5, 4.0);
+            let (src, own) = match da.shared {
+                Some((g, label)) => (NeighbourSource::Shared(g), label),
+                None => {
+                    let mut tris = Vec::new();
+                    for n in &da.neighbours {
+                        for f in 0..n.num_faces() {
+                            tris.push(n.tri(f));
+                        }
+                    }
+                    let labels = vec![1u16; tris.len()];
+                    (NeighbourSource::Owned(FaceGrid::new(tris, labels, cell)), 0)
+                }
+            };
+            let grid = match &src {
+                NeighbourSource::Owned(f) => f,
+                NeighbourSource::Shared(n) => &n.grid,
+            };
+            if grid.len() > 0 {
+                let rule = GuardRule::AllOthers {
+                    own: vec![own; p.len()],
+                };
+                let g = Guard::build(grid, rule, p, m, motion);
+                toward = Some(g.toward());
                 guard = Some(g);
+                neighbour_grid = Some(src);
             }
         }
         Resolved {
@@ -470,9 +393,10 @@ impl Constraint<'_> {
             toward,
             iso: self.max_displacement_mm,
             dir,
-            band: self.voxel.as_ref().map(|v| Band::new(&v.band, p)),
+            band,
+            motion,
             guard,
-            guard_clamps: 0,
+            neighbour_grid,
             staircase_share,
         }
     }

@@ -75,6 +75,7 @@
 //!   combination), so a step never overshoots the one-ring.
 
 pub mod constraint;
+pub mod guard;
 pub mod hc;
 pub mod laplace;
 pub mod shared;
@@ -83,7 +84,10 @@ pub mod volume_correction;
 pub mod voxel_band;
 pub mod windowed_sinc;
 
-pub use constraint::{Constraint, DistanceAware, StaircaseAware, VoxelConsistency};
+pub use constraint::{
+    Constraint, DistanceAware, NeighbourGrid, StaircaseAware, VoxelConsistency,
+};
+pub use guard::GuardStats;
 pub use voxel_band::{RepairStats, VoxelBand};
 pub use hc::HcOptions;
 pub use laplace::{LaplaceOptions, LaplaceWeights};
@@ -188,6 +192,8 @@ pub struct SmoothStats {
     pub min_distance_after: Option<f64>,
     /// Distance-aware: number of vertex moves shortened by the distance guard.
     pub guard_clamps: usize,
+    /// Distance-aware: what the guard did (`None` when off).
+    pub guard: Option<GuardStats>,
     /// Staircase-aware: fraction of vertices detected on staircases.
     pub staircase_share: Option<f64>,
     /// Number of vertices whose displacement hit their bound at the end.
@@ -346,7 +352,7 @@ pub(crate) struct Ctx<'a> {
     pub tris: &'a [[u32; 3]],
     pub adj: Adjacency,
     pub orig: Vec<DVec3>,
-    pub res: constraint::Resolved,
+    pub res: constraint::Resolved<'a>,
 }
 
 impl Ctx<'_> {
@@ -394,6 +400,8 @@ pub fn smooth(mesh: &Mesh, opts: &SmoothOptions, constraint: &Constraint) -> (Me
     let volume_correction = target
         .map(|v| volume_correction::correct(&mut ctx, &mut p, v, opts.correction_weights));
     let voxel_repair = repair_voxels(&mut ctx, constraint, &mesh.triangles, &mut p);
+    ctx.res.verify(&orig, &mut p);
+    let guard = ctx.res.guard_stats();
     let mut out = mesh.clone();
     out.positions = p
         .iter()
@@ -415,8 +423,9 @@ pub fn smooth(mesh: &Mesh, opts: &SmoothOptions, constraint: &Constraint) -> (Me
         volume_before,
         volume_after: enclosed_volume(&out),
         min_distance_before: ctx.res.min_distance_before(),
-        min_distance_after: ctx.res.min_distance_of(&after),
-        guard_clamps: ctx.res.guard_clamps,
+        min_distance_after: guard.and_then(|g| g.min_distance_after),
+        guard_clamps: guard.map_or(0, |g| g.clamps),
+        guard,
         staircase_share: ctx.res.staircase_share,
         bounded_vertices: (0..after.len())
             .filter(|&i| ctx.res.at_bound(i, orig[i], after[i]))

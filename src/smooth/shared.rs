@@ -32,12 +32,11 @@
 //!   number of labels is small). Junction vertices are not moved by it. Bounds and the
 //!   distance guard are re-applied.
 
-use super::constraint::{Constraint, Guard, StaircaseAware};
+use super::constraint::{Constraint, StaircaseAware};
+use super::guard::{FaceGrid, Guard, GridSource, GuardRule};
 use super::{face_normals, hc, laplace, taubin, windowed_sinc, Adjacency, Ctx, Method};
 use crate::mesh::Mesh;
-use crate::metrics::{min_points_distance, TriangleIndex};
 use glam::{DVec3, Vec3};
-use rayon::prelude::*;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 
 /// What constrains a smoothing run on a complex. `Default` is unconstrained.
@@ -100,6 +99,8 @@ pub struct ComplexSmoothStats {
     pub fixed_vertices: usize,
     /// Moves shortened by the distance guard.
     pub guard_clamps: usize,
+    /// What the distance guard did (`None` when off).
+    pub guard: Option<super::GuardStats>,
     /// Staircase-aware: fraction of vertices on staircases.
     pub staircase_share: Option<f64>,
     /// Vertices whose displacement sits at one of its bounds at the end.
@@ -207,37 +208,6 @@ fn vertex_label_sets(n: usize, tris: &[[u32; 3]], face_labels: &[[u16; 2]]) -> V
         s.sort_unstable();
     }
     sets
-}
-
-/// The surface of one label (faces holding it), for distance queries.
-fn label_surface(p: &[DVec3], tris: &[[u32; 3]], face_labels: &[[u16; 2]], l: u16) -> Mesh {
-    let triangles: Vec<[u32; 3]> = tris
-        .iter()
-        .zip(face_labels)
-        .filter(|(_, fl)| fl[0] == l || fl[1] == l)
-        .map(|(t, _)| *t)
-        .collect();
-    let mut m = Mesh {
-        positions: p.iter().map(|q| q.as_vec3()).collect(),
-        triangles,
-        ..Default::default()
-    };
-    m.remove_unused_vertices();
-    m
-}
-
-/// Axis-aligned bounding box of a mesh's vertices.
-fn bbox(m: &Mesh) -> (DVec3, DVec3) {
-    m.positions.iter().fold(
-        (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
-        |(lo, hi), q| (lo.min(q.as_dvec3()), hi.max(q.as_dvec3())),
-    )
-}
-
-/// Distance between two boxes (0 when they overlap).
-fn box_gap(a: (DVec3, DVec3), b: (DVec3, DVec3)) -> f64 {
-    let d = (b.0 - a.1).max(a.0 - b.1).max(DVec3::ZERO);
-    d.length()
 }
 
 /// Solves the symmetric positive definite system `A x = b` with `A = diag + Σ off`
@@ -407,42 +377,36 @@ fn correct_volumes(
     }
 }
 
-/// The distance guard of the module docs: vertex `i` (labels `sets[i]`) against every
-/// label `c ∉ sets[i]` that does not touch some non-background label of `sets[i]`.
-fn nontouching_guard(
+/// The complex's faces that face the background (`[l, 0]`), tagged with `l`, in a
+/// [`FaceGrid`]: the guarded surfaces of the module docs (the distance between two
+/// structures across a gap is attained on their background faces).
+fn background_faces(p: &[DVec3], triangles: &[[u32; 3]], face_labels: &[[u16; 2]], cell: f64) -> FaceGrid {
+    let mut tris = Vec::new();
+    let mut labels = Vec::new();
+    for (t, fl) in triangles.iter().zip(face_labels) {
+        if fl[1] == 0 && fl[0] != 0 {
+            tris.push(t.map(|v| p[v as usize]));
+            labels.push(fl[0]);
+        }
+    }
+    FaceGrid::new(tris, labels, cell)
+}
+
+/// The distance guard of the module docs on the complex at positions `p`.
+fn complex_guard(
     p: &[DVec3],
     triangles: &[[u32; 3]],
     face_labels: &[[u16; 2]],
-    labels: &[u16],
-    sets: &[Vec<u16>],
-    touching: &BTreeSet<(u16, u16)>,
+    sets: Vec<Vec<u16>>,
+    touching: BTreeSet<(u16, u16)>,
     margin: f64,
-) -> Guard {
-    let touches = |a: u16, b: u16| a == b || touching.contains(&(a.min(b), a.max(b)));
-    let label_meshes: Vec<Mesh> = labels
-        .par_iter()
-        .map(|&l| label_surface(p, triangles, face_labels, l))
-        .collect();
-    let indices: Vec<TriangleIndex> = label_meshes.par_iter().map(TriangleIndex::new).collect();
-    let mut group_of: HashMap<Vec<u16>, u32> = HashMap::new();
-    let mut group_sets: Vec<Vec<usize>> = Vec::new();
-    let mut groups = vec![u32::MAX; p.len()];
-    for (i, s) in sets.iter().enumerate() {
-        let g = *group_of.entry(s.clone()).or_insert_with(|| {
-            let guarded: Vec<usize> = labels
-                .iter()
-                .enumerate()
-                .filter(|(_, &c)| !s.contains(&c) && s.iter().any(|&a| a != 0 && !touches(a, c)))
-                .map(|(k, _)| k)
-                .collect();
-            group_sets.push(guarded);
-            (group_sets.len() - 1) as u32
-        });
-        if !group_sets[g as usize].is_empty() {
-            groups[i] = g;
-        }
-    }
-    Guard::grouped(indices, groups, group_sets, p, margin)
+    motion: f64,
+) -> (Guard, f64) {
+    let cell = (0.5 * (margin + motion)).clamp(0.5, 4.0);
+    let grid = background_faces(p, triangles, face_labels, cell);
+    let junction_reach = super::guard::JUNCTION_FACTOR * (margin + motion);
+    let rule = GuardRule::complex(p, sets, touching, cell, junction_reach);
+    (Guard::build(&grid, rule, p, margin, motion), cell)
 }
 
 /// Labels in the complex and the touching pairs `(min, max)` (both non-zero).
@@ -462,20 +426,22 @@ fn labels_and_touching(face_labels: &[[u16; 2]]) -> (Vec<u16>, BTreeSet<(u16, u1
     (labels.into_iter().collect(), touching)
 }
 
-/// Per vertex, the distance to the surfaces of the labels it must keep its distance from
-/// (the distance-aware rule of the module docs; `INFINITY` for a vertex with none). The
-/// pipeline protects the vertices within the margin from decimation with it.
+/// Per vertex, the distance to the surfaces it must keep its distance from (the
+/// distance-aware rule of the module docs), exact up to `reach_mm` and `INFINITY`
+/// beyond (and for a vertex with none). The pipeline protects the vertices within the
+/// margin from decimation with it.
 pub fn nontouching_distances(
     positions: &[Vec3],
     triangles: &[[u32; 3]],
     face_labels: &[[u16; 2]],
+    reach_mm: f64,
 ) -> Vec<f64> {
     let p: Vec<DVec3> = positions.iter().map(|q| q.as_dvec3()).collect();
-    let (labels, touching) = labels_and_touching(face_labels);
+    let (_, touching) = labels_and_touching(face_labels);
     let sets = vertex_label_sets(p.len(), triangles, face_labels);
-    nontouching_guard(&p, triangles, face_labels, &labels, &sets, &touching, 0.0)
-        .distances()
-        .to_vec()
+    // Margin 0 and a motion of half the reach: the guard's reach is then at least it.
+    let (g, _) = complex_guard(&p, triangles, face_labels, sets, touching, 0.0, 0.5 * reach_mm);
+    g.d0.iter().map(|&d| if d <= reach_mm { d } else { f64::INFINITY }).collect()
 }
 
 /// Smooths the complex `positions`/`triangles`/`face_labels` (module docs); returns the new
@@ -522,21 +488,22 @@ pub fn smooth_complex(
     };
     let mut res = c.resolve(&all, &adj, &orig);
 
-    // Distance-aware, per label set.
+    // Distance-aware.
     let sets = vertex_label_sets(n, triangles, face_labels);
     let (labels, touching) = labels_and_touching(face_labels);
-    let touches = |a: u16, b: u16| a == b || touching.contains(&(a.min(b), a.max(b)));
+    let mut guard_cell = None;
     if let Some(margin) = constraint.distance_margin_mm {
-        let guard = nontouching_guard(
+        let (guard, cell) = complex_guard(
             &orig,
             triangles,
             face_labels,
-            &labels,
-            &sets,
-            &touching,
+            sets.clone(),
+            touching.clone(),
             margin,
+            res.motion,
         );
-        res.set_guard(guard, &orig, margin);
+        guard_cell = Some(cell);
+        res.set_guard(guard);
     }
 
     let mut ctx = Ctx {
@@ -603,7 +570,11 @@ pub fn smooth_complex(
         ctx.res.band = Some(band);
         Some(st)
     });
-
+    if let (Some(cell), Some(g)) = (guard_cell, ctx.res.guard.as_mut()) {
+        let rebuild = |q: &[DVec3]| background_faces(q, triangles, face_labels, cell);
+        g.verify(GridSource::Rebuild(&rebuild), &orig, &mut p);
+    }
+    let guard_stats = ctx.res.guard_stats();
     let out: Vec<Vec3> = p.iter().map(|q| q.as_vec3()).collect();
     let after: Vec<DVec3> = out.iter().map(|q| q.as_dvec3()).collect();
     let disp: Vec<f64> = after
@@ -613,48 +584,23 @@ pub fn smooth_complex(
         .collect();
     let volume_after = label_volumes(triangles, face_labels, &after, centre);
 
-    // Per label: minimum distance to the labels it does not touch (pairs pruned by
-    // bounding boxes: a pair whose boxes are further apart than the best so far cannot
-    // be nearer).
-    let min_dist = |pos: &[DVec3]| -> BTreeMap<u16, f64> {
-        let mut out = BTreeMap::new();
-        if constraint.distance_margin_mm.is_none() {
-            return out;
-        }
-        let meshes: Vec<Mesh> = labels
-            .par_iter()
-            .map(|&l| label_surface(pos, triangles, face_labels, l))
-            .collect();
-        let indices: Vec<TriangleIndex> = meshes.par_iter().map(TriangleIndex::new).collect();
-        let verts: Vec<Vec<DVec3>> = meshes
-            .iter()
-            .map(|m| m.positions.iter().map(|q| q.as_dvec3()).collect())
-            .collect();
-        let boxes: Vec<(DVec3, DVec3)> = meshes.iter().map(bbox).collect();
-        for (li, &l) in labels.iter().enumerate() {
-            let mut others: Vec<(f64, usize)> = (0..labels.len())
-                .filter(|&k| !touches(l, labels[k]))
-                .map(|k| (box_gap(boxes[li], boxes[k]), k))
-                .collect();
-            if others.is_empty() {
-                continue;
-            }
-            others.sort_by(|x, y| x.0.total_cmp(&y.0));
-            let mut best = f64::INFINITY;
-            for (gap, k) in others {
-                if gap > best {
-                    break;
+    // Per label: the smallest start and final distance of its guarded vertices.
+    let mut md_before: BTreeMap<u16, f64> = BTreeMap::new();
+    let mut md_after: BTreeMap<u16, f64> = BTreeMap::new();
+    if let Some(g) = &ctx.res.guard {
+        for (i, s) in sets.iter().enumerate() {
+            for &l in s.iter().filter(|&&l| l != 0) {
+                if g.d0[i].is_finite() {
+                    let e = md_before.entry(l).or_insert(f64::INFINITY);
+                    *e = e.min(g.d0[i]);
                 }
-                // Vertex-to-surface both ways (as the separate route reports it).
-                best = best
-                    .min(min_points_distance(&verts[li], &indices[k]))
-                    .min(min_points_distance(&verts[k], &indices[li]));
+                if g.final_d[i].is_finite() {
+                    let e = md_after.entry(l).or_insert(f64::INFINITY);
+                    *e = e.min(g.final_d[i]);
+                }
             }
-            out.insert(l, best);
         }
-        out
-    };
-    let (md_before, md_after) = (min_dist(&orig), min_dist(&after));
+    }
     let label_stats: Vec<LabelSmoothStats> = labels
         .iter()
         .map(|&l| LabelSmoothStats {
@@ -672,7 +618,8 @@ pub fn smooth_complex(
         mean_displacement_mm: disp.iter().sum::<f64>() / disp.len().max(1) as f64,
         junction_vertices: junction.iter().filter(|&&j| j).count(),
         fixed_vertices: fixed.iter().filter(|&&f| f).count(),
-        guard_clamps: ctx.res.guard_clamps,
+        guard_clamps: guard_stats.map_or(0, |g| g.clamps),
+        guard: guard_stats,
         staircase_share: ctx.res.staircase_share,
         bounded_vertices: (0..after.len())
             .filter(|&i| ctx.res.at_bound(i, orig[i], after[i]))

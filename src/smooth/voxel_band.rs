@@ -66,13 +66,17 @@ pub struct VoxelBand {
 }
 
 impl VoxelBand {
+    /// The default [`VoxelBand::inset`], voxels.
+    pub const INSET: f64 = 0.05;
+    /// The default [`VoxelBand::lateral`], voxels.
+    pub const LATERAL: f64 = 0.5;
+
     /// The constraint on `grid` with the default inset and lateral freedom.
     pub fn new(grid: Grid) -> Self {
-        let env = |k: &str, d: f64| std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d);
         VoxelBand {
             grid,
-            inset: env("MS_INSET", 0.05),
-            lateral: env("MS_LATERAL", 0.5),
+            inset: Self::INSET,
+            lateral: Self::LATERAL,
         }
     }
 }
@@ -132,6 +136,28 @@ impl Band {
         } else {
             self.origin + self.linear * c
         }
+    }
+
+    /// The largest distance (mm) any vertex may move inside its box: per vertex the
+    /// farthest corner of its box from its extracted position `orig[i]`.
+    pub fn max_motion(&self, orig: &[DVec3]) -> f64 {
+        orig.iter()
+            .enumerate()
+            .map(|(i, &o)| {
+                let u = self.map.to_index(o);
+                let (a, b) = (self.lo[i] - u, self.hi[i] - u);
+                let mut m = 0.0f64;
+                for corner in 0..8 {
+                    let e = DVec3::new(
+                        if corner & 1 == 0 { a.x } else { b.x },
+                        if corner & 2 == 0 { a.y } else { b.y },
+                        if corner & 4 == 0 { a.z } else { b.z },
+                    );
+                    m = m.max((self.linear * e).length());
+                }
+                m
+            })
+            .fold(0.0, f64::max)
     }
 
     /// True when `q` lies on the boundary of vertex `i`'s box (within 1e-4 voxel).

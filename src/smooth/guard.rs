@@ -1,0 +1,793 @@
+//! The distance-aware guard: no vertex moves closer to a neighbouring structure than it is
+//! allowed to, at a cost per vertex and iteration that does not depend on the number of
+//! neighbours.
+//!
+//! # Constraint (Mönch et al.)
+//!
+//! Vertex `i` starts at distance `d_i⁰` from the surfaces it is guarded against; it may
+//! end no closer than `a_i = min(d_i⁰, D⁰ + margin)`, `D⁰` the smallest `d_i⁰` of the run:
+//! a part already inside the margin keeps its distance, a part further away may come to
+//! the margin above the closest approach, and the closest approach never shrinks.
+//!
+//! # Method: cached nearest points with split slack, checked exactly at the end
+//!
+//! 1. Once per run every vertex that may matter gets its exact nearest point `q_i` on the
+//!    guarded surfaces within the reach `max(D⁰ + margin, 2·margin) + 2·b` (`b` the largest
+//!    displacement a vertex may make, from the voxel band when it is on; beyond the reach
+//!    nothing can come within the allowed distance), from one [`FaceGrid`] of all guarded
+//!    faces (a uniform grid of cells, faces tagged with their label; one query per vertex
+//!    whatever the number of labels).
+//! 2. Every smoothing step then keeps vertex `i` in the half-space
+//!    `(x − q_i)·u_i ≥ t_i`, `u_i` the unit direction from `q_i` to `p_i⁰`, with
+//!    `t_i = (d_i⁰ + a_i) / 2`: each of two facing surfaces may use half of the slack
+//!    `d_i⁰ − a_i`, so two approaching planar patches end at least `a_i` apart. This is a
+//!    projection, O(1) per vertex and step, no query.
+//! 3. After smoothing the guarded vertices' distances are measured exactly on the final
+//!    surfaces (a [`FaceGrid`] of the final positions); a vertex that ended closer than
+//!    `a_i` (the half-space is a linearisation: a curved neighbour, or one that moved more
+//!    than its half) is moved back towards its start by bisection on exact distances.
+//!    The run reports how many were.
+//!
+//! Which surfaces vertex `i` is guarded against is a [`GuardRule`]: on separate label
+//! meshes, every other label; on a multi-label complex (`smooth::shared`), every label
+//! its labels do not touch, and also a touching label where it is across a gap rather
+//! than around the junction line they share: the label `c` is guarded unless a vertex
+//! holding both `c` and one of `i`'s labels lies within [`JUNCTION_FACTOR`] ×
+//! (`margin` + the largest motion) of `i`'s start (a sulcus between two labels that touch
+//! at its bottom is guarded along its walls, not at the fundus where they meet). The
+//! test is made once, at the start position, so the set of guarded surfaces does not
+//! change during the run. Faces are looked up in cells that list the labels they hold,
+//! so a query skips the cells of the vertex's own label without reading their faces.
+//!
+//! # Contract
+//!
+//! - Units mm, world frame of the mesh. `margin ≥ 0`.
+//! - Exact distances (point–triangle, f64); the cache is exact at the start, the
+//!   half-space an approximation checked at the end (step 3), so the final guarantee is
+//!   exact: every guarded vertex ends at least `a_i` from the final neighbour surfaces
+//!   (up to the bisection's 2⁻¹⁰ resolution), except vertices the bisection could not
+//!   bring back (counted in [`GuardStats::unresolved`]).
+
+use crate::metrics::closest_point_on_triangle;
+use glam::DVec3;
+use rayon::prelude::*;
+use std::collections::{BTreeSet, HashMap};
+
+/// A touching label is guarded against when its junction with the vertex's labels is
+/// further than this factor times `margin + motion` from the vertex's start (module docs).
+pub const JUNCTION_FACTOR: f64 = 2.0;
+
+/// The nearest guarded face point of a query.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Hit {
+    pub distance: f64,
+    pub point: DVec3,
+    pub label: u16,
+}
+
+/// Triangles in a uniform grid of cubic cells (each triangle in the cell of its
+/// centroid), tagged with a label.
+pub(crate) struct FaceGrid {
+    tris: Vec<[DVec3; 3]>,
+    centre: Vec<DVec3>,
+    radius: Vec<f64>,
+    label: Vec<u16>,
+    lo: DVec3,
+    cell: f64,
+    dims: [usize; 3],
+    /// CSR over the cells: `start[c]..start[c + 1]` indexes `order`.
+    start: Vec<u32>,
+    order: Vec<u32>,
+    /// Per cell, the [`label_bit`]s of its faces' labels (a query skips the cells holding
+    /// no label it accepts without reading their faces: most cells hold only the
+    /// vertex's own label).
+    cell_mask: Vec<u128>,
+    /// Per label bit, how many distinct labels of the grid map to it.
+    bit_labels: [u32; 128],
+    /// Largest triangle radius (centroid to corner).
+    rmax: f64,
+}
+
+impl FaceGrid {
+    /// A grid over `tris` with `label[f]` per triangle and cells of about `cell` mm
+    /// (coarsened so the grid has at most 2²⁴ cells).
+    pub fn new(tris: Vec<[DVec3; 3]>, label: Vec<u16>, cell: f64) -> Self {
+        let centre: Vec<DVec3> = tris.iter().map(|t| (t[0] + t[1] + t[2]) / 3.0).collect();
+        let radius: Vec<f64> = tris
+            .iter()
+            .zip(&centre)
+            .map(|(t, c)| t.iter().map(|v| (*v - *c).length()).fold(0.0, f64::max))
+            .collect();
+        let rmax = radius.iter().cloned().fold(0.0, f64::max);
+        let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+        for c in &centre {
+            lo = lo.min(*c);
+            hi = hi.max(*c);
+        }
+        if centre.is_empty() {
+            lo = DVec3::ZERO;
+            hi = DVec3::ZERO;
+        }
+        let ext = (hi - lo).max(DVec3::splat(1e-9));
+        let mut cell = cell.max(1e-6);
+        while (ext.x / cell + 1.0) * (ext.y / cell + 1.0) * (ext.z / cell + 1.0) > (1u64 << 24) as f64 {
+            cell *= 1.5;
+        }
+        let dims = [0, 1, 2].map(|a| (ext[a] / cell).floor() as usize + 1);
+        let key = |c: DVec3| -> usize {
+            let k = ((c - lo) / cell).floor();
+            let i = [0, 1, 2].map(|a| (k[a].max(0.0) as usize).min(dims[a] - 1));
+            i[0] + dims[0] * (i[1] + dims[1] * i[2])
+        };
+        let n = dims[0] * dims[1] * dims[2];
+        let keys: Vec<u32> = centre.par_iter().map(|c| key(*c) as u32).collect();
+        let mut start = vec![0u32; n + 1];
+        for &k in &keys {
+            start[k as usize + 1] += 1;
+        }
+        for c in 0..n {
+            start[c + 1] += start[c];
+        }
+        let mut fill = start.clone();
+        let mut order = vec![0u32; keys.len()];
+        for (f, &k) in keys.iter().enumerate() {
+            order[fill[k as usize] as usize] = f as u32;
+            fill[k as usize] += 1;
+        }
+        let cell_mask: Vec<u128> = (0..n)
+            .into_par_iter()
+            .with_min_len(4096)
+            .map(|c| {
+                order[start[c] as usize..start[c + 1] as usize]
+                    .iter()
+                    .fold(0u128, |m, &f| m | label_bit(label[f as usize]))
+            })
+            .collect();
+        let mut distinct: Vec<u16> = label.clone();
+        distinct.par_sort_unstable();
+        distinct.dedup();
+        let mut bit_labels = [0u32; 128];
+        for l in distinct {
+            bit_labels[l as usize % 128] += 1;
+        }
+        FaceGrid {
+            cell_mask,
+            bit_labels,
+            tris,
+            centre,
+            radius,
+            label,
+            lo,
+            cell,
+            dims,
+            start,
+            order,
+            rmax,
+        }
+    }
+
+    /// Number of triangles.
+    pub fn len(&self) -> usize {
+        self.tris.len()
+    }
+
+    /// The mask of every label but `own` (all bits when another label shares its bit).
+    pub fn mask_except(&self, own: u16) -> u128 {
+        if self.bit_labels[own as usize % 128] > 1 {
+            u128::MAX
+        } else {
+            !label_bit(own)
+        }
+    }
+
+    /// Chebyshev radius in cells of the cells a query within `reach` may read.
+    fn cells_within(&self, reach: f64) -> i64 {
+        ((reach + self.rmax) / self.cell).ceil() as i64 + 1
+    }
+
+    /// Per cell, the label bits of the faces a query from that cell within `reach` may
+    /// read: a query whose accepted bits miss it has no hit, and answers without a search.
+    /// Separable dilation of the cell masks by [`FaceGrid::cells_within`] cells.
+    pub fn presence(&self, reach: f64) -> Presence {
+        let k = self.cells_within(reach).max(0) as usize;
+        let [nx, ny, nz] = self.dims;
+        let mut a = self.cell_mask.clone();
+        let mut b = vec![0u128; a.len()];
+        // Along x (rows contiguous), then y, then z: b[c] = OR of a over the window.
+        let dilate = |src: &[u128], dst: &mut [u128], stride: usize, len: usize| {
+            dst.par_iter_mut().enumerate().with_min_len(4096).for_each(|(c, out)| {
+                let t = (c / stride) % len;
+                let lo = t.saturating_sub(k);
+                let hi = (t + k).min(len - 1);
+                let base = c - t * stride;
+                let mut m = 0u128;
+                for s in lo..=hi {
+                    m |= src[base + s * stride];
+                }
+                *out = m;
+            });
+        };
+        dilate(&a, &mut b, 1, nx);
+        dilate(&b, &mut a, nx, ny);
+        dilate(&a, &mut b, nx * ny, nz);
+        Presence { reach, mask: b }
+    }
+
+    /// The cell of `p`, when `p` lies inside the grid's box.
+    fn cell_of(&self, p: DVec3) -> Option<usize> {
+        let k = ((p - self.lo) / self.cell).floor();
+        let d = self.dims;
+        if k.x < 0.0 || k.y < 0.0 || k.z < 0.0 {
+            return None;
+        }
+        let (x, y, z) = (k.x as usize, k.y as usize, k.z as usize);
+        (x < d[0] && y < d[1] && z < d[2]).then(|| x + d[0] * (y + d[1] * z))
+    }
+
+    /// The nearest point within `reach` of `p` on a triangle whose label `accept`s;
+    /// `mask` holds at least the [`label_bit`]s of the accepted labels, `presence` (of
+    /// this grid, for a reach ≥ `reach`) lets a query with nothing accepted nearby answer
+    /// at once.
+    pub fn nearest(
+        &self,
+        p: DVec3,
+        reach: f64,
+        accept: &dyn Fn(u16) -> bool,
+        mask: u128,
+        presence: Option<&Presence>,
+    ) -> Option<Hit> {
+        if self.tris.is_empty() || !(reach > 0.0) || mask == 0 {
+            return None;
+        }
+        if let (Some(pr), Some(c)) = (presence, self.cell_of(p)) {
+            if pr.reach >= reach && pr.mask[c] & mask == 0 {
+                return None;
+            }
+        }
+        // Cells in shells of growing Chebyshev radius around p's cell; a shell at radius r
+        // is at least (r − 1)·cell from p, and a face is at most rmax from its cell, so the
+        // search stops once (r − 1)·cell − rmax reaches the best distance so far.
+        let k = ((p - self.lo) / self.cell).floor();
+        let centre = [k.x as i64, k.y as i64, k.z as i64];
+        let d = self.dims.map(|x| x as i64);
+        let max_r = self.cells_within(reach);
+        let mut best: Option<Hit> = None;
+        let mut bound = reach;
+        for r in 0..=max_r {
+            if (r - 1) as f64 * self.cell - self.rmax >= bound {
+                break;
+            }
+            let zlo = (centre[2] - r).max(0);
+            let zhi = (centre[2] + r).min(d[2] - 1);
+            for z in zlo..=zhi {
+                let ylo = (centre[1] - r).max(0);
+                let yhi = (centre[1] + r).min(d[1] - 1);
+                for y in ylo..=yhi {
+                    let on_face = (z - centre[2]).abs() == r || (y - centre[1]).abs() == r;
+                    // On the shell's z/y faces every x; otherwise only the two x ends.
+                    let xs: [i64; 2] = [centre[0] - r, centre[0] + r];
+                    let (xlo, xhi) = ((centre[0] - r).max(0), (centre[0] + r).min(d[0] - 1));
+                    let mut visit = |x: i64| {
+                        if x < 0 || x >= d[0] {
+                            return;
+                        }
+                        let c = (x + d[0] * (y + d[1] * z)) as usize;
+                        if self.cell_mask[c] & mask != 0 {
+                            self.scan_cell(c, p, accept, &mut bound, &mut best);
+                        }
+                    };
+                    if on_face {
+                        for x in xlo..=xhi {
+                            visit(x);
+                        }
+                    } else if r == 0 {
+                        visit(centre[0]);
+                    } else {
+                        visit(xs[0]);
+                        visit(xs[1]);
+                    }
+                }
+            }
+        }
+        best
+    }
+
+    /// The faces of cell `c` against the running best (see [`FaceGrid::nearest`]).
+    fn scan_cell(
+        &self,
+        c: usize,
+        p: DVec3,
+        accept: &dyn Fn(u16) -> bool,
+        bound: &mut f64,
+        best: &mut Option<Hit>,
+    ) {
+        let (s, e) = (self.start[c] as usize, self.start[c + 1] as usize);
+        for &f in &self.order[s..e] {
+            let f = f as usize;
+            if (p - self.centre[f]).length() - self.radius[f] >= *bound {
+                continue;
+            }
+            let l = self.label[f];
+            if !accept(l) {
+                continue;
+            }
+            let [x, y, w] = self.tris[f];
+            let q = closest_point_on_triangle(p, x, y, w);
+            let dd = (q - p).length();
+            if dd < *bound {
+                *bound = dd;
+                *best = Some(Hit {
+                    distance: dd,
+                    point: q,
+                    label: l,
+                });
+            }
+        }
+    }
+
+}
+
+/// The bit of label `l` in the label masks (`l mod 128`: exact for labels below 128,
+/// conservative above, where labels share bits).
+pub(crate) fn label_bit(l: u16) -> u128 {
+    1u128 << (l as u32 % 128)
+}
+
+/// A [`FaceGrid`]'s label bits dilated by a reach ([`FaceGrid::presence`]).
+pub(crate) struct Presence {
+    reach: f64,
+    mask: Vec<u128>,
+}
+
+/// Which surfaces each vertex is guarded against (module docs).
+pub(crate) enum GuardRule {
+    /// Separate label meshes: vertex `i` of label `own[i]` against every other label.
+    AllOthers { own: Vec<u16> },
+    /// A multi-label complex: vertex `i` holds the labels of its group's set (0 =
+    /// background); it is guarded against labels it does not hold, touching ones only
+    /// away from their junction with its labels.
+    Complex {
+        /// Per vertex, its group (`u32::MAX`: not guarded, i.e. not on the background).
+        group: Vec<u32>,
+        tables: Vec<GroupTable>,
+        /// Per vertex, the touching labels it is guarded against (their junction with its
+        /// labels is not within the junction reach of its start position).
+        across: Vec<Vec<u16>>,
+    },
+}
+
+/// What one distinct label set is guarded against.
+pub(crate) struct GroupTable {
+    set: Vec<u16>,
+    /// `far[c]`: label `c` touches none of the set's labels (always guarded).
+    far: Vec<bool>,
+    /// Labels outside the set that touch one of its labels.
+    touch: Vec<u16>,
+    /// The bits of the `far` labels.
+    far_mask: u128,
+}
+
+/// Points (junction vertices of one label pair) in a hash of cubic cells.
+pub(crate) struct JunctionGrid {
+    cell: f64,
+    cells: HashMap<[i64; 3], Vec<DVec3>>,
+}
+
+impl JunctionGrid {
+    fn new(points: Vec<DVec3>, cell: f64) -> Self {
+        let mut cells: HashMap<[i64; 3], Vec<DVec3>> = HashMap::new();
+        for p in points {
+            let k = (p / cell).floor();
+            cells
+                .entry([k.x as i64, k.y as i64, k.z as i64])
+                .or_default()
+                .push(p);
+        }
+        JunctionGrid { cell, cells }
+    }
+
+    /// True when a point lies within `r` of `p`.
+    fn any_within(&self, p: DVec3, r: f64) -> bool {
+        let a = ((p - DVec3::splat(r)) / self.cell).floor();
+        let b = ((p + DVec3::splat(r)) / self.cell).floor();
+        let n = (b - a + DVec3::ONE).x * (b - a + DVec3::ONE).y * (b - a + DVec3::ONE).z;
+        let hit = |q: &DVec3| (*q - p).length_squared() <= r * r;
+        if n > self.cells.len() as f64 {
+            return self.cells.values().flatten().any(hit);
+        }
+        for z in a.z as i64..=b.z as i64 {
+            for y in a.y as i64..=b.y as i64 {
+                for x in a.x as i64..=b.x as i64 {
+                    if self.cells.get(&[x, y, z]).is_some_and(|v| v.iter().any(hit)) {
+                        return true;
+                    }
+                }
+            }
+        }
+        false
+    }
+}
+
+impl GuardRule {
+    /// The complex rule from the per-vertex label sets and the touching pairs (junction
+    /// points are the vertices holding two non-zero labels), with a junction reach of
+    /// `junction_reach` mm.
+    pub fn complex(
+        p: &[DVec3],
+        sets: Vec<Vec<u16>>,
+        touching: BTreeSet<(u16, u16)>,
+        cell: f64,
+        junction_reach: f64,
+    ) -> Self {
+        let max_label = sets.iter().flatten().copied().max().unwrap_or(0) as usize;
+        let touches = |a: u16, c: u16| a == c || touching.contains(&(a.min(c), a.max(c)));
+        let all: Vec<u16> = {
+            let mut v: Vec<u16> = sets.iter().flatten().copied().filter(|&l| l != 0).collect();
+            v.sort_unstable();
+            v.dedup();
+            v
+        };
+        let mut index: HashMap<Vec<u16>, u32> = HashMap::new();
+        let mut tables: Vec<GroupTable> = Vec::new();
+        let mut group = vec![u32::MAX; sets.len()];
+        let mut by_pair: HashMap<(u16, u16), Vec<DVec3>> = HashMap::new();
+        for (i, s) in sets.iter().enumerate() {
+            let nz: Vec<u16> = s.iter().copied().filter(|&l| l != 0).collect();
+            for x in 0..nz.len() {
+                for y in x + 1..nz.len() {
+                    by_pair
+                        .entry((nz[x].min(nz[y]), nz[x].max(nz[y])))
+                        .or_default()
+                        .push(p[i]);
+                }
+            }
+            if !s.contains(&0) {
+                continue;
+            }
+            let g = *index.entry(s.clone()).or_insert_with(|| {
+                let mut far = vec![false; max_label + 1];
+                let mut touch = Vec::new();
+                let mut far_mask = 0u128;
+                for &c in &all {
+                    if s.contains(&c) {
+                        continue;
+                    }
+                    if nz.iter().any(|&a| touches(a, c)) {
+                        touch.push(c);
+                    } else {
+                        far[c as usize] = true;
+                        far_mask |= label_bit(c);
+                    }
+                }
+                tables.push(GroupTable {
+                    set: s.clone(),
+                    far,
+                    touch,
+                    far_mask,
+                });
+                (tables.len() - 1) as u32
+            });
+            group[i] = g;
+        }
+        let _ = cell;
+        // Cells of the junction reach: a test reads at most 27 cells.
+        let junctions: HashMap<(u16, u16), JunctionGrid> = by_pair
+            .into_iter()
+            .map(|(k, v)| (k, JunctionGrid::new(v, junction_reach.max(1e-6))))
+            .collect();
+        // Per vertex, the touching labels guarded across a gap (the junction test at the
+        // start position, made once).
+        let across: Vec<Vec<u16>> = (0..sets.len())
+            .into_par_iter()
+            .map(|i| {
+                let g = group[i];
+                if g == u32::MAX {
+                    return Vec::new();
+                }
+                let t = &tables[g as usize];
+                t.touch
+                    .iter()
+                    .copied()
+                    .filter(|&c| {
+                        !t.set.iter().filter(|&&a| a != 0).any(|&a| {
+                            junctions
+                                .get(&(a.min(c), a.max(c)))
+                                .is_some_and(|j| j.any_within(p[i], junction_reach))
+                        })
+                    })
+                    .collect()
+            })
+            .collect();
+        GuardRule::Complex {
+            group,
+            tables,
+            across,
+        }
+    }
+
+    /// True when vertex `i` may be guarded at all.
+    fn guarded(&self, i: usize) -> bool {
+        match self {
+            GuardRule::AllOthers { .. } => true,
+            // Only vertices facing the background can approach another structure across
+            // a gap; interface vertices are shared.
+            GuardRule::Complex { group, .. } => group[i] != u32::MAX,
+        }
+    }
+
+    /// Vertex `i`'s nearest guarded point at `p` within `reach` (`presence`: see
+    /// [`FaceGrid::nearest`]).
+    fn nearest(
+        &self,
+        grid: &FaceGrid,
+        presence: Option<&Presence>,
+        i: usize,
+        p: DVec3,
+        reach: f64,
+    ) -> Option<Hit> {
+        match self {
+            GuardRule::AllOthers { own } => {
+                let me = own[i];
+                grid.nearest(p, reach, &|l| l != me, grid.mask_except(me), presence)
+            }
+            GuardRule::Complex {
+                group,
+                tables,
+                across,
+            } => {
+                let g = group[i];
+                if g == u32::MAX {
+                    return None;
+                }
+                let t = &tables[g as usize];
+                let across = &across[i];
+                let far = &t.far;
+                let mask = across.iter().fold(t.far_mask, |m, &c| m | label_bit(c));
+                grid.nearest(
+                    p,
+                    reach,
+                    &|c| far.get(c as usize).copied().unwrap_or(false) || across.contains(&c),
+                    mask,
+                    presence,
+                )
+            }
+        }
+    }
+}
+
+/// Where [`Guard::verify`] takes the guarded faces from.
+pub(crate) enum GridSource<'g> {
+    /// Surfaces that did not move in the run (other labels' meshes).
+    Fixed(&'g FaceGrid),
+    /// Surfaces that moved with the vertices (the complex's own faces): rebuilt from the
+    /// current positions.
+    Rebuild(&'g dyn Fn(&[DVec3]) -> FaceGrid),
+}
+
+/// What the guard did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct GuardStats {
+    /// Vertices with a guarded surface within reach.
+    pub guarded_vertices: usize,
+    /// Smallest start distance `D⁰`, mm (`None`: nothing within reach).
+    pub min_distance_before: Option<f64>,
+    /// Smallest final distance of the guarded vertices, mm.
+    pub min_distance_after: Option<f64>,
+    /// Steps the half-space shortened.
+    pub clamps: usize,
+    /// Vertices the exact final check moved back.
+    pub corrected: usize,
+    /// Vertices still closer than allowed after the correction.
+    pub unresolved: usize,
+}
+
+/// The guard of one smoothing run (module docs).
+pub(crate) struct Guard {
+    rule: GuardRule,
+    margin: f64,
+    reach: f64,
+    /// Per vertex: start distance (`INFINITY` when nothing is within reach).
+    pub d0: Vec<f64>,
+    /// Per vertex: allowed final distance.
+    pub allowed: Vec<f64>,
+    /// Per vertex: nearest point and unit direction from it to the vertex.
+    q: Vec<DVec3>,
+    u: Vec<DVec3>,
+    /// Per vertex: distance at the end (after [`Guard::verify`]; `INFINITY` when not
+    /// guarded or nothing within reach).
+    pub final_d: Vec<f64>,
+    pub stats: GuardStats,
+}
+
+impl Guard {
+    /// Builds the guard of vertices at `p` against `grid` (faces of the guarded surfaces at
+    /// their start positions) under `rule`; `motion` is the largest displacement a vertex
+    /// may make in the run (mm; `INFINITY` when unbounded).
+    pub fn build(grid: &FaceGrid, rule: GuardRule, p: &[DVec3], margin: f64, motion: f64) -> Guard {
+        let m = margin.max(0.0);
+        // Pass 1 within `margin + 2·motion` (what can come within the margin); D⁰ from it;
+        // then the vertices without a hit within the full reach `D⁰ + margin + 2·motion`.
+        let first = (m + 2.0 * motion).max(1e-9);
+        let pres = grid.presence(first);
+        let hits: Vec<Option<Hit>> = (0..p.len())
+            .into_par_iter()
+            .with_min_len(256)
+            .map(|i| {
+                if rule.guarded(i) {
+                    rule.nearest(grid, Some(&pres), i, p[i], first)
+                } else {
+                    None
+                }
+            })
+            .collect();
+        let dmin = hits
+            .iter()
+            .flatten()
+            .map(|h| h.distance)
+            .fold(f64::INFINITY, f64::min);
+        let reach = if dmin.is_finite() {
+            (dmin + m + 2.0 * motion).max(2.0 * m)
+        } else {
+            first
+        };
+        // Anything beyond `first` but within `reach` (only when reach > first).
+        let hits: Vec<Option<Hit>> = if reach > first {
+            let pres = grid.presence(reach);
+            (0..p.len())
+                .into_par_iter()
+                .with_min_len(256)
+                .map(|i| match hits[i] {
+                    Some(h) => Some(h),
+                    None if rule.guarded(i) => rule.nearest(grid, Some(&pres), i, p[i], reach),
+                    None => None,
+                })
+                .collect()
+        } else {
+            hits
+        };
+        let n = p.len();
+        let mut d0 = vec![f64::INFINITY; n];
+        let mut q = vec![DVec3::ZERO; n];
+        let mut u = vec![DVec3::ZERO; n];
+        for i in 0..n {
+            if let Some(h) = hits[i] {
+                d0[i] = h.distance;
+                q[i] = h.point;
+                u[i] = (p[i] - h.point).normalize_or_zero();
+            }
+        }
+        let allowed: Vec<f64> = d0.iter().map(|&d| d.min(dmin + m)).collect();
+        let guarded = d0.iter().filter(|d| d.is_finite()).count();
+        Guard {
+            rule,
+            margin: m,
+            reach,
+            d0,
+            allowed,
+            q,
+            u,
+            final_d: vec![f64::INFINITY; n],
+            stats: GuardStats {
+                guarded_vertices: guarded,
+                min_distance_before: dmin.is_finite().then_some(dmin),
+                ..Default::default()
+            },
+        }
+    }
+
+    /// Per vertex: the unit direction towards its nearest guarded point (zero when none
+    /// within `2·margin`) and the weight of motion along it, `clamp((d − m)/m, 0, 1)`.
+    pub fn toward(&self) -> Vec<(DVec3, f64)> {
+        let m = self.margin;
+        (0..self.d0.len())
+            .map(|i| {
+                let d = self.d0[i];
+                if m <= 0.0 || !(d < 2.0 * m) {
+                    (DVec3::ZERO, 1.0)
+                } else {
+                    (-self.u[i], ((d - m) / m).clamp(0.0, 1.0))
+                }
+            })
+            .collect()
+    }
+
+    /// `cand` projected into vertex `i`'s half-space (module docs, step 2).
+    pub fn project(&mut self, i: usize, cand: DVec3) -> DVec3 {
+        let d = self.d0[i];
+        if !d.is_finite() {
+            return cand;
+        }
+        let t = 0.5 * (d + self.allowed[i]);
+        let s = (cand - self.q[i]).dot(self.u[i]);
+        if s >= t || self.u[i] == DVec3::ZERO {
+            cand
+        } else {
+            self.stats.clamps += 1;
+            cand + (t - s) * self.u[i]
+        }
+    }
+
+    /// The exact final check (module docs, step 3) of the final positions `p` (vertex `i`
+    /// started at `orig[i]`), the guarded faces coming from `faces` (a grid of the
+    /// surfaces that do not move, or one rebuilt from the current positions).
+    pub fn verify(&mut self, faces: GridSource, orig: &[DVec3], p: &mut [DVec3]) {
+        // A vertex that moved by δ_i while no guarded surface moved more than δ_max keeps
+        // at least d_i⁰ − δ_i − δ_max: only the others need an exact query.
+        let moved_by: Vec<f64> = (0..p.len()).map(|i| (p[i] - orig[i]).length()).collect();
+        let dmax = match faces {
+            GridSource::Fixed(_) => 0.0,
+            GridSource::Rebuild(_) => moved_by.iter().cloned().fold(0.0, f64::max),
+        };
+        let candidates: Vec<usize> = (0..p.len())
+            .filter(|&i| self.d0[i].is_finite() && self.d0[i] - moved_by[i] - dmax < self.allowed[i] + self.margin)
+            .collect();
+        let mut moved = vec![false; p.len()];
+        let reach = self.reach;
+        for _round in 0..3 {
+            let rebuilt;
+            let g: &FaceGrid = match &faces {
+                GridSource::Fixed(g) => g,
+                GridSource::Rebuild(f) => {
+                    rebuilt = f(p);
+                    &rebuilt
+                }
+            };
+            let pres = g.presence(reach);
+            let dist: Vec<(usize, f64)> = candidates
+                .par_iter()
+                .map(|&i| {
+                    let d = self
+                        .rule
+                        .nearest(g, Some(&pres), i, p[i], reach)
+                        .map_or(f64::INFINITY, |h| h.distance);
+                    (i, d)
+                })
+                .collect();
+            for &(i, d) in &dist {
+                self.final_d[i] = d;
+            }
+            self.stats.min_distance_after = dist
+                .iter()
+                .map(|x| x.1)
+                .filter(|d| d.is_finite())
+                .fold(None, |acc: Option<f64>, d| Some(acc.map_or(d, |a| a.min(d))));
+            let bad: Vec<usize> = dist
+                .iter()
+                .filter(|(i, d)| *d < self.allowed[*i] * (1.0 - 1e-9))
+                .map(|x| x.0)
+                .collect();
+            self.stats.unresolved = bad.len();
+            if bad.is_empty() {
+                break;
+            }
+            // Bisection between the start and the current position, on exact distances to
+            // the current surfaces.
+            let fixes: Vec<(usize, DVec3)> = bad
+                .par_iter()
+                .map(|&i| {
+                    let a = self.allowed[i];
+                    let ok = |x: DVec3| self.rule.nearest(g, Some(&pres), i, x, a).is_none_or(|h| h.distance >= a);
+                    if !ok(orig[i]) {
+                        return (i, orig[i]);
+                    }
+                    let (mut lo, mut hi) = (0.0, 1.0);
+                    for _ in 0..10 {
+                        let mid = 0.5 * (lo + hi);
+                        if ok(orig[i] + mid * (p[i] - orig[i])) {
+                            lo = mid;
+                        } else {
+                            hi = mid;
+                        }
+                    }
+                    (i, orig[i] + lo * (p[i] - orig[i]))
+                })
+                .collect();
+            for (i, x) in fixes {
+                p[i] = x;
+                moved[i] = true;
+            }
+        }
+        self.stats.corrected = moved.iter().filter(|&&m| m).count();
+    }
+
+}
