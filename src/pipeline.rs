@@ -1674,15 +1674,12 @@ fn post_process_shared(
     if decimating {
         let t = Instant::now();
         let protected: Vec<bool> = match opts.distance_aware {
-            Some(margin) => nontouching_distances(
-                &sh.positions,
-                &sh.triangles,
-                &sh.face_labels,
-                margin,
-            )
-                .into_iter()
-                .map(|d| d <= margin)
-                .collect(),
+            Some(margin) => {
+                nontouching_distances(&sh.positions, &sh.triangles, &sh.face_labels, margin)
+                    .into_iter()
+                    .map(|d| d <= margin)
+                    .collect()
+            }
             None => Vec::new(),
         };
         let label_faces: usize = ex.surfaces.iter().map(|s| s.mesh.num_faces()).sum();

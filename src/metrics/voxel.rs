@@ -216,7 +216,10 @@ impl RowCrossings {
                     if !(near(0, 0) || near(-1, 0) || near(1, 0) || near(0, -1) || near(0, 1)) {
                         continue;
                     }
-                    for (q, (dj, dk)) in [(0, 0), (-1, 0), (1, 0), (0, -1), (0, 1)].into_iter().enumerate() {
+                    for (q, (dj, dk)) in [(0, 0), (-1, 0), (1, 0), (0, -1), (0, 1)]
+                        .into_iter()
+                        .enumerate()
+                    {
                         parity(jj + dj, kk + dk, &mut rows[q]);
                     }
                     for x in 1..=w {
@@ -354,7 +357,11 @@ impl VoxelAgreement {
         let m = self.mask_voxels as f64;
         let kept = m - self.inside_lost as f64;
         let s = kept + self.outside_gained as f64;
-        self.dice = if m + s > 0.0 { 2.0 * kept / (m + s) } else { 1.0 };
+        self.dice = if m + s > 0.0 {
+            2.0 * kept / (m + s)
+        } else {
+            1.0
+        };
         self.sensitivity = if m > 0.0 { kept / m } else { 1.0 };
         self.precision = if s > 0.0 { kept / s } else { 1.0 };
         self

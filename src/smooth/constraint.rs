@@ -1,7 +1,7 @@
 //! The constraint layer: context → per-vertex weight `w ∈ [0, 1]` and displacement
 //! bounds (see the module docs of [`crate::smooth`] for the contract).
 
-use super::guard::{FaceGrid, Guard, GuardRule, GuardStats, GridSource};
+use super::guard::{FaceGrid, GridSource, Guard, GuardRule, GuardStats};
 use super::voxel_band::{Band, VoxelBand};
 use super::{face_normals, Adjacency};
 use crate::mesh::{Mesh, Surface};
@@ -301,7 +301,9 @@ impl Resolved<'_> {
 
     /// Start minimum distance to the guarded surfaces.
     pub fn min_distance_before(&self) -> Option<f64> {
-        self.guard.as_ref().and_then(|g| g.stats.min_distance_before)
+        self.guard
+            .as_ref()
+            .and_then(|g| g.stats.min_distance_before)
     }
 }
 

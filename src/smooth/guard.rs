@@ -86,6 +86,8 @@ pub(crate) struct FaceGrid {
     bit_labels: [u32; 128],
     /// Largest triangle radius (centroid to corner).
     rmax: f64,
+    /// Every label of the grid is below 128: no two share a [`label_bit`].
+    distinct_bits: bool,
 }
 
 impl FaceGrid {
@@ -110,7 +112,9 @@ impl FaceGrid {
         }
         let ext = (hi - lo).max(DVec3::splat(1e-9));
         let mut cell = cell.max(1e-6);
-        while (ext.x / cell + 1.0) * (ext.y / cell + 1.0) * (ext.z / cell + 1.0) > (1u64 << 24) as f64 {
+        while (ext.x / cell + 1.0) * (ext.y / cell + 1.0) * (ext.z / cell + 1.0)
+            > (1u64 << 24) as f64
+        {
             cell *= 1.5;
         }
         let dims = [0, 1, 2].map(|a| (ext[a] / cell).floor() as usize + 1);
@@ -146,11 +150,13 @@ impl FaceGrid {
         let mut distinct: Vec<u16> = label.clone();
         distinct.par_sort_unstable();
         distinct.dedup();
+        let max_label = distinct.last().copied().unwrap_or(0);
         let mut bit_labels = [0u32; 128];
         for l in distinct {
             bit_labels[l as usize % 128] += 1;
         }
         FaceGrid {
+            distinct_bits: max_label < 128,
             cell_mask,
             bit_labels,
             tris,
@@ -173,7 +179,10 @@ impl FaceGrid {
 
     /// The mask of every label but `own` (all bits when another label shares its bit).
     pub fn mask_except(&self, own: u16) -> u128 {
-        if self.bit_labels[own as usize % 128] > 1 {
+        if self.distinct_bits && own >= 128 {
+            // `own` is not in the grid: every face is accepted.
+            u128::MAX
+        } else if self.bit_labels[own as usize % 128] > 1 {
             u128::MAX
         } else {
             !label_bit(own)
@@ -195,17 +204,20 @@ impl FaceGrid {
         let mut b = vec![0u128; a.len()];
         // Along x (rows contiguous), then y, then z: b[c] = OR of a over the window.
         let dilate = |src: &[u128], dst: &mut [u128], stride: usize, len: usize| {
-            dst.par_iter_mut().enumerate().with_min_len(4096).for_each(|(c, out)| {
-                let t = (c / stride) % len;
-                let lo = t.saturating_sub(k);
-                let hi = (t + k).min(len - 1);
-                let base = c - t * stride;
-                let mut m = 0u128;
-                for s in lo..=hi {
-                    m |= src[base + s * stride];
-                }
-                *out = m;
-            });
+            dst.par_iter_mut()
+                .enumerate()
+                .with_min_len(4096)
+                .for_each(|(c, out)| {
+                    let t = (c / stride) % len;
+                    let lo = t.saturating_sub(k);
+                    let hi = (t + k).min(len - 1);
+                    let base = c - t * stride;
+                    let mut m = 0u128;
+                    for s in lo..=hi {
+                        m |= src[base + s * stride];
+                    }
+                    *out = m;
+                });
         };
         dilate(&a, &mut b, 1, nx);
         dilate(&b, &mut a, nx, ny);
@@ -227,7 +239,8 @@ impl FaceGrid {
     /// The nearest point within `reach` of `p` on a triangle whose label `accept`s;
     /// `mask` holds at least the [`label_bit`]s of the accepted labels, `presence` (of
     /// this grid, for a reach ≥ `reach`) lets a query with nothing accepted nearby answer
-    /// at once.
+    /// at once. When no two labels of the grid share a bit, `mask` must hold exactly the
+    /// accepted labels' bits: the faces are then filtered by bit, `accept` is not called.
     pub fn nearest(
         &self,
         p: DVec3,
@@ -253,6 +266,8 @@ impl FaceGrid {
         let max_r = self.cells_within(reach);
         let mut best: Option<Hit> = None;
         let mut bound = reach;
+        // With at most one label per bit the mask is the rule: no call per face.
+        let exact = self.distinct_bits;
         for r in 0..=max_r {
             if (r - 1) as f64 * self.cell - self.rmax >= bound {
                 break;
@@ -272,9 +287,20 @@ impl FaceGrid {
                             return;
                         }
                         let c = (x + d[0] * (y + d[1] * z)) as usize;
-                        if self.cell_mask[c] & mask != 0 {
-                            self.scan_cell(c, p, accept, &mut bound, &mut best);
+                        if self.cell_mask[c] & mask == 0 {
+                            return;
                         }
+                        // The cell's box, grown by the largest triangle radius, against
+                        // the running best (Euclidean: the shells are cubes).
+                        let lo = self.lo + DVec3::new(x as f64, y as f64, z as f64) * self.cell;
+                        let gap = (lo - p)
+                            .max(p - (lo + DVec3::splat(self.cell)))
+                            .max(DVec3::ZERO);
+                        let reach = bound + self.rmax;
+                        if gap.length_squared() >= reach * reach {
+                            return;
+                        }
+                        self.scan_cell(c, p, accept, mask, exact, &mut bound, &mut best);
                     };
                     if on_face {
                         for x in xlo..=xhi {
@@ -293,22 +319,31 @@ impl FaceGrid {
     }
 
     /// The faces of cell `c` against the running best (see [`FaceGrid::nearest`]).
+    #[allow(clippy::too_many_arguments)]
     fn scan_cell(
         &self,
         c: usize,
         p: DVec3,
         accept: &dyn Fn(u16) -> bool,
+        mask: u128,
+        exact: bool,
         bound: &mut f64,
         best: &mut Option<Hit>,
     ) {
         let (s, e) = (self.start[c] as usize, self.start[c + 1] as usize);
         for &f in &self.order[s..e] {
             let f = f as usize;
-            if (p - self.centre[f]).length() - self.radius[f] >= *bound {
+            let l = self.label[f];
+            // The label bit first (exact when no two labels share a bit), then the face's
+            // bounding sphere (squared: no root), then the label rule.
+            if label_bit(l) & mask == 0 {
                 continue;
             }
-            let l = self.label[f];
-            if !accept(l) {
+            let r = *bound + self.radius[f];
+            if (p - self.centre[f]).length_squared() >= r * r {
+                continue;
+            }
+            if !exact && !accept(l) {
                 continue;
             }
             let [x, y, w] = self.tris[f];
@@ -324,7 +359,6 @@ impl FaceGrid {
             }
         }
     }
-
 }
 
 /// The bit of label `l` in the label masks (`l mod 128`: exact for labels below 128,
@@ -365,46 +399,95 @@ pub(crate) struct GroupTable {
     touch: Vec<u16>,
     /// The bits of the `far` labels.
     far_mask: u128,
+    /// The bits of the `far` labels below 128 (the exact mask on a grid whose labels are
+    /// all below 128, [`FaceGrid::nearest`]).
+    far_mask_low: u128,
 }
 
-/// Points (junction vertices of one label pair) in a hash of cubic cells.
+/// The junction points of every label pair (vertices holding two non-zero labels), each
+/// tagged with its pair, in a dense grid of cubic cells of the junction reach: a test
+/// reads 27 cells whatever the number of pairs.
 pub(crate) struct JunctionGrid {
+    lo: DVec3,
     cell: f64,
-    cells: HashMap<[i64; 3], Vec<DVec3>>,
+    dims: [usize; 3],
+    /// CSR over the cells: `start[c]..start[c + 1]` indexes `points`.
+    start: Vec<u32>,
+    points: Vec<(DVec3, (u16, u16))>,
 }
 
 impl JunctionGrid {
-    fn new(points: Vec<DVec3>, cell: f64) -> Self {
-        let mut cells: HashMap<[i64; 3], Vec<DVec3>> = HashMap::new();
-        for p in points {
-            let k = (p / cell).floor();
-            cells
-                .entry([k.x as i64, k.y as i64, k.z as i64])
-                .or_default()
-                .push(p);
+    fn new(points: Vec<(DVec3, (u16, u16))>, cell: f64) -> Self {
+        let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+        for (p, _) in &points {
+            lo = lo.min(*p);
+            hi = hi.max(*p);
         }
-        JunctionGrid { cell, cells }
+        if points.is_empty() {
+            lo = DVec3::ZERO;
+            hi = DVec3::ZERO;
+        }
+        let mut cell = cell.max(1e-6);
+        let ext = (hi - lo).max(DVec3::splat(1e-9));
+        while (ext.x / cell + 1.0) * (ext.y / cell + 1.0) * (ext.z / cell + 1.0)
+            > (1u64 << 24) as f64
+        {
+            cell *= 1.5;
+        }
+        let dims = [0, 1, 2].map(|a| (ext[a] / cell).floor() as usize + 1);
+        let key = |p: DVec3| -> usize {
+            let k = ((p - lo) / cell).floor();
+            let i = [0, 1, 2].map(|a| (k[a].max(0.0) as usize).min(dims[a] - 1));
+            i[0] + dims[0] * (i[1] + dims[1] * i[2])
+        };
+        let n = dims[0] * dims[1] * dims[2];
+        let mut start = vec![0u32; n + 1];
+        for (p, _) in &points {
+            start[key(*p) + 1] += 1;
+        }
+        for c in 0..n {
+            start[c + 1] += start[c];
+        }
+        let mut fill = start.clone();
+        let mut sorted = vec![(DVec3::ZERO, (0u16, 0u16)); points.len()];
+        for x in points {
+            let k = key(x.0);
+            sorted[fill[k] as usize] = x;
+            fill[k] += 1;
+        }
+        JunctionGrid {
+            lo,
+            cell,
+            dims,
+            start,
+            points: sorted,
+        }
     }
 
-    /// True when a point lies within `r` of `p`.
-    fn any_within(&self, p: DVec3, r: f64) -> bool {
-        let a = ((p - DVec3::splat(r)) / self.cell).floor();
-        let b = ((p + DVec3::splat(r)) / self.cell).floor();
-        let n = (b - a + DVec3::ONE).x * (b - a + DVec3::ONE).y * (b - a + DVec3::ONE).z;
-        let hit = |q: &DVec3| (*q - p).length_squared() <= r * r;
-        if n > self.cells.len() as f64 {
-            return self.cells.values().flatten().any(hit);
+    /// Calls `f(pair)` for every junction point within `r` (≤ the cell size) of `p`.
+    fn for_each_within(&self, p: DVec3, r: f64, mut f: impl FnMut((u16, u16))) {
+        if self.points.is_empty() {
+            return;
         }
-        for z in a.z as i64..=b.z as i64 {
-            for y in a.y as i64..=b.y as i64 {
-                for x in a.x as i64..=b.x as i64 {
-                    if self.cells.get(&[x, y, z]).is_some_and(|v| v.iter().any(hit)) {
-                        return true;
+        let a = ((p - DVec3::splat(r) - self.lo) / self.cell).floor();
+        let b = ((p + DVec3::splat(r) - self.lo) / self.cell).floor();
+        let d = self.dims.map(|x| x as i64);
+        let lo = [a.x as i64, a.y as i64, a.z as i64];
+        let hi = [b.x as i64, b.y as i64, b.z as i64];
+        for z in lo[2].max(0)..=hi[2].min(d[2] - 1) {
+            for y in lo[1].max(0)..=hi[1].min(d[1] - 1) {
+                for x in lo[0].max(0)..=hi[0].min(d[0] - 1) {
+                    let c = (x + d[0] * (y + d[1] * z)) as usize;
+                    for (q, pair) in
+                        &self.points[self.start[c] as usize..self.start[c + 1] as usize]
+                    {
+                        if (*q - p).length_squared() <= r * r {
+                            f(*pair);
+                        }
                     }
                 }
             }
         }
-        false
     }
 }
 
@@ -430,15 +513,12 @@ impl GuardRule {
         let mut index: HashMap<Vec<u16>, u32> = HashMap::new();
         let mut tables: Vec<GroupTable> = Vec::new();
         let mut group = vec![u32::MAX; sets.len()];
-        let mut by_pair: HashMap<(u16, u16), Vec<DVec3>> = HashMap::new();
+        let mut junction_points: Vec<(DVec3, (u16, u16))> = Vec::new();
         for (i, s) in sets.iter().enumerate() {
             let nz: Vec<u16> = s.iter().copied().filter(|&l| l != 0).collect();
             for x in 0..nz.len() {
                 for y in x + 1..nz.len() {
-                    by_pair
-                        .entry((nz[x].min(nz[y]), nz[x].max(nz[y])))
-                        .or_default()
-                        .push(p[i]);
+                    junction_points.push((p[i], (nz[x].min(nz[y]), nz[x].max(nz[y]))));
                 }
             }
             if !s.contains(&0) {
@@ -448,6 +528,7 @@ impl GuardRule {
                 let mut far = vec![false; max_label + 1];
                 let mut touch = Vec::new();
                 let mut far_mask = 0u128;
+                let mut far_mask_low = 0u128;
                 for &c in &all {
                     if s.contains(&c) {
                         continue;
@@ -457,6 +538,9 @@ impl GuardRule {
                     } else {
                         far[c as usize] = true;
                         far_mask |= label_bit(c);
+                        if c < 128 {
+                            far_mask_low |= label_bit(c);
+                        }
                     }
                 }
                 tables.push(GroupTable {
@@ -464,37 +548,46 @@ impl GuardRule {
                     far,
                     touch,
                     far_mask,
+                    far_mask_low,
                 });
                 (tables.len() - 1) as u32
             });
             group[i] = g;
         }
         let _ = cell;
-        // Cells of the junction reach: a test reads at most 27 cells.
-        let junctions: HashMap<(u16, u16), JunctionGrid> = by_pair
-            .into_iter()
-            .map(|(k, v)| (k, JunctionGrid::new(v, junction_reach.max(1e-6))))
-            .collect();
+        let junctions = JunctionGrid::new(junction_points, junction_reach.max(1e-6));
         // Per vertex, the touching labels guarded across a gap (the junction test at the
-        // start position, made once).
+        // start position, made once): the touching labels without a junction with one of
+        // the vertex's labels within the reach.
         let across: Vec<Vec<u16>> = (0..sets.len())
             .into_par_iter()
+            .with_min_len(256)
             .map(|i| {
                 let g = group[i];
                 if g == u32::MAX {
                     return Vec::new();
                 }
                 let t = &tables[g as usize];
+                if t.touch.is_empty() {
+                    return Vec::new();
+                }
+                let mut near: Vec<u16> = Vec::new();
+                junctions.for_each_within(p[i], junction_reach, |(x, y)| {
+                    let other = if t.set.contains(&x) && x != 0 {
+                        y
+                    } else if t.set.contains(&y) && y != 0 {
+                        x
+                    } else {
+                        return;
+                    };
+                    if !near.contains(&other) {
+                        near.push(other);
+                    }
+                });
                 t.touch
                     .iter()
                     .copied()
-                    .filter(|&c| {
-                        !t.set.iter().filter(|&&a| a != 0).any(|&a| {
-                            junctions
-                                .get(&(a.min(c), a.max(c)))
-                                .is_some_and(|j| j.any_within(p[i], junction_reach))
-                        })
-                    })
+                    .filter(|c| !near.contains(c))
                     .collect()
             })
             .collect();
@@ -542,7 +635,16 @@ impl GuardRule {
                 let t = &tables[g as usize];
                 let across = &across[i];
                 let far = &t.far;
-                let mask = across.iter().fold(t.far_mask, |m, &c| m | label_bit(c));
+                // On a grid of labels below 128 the mask is exact (labels above are not
+                // in it); otherwise conservative, and `accept` decides.
+                let mask = if grid.distinct_bits {
+                    across
+                        .iter()
+                        .filter(|&&c| c < 128)
+                        .fold(t.far_mask_low, |m, &c| m | label_bit(c))
+                } else {
+                    across.iter().fold(t.far_mask, |m, &c| m | label_bit(c))
+                };
                 grid.nearest(
                     p,
                     reach,
@@ -719,7 +821,10 @@ impl Guard {
             GridSource::Rebuild(_) => moved_by.iter().cloned().fold(0.0, f64::max),
         };
         let candidates: Vec<usize> = (0..p.len())
-            .filter(|&i| self.d0[i].is_finite() && self.d0[i] - moved_by[i] - dmax < self.allowed[i] + self.margin)
+            .filter(|&i| {
+                self.d0[i].is_finite()
+                    && self.d0[i] - moved_by[i] - dmax < self.allowed[i] + self.margin
+            })
             .collect();
         let mut moved = vec![false; p.len()];
         let reach = self.reach;
@@ -750,7 +855,9 @@ impl Guard {
                 .iter()
                 .map(|x| x.1)
                 .filter(|d| d.is_finite())
-                .fold(None, |acc: Option<f64>, d| Some(acc.map_or(d, |a| a.min(d))));
+                .fold(None, |acc: Option<f64>, d| {
+                    Some(acc.map_or(d, |a| a.min(d)))
+                });
             let bad: Vec<usize> = dist
                 .iter()
                 .filter(|(i, d)| *d < self.allowed[*i] * (1.0 - 1e-9))
@@ -766,7 +873,11 @@ impl Guard {
                 .par_iter()
                 .map(|&i| {
                     let a = self.allowed[i];
-                    let ok = |x: DVec3| self.rule.nearest(g, Some(&pres), i, x, a).is_none_or(|h| h.distance >= a);
+                    let ok = |x: DVec3| {
+                        self.rule
+                            .nearest(g, Some(&pres), i, x, a)
+                            .is_none_or(|h| h.distance >= a)
+                    };
                     if !ok(orig[i]) {
                         return (i, orig[i]);
                     }
@@ -789,5 +900,4 @@ impl Guard {
         }
         self.stats.corrected = moved.iter().filter(|&&m| m).count();
     }
-
 }

@@ -84,15 +84,13 @@ pub mod volume_correction;
 pub mod voxel_band;
 pub mod windowed_sinc;
 
-pub use constraint::{
-    Constraint, DistanceAware, NeighbourGrid, StaircaseAware, VoxelConsistency,
-};
+pub use constraint::{Constraint, DistanceAware, NeighbourGrid, StaircaseAware, VoxelConsistency};
 pub use guard::GuardStats;
-pub use voxel_band::{RepairStats, VoxelBand};
 pub use hc::HcOptions;
 pub use laplace::{LaplaceOptions, LaplaceWeights};
 pub use taubin::TaubinOptions;
 pub use volume_correction::{CorrectionStats, CorrectionWeights, VolumeCorrection};
+pub use voxel_band::{RepairStats, VoxelBand};
 pub use windowed_sinc::SincOptions;
 
 use crate::mesh::Mesh;
@@ -397,8 +395,8 @@ pub fn smooth(mesh: &Mesh, opts: &SmoothOptions, constraint: &Constraint) -> (Me
         VolumeCorrection::ToOriginal => Some(volume_before),
         VolumeCorrection::ToValue(v) => Some(v),
     };
-    let volume_correction = target
-        .map(|v| volume_correction::correct(&mut ctx, &mut p, v, opts.correction_weights));
+    let volume_correction =
+        target.map(|v| volume_correction::correct(&mut ctx, &mut p, v, opts.correction_weights));
     let voxel_repair = repair_voxels(&mut ctx, constraint, &mesh.triangles, &mut p);
     ctx.res.verify(&orig, &mut p);
     let guard = ctx.res.guard_stats();

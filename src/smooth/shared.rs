@@ -33,7 +33,7 @@
 //!   distance guard are re-applied.
 
 use super::constraint::{Constraint, StaircaseAware};
-use super::guard::{FaceGrid, Guard, GridSource, GuardRule};
+use super::guard::{FaceGrid, GridSource, Guard, GuardRule};
 use super::{face_normals, hc, laplace, taubin, windowed_sinc, Adjacency, Ctx, Method};
 use crate::mesh::Mesh;
 use glam::{DVec3, Vec3};
@@ -217,7 +217,10 @@ fn vertex_label_sets(n: usize, tris: &[[u32; 3]], face_labels: &[[u16; 2]]) -> V
 /// interfaces cost. `None` when it does not converge.
 fn solve_sparse(diag: &[f64], off: &HashMap<(usize, usize), f64>, b: &[f64]) -> Option<Vec<f64>> {
     let n = b.len();
-    let entries: Vec<(usize, usize, f64)> = off.iter().map(|(&(r, c), &v)| (r, c, v)).collect();
+    // In index order: the products are summed in a fixed order, so the run is
+    // reproducible (a hash map's order changes from run to run).
+    let mut entries: Vec<(usize, usize, f64)> = off.iter().map(|(&(r, c), &v)| (r, c, v)).collect();
+    entries.sort_unstable_by_key(|e| (e.0, e.1));
     let mul = |x: &[f64]| -> Vec<f64> {
         let mut y: Vec<f64> = diag.iter().zip(x).map(|(d, v)| d * v).collect();
         for &(r, c, v) in &entries {
@@ -380,7 +383,12 @@ fn correct_volumes(
 /// The complex's faces that face the background (`[l, 0]`), tagged with `l`, in a
 /// [`FaceGrid`]: the guarded surfaces of the module docs (the distance between two
 /// structures across a gap is attained on their background faces).
-fn background_faces(p: &[DVec3], triangles: &[[u32; 3]], face_labels: &[[u16; 2]], cell: f64) -> FaceGrid {
+fn background_faces(
+    p: &[DVec3],
+    triangles: &[[u32; 3]],
+    face_labels: &[[u16; 2]],
+    cell: f64,
+) -> FaceGrid {
     let mut tris = Vec::new();
     let mut labels = Vec::new();
     for (t, fl) in triangles.iter().zip(face_labels) {
@@ -440,8 +448,18 @@ pub fn nontouching_distances(
     let (_, touching) = labels_and_touching(face_labels);
     let sets = vertex_label_sets(p.len(), triangles, face_labels);
     // Margin 0 and a motion of half the reach: the guard's reach is then at least it.
-    let (g, _) = complex_guard(&p, triangles, face_labels, sets, touching, 0.0, 0.5 * reach_mm);
-    g.d0.iter().map(|&d| if d <= reach_mm { d } else { f64::INFINITY }).collect()
+    let (g, _) = complex_guard(
+        &p,
+        triangles,
+        face_labels,
+        sets,
+        touching,
+        0.0,
+        0.5 * reach_mm,
+    );
+    g.d0.iter()
+        .map(|&d| if d <= reach_mm { d } else { f64::INFINITY })
+        .collect()
 }
 
 /// Smooths the complex `positions`/`triangles`/`face_labels` (module docs); returns the new
@@ -542,34 +560,43 @@ pub fn smooth_complex(
         centre,
         constraint.correction_weights,
     );
-    let voxel_repair = constraint.voxel.as_ref().filter(|v| v.repair).and_then(|v| {
-        let mut band = ctx.res.band.take()?;
-        let grid = &v.band.grid;
-        let orig_index = super::voxel_band::to_index(grid, &orig);
-        let surfaces: Vec<super::voxel_band::CheckedSurface> = labels
-            .iter()
-            .map(|&l| {
-                // Wound outwards for label l (faces where it is `outside` reversed).
-                let tris: Vec<[u32; 3]> = triangles
-                    .iter()
-                    .zip(face_labels)
-                    .filter(|(_, fl)| fl[0] == l || fl[1] == l)
-                    .map(|(t, fl)| if fl[0] == l { *t } else { [t[0], t[2], t[1]] })
-                    .collect();
-                super::voxel_band::CheckedSurface::new(
-                    std::borrow::Cow::Owned(tris),
-                    &orig_index,
-                    grid.dims,
-                )
-            })
-            .collect();
-        let res = &mut ctx.res;
-        let st = super::voxel_band::repair(&mut band, grid, &surfaces, &orig, &mut p, |i, prev, cand| {
-            res.guard_quiet(i, orig[i], prev, cand)
+    let voxel_repair = constraint
+        .voxel
+        .as_ref()
+        .filter(|v| v.repair)
+        .and_then(|v| {
+            let mut band = ctx.res.band.take()?;
+            let grid = &v.band.grid;
+            let orig_index = super::voxel_band::to_index(grid, &orig);
+            let surfaces: Vec<super::voxel_band::CheckedSurface> = labels
+                .iter()
+                .map(|&l| {
+                    // Wound outwards for label l (faces where it is `outside` reversed).
+                    let tris: Vec<[u32; 3]> = triangles
+                        .iter()
+                        .zip(face_labels)
+                        .filter(|(_, fl)| fl[0] == l || fl[1] == l)
+                        .map(|(t, fl)| if fl[0] == l { *t } else { [t[0], t[2], t[1]] })
+                        .collect();
+                    super::voxel_band::CheckedSurface::new(
+                        std::borrow::Cow::Owned(tris),
+                        &orig_index,
+                        grid.dims,
+                    )
+                })
+                .collect();
+            let res = &mut ctx.res;
+            let st = super::voxel_band::repair(
+                &mut band,
+                grid,
+                &surfaces,
+                &orig,
+                &mut p,
+                |i, prev, cand| res.guard_quiet(i, orig[i], prev, cand),
+            );
+            ctx.res.band = Some(band);
+            Some(st)
         });
-        ctx.res.band = Some(band);
-        Some(st)
-    });
     if let (Some(cell), Some(g)) = (guard_cell, ctx.res.guard.as_mut()) {
         let rebuild = |q: &[DVec3]| background_faces(q, triangles, face_labels, cell);
         g.verify(GridSource::Rebuild(&rebuild), &orig, &mut p);

@@ -224,7 +224,11 @@ pub(crate) struct CheckedSurface<'a> {
 impl<'a> CheckedSurface<'a> {
     /// The surface `triangles` with its reference classification at the extracted
     /// positions `orig_index` (index space).
-    pub fn new(triangles: std::borrow::Cow<'a, [[u32; 3]]>, orig_index: &[DVec3], dims: [usize; 3]) -> Self {
+    pub fn new(
+        triangles: std::borrow::Cow<'a, [[u32; 3]]>,
+        orig_index: &[DVec3],
+        dims: [usize; 3],
+    ) -> Self {
         let reference = RowCrossings::from_index_positions(&triangles, orig_index, dims);
         let mut lo = DVec3::splat(f64::INFINITY);
         let mut hi = DVec3::splat(f64::NEG_INFINITY);
@@ -259,13 +263,19 @@ pub(crate) fn to_index(grid: &Grid, p: &[DVec3]) -> Vec<DVec3> {
 
 /// The centres some surface classifies differently at positions `p` than its reference:
 /// `(surface, centre, inside by the reference)`.
-fn wrong_centres(grid: &Grid, surfaces: &[CheckedSurface], p: &[DVec3]) -> Vec<(usize, [u32; 3], bool)> {
+fn wrong_centres(
+    grid: &Grid,
+    surfaces: &[CheckedSurface],
+    p: &[DVec3],
+) -> Vec<(usize, [u32; 3], bool)> {
     let u = to_index(grid, p);
     let mut all = Vec::new();
     for (k, s) in surfaces.iter().enumerate() {
         let rows = RowCrossings::from_index_positions(&s.triangles, &u, grid.dims);
         all.extend(rows.differences(&s.reference).into_iter().map(|c| {
-            let want = s.reference.inside(c[0] as usize, c[1] as usize, c[2] as usize);
+            let want = s
+                .reference
+                .inside(c[0] as usize, c[1] as usize, c[2] as usize);
             (k, c, want)
         }));
     }
@@ -354,7 +364,9 @@ pub(crate) fn repair(
             let mut cand_v = Vec::new();
             near(c, 2, &mut |v| cand_v.push(v));
             for &v in &cand_v {
-                let Some(fs) = vf.get(&(v as u32)) else { continue };
+                let Some(fs) = vf.get(&(v as u32)) else {
+                    continue;
+                };
                 for &(sk, f) in fs {
                     if sk as usize != k {
                         continue;
@@ -404,7 +416,9 @@ pub(crate) fn repair(
         let mut centres: Vec<[u32; 3]> = wrong.iter().map(|w| w.1).collect();
         centres.sort_unstable();
         centres.dedup();
-        fallback(band, grid, surfaces, orig, p, &mut guard, &near, centres, &mut st);
+        fallback(
+            band, grid, surfaces, orig, p, &mut guard, &near, centres, &mut st,
+        );
         wrong = wrong_centres(grid, surfaces, p);
     }
     st.wrong_after = wrong.len();
