@@ -15,6 +15,7 @@ mod vertex_hausdorff;
 pub use decimation_hausdorff::decimation_hausdorff;
 pub use truth::truth_distances;
 pub use vertex_hausdorff::vertex_hausdorff;
+pub mod voxel;
 
 /// Enclosed volume by signed tetrahedra (f64), mm³.
 ///

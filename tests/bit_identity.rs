@@ -7,11 +7,11 @@
 //! [`medsurf::pipeline::run`], then fingerprints
 //! - the model files, byte for byte (for `.vtm`: the index and every block file), and
 //! - the report JSON with what legitimately differs between runs taken out (`timings_s`,
-//!   the temporary output paths) and `smoothing.bounded_vertices` (a constant 0 on the
-//!   shared route that is to become the real count),
+//!   the temporary output paths),
 //!
-//! and compares them with [`EXPECTED`], recorded on the commit before the restructuring
-//! (`1b6bc0f`; blobs-512 on the same code, its run finished later). A fingerprint is
+//! and compares them with [`EXPECTED`]: first recorded on the commit before the
+//! restructuring (`1b6bc0f`; blobs-512 on the same code, its run finished later), then
+//! re-recorded where a merged issue changed the output on purpose (see [`EXPECTED`]). A fingerprint is
 //! FNV-1a 64 over the bytes: not a cryptographic hash, but any accidental change of one
 //! byte changes it.
 //!
@@ -26,80 +26,84 @@ use std::path::{Path, PathBuf};
 /// (case, model fingerprint, report fingerprint): models recorded on `1b6bc0f`, reports
 /// re-recorded with issue 18 (the report gained `slice_axis` and `warnings`); the two
 /// shared-route decimation cases re-recorded with issue 22 (no collapse joins two rim
-/// vertices by a new edge, 53e6386), the two remesh reports with issue 20 (truth means).
+/// vertices by a new edge, 53e6386), the two remesh reports with issue 20 (truth means);
+/// then every case with issues 16/17: the default preset smooths under the
+/// voxel-consistency constraint with the cell-grid distance guard (every smoothed model
+/// changes), and every report gains the constraint's statistics and the real
+/// `bounded_vertices` of the shared route (the raw cases' models are unchanged).
 const EXPECTED: &[(&str, u64, u64)] = &[
-    ("islands", 0x7ae229a2512b14ac, 0x18a26258f94e2c58),
-    ("sphere", 0x2476608e8219edae, 0x6c25ed445e120606),
-    ("sphere-aniso", 0x95fd9c39dce44387, 0xa50d0dd0477f4900),
-    ("sphere-oblique", 0x8cd1505a890eebde, 0x747c306c429b157c),
-    ("sphere-r40", 0x76c953c6c5d22e5f, 0x857588a18adb4e5d),
-    ("sphere-r40-aniso", 0xcada2efa49e9667b, 0x11530ae87589bc07),
-    ("sphere-r40-oblique", 0xeb7b655b15ecef4d, 0x8118cd5748d7282e),
-    ("three-labels", 0x60fa1ced65b9abe1, 0xdc832a1305b9c6be),
-    ("torus", 0xb2be1205db4cb398, 0xd2adaf757345afc1),
-    ("two-spheres", 0x56c25e5065f28852, 0x8a81ef7b8f9153a7),
-    ("vessel-cross", 0x041febb42ecd7119, 0xac855f6771c627ef),
-    ("vessel-tree", 0x52c4ce07b03d5b56, 0xaf348f2d3b4f14f3),
-    ("vessel-y", 0xa41ead3092675163, 0x8e02a0ce442bd54b),
+    ("islands", 0x143d70b0aeeae32d, 0xa4f9a46795b2d735),
+    ("sphere", 0xc36ff1c1141b052d, 0x674c90cf0e5e3085),
+    ("sphere-aniso", 0x1bdc6bdfec7292d9, 0x3f5281622706a945),
+    ("sphere-oblique", 0xa4e68cc7083e80ab, 0x8f3668704eba33c7),
+    ("sphere-r40", 0x9beb3d5c8a8d1274, 0x92b45893a3731c42),
+    ("sphere-r40-aniso", 0x8ad40d856b104aba, 0xa0901ac02bf2db9c),
+    ("sphere-r40-oblique", 0x7584f3e4fe02f51e, 0xadd7d900cfc71768),
+    ("three-labels", 0x68a9bbe9f21f1fa1, 0x8aea82eac700555d),
+    ("torus", 0x9df5614b22b9eebf, 0x44850853b29de62d),
+    ("two-spheres", 0x27cfa68b05c3e7d8, 0xeb81ef643a2fe6dc),
+    ("vessel-cross", 0xdfe6444175f2cb7c, 0xf505b7231ad96371),
+    ("vessel-tree", 0xdcf28284cba9c454, 0x85e6338ebc99198e),
+    ("vessel-y", 0x2db863e9a92d1840, 0x25fcdf26c1334bf6),
     (
         "islands-keep-largest-26",
         0x7ab6c611cb52ca96,
-        0x855990678e265c90,
+        0x6aa94d2599c80b9e,
     ),
     (
         "sphere-aniso-hc-uncompressed",
-        0x8d2ae9b41648dcfe,
-        0xe70f11b5b4c8b4b8,
+        0x00c26ea9677073ba,
+        0x1675992ec5180b55,
     ),
-    ("sphere-iso", 0x3bcbcd62f08c3ff8, 0x26e60bbc7e69fac5),
-    ("sphere-pmc", 0xd9fc22457cecae69, 0x3d627c926735ea55),
-    ("sphere-qem-regions", 0x6e74e28c2c56aed5, 0x37d14b14d4441d34),
-    ("sphere-schroeder", 0x2bb2c4b75e20bcdb, 0xc05ac85eb0388260),
+    ("sphere-iso", 0x3bcbcd62f08c3ff8, 0xeabec81c21127565),
+    ("sphere-pmc", 0xd9fc22457cecae69, 0xea2e377be0bc2bc5),
+    ("sphere-qem-regions", 0x9df026a5b60963d7, 0xa2e9ea7938bb5627),
+    ("sphere-schroeder", 0x2bb2c4b75e20bcdb, 0xedf05aad93f76956),
     (
         "three-labels-dual-cells-ras",
         0x107fdf75114734a3,
-        0xd51f6b028fcbd50f,
+        0x13c103f5fc3f17cb,
     ),
     (
         "three-labels-raw-vtk",
         0x407438b49c0b0c71,
-        0xc5faf33de449cef2,
+        0x594ca3de8b4bec6a,
     ),
     (
         "three-labels-shared-target-faces",
-        0x0eb00f923d54879b,
-        0xb56304d835f79671,
+        0xb79096fe6b5f7a7e,
+        0x07885eb4e9cab40a,
     ),
     (
         "three-labels-threshold",
         0x0f476c78c6dd2c8d,
-        0x14203fedb1fb4427,
+        0x6abfdf8a6f5f39d4,
     ),
     (
         "three-labels-vtm-interfaces",
-        0xc1d23ecb9ae1a9e4,
-        0x35e1f0f8a2665371,
+        0x63697008ccdcfc6d,
+        0xe254f7383d258d48,
     ),
     (
         "torus-cuberille-laplace",
-        0xf1d1f2d8ae872e14,
-        0xec83c7f3ba06d426,
+        0xc994649900cc1a30,
+        0x995857030edc0205,
     ),
     (
         "two-spheres-preview-stl",
-        0x163e17e8d091e11d,
-        0x3470e244cd0cc77d,
+        0xe1f05a0524647521,
+        0x0821573b3259a544,
     ),
     (
         "two-spheres-separate-decimate",
-        0x019761a7ff3e854e,
-        0xebb934c2f9dd5e58,
+        0x82f53c673ec2bbc9,
+        0xbe5ab2491f438e83,
     ),
-    ("vessel-tree-remesh", 0xd1850e63ea5bf895, 0x83083d4a1fab91df),
+    ("vessel-tree-remesh", 0xbebffaa1b0534f27, 0x53b4bdcf5ee915a6),
     (
         "vessel-y-remesh-vtm",
-        0x7dfdc24bf6f484b6,
-        0x8c3f5198a094cfbe,
+        0x1833d7abf1af12ae,
+        0xea3f95f9c2c69c65,
     ),
     ("blobs-256", 0x709923d9f526d271, 0x684c442a29c7c0c3),
     ("blobs-512", 0xe440ce5df7789ade, 0xa109c8892d5f158e),
@@ -396,9 +400,6 @@ fn normalised_report(path: &Path) -> Vec<u8> {
     for s in o["surfaces"].as_array_mut().unwrap() {
         let s = s.as_object_mut().unwrap();
         s.remove("file");
-        if let Some(sm) = s.get_mut("smoothing").and_then(|x| x.as_object_mut()) {
-            sm.remove("bounded_vertices");
-        }
     }
     serde_json::to_vec(&v).unwrap()
 }

@@ -59,6 +59,7 @@ fn explore() {
                     &SmoothOptions {
                         method: m.clone(),
                         volume_correction: vc,
+                        ..Default::default()
                     },
                     &cons,
                 );
@@ -98,6 +99,7 @@ fn sweep_staircase() {
                             iterations: it,
                         }),
                         volume_correction: VolumeCorrection::ToValue(vv),
+                        ..Default::default()
                     },
                     &cons,
                 );

@@ -14,7 +14,12 @@ fn preset(ph: &medsurf::phantom::Phantom) -> SmoothOptions {
 fn sphere_r40_iso() {
     let ph = load("sphere-r40");
     let m0 = raw(&ph, 1);
-    let (m, s) = smooth(&m0, &preset(&ph), &Constraint::default());
+    // As the default preset runs it: with the voxel-consistency constraint.
+    let c = Constraint {
+        voxel: Some(VoxelConsistency::new(ph.grid)),
+        ..Default::default()
+    };
+    let (m, s) = smooth(&m0, &preset(&ph), &c);
     let f0 = fidelity(&ph, 1, &m0);
     let f = fidelity(&ph, 1, &m);
     let dv_input = 100.0 * (s.volume_after - s.volume_before) / s.volume_before;
@@ -128,6 +133,7 @@ fn vessel_tree() {
     let opts = SmoothOptions {
         method: Method::Taubin(TaubinOptions::default()),
         volume_correction: VolumeCorrection::Off,
+        ..Default::default()
     };
     let (m, s) = smooth(&m0, &opts, &Constraint::default());
     let f0 = fidelity(&ph, 1, &m0);
@@ -176,6 +182,7 @@ fn every_method_sound_and_constrained() {
         let opts = SmoothOptions {
             method: m.clone(),
             volume_correction: VolumeCorrection::Off,
+            ..Default::default()
         };
         let (out, s) = smooth(&m0, &opts, &Constraint::default());
         check_sound(&m0, &out);

@@ -162,10 +162,12 @@ pub(super) fn decimate_shared(
     use crate::smooth::shared::nontouching_distances;
     let t = Instant::now();
     let protected: Vec<bool> = match opts.distance_aware {
-        Some(margin) => nontouching_distances(&sh.positions, &sh.triangles, &sh.face_labels)
-            .into_iter()
-            .map(|d| d <= margin)
-            .collect(),
+        Some(margin) => {
+            nontouching_distances(&sh.positions, &sh.triangles, &sh.face_labels, margin)
+                .into_iter()
+                .map(|d| d <= margin)
+                .collect()
+        }
         None => Vec::new(),
     };
     let label_faces: usize = ex.surfaces.iter().map(|s| s.mesh.num_faces()).sum();

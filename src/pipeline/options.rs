@@ -187,6 +187,13 @@ pub struct RunOptions {
     pub shared_pass_band: Option<f64>,
     /// Restore the label's voxel volume (count × voxel volume) after smoothing.
     pub volume_correction: bool,
+    /// Where the volume correction moves the surface: `displacement` (where smoothing
+    /// moved it) or `uniform` (one offset everywhere).
+    pub volume_correction_weights: crate::smooth::CorrectionWeights,
+    /// Voxel-consistency constraint while smoothing (`smooth::voxel_band`): every vertex
+    /// stays between the voxel centres around it and the result classifies every voxel
+    /// centre as the extraction did.
+    pub voxel_consistency: bool,
     /// Distance-aware constraint: safety margin in mm (≥ 0) to the other labels
     /// (multi-label cases); `None` off.
     pub distance_aware: Option<f64>,
@@ -253,6 +260,8 @@ impl Default for RunOptions {
             shared_iterations: None,
             shared_pass_band: None,
             volume_correction: false,
+            volume_correction_weights: Default::default(),
+            voxel_consistency: true,
             distance_aware: None,
             staircase_aware: None,
             decimate: None,

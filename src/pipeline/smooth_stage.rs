@@ -102,6 +102,7 @@ pub(super) fn smooth_surfaces(
         let sopts = SmoothOptions {
             method: method.clone(),
             volume_correction,
+            correction_weights: opts.volume_correction_weights,
         };
         let (smoothed, stats) = {
             let neighbours: Vec<&Mesh> = ex
@@ -119,6 +120,9 @@ pub(super) fn smooth_surfaces(
             }
             if staircase {
                 c.staircase = Some(StaircaseAware::from_grid(grid));
+            }
+            if opts.voxel_consistency {
+                c.voxel = Some(smoothing::VoxelConsistency::new(*grid));
             }
             smoothing::smooth(&mesh, &sopts, &c)
         };
@@ -155,6 +159,10 @@ pub(super) fn smooth_shared(
         distance_margin_mm: opts.distance_aware,
         staircase: staircase_on(grid, opts).then(|| smoothing::StaircaseAware::from_grid(grid)),
         weights: None,
+        voxel: opts
+            .voxel_consistency
+            .then(|| smoothing::VoxelConsistency::new(*grid)),
+        correction_weights: opts.volume_correction_weights,
     };
     let (p, st) = smooth_complex(
         &sh.positions,
@@ -177,9 +185,11 @@ pub(super) fn smooth_shared(
             min_distance_before: l.and_then(|x| x.min_distance_before),
             min_distance_after: l.and_then(|x| x.min_distance_after),
             guard_clamps: st.guard_clamps,
+            guard: st.guard,
             staircase_share: st.staircase_share,
-            // `smooth::shared` does not count its bounded vertices yet.
-            bounded_vertices: 0,
+            bounded_vertices: st.bounded_vertices,
+            volume_correction: None,
+            voxel_repair: st.voxel_repair,
         });
     }
     timings.add("smooth", t);

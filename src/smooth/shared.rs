@@ -32,12 +32,11 @@
 //!   number of labels is small). Junction vertices are not moved by it. Bounds and the
 //!   distance guard are re-applied.
 
-use super::constraint::{Constraint, Guard, StaircaseAware};
+use super::constraint::{Constraint, StaircaseAware};
+use super::guard::{FaceGrid, GridSource, Guard, GuardRule};
 use super::{face_normals, hc, laplace, taubin, windowed_sinc, Adjacency, Ctx, Method};
 use crate::mesh::Mesh;
-use crate::metrics::{min_points_distance, TriangleIndex};
 use glam::{DVec3, Vec3};
-use rayon::prelude::*;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 
 /// What constrains a smoothing run on a complex. `Default` is unconstrained.
@@ -49,6 +48,10 @@ pub struct SharedConstraint {
     pub staircase: Option<StaircaseAware>,
     /// Extra per-vertex weights in [0, 1] (multiplied in).
     pub weights: Option<Vec<f64>>,
+    /// Voxel-consistency constraint (every label's surface checked and repaired).
+    pub voxel: Option<super::VoxelConsistency>,
+    /// Where the per-label volume correction moves the interfaces.
+    pub correction_weights: super::CorrectionWeights,
 }
 
 /// Per-label volume correction of [`smooth_complex`].
@@ -96,8 +99,14 @@ pub struct ComplexSmoothStats {
     pub fixed_vertices: usize,
     /// Moves shortened by the distance guard.
     pub guard_clamps: usize,
+    /// What the distance guard did (`None` when off).
+    pub guard: Option<super::GuardStats>,
     /// Staircase-aware: fraction of vertices on staircases.
     pub staircase_share: Option<f64>,
+    /// Vertices whose displacement sits at one of its bounds at the end.
+    pub bounded_vertices: usize,
+    /// Voxel consistency: what the repair did (over every label's surface).
+    pub voxel_repair: Option<super::RepairStats>,
     /// Per label.
     pub labels: Vec<LabelSmoothStats>,
 }
@@ -201,67 +210,62 @@ fn vertex_label_sets(n: usize, tris: &[[u32; 3]], face_labels: &[[u16; 2]]) -> V
     sets
 }
 
-/// The surface of one label (faces holding it), for distance queries.
-fn label_surface(p: &[DVec3], tris: &[[u32; 3]], face_labels: &[[u16; 2]], l: u16) -> Mesh {
-    let triangles: Vec<[u32; 3]> = tris
-        .iter()
-        .zip(face_labels)
-        .filter(|(_, fl)| fl[0] == l || fl[1] == l)
-        .map(|(t, _)| *t)
-        .collect();
-    let mut m = Mesh {
-        positions: p.iter().map(|q| q.as_vec3()).collect(),
-        triangles,
-        ..Default::default()
-    };
-    m.remove_unused_vertices();
-    m
-}
-
-/// Axis-aligned bounding box of a mesh's vertices.
-fn bbox(m: &Mesh) -> (DVec3, DVec3) {
-    m.positions.iter().fold(
-        (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
-        |(lo, hi), q| (lo.min(q.as_dvec3()), hi.max(q.as_dvec3())),
-    )
-}
-
-/// Distance between two boxes (0 when they overlap).
-fn box_gap(a: (DVec3, DVec3), b: (DVec3, DVec3)) -> f64 {
-    let d = (b.0 - a.1).max(a.0 - b.1).max(DVec3::ZERO);
-    d.length()
-}
-
-/// Dense Gaussian elimination with partial pivoting; `None` when singular.
-fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
+/// Solves the symmetric positive definite system `A x = b` with `A = diag + Σ off`
+/// (`off[(r, c)]` with `r < c`, mirrored) by conjugate gradients with a Jacobi
+/// preconditioner: the label-adjacency Jacobian of the volume correction is sparse (a
+/// label touches a few others), so a case with thousands of labels costs what its
+/// interfaces cost. `None` when it does not converge.
+fn solve_sparse(diag: &[f64], off: &HashMap<(usize, usize), f64>, b: &[f64]) -> Option<Vec<f64>> {
     let n = b.len();
-    for c in 0..n {
-        let piv = (c..n).max_by(|&i, &j| a[i][c].abs().total_cmp(&a[j][c].abs()))?;
-        if a[piv][c].abs() < 1e-300 {
+    // In index order: the products are summed in a fixed order, so the run is
+    // reproducible (a hash map's order changes from run to run).
+    let mut entries: Vec<(usize, usize, f64)> = off.iter().map(|(&(r, c), &v)| (r, c, v)).collect();
+    entries.sort_unstable_by_key(|e| (e.0, e.1));
+    let mul = |x: &[f64]| -> Vec<f64> {
+        let mut y: Vec<f64> = diag.iter().zip(x).map(|(d, v)| d * v).collect();
+        for &(r, c, v) in &entries {
+            y[r] += v * x[c];
+            y[c] += v * x[r];
+        }
+        y
+    };
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+    let pre: Vec<f64> = diag
+        .iter()
+        .map(|&d| if d > 0.0 { 1.0 / d } else { 1.0 })
+        .collect();
+    let mut x = vec![0.0; n];
+    let mut r = b.to_vec();
+    let bn = dot(b, b).sqrt();
+    if bn == 0.0 {
+        return Some(x);
+    }
+    let mut z: Vec<f64> = r.iter().zip(&pre).map(|(a, p)| a * p).collect();
+    let mut d = z.clone();
+    let mut rz = dot(&r, &z);
+    for _ in 0..(4 * n + 100) {
+        let ad = mul(&d);
+        let dad = dot(&d, &ad);
+        if dad <= 0.0 || !dad.is_finite() {
             return None;
         }
-        a.swap(c, piv);
-        b.swap(c, piv);
-        let pivot_row = a[c].clone();
-        for r in c + 1..n {
-            let f = a[r][c] / pivot_row[c];
-            if f != 0.0 {
-                for (x, y) in a[r][c..].iter_mut().zip(&pivot_row[c..]) {
-                    *x -= f * y;
-                }
-                b[r] -= f * b[c];
-            }
+        let alpha = rz / dad;
+        for i in 0..n {
+            x[i] += alpha * d[i];
+            r[i] -= alpha * ad[i];
+        }
+        if dot(&r, &r).sqrt() <= 1e-12 * bn {
+            return Some(x);
+        }
+        z = r.iter().zip(&pre).map(|(a, p)| a * p).collect();
+        let rz2 = dot(&r, &z);
+        let beta = rz2 / rz;
+        rz = rz2;
+        for i in 0..n {
+            d[i] = z[i] + beta * d[i];
         }
     }
-    let mut x = vec![0.0; n];
-    for r in (0..n).rev() {
-        let mut s = b[r];
-        for k in r + 1..n {
-            s -= a[r][k] * x[k];
-        }
-        x[r] = s / a[r][r];
-    }
-    Some(x)
+    x.iter().all(|v| v.is_finite()).then_some(x)
 }
 
 /// Per-label volume correction (module docs).
@@ -272,6 +276,7 @@ fn correct_volumes(
     junction: &[bool],
     targets: &BTreeMap<u16, f64>,
     centre: DVec3,
+    weights: super::CorrectionWeights,
 ) {
     let labels: Vec<u16> = targets.keys().copied().collect();
     let slot: HashMap<u16, usize> = labels.iter().enumerate().map(|(i, &l)| (l, i)).collect();
@@ -279,22 +284,9 @@ fn correct_volumes(
     if k == 0 {
         return;
     }
-    for _ in 0..4 {
-        let vols = label_volumes(ctx.tris, face_labels, p, centre);
-        let rhs: Vec<f64> = labels
-            .iter()
-            .map(|l| targets[l] - vols.get(l).copied().unwrap_or(0.0))
-            .collect();
-        let worst = labels
-            .iter()
-            .zip(&rhs)
-            .map(|(l, r)| (r / targets[l].abs().max(1e-12)).abs())
-            .fold(0.0, f64::max);
-        if worst < 1e-7 {
-            break;
-        }
-        // Per-vertex area normals oriented from the lower label into the higher one, the
-        // pair of every non-junction vertex, and the Jacobian.
+    // Per-vertex pair (lower label, higher label) and area normal from the lower label
+    // into the higher one.
+    let pair_normals = |p: &[DVec3]| -> (Vec<DVec3>, Vec<[u16; 2]>) {
         let fnrm = face_normals(ctx.tris, p);
         let mut nrm = vec![DVec3::ZERO; p.len()];
         let mut pair = vec![[0u16; 2]; p.len()];
@@ -310,30 +302,67 @@ fn correct_volumes(
                 pair[v as usize] = [lo, hi];
             }
         }
-        let mut jac = vec![vec![0.0; k]; k];
+        (nrm, pair)
+    };
+    // Displacement weights: how far smoothing moved each vertex across its interface.
+    let w: Vec<f64> = match weights {
+        super::CorrectionWeights::Uniform => vec![1.0; p.len()],
+        super::CorrectionWeights::Displacement => {
+            let (nrm, _) = pair_normals(p);
+            let d: Vec<f64> = (0..p.len())
+                .map(|i| (p[i] - ctx.orig[i]).dot(nrm[i].normalize_or_zero()))
+                .collect();
+            let mut w: Vec<f64> = super::volume_correction::low_pass(&ctx.adj, d)
+                .into_iter()
+                .map(f64::abs)
+                .collect();
+            let mean = w.iter().sum::<f64>() / w.len().max(1) as f64;
+            let floor = if mean > 0.0 { 0.05 * mean } else { 1.0 };
+            w.iter_mut().for_each(|x| *x += floor);
+            w
+        }
+    };
+    for _ in 0..4 {
+        let vols = label_volumes(ctx.tris, face_labels, p, centre);
+        let rhs: Vec<f64> = labels
+            .iter()
+            .map(|l| targets[l] - vols.get(l).copied().unwrap_or(0.0))
+            .collect();
+        let worst = labels
+            .iter()
+            .zip(&rhs)
+            .map(|(l, r)| (r / targets[l].abs().max(1e-12)).abs())
+            .fold(0.0, f64::max);
+        if worst < 1e-7 {
+            break;
+        }
+        let (nrm, pair) = pair_normals(p);
+        let mut diag = vec![0.0; k];
+        let mut off: HashMap<(usize, usize), f64> = HashMap::new();
         for i in 0..p.len() {
             if junction[i] {
                 continue;
             }
-            let a = nrm[i].length();
+            let a = nrm[i].length() * w[i];
             let [lo, hi] = pair[i];
             let (sl, sh) = (slot.get(&lo).copied(), slot.get(&hi).copied());
             if let Some(h) = sh {
-                jac[h][h] += a;
+                diag[h] += a;
             }
             if let Some(l) = sl {
-                jac[l][l] += a;
+                diag[l] += a;
             }
             if let (Some(l), Some(h)) = (sl, sh) {
-                jac[l][h] -= a;
-                jac[h][l] -= a;
+                *off.entry((l.min(h), l.max(h))).or_default() -= a;
             }
         }
-        let trace: f64 = (0..k).map(|i| jac[i][i]).sum();
-        for (i, row) in jac.iter_mut().enumerate() {
-            row[i] += 1e-9 * trace.max(1e-300);
+        let trace: f64 = diag.iter().sum();
+        for d in &mut diag {
+            *d += 1e-9 * trace.max(1e-300);
         }
-        let Some(t) = solve(jac, rhs) else { break };
+        let Some(t) = solve_sparse(&diag, &off, &rhs) else {
+            break;
+        };
         for i in 0..p.len() {
             if junction[i] || ctx.res.w[i] <= 0.0 {
                 continue;
@@ -343,7 +372,7 @@ fn correct_volumes(
             let th = slot.get(&hi).map_or(0.0, |&s| t[s]);
             let n = nrm[i].normalize_or_zero();
             // Growing `hi` (t_hi > 0) pushes the interface towards `lo`, i.e. along −n.
-            let cand = p[i] + (tl - th) * n;
+            let cand = p[i] + ((tl - th) * w[i]) * n;
             let b = ctx.res.bound(i, ctx.orig[i], cand);
             let prev = p[i];
             p[i] = ctx.res.guard(i, ctx.orig[i], prev, b);
@@ -351,42 +380,41 @@ fn correct_volumes(
     }
 }
 
-/// The distance guard of the module docs: vertex `i` (labels `sets[i]`) against every
-/// label `c ∉ sets[i]` that does not touch some non-background label of `sets[i]`.
-fn nontouching_guard(
+/// The complex's faces that face the background (`[l, 0]`), tagged with `l`, in a
+/// [`FaceGrid`]: the guarded surfaces of the module docs (the distance between two
+/// structures across a gap is attained on their background faces).
+fn background_faces(
     p: &[DVec3],
     triangles: &[[u32; 3]],
     face_labels: &[[u16; 2]],
-    labels: &[u16],
-    sets: &[Vec<u16>],
-    touching: &BTreeSet<(u16, u16)>,
-    margin: f64,
-) -> Guard {
-    let touches = |a: u16, b: u16| a == b || touching.contains(&(a.min(b), a.max(b)));
-    let label_meshes: Vec<Mesh> = labels
-        .par_iter()
-        .map(|&l| label_surface(p, triangles, face_labels, l))
-        .collect();
-    let indices: Vec<TriangleIndex> = label_meshes.par_iter().map(TriangleIndex::new).collect();
-    let mut group_of: HashMap<Vec<u16>, u32> = HashMap::new();
-    let mut group_sets: Vec<Vec<usize>> = Vec::new();
-    let mut groups = vec![u32::MAX; p.len()];
-    for (i, s) in sets.iter().enumerate() {
-        let g = *group_of.entry(s.clone()).or_insert_with(|| {
-            let guarded: Vec<usize> = labels
-                .iter()
-                .enumerate()
-                .filter(|(_, &c)| !s.contains(&c) && s.iter().any(|&a| a != 0 && !touches(a, c)))
-                .map(|(k, _)| k)
-                .collect();
-            group_sets.push(guarded);
-            (group_sets.len() - 1) as u32
-        });
-        if !group_sets[g as usize].is_empty() {
-            groups[i] = g;
+    cell: f64,
+) -> FaceGrid {
+    let mut tris = Vec::new();
+    let mut labels = Vec::new();
+    for (t, fl) in triangles.iter().zip(face_labels) {
+        if fl[1] == 0 && fl[0] != 0 {
+            tris.push(t.map(|v| p[v as usize]));
+            labels.push(fl[0]);
         }
     }
-    Guard::grouped(indices, groups, group_sets, p, margin)
+    FaceGrid::new(tris, labels, cell)
+}
+
+/// The distance guard of the module docs on the complex at positions `p`.
+fn complex_guard(
+    p: &[DVec3],
+    triangles: &[[u32; 3]],
+    face_labels: &[[u16; 2]],
+    sets: Vec<Vec<u16>>,
+    touching: BTreeSet<(u16, u16)>,
+    margin: f64,
+    motion: f64,
+) -> (Guard, f64) {
+    let cell = (0.5 * (margin + motion)).clamp(0.5, 4.0);
+    let grid = background_faces(p, triangles, face_labels, cell);
+    let junction_reach = super::guard::JUNCTION_FACTOR * (margin + motion);
+    let rule = GuardRule::complex(p, sets, touching, cell, junction_reach);
+    (Guard::build(&grid, rule, p, margin, motion), cell)
 }
 
 /// Labels in the complex and the touching pairs `(min, max)` (both non-zero).
@@ -406,20 +434,32 @@ fn labels_and_touching(face_labels: &[[u16; 2]]) -> (Vec<u16>, BTreeSet<(u16, u1
     (labels.into_iter().collect(), touching)
 }
 
-/// Per vertex, the distance to the surfaces of the labels it must keep its distance from
-/// (the distance-aware rule of the module docs; `INFINITY` for a vertex with none). The
-/// pipeline protects the vertices within the margin from decimation with it.
+/// Per vertex, the distance to the surfaces it must keep its distance from (the
+/// distance-aware rule of the module docs), exact up to `reach_mm` and `INFINITY`
+/// beyond (and for a vertex with none). The pipeline protects the vertices within the
+/// margin from decimation with it.
 pub fn nontouching_distances(
     positions: &[Vec3],
     triangles: &[[u32; 3]],
     face_labels: &[[u16; 2]],
+    reach_mm: f64,
 ) -> Vec<f64> {
     let p: Vec<DVec3> = positions.iter().map(|q| q.as_dvec3()).collect();
-    let (labels, touching) = labels_and_touching(face_labels);
+    let (_, touching) = labels_and_touching(face_labels);
     let sets = vertex_label_sets(p.len(), triangles, face_labels);
-    nontouching_guard(&p, triangles, face_labels, &labels, &sets, &touching, 0.0)
-        .distances()
-        .to_vec()
+    // Margin 0 and a motion of half the reach: the guard's reach is then at least it.
+    let (g, _) = complex_guard(
+        &p,
+        triangles,
+        face_labels,
+        sets,
+        touching,
+        0.0,
+        0.5 * reach_mm,
+    );
+    g.d0.iter()
+        .map(|&d| if d <= reach_mm { d } else { f64::INFINITY })
+        .collect()
 }
 
 /// Smooths the complex `positions`/`triangles`/`face_labels` (module docs); returns the new
@@ -461,25 +501,27 @@ pub fn smooth_complex(
     let c = Constraint {
         staircase: constraint.staircase.clone(),
         weights: Some(weights),
+        voxel: constraint.voxel.clone(),
         ..Default::default()
     };
     let mut res = c.resolve(&all, &adj, &orig);
 
-    // Distance-aware, per label set.
+    // Distance-aware.
     let sets = vertex_label_sets(n, triangles, face_labels);
     let (labels, touching) = labels_and_touching(face_labels);
-    let touches = |a: u16, b: u16| a == b || touching.contains(&(a.min(b), a.max(b)));
+    let mut guard_cell = None;
     if let Some(margin) = constraint.distance_margin_mm {
-        let guard = nontouching_guard(
+        let (guard, cell) = complex_guard(
             &orig,
             triangles,
             face_labels,
-            &labels,
-            &sets,
-            &touching,
+            sets.clone(),
+            touching.clone(),
             margin,
+            res.motion,
         );
-        res.set_guard(guard, &orig, margin);
+        guard_cell = Some(cell);
+        res.set_guard(guard);
     }
 
     let mut ctx = Ctx {
@@ -509,8 +551,57 @@ pub fn smooth_complex(
             t
         }
     };
-    correct_volumes(&mut ctx, &mut p, face_labels, &junction, &targets, centre);
-
+    correct_volumes(
+        &mut ctx,
+        &mut p,
+        face_labels,
+        &junction,
+        &targets,
+        centre,
+        constraint.correction_weights,
+    );
+    let voxel_repair = constraint
+        .voxel
+        .as_ref()
+        .filter(|v| v.repair)
+        .and_then(|v| {
+            let mut band = ctx.res.band.take()?;
+            let grid = &v.band.grid;
+            let orig_index = super::voxel_band::to_index(grid, &orig);
+            let surfaces: Vec<super::voxel_band::CheckedSurface> = labels
+                .iter()
+                .map(|&l| {
+                    // Wound outwards for label l (faces where it is `outside` reversed).
+                    let tris: Vec<[u32; 3]> = triangles
+                        .iter()
+                        .zip(face_labels)
+                        .filter(|(_, fl)| fl[0] == l || fl[1] == l)
+                        .map(|(t, fl)| if fl[0] == l { *t } else { [t[0], t[2], t[1]] })
+                        .collect();
+                    super::voxel_band::CheckedSurface::new(
+                        std::borrow::Cow::Owned(tris),
+                        &orig_index,
+                        grid.dims,
+                    )
+                })
+                .collect();
+            let res = &mut ctx.res;
+            let st = super::voxel_band::repair(
+                &mut band,
+                grid,
+                &surfaces,
+                &orig,
+                &mut p,
+                |i, prev, cand| res.guard_quiet(i, orig[i], prev, cand),
+            );
+            ctx.res.band = Some(band);
+            Some(st)
+        });
+    if let (Some(cell), Some(g)) = (guard_cell, ctx.res.guard.as_mut()) {
+        let rebuild = |q: &[DVec3]| background_faces(q, triangles, face_labels, cell);
+        g.verify(GridSource::Rebuild(&rebuild), &orig, &mut p);
+    }
+    let guard_stats = ctx.res.guard_stats();
     let out: Vec<Vec3> = p.iter().map(|q| q.as_vec3()).collect();
     let after: Vec<DVec3> = out.iter().map(|q| q.as_dvec3()).collect();
     let disp: Vec<f64> = after
@@ -520,48 +611,23 @@ pub fn smooth_complex(
         .collect();
     let volume_after = label_volumes(triangles, face_labels, &after, centre);
 
-    // Per label: minimum distance to the labels it does not touch (pairs pruned by
-    // bounding boxes: a pair whose boxes are further apart than the best so far cannot
-    // be nearer).
-    let min_dist = |pos: &[DVec3]| -> BTreeMap<u16, f64> {
-        let mut out = BTreeMap::new();
-        if constraint.distance_margin_mm.is_none() {
-            return out;
-        }
-        let meshes: Vec<Mesh> = labels
-            .par_iter()
-            .map(|&l| label_surface(pos, triangles, face_labels, l))
-            .collect();
-        let indices: Vec<TriangleIndex> = meshes.par_iter().map(TriangleIndex::new).collect();
-        let verts: Vec<Vec<DVec3>> = meshes
-            .iter()
-            .map(|m| m.positions.iter().map(|q| q.as_dvec3()).collect())
-            .collect();
-        let boxes: Vec<(DVec3, DVec3)> = meshes.iter().map(bbox).collect();
-        for (li, &l) in labels.iter().enumerate() {
-            let mut others: Vec<(f64, usize)> = (0..labels.len())
-                .filter(|&k| !touches(l, labels[k]))
-                .map(|k| (box_gap(boxes[li], boxes[k]), k))
-                .collect();
-            if others.is_empty() {
-                continue;
-            }
-            others.sort_by(|x, y| x.0.total_cmp(&y.0));
-            let mut best = f64::INFINITY;
-            for (gap, k) in others {
-                if gap > best {
-                    break;
+    // Per label: the smallest start and final distance of its guarded vertices.
+    let mut md_before: BTreeMap<u16, f64> = BTreeMap::new();
+    let mut md_after: BTreeMap<u16, f64> = BTreeMap::new();
+    if let Some(g) = &ctx.res.guard {
+        for (i, s) in sets.iter().enumerate() {
+            for &l in s.iter().filter(|&&l| l != 0) {
+                if g.d0[i].is_finite() {
+                    let e = md_before.entry(l).or_insert(f64::INFINITY);
+                    *e = e.min(g.d0[i]);
                 }
-                // Vertex-to-surface both ways (as the separate route reports it).
-                best = best
-                    .min(min_points_distance(&verts[li], &indices[k]))
-                    .min(min_points_distance(&verts[k], &indices[li]));
+                if g.final_d[i].is_finite() {
+                    let e = md_after.entry(l).or_insert(f64::INFINITY);
+                    *e = e.min(g.final_d[i]);
+                }
             }
-            out.insert(l, best);
         }
-        out
-    };
-    let (md_before, md_after) = (min_dist(&orig), min_dist(&after));
+    }
     let label_stats: Vec<LabelSmoothStats> = labels
         .iter()
         .map(|&l| LabelSmoothStats {
@@ -579,8 +645,13 @@ pub fn smooth_complex(
         mean_displacement_mm: disp.iter().sum::<f64>() / disp.len().max(1) as f64,
         junction_vertices: junction.iter().filter(|&&j| j).count(),
         fixed_vertices: fixed.iter().filter(|&&f| f).count(),
-        guard_clamps: ctx.res.guard_clamps,
+        guard_clamps: guard_stats.map_or(0, |g| g.clamps),
+        guard: guard_stats,
         staircase_share: ctx.res.staircase_share,
+        bounded_vertices: (0..after.len())
+            .filter(|&i| ctx.res.at_bound(i, orig[i], after[i]))
+            .count(),
+        voxel_repair,
         labels: label_stats,
     };
     (out, stats)
