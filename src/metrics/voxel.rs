@@ -268,7 +268,7 @@ fn triangle_crossings(
     let k0 = lo_k.ceil().max(0.0);
     let k1 = hi_k.floor().min(nz as f64 - 1.0);
     let mut out: Vec<(u32, f32)> = Vec::new();
-    if !(j0 <= j1 && k0 <= k1) || !lo_j.is_finite() || !lo_k.is_finite() {
+    if !(j0 <= j1 && k0 <= k1 && lo_j.is_finite() && lo_k.is_finite()) {
         return out.into_iter();
     }
     // Edge functions with a canonical vertex order (smaller id first) so that the two
@@ -301,7 +301,7 @@ fn triangle_crossings(
                 let so = s * o;
                 // On an edge: count the point for the triangle that traverses the edge
                 // from its smaller id to its larger one, in the positive sense.
-                let ok = so > 0.0 || (so == 0.0 && (!flip) == (s > 0.0));
+                let ok = so > 0.0 || (so == 0.0 && flip != (s > 0.0));
                 if !ok {
                     inside = false;
                     break;
@@ -563,10 +563,10 @@ mod tests {
         let d = m.as_fortran_slice();
         let mut lost = 0;
         let mut gained = 0;
-        for x in 0..n * n * n {
+        for (x, &dx) in d.iter().enumerate().take(n * n * n) {
             let (i, j, k) = (x % n, (x / n) % n, x / (n * n));
             let surf = rows.inside(i, j, k);
-            match (d[x] != 0, surf) {
+            match (dx != 0, surf) {
                 (true, false) => lost += 1,
                 (false, true) => gained += 1,
                 _ => {}

@@ -311,7 +311,7 @@ impl Resolved<'_> {
 
 /// Where a single-mesh guard's neighbour faces live.
 pub(crate) enum NeighbourSource<'a> {
-    Owned(FaceGrid),
+    Owned(Box<FaceGrid>),
     Shared(&'a NeighbourGrid),
 }
 
@@ -375,7 +375,10 @@ impl<'a> Constraint<'a> {
                         }
                     }
                     let labels = vec![1u16; tris.len()];
-                    (NeighbourSource::Owned(FaceGrid::new(tris, labels, cell)), 0)
+                    (
+                        NeighbourSource::Owned(Box::new(FaceGrid::new(tris, labels, cell))),
+                        0,
+                    )
                 }
             };
             let grid = match &src {

@@ -249,7 +249,7 @@ impl FaceGrid {
         mask: u128,
         presence: Option<&Presence>,
     ) -> Option<Hit> {
-        if self.tris.is_empty() || !(reach > 0.0) || mask == 0 {
+        if self.tris.is_empty() || reach.is_nan() || reach <= 0.0 || mask == 0 {
             return None;
         }
         if let (Some(pr), Some(c)) = (presence, self.cell_of(p)) {
@@ -784,7 +784,7 @@ impl Guard {
         (0..self.d0.len())
             .map(|i| {
                 let d = self.d0[i];
-                if m <= 0.0 || !(d < 2.0 * m) {
+                if m <= 0.0 || d.is_nan() || d >= 2.0 * m {
                     (DVec3::ZERO, 1.0)
                 } else {
                     (-self.u[i], ((d - m) / m).clamp(0.0, 1.0))

@@ -98,7 +98,7 @@ const SNAP: f64 = 2e-3;
 fn axis_range(u: f64, inset: f64, lateral: f64) -> (f64, f64) {
     let fl = u.floor();
     let f = u - fl;
-    if f < SNAP || f > 1.0 - SNAP {
+    if !(SNAP..=1.0 - SNAP).contains(&f) {
         let c = u.round();
         (c - lateral, c + lateral)
     } else {
@@ -173,7 +173,7 @@ impl Band {
         let u0 = self.map.to_index(orig);
         for a in 0..3 {
             let f = u0[a] - u0[a].floor();
-            if f < SNAP || f > 1.0 - SNAP {
+            if !(SNAP..=1.0 - SNAP).contains(&f) {
                 self.lo[i][a] = u0[a];
                 self.hi[i][a] = u0[a];
             }
@@ -428,6 +428,10 @@ pub(crate) fn repair(
     st
 }
 
+/// Calls the callback with every vertex whose extracted position lies within `reach`
+/// lattice cells of a voxel centre.
+type NearVertices<'a> = dyn Fn([u32; 3], i64, &mut dyn FnMut(usize)) + 'a;
+
 /// The fallback rounds of [`repair`]: tighten, then pin, with a growing radius.
 #[allow(clippy::too_many_arguments)]
 fn fallback(
@@ -437,7 +441,7 @@ fn fallback(
     orig: &[DVec3],
     p: &mut [DVec3],
     guard: &mut impl FnMut(usize, DVec3, DVec3) -> DVec3,
-    near: &dyn Fn([u32; 3], i64, &mut dyn FnMut(usize)),
+    near: &NearVertices,
     mut wrong: Vec<[u32; 3]>,
     st: &mut RepairStats,
 ) {
