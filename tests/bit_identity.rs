@@ -32,19 +32,19 @@ use std::path::{Path, PathBuf};
 /// changes), and every report gains the constraint's statistics and the real
 /// `bounded_vertices` of the shared route (the raw cases' models are unchanged).
 const EXPECTED: &[(&str, u64, u64)] = &[
-    ("islands", 0x143d70b0aeeae32d, 0xa4f9a46795b2d735),
-    ("sphere", 0xc36ff1c1141b052d, 0x674c90cf0e5e3085),
-    ("sphere-aniso", 0x1bdc6bdfec7292d9, 0x3f5281622706a945),
-    ("sphere-oblique", 0xa4e68cc7083e80ab, 0x8f3668704eba33c7),
-    ("sphere-r40", 0x9beb3d5c8a8d1274, 0x92b45893a3731c42),
-    ("sphere-r40-aniso", 0x8ad40d856b104aba, 0xa0901ac02bf2db9c),
-    ("sphere-r40-oblique", 0x7584f3e4fe02f51e, 0xadd7d900cfc71768),
-    ("three-labels", 0x68a9bbe9f21f1fa1, 0x8aea82eac700555d),
-    ("torus", 0x9df5614b22b9eebf, 0x44850853b29de62d),
-    ("two-spheres", 0x27cfa68b05c3e7d8, 0xeb81ef643a2fe6dc),
-    ("vessel-cross", 0xdfe6444175f2cb7c, 0xf505b7231ad96371),
-    ("vessel-tree", 0xdcf28284cba9c454, 0x85e6338ebc99198e),
-    ("vessel-y", 0x2db863e9a92d1840, 0x25fcdf26c1334bf6),
+    ("islands", 0x288ae517a8f62712, 0xa2d22943607de2e4),
+    ("sphere", 0xc0158cda1162e18a, 0x126d0302712a0ebc),
+    ("sphere-aniso", 0x2dfd24df68127983, 0x8f5418b19103b4cb),
+    ("sphere-oblique", 0xc93a8357778166d6, 0x8075183a94227087),
+    ("sphere-r40", 0x64c22b3877652fd4, 0x407b1a5d98ad2501),
+    ("sphere-r40-aniso", 0x52dcadfe1b6bf630, 0xb7b9095cef367657),
+    ("sphere-r40-oblique", 0x44e6653baabffe55, 0x7f02c5646a290592),
+    ("three-labels", 0xbe76412c8d67abbb, 0xb58bc1b4a446ea80),
+    ("torus", 0x7f579835782e5873, 0x68355da86cdc69cb),
+    ("two-spheres", 0x58d58d63a9d88dfa, 0x8183187ebb9c9fe8),
+    ("vessel-cross", 0x92a0ef14318ff0bb, 0x8275585a27f3b9af),
+    ("vessel-tree", 0x714e37ea42475c6b, 0xaa9e81ccf8b60c35),
+    ("vessel-y", 0xf8e2bd443f8bf25a, 0xd1e2cf7131348e71),
     (
         "islands-keep-largest-26",
         0x7ab6c611cb52ca96,
@@ -71,8 +71,8 @@ const EXPECTED: &[(&str, u64, u64)] = &[
     ),
     (
         "three-labels-shared-target-faces",
-        0xb79096fe6b5f7a7e,
-        0x07885eb4e9cab40a,
+        0x749ae085dc2a620e,
+        0xf42a4aab22897eb8,
     ),
     (
         "three-labels-threshold",
@@ -81,8 +81,8 @@ const EXPECTED: &[(&str, u64, u64)] = &[
     ),
     (
         "three-labels-vtm-interfaces",
-        0x63697008ccdcfc6d,
-        0xe254f7383d258d48,
+        0x00f619040045f308,
+        0xc835c3724ee6a03b,
     ),
     (
         "torus-cuberille-laplace",
@@ -96,8 +96,8 @@ const EXPECTED: &[(&str, u64, u64)] = &[
     ),
     (
         "two-spheres-separate-decimate",
-        0x82f53c673ec2bbc9,
-        0xbe5ab2491f438e83,
+        0x7392a385887a5b57,
+        0xdc7cdca3e391a46a,
     ),
     ("vessel-tree-remesh", 0xbebffaa1b0534f27, 0x53b4bdcf5ee915a6),
     (

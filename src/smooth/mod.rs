@@ -395,9 +395,23 @@ pub fn smooth(mesh: &Mesh, opts: &SmoothOptions, constraint: &Constraint) -> (Me
         VolumeCorrection::ToOriginal => Some(volume_before),
         VolumeCorrection::ToValue(v) => Some(v),
     };
-    let volume_correction =
+    let mut volume_correction =
         target.map(|v| volume_correction::correct(&mut ctx, &mut p, v, opts.correction_weights));
-    let voxel_repair = repair_voxels(&mut ctx, constraint, &mesh.triangles, &mut p);
+    let mut voxel_repair = repair_voxels(&mut ctx, constraint, &mesh.triangles, &mut p);
+    // The repair's pushes move the volume off its target (−0.16 % on two-spheres' larger
+    // ball): correct once more inside the band, then repair what that moved.
+    if let (Some(v), Some(first)) = (target, voxel_repair) {
+        if first.pushed + first.tightened + first.pinned > 0 {
+            let again = volume_correction::correct(&mut ctx, &mut p, v, opts.correction_weights);
+            volume_correction = volume_correction.map(|c| CorrectionStats {
+                after_mm3: again.after_mm3,
+                max_shift_mm: c.max_shift_mm.max(again.max_shift_mm),
+                ..c
+            });
+            voxel_repair = repair_voxels(&mut ctx, constraint, &mesh.triangles, &mut p)
+                .map(|second| first.then(second));
+        }
+    }
     ctx.res.verify(&orig, &mut p);
     let guard = ctx.res.guard_stats();
     let mut out = mesh.clone();

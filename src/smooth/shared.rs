@@ -560,43 +560,62 @@ pub fn smooth_complex(
         centre,
         constraint.correction_weights,
     );
-    let voxel_repair = constraint
-        .voxel
-        .as_ref()
-        .filter(|v| v.repair)
-        .and_then(|v| {
-            let mut band = ctx.res.band.take()?;
-            let grid = &v.band.grid;
-            let orig_index = super::voxel_band::to_index(grid, &orig);
-            let surfaces: Vec<super::voxel_band::CheckedSurface> = labels
-                .iter()
-                .map(|&l| {
-                    // Wound outwards for label l (faces where it is `outside` reversed).
-                    let tris: Vec<[u32; 3]> = triangles
-                        .iter()
-                        .zip(face_labels)
-                        .filter(|(_, fl)| fl[0] == l || fl[1] == l)
-                        .map(|(t, fl)| if fl[0] == l { *t } else { [t[0], t[2], t[1]] })
-                        .collect();
-                    super::voxel_band::CheckedSurface::new(
-                        std::borrow::Cow::Owned(tris),
-                        &orig_index,
-                        grid.dims,
-                    )
-                })
-                .collect();
-            let res = &mut ctx.res;
-            let st = super::voxel_band::repair(
-                &mut band,
-                grid,
-                &surfaces,
-                &orig,
+    let repair_once = |ctx: &mut Ctx, p: &mut Vec<DVec3>| {
+        constraint
+            .voxel
+            .as_ref()
+            .filter(|v| v.repair)
+            .and_then(|v| {
+                let mut band = ctx.res.band.take()?;
+                let grid = &v.band.grid;
+                let orig_index = super::voxel_band::to_index(grid, &orig);
+                let surfaces: Vec<super::voxel_band::CheckedSurface> = labels
+                    .iter()
+                    .map(|&l| {
+                        // Wound outwards for label l (faces where it is `outside` reversed).
+                        let tris: Vec<[u32; 3]> = triangles
+                            .iter()
+                            .zip(face_labels)
+                            .filter(|(_, fl)| fl[0] == l || fl[1] == l)
+                            .map(|(t, fl)| if fl[0] == l { *t } else { [t[0], t[2], t[1]] })
+                            .collect();
+                        super::voxel_band::CheckedSurface::new(
+                            std::borrow::Cow::Owned(tris),
+                            &orig_index,
+                            grid.dims,
+                        )
+                    })
+                    .collect();
+                let res = &mut ctx.res;
+                let st = super::voxel_band::repair(
+                    &mut band,
+                    grid,
+                    &surfaces,
+                    &orig,
+                    p,
+                    |i, prev, cand| res.guard_quiet(i, orig[i], prev, cand),
+                );
+                ctx.res.band = Some(band);
+                Some(st)
+            })
+    };
+    let mut voxel_repair = repair_once(&mut ctx, &mut p);
+    // The repair's pushes move the volumes off their targets: correct once more inside
+    // the band, then repair what that moved (as `smooth::smooth` does).
+    if let Some(first) = voxel_repair {
+        if !targets.is_empty() && first.pushed + first.tightened + first.pinned > 0 {
+            correct_volumes(
+                &mut ctx,
                 &mut p,
-                |i, prev, cand| res.guard_quiet(i, orig[i], prev, cand),
+                face_labels,
+                &junction,
+                &targets,
+                centre,
+                constraint.correction_weights,
             );
-            ctx.res.band = Some(band);
-            Some(st)
-        });
+            voxel_repair = repair_once(&mut ctx, &mut p).map(|second| first.then(second));
+        }
+    }
     if let (Some(cell), Some(g)) = (guard_cell, ctx.res.guard.as_mut()) {
         let rebuild = |q: &[DVec3]| background_faces(q, triangles, face_labels, cell);
         g.verify(GridSource::Rebuild(&rebuild), &orig, &mut p);

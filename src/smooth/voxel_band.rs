@@ -211,6 +211,23 @@ pub struct RepairStats {
     pub rounds: usize,
 }
 
+impl RepairStats {
+    /// `self` followed by `later` (a second repair of the same surfaces): the first's
+    /// start, the later's end, the work of both.
+    pub fn then(self, later: RepairStats) -> RepairStats {
+        RepairStats {
+            boundary_centres: self.boundary_centres,
+            voxel_agreement: later.voxel_agreement,
+            wrong_before: self.wrong_before,
+            wrong_after: later.wrong_after,
+            pushed: self.pushed + later.pushed,
+            tightened: self.tightened + later.tightened,
+            pinned: self.pinned + later.pinned,
+            rounds: self.rounds + later.rounds,
+        }
+    }
+}
+
 /// One surface to check: its triangles (indices into the shared positions) and how its
 /// extraction classified the centres (the reference: for marching cubes and the shared
 /// surface it is the mask after component filtering, exactly).
