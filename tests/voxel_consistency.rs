@@ -124,8 +124,8 @@ fn label_of(input: &pipeline::Input) -> medsurf::volume::LabelMap {
 
 /// Thin tubes (radius 1.2–3.5 mm at 0.45 mm voxels): every voxel centre on its side, and
 /// the tree no longer cut back by the global smoothing strength. Measured on this
-/// phantom: Hausdorff 0.370 mm with the constraint, 0.740 mm without it, 0.315 mm for raw
-/// marching cubes; mean 0.049 / 0.093 / 0.074 mm.
+/// phantom: Hausdorff 0.373 mm with the constraint, 0.740 mm without it, 0.315 mm for raw
+/// marching cubes; mean 0.048 / 0.093 / 0.074 mm.
 #[test]
 fn vessel_tree_keeps_its_voxels_and_its_branches() {
     let (input, s) = run("phantom:vessel-tree", |_| {});
