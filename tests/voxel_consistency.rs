@@ -3,7 +3,8 @@
 //! ray-parity voxelisation written in this file, independent of `metrics::voxel`, which
 //! the constraint's repair uses), the thin structures are no longer eroded (two-sided
 //! Hausdorff to the analytic surface against the same run with the constraint off), and
-//! the distance guard keeps the closest approach between labels.
+//! the distance guard keeps the closest approach between labels; and on random masks
+//! (proptest) every surface is closed, 2-manifold and voxel-exact.
 use glam::DVec3;
 use medsurf::mesh::Mesh;
 use medsurf::metrics::{min_distance_between, truth_distances};
@@ -239,5 +240,68 @@ plate_size = [6.0, 8.0]
         assert!(mesh.check().is_ok(), "label {label}: {:?}", mesh.check());
         let inside = |[i, j, k]: [usize; 3]| map.volume.data[[i, j, k]] == *label;
         assert_eq!(wrong_centres(mesh, &grid, &inside), 0, "label {label}");
+    }
+}
+
+/// Random label maps of one to three overlapping balls (later balls paint over earlier
+/// ones) on random anisotropic, rotated grids.
+fn random_map() -> impl proptest::strategy::Strategy<Value = medsurf::volume::LabelMap> {
+    use proptest::prelude::*;
+    (
+        (6usize..=14, 6usize..=14, 6usize..=14),
+        prop::array::uniform3(0.4f64..3.0),
+        (prop::array::uniform3(-1.0f64..1.0), 0.0f64..6.3),
+        prop::collection::vec(
+            (prop::array::uniform3(0.2f64..0.8), 1.2f64..4.5, 1u16..=3),
+            1..=3,
+        ),
+    )
+        .prop_map(|((nx, ny, nz), sp, (ax, ang), balls)| {
+            let mut g = Grid::new([nx, ny, nz], sp, DVec3::new(-10.0, 5.0, 3.0));
+            let axis = (DVec3::from_array(ax) + DVec3::new(1e-3, 0.0, 0.0)).normalize();
+            g.direction = glam::DMat3::from_axis_angle(axis, ang);
+            let dims = DVec3::new(nx as f64, ny as f64, nz as f64);
+            let mut data = vec![0u16; nx * ny * nz];
+            for (c, r, l) in balls {
+                let c = DVec3::from_array(c) * dims;
+                for k in 0..nz {
+                    for j in 0..ny {
+                        for i in 0..nx {
+                            if (DVec3::new(i as f64, j as f64, k as f64) - c).length() <= r {
+                                data[i + nx * (j + ny * k)] = l;
+                            }
+                        }
+                    }
+                }
+            }
+            medsurf::volume::LabelMap::new(medsurf::volume::Volume::from_fortran_vec(g, data))
+        })
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig { cases: 24, ..Default::default() })]
+    /// Issue 17's property: on random masks the default preset's surfaces are closed and
+    /// 2-manifold and keep every voxel centre of their label on its side.
+    #[test]
+    fn random_masks_keep_every_voxel_centre(map in random_map()) {
+        // (With `opts.voxel_consistency = false` this fails within the first cases.)
+        let opts = pipeline::load_preset(pipeline::DEFAULT_PRESET).unwrap();
+        let grid = map.volume.grid;
+        let input = pipeline::Input {
+            image: medsurf::io::Image::Labels(map.clone()),
+            source: "random".into(),
+            phantom: None,
+            details: serde_json::json!({}),
+            masks: None,
+        };
+        let mut t = Timings::default();
+        let mut ex = extract_all(&input, &opts, &mut t).unwrap();
+        post_process(&mut ex, &grid, &opts, &mut t).unwrap();
+        for s in &ex.surfaces {
+            proptest::prop_assert!(s.mesh.check().is_ok(), "label {}: {:?}", s.label, s.mesh.check());
+            let inside = |[i, j, k]: [usize; 3]| map.volume.data[[i, j, k]] == s.label;
+            let wrong = wrong_centres(&s.mesh, &grid, &inside);
+            proptest::prop_assert_eq!(wrong, 0, "label {}", s.label);
+        }
     }
 }
