@@ -7,29 +7,7 @@
 use glam::DVec3;
 use medsurf::phantom::{self, Phantom, Shape};
 
-const SMALL_ATLAS: &str = r#"
-name = "small-atlas"
-description = "14 cells, two sulcus widths, capsules and a plate"
-[truth]
-volume_rel_tol = 1e-4
-[grid]
-spacing = [1.0, 1.0, 1.0]
-fit_margin = 3.0
-[[shapes]]
-kind = "atlas"
-centre = [0.3, -0.2, 0.1]
-radii = [30.0, 36.0, 28.0]
-cells = 14
-seed = 5
-cell_radius = [5.0, 7.0]
-gaps = [{ fraction = 0.3, width = 1.0 }, { fraction = 0.3, width = 2.0 }]
-capsules = 2
-capsule_radius = [1.0, 1.5]
-capsule_length = [10.0, 16.0]
-plates = 1
-plate_thickness = 2.0
-plate_size = [6.0, 8.0]
-"#;
+const SMALL_ATLAS: &str = include_str!("data/small-atlas.toml");
 
 fn small() -> Phantom {
     phantom::from_toml(SMALL_ATLAS, "small-atlas").unwrap()

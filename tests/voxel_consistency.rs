@@ -205,32 +205,8 @@ fn two_spheres_closest_approach_is_kept() {
 /// the measured 3 %.
 #[test]
 fn small_atlas_every_label_keeps_its_voxels() {
-    let toml = r#"
-name = "small-atlas"
-description = "14 cells, two sulcus widths, capsules and a plate"
-[truth]
-volume_rel_tol = 1e-4
-[grid]
-spacing = [1.0, 1.0, 1.0]
-fit_margin = 3.0
-[[shapes]]
-kind = "atlas"
-centre = [0.3, -0.2, 0.1]
-radii = [30.0, 36.0, 28.0]
-cells = 14
-seed = 5
-cell_radius = [5.0, 7.0]
-gaps = [{ fraction = 0.3, width = 1.0 }, { fraction = 0.3, width = 2.0 }]
-capsules = 2
-capsule_radius = [1.0, 1.5]
-capsule_length = [10.0, 16.0]
-plates = 1
-plate_thickness = 2.0
-plate_size = [6.0, 8.0]
-"#;
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("small-atlas.toml");
-    std::fs::write(&path, toml).unwrap();
+    // The small atlas of tests/phantom_atlas.rs.
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/small-atlas.toml");
     let source = format!("phantom:{}", path.display());
     let (input, s) = run(&source, |_| {});
     let map = label_of(&input);

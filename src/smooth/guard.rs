@@ -101,43 +101,14 @@ impl FaceGrid {
             .map(|(t, c)| t.iter().map(|v| (*v - *c).length()).fold(0.0, f64::max))
             .collect();
         let rmax = radius.iter().cloned().fold(0.0, f64::max);
-        let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
-        for c in &centre {
-            lo = lo.min(*c);
-            hi = hi.max(*c);
-        }
-        if centre.is_empty() {
-            lo = DVec3::ZERO;
-            hi = DVec3::ZERO;
-        }
-        let ext = (hi - lo).max(DVec3::splat(1e-9));
-        let mut cell = cell.max(1e-6);
-        while (ext.x / cell + 1.0) * (ext.y / cell + 1.0) * (ext.z / cell + 1.0)
-            > (1u64 << 24) as f64
-        {
-            cell *= 1.5;
-        }
-        let dims = [0, 1, 2].map(|a| (ext[a] / cell).floor() as usize + 1);
-        let key = |c: DVec3| -> usize {
-            let k = ((c - lo) / cell).floor();
-            let i = [0, 1, 2].map(|a| (k[a].max(0.0) as usize).min(dims[a] - 1));
-            i[0] + dims[0] * (i[1] + dims[1] * i[2])
-        };
+        let Cells {
+            lo,
+            cell,
+            dims,
+            start,
+            order,
+        } = Cells::bucket(&centre, cell);
         let n = dims[0] * dims[1] * dims[2];
-        let keys: Vec<u32> = centre.par_iter().map(|c| key(*c) as u32).collect();
-        let mut start = vec![0u32; n + 1];
-        for &k in &keys {
-            start[k as usize + 1] += 1;
-        }
-        for c in 0..n {
-            start[c + 1] += start[c];
-        }
-        let mut fill = start.clone();
-        let mut order = vec![0u32; keys.len()];
-        for (f, &k) in keys.iter().enumerate() {
-            order[fill[k as usize] as usize] = f as u32;
-            fill[k as usize] += 1;
-        }
         let cell_mask: Vec<u128> = (0..n)
             .into_par_iter()
             .with_min_len(4096)
@@ -361,6 +332,68 @@ impl FaceGrid {
     }
 }
 
+/// Points bucketed in a uniform grid of cubic cells over their bounding box: the layout
+/// of [`FaceGrid`] and [`JunctionGrid`].
+struct Cells {
+    lo: DVec3,
+    /// Cell size, mm (coarsened so the grid has at most 2²⁴ cells).
+    cell: f64,
+    dims: [usize; 3],
+    /// CSR over the cells: `start[c]..start[c + 1]` indexes `order`.
+    start: Vec<u32>,
+    /// Point indices, cell by cell.
+    order: Vec<u32>,
+}
+
+impl Cells {
+    fn bucket(points: &[DVec3], cell: f64) -> Cells {
+        let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+        for c in points {
+            lo = lo.min(*c);
+            hi = hi.max(*c);
+        }
+        if points.is_empty() {
+            lo = DVec3::ZERO;
+            hi = DVec3::ZERO;
+        }
+        let ext = (hi - lo).max(DVec3::splat(1e-9));
+        let mut cell = cell.max(1e-6);
+        while (ext.x / cell + 1.0) * (ext.y / cell + 1.0) * (ext.z / cell + 1.0)
+            > (1u64 << 24) as f64
+        {
+            cell *= 1.5;
+        }
+        let dims = [0, 1, 2].map(|a| (ext[a] / cell).floor() as usize + 1);
+        let key = |c: DVec3| -> usize {
+            let k = ((c - lo) / cell).floor();
+            let i = [0, 1, 2].map(|a| (k[a].max(0.0) as usize).min(dims[a] - 1));
+            i[0] + dims[0] * (i[1] + dims[1] * i[2])
+        };
+        let n = dims[0] * dims[1] * dims[2];
+        let keys: Vec<u32> = points.par_iter().map(|c| key(*c) as u32).collect();
+        let mut start = vec![0u32; n + 1];
+        for &k in &keys {
+            start[k as usize + 1] += 1;
+        }
+        for c in 0..n {
+            start[c + 1] += start[c];
+        }
+        let mut fill = start.clone();
+        let mut order = vec![0u32; keys.len()];
+        for (f, &k) in keys.iter().enumerate() {
+            order[fill[k as usize] as usize] = f as u32;
+            fill[k as usize] += 1;
+        }
+        Cells {
+            lo,
+            cell,
+            dims,
+            start,
+            order,
+        }
+    }
+}
+
 /// The bit of label `l` in the label masks (`l mod 128`: exact for labels below 128,
 /// conservative above, where labels share bits).
 pub(crate) fn label_bit(l: u16) -> u128 {
@@ -418,49 +451,14 @@ pub(crate) struct JunctionGrid {
 
 impl JunctionGrid {
     fn new(points: Vec<(DVec3, (u16, u16))>, cell: f64) -> Self {
-        let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
-        for (p, _) in &points {
-            lo = lo.min(*p);
-            hi = hi.max(*p);
-        }
-        if points.is_empty() {
-            lo = DVec3::ZERO;
-            hi = DVec3::ZERO;
-        }
-        let mut cell = cell.max(1e-6);
-        let ext = (hi - lo).max(DVec3::splat(1e-9));
-        while (ext.x / cell + 1.0) * (ext.y / cell + 1.0) * (ext.z / cell + 1.0)
-            > (1u64 << 24) as f64
-        {
-            cell *= 1.5;
-        }
-        let dims = [0, 1, 2].map(|a| (ext[a] / cell).floor() as usize + 1);
-        let key = |p: DVec3| -> usize {
-            let k = ((p - lo) / cell).floor();
-            let i = [0, 1, 2].map(|a| (k[a].max(0.0) as usize).min(dims[a] - 1));
-            i[0] + dims[0] * (i[1] + dims[1] * i[2])
-        };
-        let n = dims[0] * dims[1] * dims[2];
-        let mut start = vec![0u32; n + 1];
-        for (p, _) in &points {
-            start[key(*p) + 1] += 1;
-        }
-        for c in 0..n {
-            start[c + 1] += start[c];
-        }
-        let mut fill = start.clone();
-        let mut sorted = vec![(DVec3::ZERO, (0u16, 0u16)); points.len()];
-        for x in points {
-            let k = key(x.0);
-            sorted[fill[k] as usize] = x;
-            fill[k] += 1;
-        }
+        let at: Vec<DVec3> = points.iter().map(|x| x.0).collect();
+        let c = Cells::bucket(&at, cell);
         JunctionGrid {
-            lo,
-            cell,
-            dims,
-            start,
-            points: sorted,
+            lo: c.lo,
+            cell: c.cell,
+            dims: c.dims,
+            points: c.order.iter().map(|&i| points[i as usize]).collect(),
+            start: c.start,
         }
     }
 

@@ -551,15 +551,18 @@ pub fn smooth_complex(
             t
         }
     };
-    correct_volumes(
-        &mut ctx,
-        &mut p,
-        face_labels,
-        &junction,
-        &targets,
-        centre,
-        constraint.correction_weights,
-    );
+    let correct = |ctx: &mut Ctx, p: &mut [DVec3]| {
+        correct_volumes(
+            ctx,
+            p,
+            face_labels,
+            &junction,
+            &targets,
+            centre,
+            constraint.correction_weights,
+        )
+    };
+    correct(&mut ctx, &mut p);
     let repair_once = |ctx: &mut Ctx, p: &mut Vec<DVec3>| {
         constraint
             .voxel
@@ -604,15 +607,7 @@ pub fn smooth_complex(
     // the band, then repair what that moved (as `smooth::smooth` does).
     if let Some(first) = voxel_repair {
         if !targets.is_empty() && first.pushed + first.tightened + first.pinned > 0 {
-            correct_volumes(
-                &mut ctx,
-                &mut p,
-                face_labels,
-                &junction,
-                &targets,
-                centre,
-                constraint.correction_weights,
-            );
+            correct(&mut ctx, &mut p);
             voxel_repair = repair_once(&mut ctx, &mut p).map(|second| first.then(second));
         }
     }
