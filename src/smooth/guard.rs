@@ -497,7 +497,6 @@ impl GuardRule {
         p: &[DVec3],
         sets: Vec<Vec<u16>>,
         touching: BTreeSet<(u16, u16)>,
-        cell: f64,
         junction_reach: f64,
     ) -> Self {
         let max_label = sets.iter().flatten().copied().max().unwrap_or(0) as usize;
@@ -552,7 +551,6 @@ impl GuardRule {
             });
             group[i] = g;
         }
-        let _ = cell;
         let junctions = JunctionGrid::new(junction_points, junction_reach.max(1e-6));
         // Per vertex, the touching labels guarded across a gap (the junction test at the
         // start position, made once): the touching labels without a junction with one of

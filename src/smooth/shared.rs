@@ -413,7 +413,7 @@ fn complex_guard(
     let cell = (0.5 * (margin + motion)).clamp(0.5, 4.0);
     let grid = background_faces(p, triangles, face_labels, cell);
     let junction_reach = super::guard::JUNCTION_FACTOR * (margin + motion);
-    let rule = GuardRule::complex(p, sets, touching, cell, junction_reach);
+    let rule = GuardRule::complex(p, sets, touching, junction_reach);
     (Guard::build(&grid, rule, p, margin, motion), cell)
 }
 
