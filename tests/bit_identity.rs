@@ -27,7 +27,7 @@ use std::path::{Path, PathBuf};
 /// re-recorded with issue 18 (the report gained `slice_axis` and `warnings`); the two
 /// shared-route decimation cases re-recorded with issue 22 (no collapse joins two rim
 /// vertices by a new edge, 53e6386), the two remesh reports with issue 20 (truth means);
-/// then every case with issues 16/17: the default preset smooths under the
+/// then every case (blobs-256 and blobs-512 too, in release) with issues 16/17: the default preset smooths under the
 /// voxel-consistency constraint with the cell-grid distance guard (every smoothed model
 /// changes), and every report gains the constraint's statistics and the real
 /// `bounded_vertices` of the shared route (the raw cases' models are unchanged).
@@ -105,8 +105,8 @@ const EXPECTED: &[(&str, u64, u64)] = &[
         0x1833d7abf1af12ae,
         0xea3f95f9c2c69c65,
     ),
-    ("blobs-256", 0x709923d9f526d271, 0x684c442a29c7c0c3),
-    ("blobs-512", 0xe440ce5df7789ade, 0xa109c8892d5f158e),
+    ("blobs-256", 0x487d32699383a447, 0x654c54a359455b57),
+    ("blobs-512", 0xdeef147680da17d5, 0x2a20f49a49fffd8d),
 ];
 
 /// A run: input (`phantom:NAME` or `phantom:FILE.toml`), preset, output extension and the
@@ -505,18 +505,19 @@ cases! {
 }
 
 /// The 256³ benchmark phantom (four touching labels, the shared route) through the
-/// default preset: measured 520 s on the loaded 2-core machine in the test profile, so
-/// not in the default run (`cargo test --release --test bit_identity -- --ignored`).
+/// default preset: 111 s in release on the 2-core machine (recorded with issues 16/17),
+/// so not in the default run (`cargo test --release --test bit_identity -- --ignored`).
 #[test]
-#[ignore]
+#[ignore = "slow: 111 s in release (blobs-256 through the default preset); run with --release --ignored"]
 fn default_blobs_256() {
     check("blobs-256");
 }
 
-/// The 512³ benchmark phantom through the default preset: recorded in 3 258 s (test
-/// profile, low priority on the loaded 2-core machine), so not in the default run.
+/// The 512³ benchmark phantom through the default preset: 151 s in release on the 2-core
+/// machine (recorded with issues 16/17; 3 258 s in the test profile before them), so not
+/// in the default run.
 #[test]
-#[ignore]
+#[ignore = "slow: 151 s in release (blobs-512 through the default preset); run with --release --ignored"]
 fn default_blobs_512() {
     check("blobs-512");
 }
