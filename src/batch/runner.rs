@@ -28,22 +28,25 @@ pub struct CaseConfig {
 }
 
 /// Builds a case's configuration: its preset (or the batch's `base`), then its overrides
-/// (any `RunOptions` field; unknown fields are an error), then its label names.
+/// ([`RunOptions::with_overrides`]: the command line's rules; unknown fields are an
+/// error), then its label names.
 pub fn case_config(case: &Case, base: &RunOptions, format: &str) -> Result<CaseConfig> {
     let mut run = match &case.preset {
         Some(p) => pipeline::load_preset(p)?,
         None => base.clone(),
     };
     if let Some(o) = &case.overrides {
-        let mut v = serde_json::to_value(&run).expect("options serialise");
-        let obj = v.as_object_mut().expect("options are an object");
-        for (k, val) in o {
-            obj.insert(
-                k.clone(),
-                serde_json::to_value(val).map_err(|e| Error::Usage(e.to_string()))?,
-            );
-        }
-        run = serde_json::from_value(v)
+        let map = match serde_json::to_value(o) {
+            Ok(serde_json::Value::Object(m)) => m,
+            _ => {
+                return Err(Error::Usage(format!(
+                    "case {}: overrides: not a table",
+                    case.id
+                )))
+            }
+        };
+        run = run
+            .with_overrides(&map)
             .map_err(|e| Error::Usage(format!("case {}: overrides: {e}", case.id)))?;
     }
     let label_names = case

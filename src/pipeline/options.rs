@@ -281,6 +281,17 @@ impl Default for RunOptions {
     }
 }
 
+/// The command line's spellings of [`RunOptions`] fields whose flag is named otherwise
+/// (`--max-error` sets `max_error_mm`), accepted by [`RunOptions::with_overrides`].
+pub const OPTION_ALIASES: &[(&str, &str)] = &[
+    ("max_error", "max_error_mm"),
+    ("pmc_sigma", "pmc_sigma_mm"),
+    ("remesh_edge", "remesh_edge_mm"),
+    ("remesh_relax", "remesh_relax_iterations"),
+    ("series", "series_uid"),
+    ("resample_slices", "resample_slices_mm"),
+];
+
 /// A usage error naming the option as a flag and as a preset key.
 fn bad(flag: &str, key: &str, value: impl std::fmt::Display, expected: &str) -> Error {
     Error::Usage(format!(
@@ -420,6 +431,78 @@ impl RunOptions {
             ));
         }
         Ok(())
+    }
+
+    /// These options with `overrides` applied on top, by the rules of the command line's
+    /// flags over a preset: the one way a library caller, a batch manifest's `overrides`
+    /// and the Python package change a preset, so all of them agree with `medsurf run`.
+    ///
+    /// Keys are [`RunOptions`] field names (the preset keys); the CLI's spellings where
+    /// they differ are accepted too (`max_error`, `pmc_sigma`, `remesh_edge`,
+    /// `remesh_relax`, `series`, `resample_slices`). As on the command line, a new
+    /// `smooth` drops the preset's `shared_iterations` / `shared_pass_band` (they belong to
+    /// the preset's smoother) and `smooth = "none"` turns the volume correction off; a new
+    /// `iterations` / `pass_band` replaces the shared ones too; each unless the overrides
+    /// set those keys themselves. An unknown key or a value of the wrong type is an
+    /// [`Error::Usage`] naming the key; ranges are [`RunOptions::validate`]'s.
+    pub fn with_overrides(
+        &self,
+        overrides: &serde_json::Map<String, serde_json::Value>,
+    ) -> Result<RunOptions> {
+        let mut v = serde_json::to_value(self).expect("options serialise");
+        let obj = v.as_object_mut().expect("options are an object");
+        let mut given = serde_json::Map::new();
+        for (key, val) in overrides {
+            let field = OPTION_ALIASES
+                .iter()
+                .find(|(alias, _)| alias == key)
+                .map_or(key.as_str(), |(_, f)| f);
+            if !obj.contains_key(field) {
+                let mut names: Vec<&str> = obj.keys().map(String::as_str).collect();
+                names.sort_unstable();
+                return Err(Error::Usage(format!(
+                    "unknown option `{key}`; expected one of: {}",
+                    names.join(", ")
+                )));
+            }
+            if given.insert(field.to_string(), val.clone()).is_some() {
+                return Err(Error::Usage(format!(
+                    "option `{field}` given twice (as `{key}` and under its other name)"
+                )));
+            }
+        }
+        let set = |k: &str| given.contains_key(k);
+        let mut implied = Vec::new();
+        if set("smooth") {
+            implied.extend(["shared_iterations", "shared_pass_band"].map(|k| (k, None)));
+            if given["smooth"] == "none" {
+                implied.push(("volume_correction", Some(false)));
+            }
+        }
+        if set("iterations") {
+            implied.push(("shared_iterations", None));
+        }
+        if set("pass_band") {
+            implied.push(("shared_pass_band", None));
+        }
+        for (k, value) in implied {
+            if !set(k) {
+                obj.insert(
+                    k.to_string(),
+                    value.map_or(serde_json::Value::Null, Into::into),
+                );
+            }
+        }
+        for (k, val) in given {
+            let field = k.clone();
+            obj.insert(k, val);
+            // Each key on its own first, so the error names the key whose value is wrong.
+            let mut one = serde_json::to_value(self).expect("options serialise");
+            one[&field] = obj[&field].clone();
+            serde_json::from_value::<RunOptions>(one)
+                .map_err(|e| Error::Usage(format!("option `{field}`: {e}")))?;
+        }
+        serde_json::from_value(v).map_err(|e| Error::Usage(format!("options: {e}")))
     }
 
     /// The DICOM reader's options these options ask for (series, volume, gantry tilt,
