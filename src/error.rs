@@ -58,6 +58,10 @@ pub enum Error {
     /// The input holds nothing to extract (e.g. an empty mask).
     #[error("{0}")]
     Empty(String),
+    /// The caller cancelled the run ([`crate::pipeline::Progress::cancelled`]); nothing
+    /// was written after the stage that was running.
+    #[error("interrupted: the run was cancelled between two stages")]
+    Interrupted,
 }
 
 /// Result alias.

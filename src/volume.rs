@@ -52,6 +52,10 @@ pub enum GridError {
     /// A table of slice positions that cannot describe a k axis.
     #[error("slice positions: {0}")]
     BadSlicePositions(String),
+    /// An affine whose linear part cannot map an index grid (a zero column, a singular
+    /// or non-finite matrix).
+    #[error("the affine is singular: {0}; expected an invertible matrix")]
+    SingularAffine(String),
 }
 
 /// The measured positions of the slices of a rectilinear k axis: `offsets()[k]` is the
@@ -272,6 +276,41 @@ impl Grid {
             direction: DMat3::IDENTITY,
             slice_positions: None,
         }
+    }
+
+    /// The grid of an affine map from voxel index to LPS world: `p = origin + linear ·
+    /// (i, j, k)`, `linear`'s columns being the world steps of the index axes. Spacing is
+    /// the columns' lengths and the direction the columns normalised (a sheared affine
+    /// stays sheared), as the NIfTI reader takes an sform. Errors when a column is zero or
+    /// not finite, when the direction is singular, or when [`Grid::validate`] refuses it.
+    pub fn from_linear(dims: [usize; 3], linear: DMat3, origin: DVec3) -> Result<Grid, GridError> {
+        let cols = [linear.x_axis, linear.y_axis, linear.z_axis];
+        let spacing = cols.map(|c| c.length());
+        if spacing.iter().any(|&s| !(s > 0.0 && s.is_finite())) {
+            return Err(GridError::SingularAffine(format!(
+                "a column has length 0 or is not finite (column lengths {spacing:?})"
+            )));
+        }
+        let direction = DMat3::from_cols(
+            cols[0] / spacing[0],
+            cols[1] / spacing[1],
+            cols[2] / spacing[2],
+        );
+        let det = direction.determinant();
+        if det.abs() < 1e-6 {
+            return Err(GridError::SingularAffine(format!(
+                "determinant of the normalized direction {det:e}"
+            )));
+        }
+        let grid = Grid {
+            dims,
+            spacing,
+            origin,
+            direction,
+            slice_positions: None,
+        };
+        grid.validate()?;
+        Ok(grid)
     }
 
     /// This grid with a rectilinear k axis at `offsets` (mm along `direction.z_axis` from

@@ -67,7 +67,7 @@
 use crate::error::{Error, Result};
 use crate::io::atomic::write_atomic;
 use crate::io::Image;
-use crate::volume::{Grid, LabelMap, Volume};
+use crate::volume::{Grid, GridError, LabelMap, Volume};
 use glam::{DMat3, DQuat, DVec3};
 use std::fs::File;
 use std::io::{BufRead, BufReader, Read, Write};
@@ -142,6 +142,57 @@ fn read_from<R: BufRead>(path: &Path, file_len: u64, mut br: R) -> Result<(Image
     } else {
         load(&src, &mut br)
     }
+}
+
+/// An image from samples held in memory in Fortran order (`i` fastest), by the rule the
+/// reader applies to a file's data: whole numbers in `0..=65535` make [`Image::Labels`],
+/// anything else [`Image::Scalar`]. `datatype` is a NIfTI datatype name (`uint8`, `int8`,
+/// `int16`, `uint16`, `int32`, `uint32`, `int64`, `uint64`, `float32`, `float64`); `raw`
+/// holds `grid.len()` samples of it in the given byte order. The Python package hands
+/// numpy arrays over through this, so an array and the NIfTI file of the same samples
+/// give the same image. Errors name `what` (e.g. "volume") and the field.
+pub fn image_from_samples(
+    what: &str,
+    raw: &[u8],
+    datatype: &str,
+    big_endian: bool,
+    grid: Grid,
+) -> Result<Image> {
+    const TYPES: [DataType; 10] = [
+        DataType::U8,
+        DataType::I8,
+        DataType::I16,
+        DataType::U16,
+        DataType::I32,
+        DataType::U32,
+        DataType::I64,
+        DataType::U64,
+        DataType::F32,
+        DataType::F64,
+    ];
+    let dt = TYPES
+        .into_iter()
+        .find(|t| t.name() == datatype)
+        .ok_or_else(|| {
+            let names: Vec<&str> = TYPES.iter().map(|t| t.name()).collect();
+            Error::Usage(format!(
+                "{what}: dtype {datatype} is not supported; expected one of {} (or bool)",
+                names.join(", ")
+            ))
+        })?;
+    grid.validate()
+        .map_err(|e| Error::Usage(format!("{what}: {e}")))?;
+    let want = (grid.len() as u64).saturating_mul(dt.size() as u64);
+    if raw.len() as u64 != want {
+        return Err(Error::Usage(format!(
+            "{what}: {} bytes of {datatype} samples for a {} × {} × {} grid; expected {want}",
+            raw.len(),
+            grid.dims[0],
+            grid.dims[1],
+            grid.dims[2]
+        )));
+    }
+    Ok(convert(raw, dt, big_endian, 1.0, 0.0, grid))
 }
 
 /// Writes a label volume (uint8 if all labels < 256, else uint16) with sform and qform
@@ -863,44 +914,24 @@ fn geometry(path: &Path, h: &Header) -> Result<Grid> {
     let flip = DMat3::from_diagonal(DVec3::new(-1.0, -1.0, 1.0));
     let l = flip * m;
     let origin = flip * t;
-    let cols = [l.x_axis, l.y_axis, l.z_axis];
-    let spacing = cols.map(|c| c.length());
-    let singular = |msg: String| {
-        let field = if h.sform_code > 0 {
-            "srow_x/srow_y/srow_z"
-        } else {
-            "quatern_b/quatern_c/quatern_d"
-        };
-        Error::header(path, field, msg)
-    };
-    if spacing.iter().any(|&s| !(s > 0.0 && s.is_finite())) {
-        return Err(singular(format!(
-            "the affine is singular (a column has length 0: column lengths {spacing:?}); expected an invertible matrix"
-        )));
-    }
-    let direction = DMat3::from_cols(
-        cols[0] / spacing[0],
-        cols[1] / spacing[1],
-        cols[2] / spacing[2],
-    );
-    let det = direction.determinant();
-    if det.abs() < 1e-6 {
-        return Err(singular(format!(
-            "the affine is singular (determinant of the normalized direction {det:e}); expected an invertible matrix"
-        )));
-    }
-    let grid = Grid {
-        dims: h.dims,
-        spacing,
-        origin,
-        direction,
-        slice_positions: None,
-    };
-    grid.validate().map_err(|source| Error::Grid {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    Ok(grid)
+    Grid::from_linear(h.dims, l, origin).map_err(|source| match source {
+        GridError::SingularAffine(msg) => {
+            let field = if h.sform_code > 0 {
+                "srow_x/srow_y/srow_z"
+            } else {
+                "quatern_b/quatern_c/quatern_d"
+            };
+            Error::header(
+                path,
+                field,
+                format!("the affine is singular ({msg}); expected an invertible matrix"),
+            )
+        }
+        source => Error::Grid {
+            path: path.to_path_buf(),
+            source,
+        },
+    })
 }
 
 /// Slope and inter as applied: slope 0 or non-finite means no scaling.

@@ -77,6 +77,7 @@ pub fn run_with(
     let t = Instant::now();
     let input = load_input_with(source, &opts.dicom_read_options())?;
     timings.add("load", t);
+    timings.check_cancelled()?;
     run_loaded(&input, output, report_path, opts, timings)
 }
 
@@ -96,24 +97,57 @@ pub fn run_loaded(
     output: Option<&Path>,
     report_path: Option<&Path>,
     opts: &RunOptions,
-    mut timings: Timings,
+    timings: Timings,
 ) -> Result<Report> {
+    Ok(run_loaded_surfaces(input, output, report_path, opts, timings)?.report)
+}
+
+/// What a run made: the report, and the surfaces it describes (in the report's order).
+#[derive(Debug, Clone)]
+pub struct RunOutput {
+    /// The report (as [`run_loaded`] returns it).
+    pub report: Report,
+    /// One surface per label (world LPS mm), after smoothing and decimation.
+    pub surfaces: Vec<ExtractedSurface>,
+    /// The remeshed surfaces (quad-dominant polygons) when `remesh` ran; what was
+    /// written then, instead of `surfaces`.
+    pub remeshed: Option<Vec<(crate::poly_mesh::PolyMesh, RemeshReport)>>,
+}
+
+/// [`run_loaded`], also handing the surfaces back (the Python package's `extract`).
+/// Between stages the run stops with [`crate::error::Error::Interrupted`] when the
+/// caller's [`Progress::cancelled`] says so; nothing is written after that.
+pub fn run_loaded_surfaces(
+    input: &Input,
+    output: Option<&Path>,
+    report_path: Option<&Path>,
+    opts: &RunOptions,
+    mut timings: Timings,
+) -> Result<RunOutput> {
     check(output, opts)?;
     remesh_stage::check_uniform_slices(input, opts)?;
+    timings.check_cancelled()?;
     let mut ex = extract_all(input, opts, &mut timings)?;
+    timings.check_cancelled()?;
     post_process(&mut ex, input.image.grid(), opts, &mut timings)?;
+    timings.check_cancelled()?;
     let remeshed = remesh_stage::remesh_surfaces(input, &ex.surfaces, opts, &mut timings);
+    timings.check_cancelled()?;
     let files = match output {
         Some(o) => write_stage(o, &ex, remeshed.as_deref(), opts, &mut timings)?,
         None => vec![None; ex.surfaces.len()],
     };
     let surfaces =
         report::measure_surfaces(input, &ex, files, remeshed.as_deref(), opts, &mut timings);
-    let report = Report::new(input, output, opts, &timings, surfaces, ex.warnings);
+    let report = Report::new(input, output, opts, &timings, surfaces, ex.warnings.clone());
     if let Some(rp) = report_path {
         write_report(rp, &report)?;
     }
-    Ok(report)
+    Ok(RunOutput {
+        report,
+        surfaces: ex.surfaces,
+        remeshed,
+    })
 }
 
 /// The write stage: the remeshed surfaces when there are, else the triangle surfaces;

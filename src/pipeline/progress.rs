@@ -14,6 +14,13 @@ pub trait Progress: Send + Sync {
     /// Stage `stage` (`load`, `labels`, `extract`, `components`, `smooth`, `decimate`,
     /// `remesh`, `write`, `measure`) finished.
     fn stage_finished(&self, stage: &str);
+
+    /// True when the caller wants the run to stop (e.g. Ctrl-C in Python). The pipeline
+    /// asks between stages and then returns [`crate::error::Error::Interrupted`] without
+    /// writing anything more; a stage already running finishes first.
+    fn cancelled(&self) -> bool {
+        false
+    }
 }
 
 /// Stage timings in seconds, in execution order, and whom to tell when a stage ends.
@@ -52,6 +59,15 @@ impl Timings {
             e.1 += s;
         } else {
             self.stages.push((stage.to_string(), s));
+        }
+    }
+
+    /// [`crate::error::Error::Interrupted`] when the progress callback says the caller
+    /// cancelled the run ([`Progress::cancelled`]).
+    pub fn check_cancelled(&self) -> crate::error::Result<()> {
+        match &self.progress {
+            Some(p) if p.cancelled() => Err(crate::error::Error::Interrupted),
+            _ => Ok(()),
         }
     }
 
