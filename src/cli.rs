@@ -63,7 +63,9 @@ struct BatchArgs {
     #[arg(long)]
     force: bool,
     /// Process every N-th case starting at K (0-based), e.g. 0/4; writes
-    /// summary.shard-K-of-N.json/.csv.
+    /// summary.shard-K-of-N.json/.csv. `auto` takes K and N from a Slurm job array
+    /// (SLURM_ARRAY_TASK_ID, …_COUNT); `auto/N` takes K from a Kubernetes Indexed Job
+    /// (JOB_COMPLETION_INDEX) or Slurm, with N shards (docs/batch.md).
     #[arg(long)]
     shard: Option<String>,
     /// Combine the shard summaries in OUTDIR into OUTDIR/summary.json + .csv, and exit.
@@ -406,7 +408,7 @@ fn cmd_batch(a: BatchArgs) -> ExitCode {
             shard: a
                 .shard
                 .as_deref()
-                .map(str::parse)
+                .map(|s| batch::Shard::parse_with_env(s, |v| std::env::var(v).ok()))
                 .transpose()
                 .map_err(Error::Usage)?,
             max_memory: a
@@ -1189,4 +1191,137 @@ fn read_surface(s: &str) -> Result<crate::mesh::Mesh> {
         return Err(Error::Empty(format!("{s}: holds no triangle")));
     }
     Ok(m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The options `medsurf run` builds from flags over a preset.
+    fn from_flags(preset: &str, flags: &[&str]) -> RunOptions {
+        let mut argv = vec![
+            "medsurf", "run", "in.nii", "-o", "x.vtp", "--preset", preset,
+        ];
+        argv.extend_from_slice(flags);
+        match Cli::try_parse_from(argv).expect("flags parse").command {
+            Command::Run(a) => run_options(&a).expect("options"),
+            _ => unreachable!(),
+        }
+    }
+
+    /// [`RunOptions::with_overrides`] (the Python package's and the batch manifests'
+    /// route) gives what the flags give, the CLI's coupling rules included; a failure
+    /// here means the two routes drifted.
+    #[test]
+    fn overrides_agree_with_the_flags() {
+        let cases: &[(&str, &[&str], serde_json::Value)] = &[
+            ("surgical-planning", &[], serde_json::json!({})),
+            (
+                "surgical-planning",
+                &["--smooth", "taubin"],
+                serde_json::json!({"smooth": "taubin"}),
+            ),
+            (
+                "surgical-planning",
+                &["--smooth", "none"],
+                serde_json::json!({"smooth": "none"}),
+            ),
+            (
+                "surgical-planning",
+                &["--iterations", "12", "--pass-band", "0.05"],
+                serde_json::json!({"iterations": 12, "pass_band": 0.05}),
+            ),
+            (
+                "raw",
+                &[
+                    "--smooth",
+                    "sinc",
+                    "--volume-correction",
+                    "--distance-aware=0.5",
+                ],
+                serde_json::json!({"smooth": "sinc", "volume_correction": true, "distance_aware": 0.5}),
+            ),
+            (
+                "preview",
+                &[
+                    "--max-error",
+                    "0.2",
+                    "--pmc-sigma",
+                    "0.4",
+                    "--remesh-edge",
+                    "1.5",
+                ],
+                serde_json::json!({"max_error": 0.2, "pmc_sigma_mm": 0.4, "remesh_edge": 1.5}),
+            ),
+            (
+                "vessels",
+                &[
+                    "--keep",
+                    "2",
+                    "--connectivity",
+                    "26",
+                    "--labels",
+                    "1,3",
+                    "--space",
+                    "ras",
+                ],
+                serde_json::json!({"keep": "2", "connectivity": "26", "labels": [1, 3], "space": "ras"}),
+            ),
+            (
+                "surgical-planning",
+                &[
+                    "--no-distance-aware",
+                    "--no-voxel-consistency",
+                    "--no-compress",
+                    "--no-truth",
+                ],
+                serde_json::json!({"distance_aware": null, "voxel_consistency": false,
+                                   "compress": false, "measure_truth": false}),
+            ),
+        ];
+        for (preset, flags, overrides) in cases {
+            let want = from_flags(preset, flags);
+            let got = pipeline::load_preset(preset)
+                .unwrap()
+                .with_overrides(overrides.as_object().unwrap())
+                .unwrap();
+            assert_eq!(
+                serde_json::to_value(&got).unwrap(),
+                serde_json::to_value(&want).unwrap(),
+                "{preset} {flags:?}"
+            );
+        }
+        // Unknown keys and a key given under both names are refused, naming them.
+        let base = RunOptions::default();
+        let e = base
+            .with_overrides(
+                serde_json::json!({"smoothing": "sinc"})
+                    .as_object()
+                    .unwrap(),
+            )
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("unknown option `smoothing`") && e.contains("smooth,"),
+            "{e}"
+        );
+        let e = base
+            .with_overrides(
+                serde_json::json!({"max_error": 0.1, "max_error_mm": 0.2})
+                    .as_object()
+                    .unwrap(),
+            )
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("max_error_mm"), "{e}");
+        let e = base
+            .with_overrides(
+                serde_json::json!({"iterations": "many"})
+                    .as_object()
+                    .unwrap(),
+            )
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("option `iterations`"), "{e}");
+    }
 }

@@ -303,6 +303,128 @@ fn shards_partition_the_set_and_merge_equals_the_whole_run() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
 }
 
+/// `--shard auto` from a Slurm job array's variables (plain, and with a step and an
+/// offset) and `--shard auto/N` from a Kubernetes Indexed Job's: every case exactly once.
+#[test]
+fn shard_auto_from_slurm_and_kubernetes_covers_every_case_once() {
+    let d = tempfile::tempdir().unwrap();
+    let set = d.path().join("set");
+    phantoms(&set, GOOD);
+    bad_cases(&set);
+    let total = json_cases(&set).len();
+    // (label, shards, per-task env, --shard)
+    type Env = Vec<(&'static str, String)>;
+    type EnvOf<'a> = &'a dyn Fn(usize, usize) -> Env;
+    let slurm = |id: usize, n: usize| -> Env {
+        vec![
+            ("SLURM_ARRAY_TASK_ID", id.to_string()),
+            ("SLURM_ARRAY_TASK_COUNT", n.to_string()),
+            ("SLURM_ARRAY_TASK_MIN", "0".into()),
+            ("SLURM_ARRAY_TASK_MAX", (n - 1).to_string()),
+        ]
+    };
+    // `sbatch --array=10-22:4`: tasks 10, 14, 18, 22 (count and step given by Slurm).
+    let stepped = |k: usize, _n: usize| -> Env {
+        vec![
+            ("SLURM_ARRAY_TASK_ID", (10 + 4 * k).to_string()),
+            ("SLURM_ARRAY_TASK_COUNT", "4".into()),
+            ("SLURM_ARRAY_TASK_MIN", "10".into()),
+            ("SLURM_ARRAY_TASK_MAX", "22".into()),
+            ("SLURM_ARRAY_TASK_STEP", "4".into()),
+        ]
+    };
+    let k8s = |k: usize, _n: usize| -> Env { vec![("JOB_COMPLETION_INDEX", k.to_string())] };
+    let runs: [(&str, usize, EnvOf, String); 3] = [
+        ("slurm", 3, &slurm, "auto".into()),
+        ("slurm-step", 4, &stepped, "auto".into()),
+        ("k8s", 5, &k8s, "auto/5".into()),
+    ];
+    for (name, n, env, spec) in runs {
+        let out = d.path().join(name);
+        let mut seen = Vec::new();
+        for k in 0..n {
+            let mut c = bin();
+            for v in [
+                "SLURM_ARRAY_TASK_ID",
+                "SLURM_ARRAY_TASK_COUNT",
+                "SLURM_ARRAY_TASK_MIN",
+                "SLURM_ARRAY_TASK_MAX",
+                "SLURM_ARRAY_TASK_STEP",
+                "JOB_COMPLETION_INDEX",
+            ] {
+                c.env_remove(v);
+            }
+            c.envs(env(k, n));
+            let o = c
+                .args(["batch", s(&set), "-o", s(&out), "--preset", "raw", "-q"])
+                .args(["--shard", &spec])
+                .output()
+                .unwrap();
+            assert!(
+                matches!(o.status.code(), Some(0 | 1)),
+                "{name} {k}: {}",
+                text(&o)
+            );
+            let sm = json(&out.join(format!("summary.shard-{k}-of-{n}.json")));
+            for c in sm["cases"].as_array().unwrap() {
+                assert_eq!(c["index"].as_u64().unwrap() as usize % n, k, "{name}");
+                seen.push(c["id"].as_str().unwrap().to_string());
+            }
+        }
+        let unique: std::collections::BTreeSet<_> = seen.iter().cloned().collect();
+        assert_eq!(seen.len(), total, "{name}: every case once");
+        assert_eq!(unique.len(), total, "{name}: no case twice");
+        let o = medsurf(&["batch", "--merge-summaries", s(&out)]);
+        assert_eq!(
+            o.status.code(),
+            Some(1),
+            "{name}: merged (with the bad cases failed)"
+        );
+    }
+    // Without the count, a Kubernetes index is refused naming the variable; so is no
+    // cluster at all.
+    let o = bin()
+        .env_remove("SLURM_ARRAY_TASK_ID")
+        .env("JOB_COMPLETION_INDEX", "1")
+        .args([
+            "batch",
+            s(&set),
+            "-o",
+            s(&d.path().join("x")),
+            "--shard",
+            "auto",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        text(&o).contains("JOB_COMPLETION_INDEX") && text(&o).contains("auto/N"),
+        "{}",
+        text(&o)
+    );
+    let o = bin()
+        .env_remove("SLURM_ARRAY_TASK_ID")
+        .env_remove("JOB_COMPLETION_INDEX")
+        .args([
+            "batch",
+            s(&set),
+            "-o",
+            s(&d.path().join("x")),
+            "--shard",
+            "auto",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o).contains("SLURM_ARRAY_TASK_ID"), "{}", text(&o));
+}
+
+/// The case ids a folder set holds, as `medsurf batch` would list them.
+fn json_cases(set: &Path) -> Vec<String> {
+    let (cases, _) = medsurf::batch::list_cases(set, None).unwrap();
+    cases.into_iter().map(|c| c.id).collect()
+}
+
 #[test]
 fn manifest_with_presets_overrides_and_label_names() {
     let d = tempfile::tempdir().unwrap();

@@ -4,8 +4,9 @@ use crate::error::{Error, Result};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-/// A case as discovered in a folder or listed in a manifest.
-#[derive(Debug, Clone, PartialEq)]
+/// A case as discovered in a folder or listed in a manifest. Serialisable, so a case can
+/// be handed to a worker of another process (the Python package's Dask tasks).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Case {
     /// Case id: the name of its output folder (letters, digits, `.`, `_`, `-`).
     pub id: String,
