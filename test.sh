@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # Runs the whole medsurf test suite on a fresh machine: installs what the tests need
-# (a Python venv with VTK, pyvista, nibabel and scikit-image, used to read our files back),
-# checks formatting, runs every Rust test (unit, integration, property
-# tests and the real-client tests that call Python VTK), then the lints, then builds the
-# library without the default `cli` feature.
+# (a Python venv with VTK, pyvista, nibabel, scikit-image, pytest and Dask, used to read
+# our files back and to test the Python package), checks formatting, runs every Rust test
+# (unit, integration, property tests and the real-client tests that call Python VTK),
+# builds and installs the Python package (`pip install .`, maturin) and runs its pytest
+# suite against the CLI, then the lints, then builds the library without the default
+# `cli` feature.
 set -euo pipefail
 cd "$(dirname "$0")"
 
@@ -30,8 +32,8 @@ null_device
 # with stdin closed, so no pipe or file a tool opens can land on descriptor 0).
 exec </dev/null
 
-if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c "import vtk, pyvista, nibabel, pydicom, skimage" 2>/dev/null; then
-    echo "== setting up .venv (Python VTK, pyvista, nibabel, scikit-image)"
+if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c "import vtk, pyvista, nibabel, pydicom, skimage, pytest, distributed, SimpleITK" 2>/dev/null; then
+    echo "== setting up .venv (Python VTK, pyvista, nibabel, scikit-image, pytest, Dask)"
     python3 -m venv .venv
     .venv/bin/pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
 fi
@@ -41,6 +43,7 @@ if ! cargo clippy --version >/dev/null 2>&1; then rustup component add clippy ru
 
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
+cargo fmt --manifest-path python/Cargo.toml -- --check
 # `step LOG CMD…` runs CMD with its output in LOG, after checking /dev/null.
 step() {
     local log=$1
@@ -57,8 +60,15 @@ step target/test-output.log cargo test --quiet "$@" || status=$?
 awk '/^test result:/ { for (i = 1; i <= NF; i++) { if ($(i+1) ~ /^passed/) p += $i; if ($(i+1) ~ /^failed/) f += $i; if ($(i+1) ~ /^ignored/) s += $i } }
      END { printf "tests: %d passed, %d failed, %d skipped\n", p, f, s }' target/test-output.log
 if [ "$status" -ne 0 ]; then exit "$status"; fi
+# The Python package (python/, PyO3 + maturin), built and installed as a user would, then
+# its tests against the CLI binary `cargo test` just built.
+echo "== pip install . (the Python package) and pytest"
+step target/pip-output.log .venv/bin/pip install --quiet --disable-pip-version-check .
+MEDSURF_BIN="${CARGO_TARGET_DIR:-$PWD/target}/debug/medsurf" \
+    step target/pytest-output.log .venv/bin/python -m pytest -q -p no:cacheprovider tests/python
 echo "== cargo clippy"
 step target/clippy-output.log cargo clippy --all-targets --quiet -- -D warnings
+step target/clippy-python-output.log cargo clippy --manifest-path python/Cargo.toml --quiet -- -D warnings
 # The library without the CLI's crates (clap, indicatif, ctrlc): the `cli` feature is
 # the only place they may be used.
 echo "== cargo build --no-default-features --lib"
