@@ -778,6 +778,21 @@ impl LabelMap {
             .unwrap_or_else(|| format!("label_{label}"))
     }
 
+    /// Names labels (`value → name`), replacing the names the table has and adding the
+    /// values it lacks (a batch case's label names file, the Python `names=`).
+    pub fn set_names(&mut self, names: &std::collections::BTreeMap<u16, String>) {
+        for (&value, name) in names {
+            match self.table.iter_mut().find(|e| e.value == value) {
+                Some(e) => e.name = name.clone(),
+                None => self.table.push(LabelInfo {
+                    value,
+                    name: name.clone(),
+                    color: None,
+                }),
+            }
+        }
+    }
+
     /// A binary mask (1 where the label equals `label`) on the same grid.
     pub fn mask_of(&self, label: u16) -> Volume<u8> {
         let mut m = Volume::from_fortran_vec(self.volume.grid, vec![0u8; self.volume.grid.len()]);

@@ -383,38 +383,24 @@ fn shard_auto_from_slurm_and_kubernetes_covers_every_case_once() {
     }
     // Without the count, a Kubernetes index is refused naming the variable; so is no
     // cluster at all.
-    let o = bin()
-        .env_remove("SLURM_ARRAY_TASK_ID")
-        .env("JOB_COMPLETION_INDEX", "1")
-        .args([
-            "batch",
-            s(&set),
-            "-o",
-            s(&d.path().join("x")),
-            "--shard",
-            "auto",
-        ])
-        .output()
-        .unwrap();
+    let auto_with = |vars: &[(&str, &str)]| {
+        let mut c = bin();
+        c.env_remove("SLURM_ARRAY_TASK_ID")
+            .env_remove("JOB_COMPLETION_INDEX")
+            .envs(vars.iter().copied());
+        let x = d.path().join("x");
+        c.args(["batch", s(&set), "-o", s(&x), "--shard", "auto"])
+            .output()
+            .unwrap()
+    };
+    let o = auto_with(&[("JOB_COMPLETION_INDEX", "1")]);
     assert_eq!(o.status.code(), Some(2));
     assert!(
         text(&o).contains("JOB_COMPLETION_INDEX") && text(&o).contains("auto/N"),
         "{}",
         text(&o)
     );
-    let o = bin()
-        .env_remove("SLURM_ARRAY_TASK_ID")
-        .env_remove("JOB_COMPLETION_INDEX")
-        .args([
-            "batch",
-            s(&set),
-            "-o",
-            s(&d.path().join("x")),
-            "--shard",
-            "auto",
-        ])
-        .output()
-        .unwrap();
+    let o = auto_with(&[]);
     assert_eq!(o.status.code(), Some(2));
     assert!(text(&o).contains("SLURM_ARRAY_TASK_ID"), "{}", text(&o));
 }

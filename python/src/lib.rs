@@ -23,7 +23,7 @@ use medsurf::error::Error;
 use medsurf::io::{self, Image, Space};
 use medsurf::mesh::Attribute;
 use medsurf::pipeline::{self, Input, Progress, RunOptions, Timings};
-use medsurf::volume::{Grid, LabelInfo};
+use medsurf::volume::Grid;
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1};
 use pyo3::create_exception;
 use pyo3::exceptions::{
@@ -434,16 +434,7 @@ fn extract_array<'py>(
         .map_err(|e| input_err(e.to_string()))?;
     let mut image = image;
     if let (Some(names), Image::Labels(lm)) = (&names, &mut image) {
-        for (&value, name) in names {
-            match lm.table.iter_mut().find(|e| e.value == value) {
-                Some(e) => e.name = name.clone(),
-                None => lm.table.push(LabelInfo {
-                    value,
-                    name: name.clone(),
-                    color: None,
-                }),
-            }
-        }
+        lm.set_names(names);
     }
     let details: serde_json::Value = serde_json::from_str(details)
         .map_err(|e| PyRuntimeError::new_err(format!("details: {e}")))?;

@@ -8,7 +8,6 @@ use super::summary::{rows_from_report, CaseSummary, Status};
 use crate::error::{Error, Result};
 use crate::io::Image;
 use crate::pipeline::{self, RunOptions, Timings};
-use crate::volume::LabelInfo;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -126,21 +125,6 @@ pub struct CaseJob<'a> {
     pub format: &'a str,
 }
 
-fn apply_label_names(image: &mut Image, names: &BTreeMap<u16, String>) {
-    if let Image::Labels(lm) = image {
-        for (&value, name) in names {
-            match lm.table.iter_mut().find(|e| e.value == value) {
-                Some(e) => e.name = name.clone(),
-                None => lm.table.push(LabelInfo {
-                    value,
-                    name: name.clone(),
-                    color: None,
-                }),
-            }
-        }
-    }
-}
-
 /// Tells the batch's progress of the pipeline stages of one case.
 struct CaseStages {
     progress: Arc<dyn BatchProgress>,
@@ -192,7 +176,9 @@ pub fn run_case(
                     pipeline::load_input_with(&case.input, &cfg.run.dicom_read_options())?;
                 timings.add("load", t);
                 if let Some(names) = &cfg.label_names {
-                    apply_label_names(&mut input.image, names);
+                    if let Image::Labels(lm) = &mut input.image {
+                        lm.set_names(names);
+                    }
                 }
                 pipeline::run_loaded(&input, Some(&model), None, &cfg.run, timings)
             })
