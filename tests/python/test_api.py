@@ -167,6 +167,21 @@ def test_frames_by_centroid(cli, tmp_path):
     assert mesh.field_data["SPACE"][0] == "LPS"
 
 
+def test_run_returns_the_cli_report(cli, tmp_path):
+    path = tmp_path / "two.nii.gz"
+    cli("phantom", "two-spheres", "-o", path)
+    rp = tmp_path / "py.json"
+    got = medsurf.run(path, tmp_path / "py.vtm", report_path=rp, keep="largest", decimate=0.5)
+    assert got == read_json(rp), "the dict is the report file"
+    cli("run", path, "-o", tmp_path / "cli.vtm", "--report", tmp_path / "cli.json", "--keep", "largest", "--decimate", "0.5")
+    want = read_json(tmp_path / "cli.json")
+    for r in (got, want):
+        del r["timings_s"], r["output"]
+        for s in r["surfaces"]:
+            s["file"] = os.path.basename(s["file"] or "")
+    assert got == want
+
+
 def test_read_and_phantom_round_trip(cli, tmp_path):
     path = tmp_path / "torus.nii.gz"
     cli("phantom", "torus", "-o", path)
