@@ -12,11 +12,18 @@ then, on exactly that mesh,
 - `vtk-constrained`: vtkConstrainedSmoothingFilter, 20 iterations, relaxation 0.5,
   constraint distance half the smallest voxel spacing;
 
+- `vtk-surfacenets`: vtkSurfaceNets3D on the label map itself (its own extraction and
+  constrained smoothing, default settings: 16 iterations, relaxation 0.5, constraint box
+  half a voxel), in voxel index space, mapped to world with the grid;
+
 and medsurf's own presets (`surgical-planning`, the default; `medsurf run` end to end, the
 smoothing time read from the report). Every result is measured by `medsurf compare`
 against the phantom's analytic surface (volume error, mean / p95 / max distance from the
 mesh to the truth); for two-spheres also the gap: the smallest distance from a vertex of
-one sphere to the other sphere's surface (pyvista implicit distance), truth 2.0 mm.
+one sphere to the other sphere's surface (pyvista implicit distance), truth 2.0 mm. And
+the voxel agreement (`medsurf compare --voxels`): the share of the mask's boundary voxel
+centres the surface puts on the mask's side, and Dice at the voxel centres (1.0 for raw
+marching cubes by construction).
 
 Times: seconds per million input triangles, median of --repeat runs (VTK filter only;
 medsurf's `smooth` stage from its report, which includes the constraint layer and volume
@@ -113,14 +120,38 @@ def vtk_filter(kind, mesh, spacing):
 
 
 def measure(medsurf, path, phantom, label):
-    out = run([medsurf, "compare", path, f"{phantom}#{label}", "--json"])
+    out = run([medsurf, "compare", path, f"{phantom}#{label}", "--voxels", f"{phantom}#{label}", "--json"])
     j = json.loads(out[: out.rindex("}") + 1])
     return {
         "dv": j["volume_rel_diff"],
         "mean": j["a_to_b_mm"]["mean"],
         "p95": j["a_to_b_mm"]["p95"],
         "max": j["a_to_b_mm"]["max"],
+        "vox_share": j["voxels"]["share"],
+        "vox_dice": j["voxels"]["dice"],
     }
+
+
+def surface_nets(medsurf, ph, tmp, name, labels, m):
+    """vtkSurfaceNets3D on the phantom's label map (voxel index space), mapped to world."""
+    import nibabel as nib
+
+    nii = os.path.join(tmp, f"{name}.nii.gz")
+    run([medsurf, "phantom", ph[len("phantom:"):], "-o", nii])
+    arr = np.asanyarray(nib.load(nii).dataobj)
+    img = pv.ImageData(dimensions=arr.shape)
+    img.point_data["labels"] = arr.flatten(order="F").astype(np.float32)
+    outs, dt_total = {}, 0.0
+    for l in labels:
+        f = vtk.vtkSurfaceNets3D()
+        f.SetInputData(img)
+        f.SetValue(0, l)
+        f.SetOutputMeshTypeToTriangles()
+        t = time.perf_counter()
+        f.Update()
+        dt_total += time.perf_counter() - t
+        outs[l] = transformed(pv.wrap(f.GetOutput()).extract_surface().triangulate().clean(), m)
+    return outs, dt_total
 
 
 def gap(a, b):
@@ -176,6 +207,11 @@ def main():
                         dt_total += dt
                     times.append(dt_total)
                 results[kind] = (outs, statistics.median(times))
+            times = []
+            for _ in range(args.repeat):
+                outs, dt = surface_nets(args.medsurf, ph, tmp, name, labels, m)
+                times.append(dt)
+            results["vtk-surfacenets"] = (outs, statistics.median(times))
             # medsurf end to end with its presets.
             for preset in PRESETS.get(name, ["surgical-planning"]):
                 times = []
@@ -200,18 +236,21 @@ def main():
                     "mean": max(x["mean"] for x in per),
                     "p95": max(x["p95"] for x in per),
                     "max": max(x["max"] for x in per),
+                    "vox_share": min(x["vox_share"] for x in per),
+                    "vox_dice": min(x["vox_dice"] for x in per),
                     "gap": gap(outs[1], outs[2]) if len(outs) == 2 else None,
                     "s_per_mtri": None if dt is None else dt / (ntri / 1e6),
                 }
                 rows.append(row)
                 print(json.dumps(row), file=sys.stderr)
     print(f"{'case':20} {'method':16} {'dV %':>8} {'mean':>7} {'p95':>7} {'max':>7} "
-          f"{'gap':>7} {'s/Mtri':>8}")
+          f"{'gap':>7} {'s/Mtri':>8} {'vox %':>8} {'Dice':>7}")
     for r in rows:
         gap_s = "" if r["gap"] is None else f"{r['gap']:.3f}"
         t = "" if r["s_per_mtri"] is None else f"{r['s_per_mtri']:.2f}"
         print(f"{r['case']:20} {r['method']:16} {r['dv_pct']:8.3f} {r['mean']:7.3f} "
-              f"{r['p95']:7.3f} {r['max']:7.3f} {gap_s:>7} {t:>8}")
+              f"{r['p95']:7.3f} {r['max']:7.3f} {gap_s:>7} {t:>8} "
+              f"{100 * r['vox_share']:8.3f} {r['vox_dice']:7.5f}")
 
 
 if __name__ == "__main__":

@@ -345,6 +345,12 @@ struct CompareArgs {
     a: String,
     /// Second surface, or phantom:NAME[#LABEL] for the analytic truth.
     b: String,
+    /// Also classify the voxel centres of a mask with surface A: INPUT[#LABEL] (a NIfTI
+    /// or DICOM label map, or phantom:NAME voxelised; LABEL may be left out when the
+    /// input has one label). Prints the share of boundary centres on the mask's side,
+    /// Dice, sensitivity and precision at the centres (`metrics::voxel`).
+    #[arg(long, value_name = "INPUT[#LABEL]")]
+    voxels: Option<String>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -1159,11 +1165,19 @@ fn cmd_compare(a: CompareArgs) -> Result<()> {
         let (ab, ba) = metrics::hausdorff(&ma, &mb);
         (metrics::enclosed_volume(&mb), ab, ba)
     };
-    let j = serde_json::json!({
+    let voxels = a
+        .voxels
+        .as_deref()
+        .map(|v| voxel_agreement_of(&ma, v))
+        .transpose()?;
+    let mut j = serde_json::json!({
         "a": a.a, "b": a.b, "volume_a_mm3": va, "volume_b_mm3": vb,
         "volume_rel_diff": (va - vb) / vb,
         "a_to_b_mm": ab, "b_to_a_mm": ba, "hausdorff_mm": ab.max.max(ba.max),
     });
+    if let Some(v) = &voxels {
+        j["voxels"] = serde_json::to_value(v).expect("json");
+    }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&j).expect("json"));
     } else {
@@ -1181,8 +1195,79 @@ fn cmd_compare(a: CompareArgs) -> Result<()> {
             ba.mean, ba.p95, ba.max
         );
         println!("Hausdorff  {:.4} mm", ab.max.max(ba.max));
+        if let Some(v) = &voxels {
+            println!(
+                "voxels     boundary centres on their side {:.4} % ({} of {} wrong), Dice {:.5}, \
+                 sensitivity {:.5}, precision {:.5}",
+                100.0 * v.share,
+                v.boundary_wrong,
+                v.boundary_centres,
+                v.dice,
+                v.sensitivity,
+                v.precision
+            );
+        }
     }
     Ok(())
+}
+
+/// How `mesh` classifies the voxel centres of the mask `spec` = `INPUT[#LABEL]`.
+fn voxel_agreement_of(
+    mesh: &crate::mesh::Mesh,
+    spec: &str,
+) -> Result<metrics::voxel::VoxelAgreement> {
+    let (source, label) = match spec.rsplit_once('#') {
+        Some((s, l)) => (
+            s,
+            Some(l.parse::<u16>().map_err(|_| {
+                Error::Usage(format!(
+                    "--voxels {spec}: expected INPUT#LABEL with a label 1..65535"
+                ))
+            })?),
+        ),
+        None => (spec, None),
+    };
+    let input = pipeline::load_input(source, None)?;
+    let Image::Labels(lm) = &input.image else {
+        return Err(Error::Usage(format!(
+            "--voxels {spec}: {source} is an intensity image; expected a mask or label map"
+        )));
+    };
+    let present: Vec<u16> = lm.label_counts().iter().map(|&(l, _)| l).collect();
+    let label = match label {
+        Some(l) if present.contains(&l) => l,
+        Some(l) => {
+            return Err(Error::Usage(format!(
+                "--voxels {spec}: label {l} is not present (labels present: {present:?})"
+            )))
+        }
+        None if present.len() == 1 => present[0],
+        None => {
+            return Err(Error::Usage(format!(
+                "--voxels {spec}: {source} holds labels {present:?}; write {source}#LABEL"
+            )))
+        }
+    };
+    let grid = &lm.volume.grid;
+    let data = lm.volume.as_fortran_slice();
+    let [nx, ny, _] = grid.dims;
+    let (mut lo, mut hi) = (grid.dims, [0usize; 3]);
+    for (n, &v) in data.iter().enumerate() {
+        if v == label {
+            let ijk = [n % nx, (n / nx) % ny, n / (nx * ny)];
+            for a in 0..3 {
+                lo[a] = lo[a].min(ijk[a]);
+                hi[a] = hi[a].max(ijk[a]);
+            }
+        }
+    }
+    let inside = |n: usize| data[n] == label;
+    Ok(metrics::voxel::voxel_agreement(
+        mesh,
+        grid,
+        &inside,
+        (lo, hi),
+    ))
 }
 
 fn read_surface(s: &str) -> Result<crate::mesh::Mesh> {

@@ -634,3 +634,74 @@ fn decimate_flag_reduces_faces_and_keeps_the_mesh_closed() {
         assert_eq!(o.status.code(), Some(2), "{bad:?}");
     }
 }
+
+/// `compare --voxels`: raw marching cubes keeps every voxel centre on its side; Taubin
+/// without the voxel-consistency constraint does not; the default preset (constraint on)
+/// does again, agreeing with its own report; an absent label is refused naming it.
+#[test]
+fn compare_voxels_classifies_the_mask_centres() {
+    let dir = tempfile::tempdir().unwrap();
+    let voxels = |mesh: &Path| -> serde_json::Value {
+        let o = medsurf(&[
+            "compare",
+            mesh.to_str().unwrap(),
+            "phantom:vessel-y",
+            "--voxels",
+            "phantom:vessel-y#1",
+            "--json",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        j["voxels"].clone()
+    };
+    let run = |name: &str, flags: &[&str]| {
+        let out = dir.path().join(format!("{name}.vtp"));
+        let rep = dir.path().join(format!("{name}.json"));
+        let mut args = vec!["run", "phantom:vessel-y", "-o", out.to_str().unwrap()];
+        args.extend_from_slice(&["--report", rep.to_str().unwrap(), "--no-truth"]);
+        args.extend_from_slice(flags);
+        let o = medsurf(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        (out, report(&rep))
+    };
+    let (raw, _) = run("raw", &["--preset", "raw"]);
+    let v = voxels(&raw);
+    assert!(v["boundary_centres"].as_u64().unwrap() > 1000);
+    assert_eq!(v["boundary_wrong"], 0, "{v}");
+    assert_eq!(v["dice"], 1.0);
+    let (free, _) = run(
+        "free",
+        &[
+            "--smooth",
+            "taubin",
+            "--iterations",
+            "60",
+            "--no-voxel-consistency",
+        ],
+    );
+    let v = voxels(&free);
+    assert!(v["boundary_wrong"].as_u64().unwrap() > 0, "{v}");
+    assert!(v["dice"].as_f64().unwrap() < 1.0);
+    let (default, r) = run("default", &[]);
+    let v = voxels(&default);
+    assert_eq!(v["boundary_wrong"], 0, "{v}");
+    let own = &r["surfaces"][0]["smoothing"]["voxel_repair"];
+    assert_eq!(
+        own["boundary_centres"], v["boundary_centres"],
+        "{own} vs {v}"
+    );
+    assert_eq!(own["voxel_agreement"], v["share"], "{own} vs {v}");
+    let o = medsurf(&[
+        "compare",
+        raw.to_str().unwrap(),
+        "phantom:vessel-y",
+        "--voxels",
+        "phantom:vessel-y#4",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("label 4 is not present"),
+        "{}",
+        stderr(&o)
+    );
+}
