@@ -39,7 +39,7 @@ use rayon::prelude::*;
 const ROW_SHIFT: [f64; 2] = [1.0e-5, 1.7e-5];
 
 /// World → continuous voxel index of a grid.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct IndexMap {
     inv: DMat3,
     origin: DVec3,
@@ -258,7 +258,23 @@ fn triangle_crossings(
     ny: usize,
     nz: usize,
 ) -> impl Iterator<Item = (u32, f32)> {
-    let p = t.map(|v| u[v as usize]);
+    let mut out: Vec<(u32, f32)> = Vec::new();
+    for_each_crossing(t, t.map(|v| u[v as usize]), ny, nz, |j, k, x| {
+        out.push(((j + ny * k) as u32, x as f32));
+    });
+    out.into_iter()
+}
+
+/// Calls `f(j, k, i)` for every shifted integer row point `(j, k)` (within `ny × nz`) the
+/// `(j, k)` projection of triangle `t` (vertex ids, which decide the ties on shared edges)
+/// at index-space positions `p` covers, with the crossing's interpolated `i`.
+fn for_each_crossing(
+    t: &[u32; 3],
+    p: [DVec3; 3],
+    ny: usize,
+    nz: usize,
+    mut f: impl FnMut(usize, usize, f64),
+) {
     let lo_j = p.iter().map(|q| q.y).fold(f64::INFINITY, f64::min) - ROW_SHIFT[0];
     let hi_j = p.iter().map(|q| q.y).fold(f64::NEG_INFINITY, f64::max) - ROW_SHIFT[0];
     let lo_k = p.iter().map(|q| q.z).fold(f64::INFINITY, f64::min) - ROW_SHIFT[1];
@@ -267,9 +283,8 @@ fn triangle_crossings(
     let j1 = hi_j.floor().min(ny as f64 - 1.0);
     let k0 = lo_k.ceil().max(0.0);
     let k1 = hi_k.floor().min(nz as f64 - 1.0);
-    let mut out: Vec<(u32, f32)> = Vec::new();
     if !(j0 <= j1 && k0 <= k1 && lo_j.is_finite() && lo_k.is_finite()) {
-        return out.into_iter();
+        return;
     }
     // Edge functions with a canonical vertex order (smaller id first) so that the two
     // triangles sharing an edge compute the same value bit for bit.
@@ -288,7 +303,7 @@ fn triangle_crossings(
     };
     let area = (p[1].y - p[0].y) * (p[2].z - p[0].z) - (p[1].z - p[0].z) * (p[2].y - p[0].y);
     if area == 0.0 {
-        return out.into_iter();
+        return;
     }
     let s = area.signum();
     for k in k0 as usize..=k1 as usize {
@@ -315,11 +330,76 @@ fn triangle_crossings(
             if sum <= 0.0 {
                 continue;
             }
-            let x = (w[0] * p[0].x + w[1] * p[1].x + w[2] * p[2].x) / sum;
-            out.push(((j + ny * k) as u32, x as f32));
+            f(j, k, (w[0] * p[0].x + w[1] * p[1].x + w[2] * p[2].x) / sum);
         }
     }
-    out.into_iter()
+}
+
+/// The lattice of a mask, for checking that an edit of a surface (a decimation's edge
+/// collapse, a vertex move) leaves every voxel centre on its side.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lattice {
+    map: IndexMap,
+    dims: [usize; 3],
+}
+
+impl Lattice {
+    /// The lattice of `grid`.
+    pub fn new(grid: &Grid) -> Self {
+        Lattice {
+            map: IndexMap::new(grid),
+            dims: grid.dims,
+        }
+    }
+
+    /// Continuous index of world point `p`.
+    pub fn to_index(&self, p: DVec3) -> DVec3 {
+        self.map.to_index(p)
+    }
+
+    /// Grid size.
+    pub fn dims(&self) -> [usize; 3] {
+        self.dims
+    }
+
+    /// True when replacing the triangles `old` by `new` (vertex ids and world positions)
+    /// puts some voxel centre of the lattice on the other side of the surface, as
+    /// [`RowCrossings`] classifies it. `old` and `new` must have the same boundary (the
+    /// same edges, by ids and positions: the faces around a collapsed edge before and
+    /// after, the fan of a moved vertex): together they are a closed chain, and a centre
+    /// changes side exactly when an odd number of the chain's crossings lie before it on
+    /// its row. `scratch` is reused between calls.
+    pub fn edit_moves_a_centre(
+        &self,
+        old: &[([u32; 3], [DVec3; 3])],
+        new: &[([u32; 3], [DVec3; 3])],
+        scratch: &mut Vec<(u32, f32)>,
+    ) -> bool {
+        let [nx, ny, nz] = self.dims;
+        scratch.clear();
+        for (t, p) in old.iter().chain(new) {
+            let q = p.map(|x| self.map.to_index(x));
+            for_each_crossing(t, q, ny, nz, |j, k, x| {
+                scratch.push(((j + ny * k) as u32, x as f32));
+            });
+        }
+        scratch.sort_unstable_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+        for row in scratch.chunk_by(|a, b| a.0 == b.0) {
+            if row.len() % 2 == 1 {
+                return true; // not a closed chain on this row: refuse, to be safe
+            }
+            for pair in row.chunks_exact(2) {
+                // As `differences`: the centres from < i ≤ next.
+                let (from, next) = (pair[0].1 as f64, pair[1].1 as f64);
+                let lo = (from.floor() + 1.0).max(0.0);
+                let hi = next.floor().min(nx as f64 - 1.0);
+                if lo <= hi {
+                    return true;
+                }
+            }
+        }
+        false
+    }
 }
 
 /// How a surface classifies the voxel centres of its mask.
@@ -576,5 +656,58 @@ mod tests {
         assert_eq!((a.inside_lost, a.outside_gained), (lost, gained), "{a:?}");
         assert_eq!(gained, 0);
         assert!(a.share < 0.9 && a.dice < 0.95, "{a:?}");
+    }
+
+    /// `Lattice::edit_moves_a_centre` on a vertex move (its fan before and after) says
+    /// true exactly when reclassifying the whole mesh finds a centre on the other side:
+    /// moves of a marching-cubes ball's vertices by 0.02 to 2 voxels in random
+    /// directions, both answers seen many times.
+    #[test]
+    fn a_fan_edit_moves_a_centre_exactly_when_the_whole_mesh_says_so() {
+        let spacing = [0.9, 1.1, 2.0];
+        let m = ball(24, 9.0, spacing);
+        let mesh = marching_cubes(&m, &McOptions::default());
+        let lattice = Lattice::new(&m.grid);
+        let before = RowCrossings::new(&mesh, &m.grid);
+        let mut fans: Vec<Vec<usize>> = vec![Vec::new(); mesh.positions.len()];
+        for (f, t) in mesh.triangles.iter().enumerate() {
+            for &v in t {
+                fans[v as usize].push(f);
+            }
+        }
+        let tri = |mesh: &Mesh, f: usize| {
+            let t = mesh.triangles[f];
+            (t, t.map(|v| mesh.positions[v as usize].as_dvec3()))
+        };
+        let mut scratch = Vec::new();
+        let (mut moved, mut kept) = (0, 0);
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut rand = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for n in 0..300 {
+            let v = (n * 7919) % mesh.positions.len();
+            let dir = DVec3::new(rand() - 0.5, rand() - 0.5, rand() - 0.5).normalize();
+            let step = 0.02 + 2.0 * rand();
+            let shift = dir * step * DVec3::from_array(spacing);
+            let old: Vec<_> = fans[v].iter().map(|&f| tri(&mesh, f)).collect();
+            let mut edited = mesh.clone();
+            edited.positions[v] = (mesh.positions[v].as_dvec3() + shift).as_vec3();
+            let new: Vec<_> = fans[v].iter().map(|&f| tri(&edited, f)).collect();
+            let said = lattice.edit_moves_a_centre(&old, &new, &mut scratch);
+            let truth = !before
+                .differences(&RowCrossings::new(&edited, &m.grid))
+                .is_empty();
+            assert_eq!(said, truth, "vertex {v}, step {step:.3} voxels");
+            if truth {
+                moved += 1;
+            } else {
+                kept += 1;
+            }
+        }
+        assert!(moved > 30 && kept > 30, "{moved} moved, {kept} kept");
     }
 }
