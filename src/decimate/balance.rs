@@ -25,11 +25,16 @@
 //! one face), vertices of non-manifold edges and non-manifold vertices never move. A
 //! vertex moves at most a tenth of its shortest incident edge; a move that would turn any incident face's normal by more than
 //! `max_normal_change_deg` (measured with the neighbours' moves applied) is undone,
-//! until none does, so no face flips. Connectivity is untouched: closed stays closed,
-//! manifold stays manifold. Deterministic (parallel queries, order kept).
+//! until none does, so no face flips. With a voxel `lattice` (the mask's grid), a move
+//! that carries a voxel centre to the other side of the surface is undone as well (the
+//! moves of every face whose box before and after holds such a centre, until none is
+//! left; `RowCrossings` of the mesh before and after decide it, on the f32 positions
+//! that are written). Connectivity is untouched: closed stays closed, manifold stays
+//! manifold. Deterministic (parallel queries, order kept).
 
 use crate::mesh::Mesh;
-use crate::metrics::TriangleIndex;
+use crate::metrics::voxel::{Lattice, RowCrossings};
+use crate::smooth::guard::FaceGrid;
 use glam::DVec3;
 use rayon::prelude::*;
 
@@ -40,6 +45,8 @@ pub struct BalanceStats {
     pub moved: usize,
     /// Moves undone because a face would have turned too far.
     pub undone: usize,
+    /// Moves undone because a voxel centre would have changed side (with a lattice).
+    pub undone_voxel: usize,
     /// Largest move, mm.
     pub max_shift_mm: f64,
 }
@@ -47,6 +54,26 @@ pub struct BalanceStats {
 fn face_normal(pos: &[DVec3], t: [u32; 3]) -> DVec3 {
     let (a, b, c) = (pos[t[0] as usize], pos[t[1] as usize], pos[t[2] as usize]);
     (b - a).cross(c - a)
+}
+
+/// The cell size of the face grid over `tris` and a reach that holds every point of
+/// their box: twice the mean edge, or coarser so the grid has about one cell per face
+/// (its memory then stays that of the faces, on a patch spanning the whole volume).
+fn grid_cell(tris: &[[DVec3; 3]]) -> (f64, f64) {
+    let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+    let mut edges = 0.0;
+    for t in tris {
+        for (k, v) in t.iter().enumerate() {
+            lo = lo.min(*v);
+            hi = hi.max(*v);
+            edges += (*v - t[(k + 1) % 3]).length();
+        }
+    }
+    let n = tris.len().max(1) as f64;
+    let ext = (hi - lo).max(DVec3::splat(1e-6));
+    let per_face = (ext.x * ext.y * ext.z / n).cbrt();
+    let cell = (2.0 * edges / (3.0 * n)).max(per_face).max(1e-6);
+    (cell, 2.0 * ext.length() + cell)
 }
 
 /// Moves the vertices of `out` (a decimation of `input`) to centre the signed distances
@@ -57,6 +84,7 @@ pub fn balance_to_input(
     out: &mut Mesh,
     fixed: &[bool],
     max_normal_change_deg: f64,
+    lattice: Option<&Lattice>,
 ) -> BalanceStats {
     let mut stats = BalanceStats::default();
     let nv = out.num_vertices();
@@ -95,10 +123,17 @@ pub fn balance_to_input(
             free[v] = false;
         }
     }
-    let index = TriangleIndex::new(input);
+    // Nearest input points from a uniform grid of the input's faces: the query points
+    // lie within the decimation error of the input, so a query reads a few cells. On the
+    // atlas-like phantom's shared surface balancing took 4.8 s this way and 7.5 s with
+    // `TriangleIndex` (k-d trees per size class), same output.
+    let tris: Vec<[DVec3; 3]> = (0..input.num_faces()).map(|f| input.tri(f)).collect();
+    let (cell, reach) = grid_cell(&tris);
+    let nf = tris.len();
+    let index = FaceGrid::new(tris, vec![0; nf], cell);
     let signed = |x: DVec3| -> Option<f64> {
-        let n = index.nearest(x)?;
-        let [a, b, c] = input.tri(n.triangle);
+        let n = index.nearest(x, reach, &|_| true, u128::MAX, None)?;
+        let [a, b, c] = input.tri(n.face as usize);
         let side = (x - n.point).dot((b - a).cross(c - a));
         Some(if side >= 0.0 { n.distance } else { -n.distance })
     };
@@ -159,9 +194,15 @@ pub fn balance_to_input(
     // at least one move, so this ends).
     let cos_max = max_normal_change_deg.to_radians().cos();
     let mut moved: Vec<bool> = shift.iter().map(|s| *s != DVec3::ZERO).collect();
+    // The written positions (f32), which the voxel check must see.
+    let moved_to = |v: usize| (pos[v] + shift[v]).as_vec3().as_dvec3();
+    let before = lattice.map(|l| {
+        let u: Vec<DVec3> = pos.iter().map(|&p| l.to_index(p)).collect();
+        RowCrossings::from_index_positions(&out.triangles, &u, l.dims())
+    });
     loop {
         let new_pos: Vec<DVec3> = (0..nv)
-            .map(|v| if moved[v] { pos[v] + shift[v] } else { pos[v] })
+            .map(|v| if moved[v] { moved_to(v) } else { pos[v] })
             .collect();
         let bad: Vec<bool> = out
             .triangles
@@ -179,13 +220,73 @@ pub fn balance_to_input(
                 any = true;
             }
         }
-        if !any {
-            break;
+        if any {
+            continue;
         }
+        // Voxel centres the moves carried to the other side: undo the moves of every
+        // face whose swept box (before and after) holds one, until none is left.
+        if let (Some(l), Some(before)) = (lattice, &before) {
+            let u: Vec<DVec3> = new_pos.iter().map(|&p| l.to_index(p)).collect();
+            let after = RowCrossings::from_index_positions(&out.triangles, &u, l.dims());
+            let wrong: std::collections::HashSet<[u32; 3]> =
+                before.differences(&after).into_iter().collect();
+            if !wrong.is_empty() {
+                for &t in &out.triangles {
+                    if !t.iter().any(|&v| moved[v as usize]) {
+                        continue;
+                    }
+                    let (mut lo, mut hi) =
+                        (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+                    for &v in &t {
+                        for q in [l.to_index(pos[v as usize]), u[v as usize]] {
+                            lo = lo.min(q);
+                            hi = hi.max(q);
+                        }
+                    }
+                    let (lo, hi) = (lo.ceil().max(DVec3::ZERO), hi.floor());
+                    let mut hit = false;
+                    let mut k = lo.z;
+                    'search: while k <= hi.z {
+                        let mut j = lo.y;
+                        while j <= hi.y {
+                            let mut i = lo.x;
+                            while i <= hi.x {
+                                if wrong.contains(&[i as u32, j as u32, k as u32]) {
+                                    hit = true;
+                                    break 'search;
+                                }
+                                i += 1.0;
+                            }
+                            j += 1.0;
+                        }
+                        k += 1.0;
+                    }
+                    if hit {
+                        for &v in &t {
+                            if moved[v as usize] {
+                                moved[v as usize] = false;
+                                stats.undone_voxel += 1;
+                                any = true;
+                            }
+                        }
+                    }
+                }
+                if !any {
+                    // No moved face covers a wrong centre (cannot happen: a centre changes
+                    // side only inside a moved face's swept box); undo everything.
+                    for m in moved.iter_mut().filter(|m| **m) {
+                        *m = false;
+                        stats.undone_voxel += 1;
+                    }
+                }
+                continue;
+            }
+        }
+        break;
     }
     for v in 0..nv {
         if moved[v] {
-            out.positions[v] = (pos[v] + shift[v]).as_vec3();
+            out.positions[v] = moved_to(v).as_vec3();
             stats.moved += 1;
             stats.max_shift_mm = stats.max_shift_mm.max(shift[v].length());
         }

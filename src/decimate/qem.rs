@@ -76,6 +76,7 @@
 //! surviving faces. Faces keep their order; vertices keep their relative order.
 
 use crate::mesh::Mesh;
+use crate::metrics::voxel::Lattice;
 use crate::union_find::UnionFind;
 use glam::{DVec3, Vec3};
 
@@ -132,6 +133,12 @@ pub struct QemOptions {
     /// the pipeline when the surface was smoothed. Protected, boundary and non-manifold
     /// vertices stay. Default false.
     pub balance: bool,
+    /// Keep every voxel centre of this lattice on its side: a collapse (and a balancing
+    /// move) that would put a centre on the other side of the surface is refused
+    /// ([`Lattice::edit_moves_a_centre`] on the faces around the edge before and after).
+    /// For surfaces that already agree with their mask (the voxel-consistent smoothing's
+    /// output), so the decimated surface agrees as well. Default `None`.
+    pub voxel_lattice: Option<Lattice>,
 }
 
 impl Default for QemOptions {
@@ -149,6 +156,7 @@ impl Default for QemOptions {
             max_passes: 3,
             region_faces: 32768,
             balance: false,
+            voxel_lattice: None,
         }
     }
 }
@@ -203,6 +211,9 @@ pub struct QemStats {
     pub rejected_quality: usize,
     /// Candidates refused because both ends are protected or locked.
     pub rejected_protected: usize,
+    /// Candidates refused because a voxel centre would change side
+    /// ([`QemOptions::voxel_lattice`]).
+    pub rejected_voxel: usize,
     /// Vertices locked because the input is non-manifold there (edge with > 2 faces,
     /// > 2 boundary edges, or more than one fan of faces).
     pub locked_vertices: usize,
@@ -577,11 +588,25 @@ struct State<'a> {
     merged_into: Vec<u32>,
 }
 
+/// Buffers of [`State::moves_a_centre`] (faces before / after, crossings), reused per
+/// thread.
+#[derive(Default)]
+struct VoxelScratch {
+    old: Vec<([u32; 3], [DVec3; 3])>,
+    new: Vec<([u32; 3], [DVec3; 3])>,
+    crossings: Vec<(u32, f32)>,
+}
+
+thread_local! {
+    static VOXEL_SCRATCH: std::cell::RefCell<VoxelScratch> = Default::default();
+}
+
 enum Refusal {
     Link,
     Flip,
     Quality,
     Protected,
+    Voxel,
 }
 
 fn quality(a: DVec3, b: DVec3, c: DVec3, cross_len: f64) -> f64 {
@@ -822,7 +847,48 @@ impl State<'_> {
                 }
             }
         }
+        if let Some(lattice) = &self.opts.voxel_lattice {
+            if self.moves_a_centre(lattice, u, v, p) {
+                return Err(Refusal::Voxel);
+            }
+        }
         Ok(())
+    }
+
+    /// True when collapsing v into u at p would put a voxel centre of `lattice` on the
+    /// other side: the faces around the edge before and after share their outline, so
+    /// [`Lattice::edit_moves_a_centre`] decides it.
+    fn moves_a_centre(&self, lattice: &Lattice, u: u32, v: u32, p: DVec3) -> bool {
+        VOXEL_SCRATCH.with_borrow_mut(|sc| self.moves_a_centre_with(lattice, u, v, p, sc))
+    }
+
+    fn moves_a_centre_with(
+        &self,
+        lattice: &Lattice,
+        u: u32,
+        v: u32,
+        p: DVec3,
+        sc: &mut VoxelScratch,
+    ) -> bool {
+        sc.old.clear();
+        sc.new.clear();
+        let pos = |w: u32| self.verts[w as usize].pos;
+        for (x, y) in [(u, v), (v, u)] {
+            for &f in self.fpool.get(self.verts[x as usize].faces) {
+                let t = self.tris[f as usize];
+                let on_edge = t.contains(&y);
+                if x == v && on_edge {
+                    continue; // listed with u
+                }
+                sc.old.push((t, t.map(pos)));
+                if !on_edge {
+                    let nt = t.map(|w| if w == x { u } else { w });
+                    let np = t.map(|w| if w == x { p } else { pos(w) });
+                    sc.new.push((nt, np));
+                }
+            }
+        }
+        lattice.edit_moves_a_centre(&sc.old, &sc.new, &mut sc.crossings)
     }
 
     /// Collapses v into u at p (edge `e` = (u, v), already out of the queue, the checks
@@ -956,8 +1022,13 @@ pub fn decimate_qem_mapped(mesh: &Mesh, opts: &QemOptions) -> (Mesh, QemStats, V
                 fixed[o as usize] = true;
             }
         }
-        stats.balance =
-            super::balance::balance_to_input(mesh, &mut out, &fixed, opts.max_normal_change_deg);
+        stats.balance = super::balance::balance_to_input(
+            mesh,
+            &mut out,
+            &fixed,
+            opts.max_normal_change_deg,
+            opts.voxel_lattice.as_ref(),
+        );
     }
     (out, stats, map)
 }
@@ -1305,6 +1376,13 @@ impl State<'_> {
                     (u, v)
                 };
                 let (p, cost) = self.placement(u, v);
+                // With a voxel lattice the check must see the position that is written
+                // (f32), or rounding could carry the surface over a centre it just missed.
+                let p = if self.opts.voxel_lattice.is_some() {
+                    p.as_vec3().as_dvec3()
+                } else {
+                    p
+                };
                 if Queue::key(cost, e) != Queue::key(queued, e) {
                     // Lazy update: the cost changed since the edge was queued without a
                     // requeue (seen on the shared multi-label route); queue it at its
@@ -1333,6 +1411,7 @@ impl State<'_> {
                     Err(Refusal::Flip) => stats.rejected_flip += 1,
                     Err(Refusal::Quality) => stats.rejected_quality += 1,
                     Err(Refusal::Protected) => stats.rejected_protected += 1,
+                    Err(Refusal::Voxel) => stats.rejected_voxel += 1,
                 }
             }
             self.filled = false;

@@ -63,6 +63,8 @@ pub(crate) struct Hit {
     pub distance: f64,
     pub point: DVec3,
     pub label: u16,
+    /// The triangle's index in the grid's list.
+    pub face: u32,
 }
 
 /// Triangles in a uniform grid of cubic cells (each triangle in the cell of its
@@ -326,6 +328,7 @@ impl FaceGrid {
                     distance: dd,
                     point: q,
                     label: l,
+                    face: f as u32,
                 });
             }
         }

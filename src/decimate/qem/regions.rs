@@ -267,6 +267,7 @@ fn add_counts(acc: &mut QemStats, s: &QemStats) {
     acc.rejected_flip += s.rejected_flip;
     acc.rejected_quality += s.rejected_quality;
     acc.rejected_protected += s.rejected_protected;
+    acc.rejected_voxel += s.rejected_voxel;
 }
 
 /// How a phase's partition is oriented.
