@@ -238,6 +238,10 @@ struct RunArgs {
     /// Decimation stops before its error would exceed this (mm).
     #[arg(long)]
     max_error: Option<f64>,
+    /// No decimation and no coarsening of the shared multi-label surface (drops the
+    /// preset's `decimate`, `target_faces`, `max_error_mm`, `shared_max_error_mm`).
+    #[arg(long, conflicts_with_all = ["decimate", "target_faces", "max_error"])]
+    no_decimate: bool,
     /// Remesh after smoothing/decimation: `tubes` gives vessel trees a quad-dominant
     /// tube/junction mesh (triangle fallback, with the reason in the report, for shapes
     /// that are not trees of tubes) [preset default: none].
@@ -682,6 +686,15 @@ fn apply_smoothing_flags(a: &RunArgs, opts: &mut RunOptions) {
 
 /// `--decimate`, `--target-faces`, `--max-error`, `--decimator`, `--qem-*`.
 fn apply_decimation_flags(a: &RunArgs, opts: &mut RunOptions) {
+    // A decimation asked for replaces the preset's coarsening of the shared surface.
+    if a.decimate.is_some() || a.target_faces.is_some() || a.max_error.is_some() || a.no_decimate {
+        opts.shared_max_error_mm = None;
+    }
+    if a.no_decimate {
+        opts.decimate = None;
+        opts.target_faces = None;
+        opts.max_error_mm = None;
+    }
     if a.decimate.is_some() {
         opts.decimate = a.decimate;
     }
@@ -1310,6 +1323,21 @@ mod tests {
                 "surgical-planning",
                 &["--smooth", "none"],
                 serde_json::json!({"smooth": "none"}),
+            ),
+            (
+                "surgical-planning",
+                &["--decimate", "0.5"],
+                serde_json::json!({"decimate": 0.5}),
+            ),
+            (
+                "surgical-planning",
+                &["--max-error", "0.1"],
+                serde_json::json!({"max_error": 0.1}),
+            ),
+            (
+                "surgical-planning",
+                &["--no-decimate"],
+                serde_json::json!({"shared_max_error_mm": null}),
             ),
             (
                 "surgical-planning",

@@ -30,83 +30,91 @@ use std::path::{Path, PathBuf};
 /// then every case (blobs-256 and blobs-512 too, in release) with issues 16/17: the default preset smooths under the
 /// voxel-consistency constraint with the cell-grid distance guard (every smoothed model
 /// changes), and every report gains the constraint's statistics and the real
-/// `bounded_vertices` of the shared route (the raw cases' models are unchanged).
+/// `bounded_vertices` of the shared route (the raw cases' models are unchanged); then
+/// every case with issue 16's coarsening: every report gains
+/// `shared_max_error_mm` and the voxel counters of the decimation (`rejected_voxel`,
+/// `balance.undone_voxel`) and the shared route's per-label decimation statistics in
+/// full; the models change where the default preset's shared surface is coarsened
+/// (three-labels, three-labels-vtm-interfaces) and where a decimation follows the
+/// voxel-consistent smoothing (its collapses now keep every voxel centre on its side:
+/// sphere-qem-regions, three-labels-shared-target-faces, two-spheres-preview-stl,
+/// two-spheres-separate-decimate, and blobs-256 / blobs-512, re-recorded in release).
 const EXPECTED: &[(&str, u64, u64)] = &[
-    ("islands", 0x288ae517a8f62712, 0xa2d22943607de2e4),
-    ("sphere", 0xc0158cda1162e18a, 0x126d0302712a0ebc),
-    ("sphere-aniso", 0x2dfd24df68127983, 0x8f5418b19103b4cb),
-    ("sphere-oblique", 0xc93a8357778166d6, 0x8075183a94227087),
-    ("sphere-r40", 0x64c22b3877652fd4, 0x407b1a5d98ad2501),
-    ("sphere-r40-aniso", 0x52dcadfe1b6bf630, 0xb7b9095cef367657),
-    ("sphere-r40-oblique", 0x44e6653baabffe55, 0x7f02c5646a290592),
-    ("three-labels", 0xbe76412c8d67abbb, 0xb58bc1b4a446ea80),
-    ("torus", 0x7f579835782e5873, 0x68355da86cdc69cb),
-    ("two-spheres", 0x58d58d63a9d88dfa, 0x8183187ebb9c9fe8),
-    ("vessel-cross", 0x92a0ef14318ff0bb, 0x8275585a27f3b9af),
-    ("vessel-tree", 0x714e37ea42475c6b, 0xaa9e81ccf8b60c35),
-    ("vessel-y", 0xf8e2bd443f8bf25a, 0xd1e2cf7131348e71),
+    ("islands", 0x288ae517a8f62712, 0xb42a812bd19c6a76),
+    ("sphere", 0xc0158cda1162e18a, 0x83e5e64ea09d2762),
+    ("sphere-aniso", 0x2dfd24df68127983, 0x46a2120b200d5ab5),
+    ("sphere-oblique", 0xc93a8357778166d6, 0x45153776c3302469),
+    ("sphere-r40", 0x64c22b3877652fd4, 0x955061e0623291f7),
+    ("sphere-r40-aniso", 0x52dcadfe1b6bf630, 0xc7e7d8e5311791bd),
+    ("sphere-r40-oblique", 0x44e6653baabffe55, 0x575deeea186ec6ac),
+    ("three-labels", 0x7e16a16de87e2fc6, 0x5242118404ff1532),
+    ("torus", 0x7f579835782e5873, 0x4e40b53493c1d195),
+    ("two-spheres", 0x58d58d63a9d88dfa, 0x78aff8a895ec1712),
+    ("vessel-cross", 0x92a0ef14318ff0bb, 0x05c54931bced9ff1),
+    ("vessel-tree", 0x714e37ea42475c6b, 0xd7d10126afd62623),
+    ("vessel-y", 0xf8e2bd443f8bf25a, 0x5e7d8a21126327ff),
     (
         "islands-keep-largest-26",
         0x7ab6c611cb52ca96,
-        0x6aa94d2599c80b9e,
+        0xecbfdd470706f935,
     ),
     (
         "sphere-aniso-hc-uncompressed",
         0x00c26ea9677073ba,
-        0x1675992ec5180b55,
+        0x532aaa12f2335800,
     ),
-    ("sphere-iso", 0x3bcbcd62f08c3ff8, 0xeabec81c21127565),
-    ("sphere-pmc", 0xd9fc22457cecae69, 0xea2e377be0bc2bc5),
-    ("sphere-qem-regions", 0x9df026a5b60963d7, 0xa2e9ea7938bb5627),
-    ("sphere-schroeder", 0x2bb2c4b75e20bcdb, 0xedf05aad93f76956),
+    ("sphere-iso", 0x3bcbcd62f08c3ff8, 0x0e83762c7e843d26),
+    ("sphere-pmc", 0xd9fc22457cecae69, 0xfab4a0b4c5aac6ac),
+    ("sphere-qem-regions", 0x03f28dbdd6a73b6b, 0x3f3c4bb9cf5079cf),
+    ("sphere-schroeder", 0x2bb2c4b75e20bcdb, 0x805c927e5f57ac31),
     (
         "three-labels-dual-cells-ras",
         0x107fdf75114734a3,
-        0x13c103f5fc3f17cb,
+        0x1fdf7a5152d8092d,
     ),
     (
         "three-labels-raw-vtk",
         0x407438b49c0b0c71,
-        0x594ca3de8b4bec6a,
+        0x0cf81ef3cdedbcd9,
     ),
     (
         "three-labels-shared-target-faces",
-        0x749ae085dc2a620e,
-        0xf42a4aab22897eb8,
+        0x73b8fa97cc50688e,
+        0xe9d711ea58074e21,
     ),
     (
         "three-labels-threshold",
         0x0f476c78c6dd2c8d,
-        0x6abfdf8a6f5f39d4,
+        0xf5341e5879a790d9,
     ),
     (
         "three-labels-vtm-interfaces",
-        0x00f619040045f308,
-        0xc835c3724ee6a03b,
+        0x3ca74f9456df5970,
+        0xc4a2c60e7d0cc8ad,
     ),
     (
         "torus-cuberille-laplace",
         0xc994649900cc1a30,
-        0x995857030edc0205,
+        0xfb97617be902bd62,
     ),
     (
         "two-spheres-preview-stl",
-        0xe1f05a0524647521,
-        0x0821573b3259a544,
+        0x6a4966c677673690,
+        0x2421e7e1c3562d91,
     ),
     (
         "two-spheres-separate-decimate",
-        0x7392a385887a5b57,
-        0xdc7cdca3e391a46a,
+        0x5495dbca562ca37e,
+        0xec5a50d0e4c54f2c,
     ),
-    ("vessel-tree-remesh", 0xbebffaa1b0534f27, 0x53b4bdcf5ee915a6),
+    ("vessel-tree-remesh", 0xbebffaa1b0534f27, 0x079a854b65a4a12b),
     (
         "vessel-y-remesh-vtm",
         0x1833d7abf1af12ae,
-        0xea3f95f9c2c69c65,
+        0x1171df564e0392ae,
     ),
-    ("blobs-256", 0x487d32699383a447, 0x654c54a359455b57),
-    ("blobs-512", 0xdeef147680da17d5, 0x2a20f49a49fffd8d),
+    ("blobs-256", 0x0cef6e8988b7195e, 0x7dbc0cd2e4f3ad27),
+    ("blobs-512", 0x69a9bbfeb19afa0d, 0x8416e26a1a16d8d2),
 ];
 
 /// A run: input (`phantom:NAME` or `phantom:FILE.toml`), preset, output extension and the

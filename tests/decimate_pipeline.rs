@@ -60,8 +60,9 @@ fn pipeline_decimation_equals_the_library_call() {
             "measure {h} vs brute force {brute}"
         );
     }
-    // After smoothing (the pipeline then turns the chord balancing on): the library call
-    // on the pipeline's smoothed surface with the balancing on gives the same mesh.
+    // After smoothing (the pipeline then turns the chord balancing on and, the smoothing
+    // being voxel-consistent, the voxel-lattice check): the library call on the
+    // pipeline's smoothed surface with both gives the same mesh.
     let smooth_only = RunOptions {
         smooth: SmoothChoice::Sinc,
         ..Default::default()
@@ -72,9 +73,15 @@ fn pipeline_decimation_equals_the_library_call() {
         ..smooth_only
     };
     let (_, ex) = pipeline_case("phantom:vessel-tree", &both);
+    assert!(both.voxel_consistency);
+    let grid = *pipeline::load_input("phantom:vessel-tree", None)
+        .unwrap()
+        .image
+        .grid();
     let lib = QemOptions {
         reduction: 0.9,
         balance: true,
+        voxel_lattice: Some(medsurf::metrics::voxel::Lattice::new(&grid)),
         ..Default::default()
     };
     let (want, st) = decimate_qem(&smoothed.surfaces[0].mesh, &lib);

@@ -94,10 +94,18 @@ fn three_boxes_smoothed_share_their_interfaces_and_keep_volumes() {
     let (report, meshes) = run("phantom:three-labels", &shared_opts(), dir.path());
     check_shared(&report, &meshes);
     for s in &report.surfaces {
-        // Volume correction restores each label's voxel volume, all labels at once.
-        let rel = (s.volume_mm3 - s.voxel_volume_mm3) / s.voxel_volume_mm3;
-        assert!(rel.abs() < 1e-4, "label {}: volume off by {rel}", s.label);
+        // Volume correction restores each label's voxel volume, all labels at once; the
+        // coarsening that follows (`shared_max_error_mm`) keeps it within issue 16's
+        // 0.5 % (measured: −0.06 % on label 1).
         let sm = s.smoothing.as_ref().expect("smoothing ran");
+        let smoothed = (sm.volume_after - s.voxel_volume_mm3) / s.voxel_volume_mm3;
+        assert!(
+            smoothed.abs() < 1e-4,
+            "label {}: smoothed volume off by {smoothed}",
+            s.label
+        );
+        let rel = (s.volume_mm3 - s.voxel_volume_mm3) / s.voxel_volume_mm3;
+        assert!(rel.abs() < 5e-3, "label {}: volume off by {rel}", s.label);
         assert!(sm.max_displacement_mm > 0.1, "nothing moved");
         // The boxes are 10–16 mm; their truth is sharp-edged, the mean error stays small.
         let t = s.truth.as_ref().unwrap();

@@ -219,6 +219,51 @@ fn small_atlas_every_label_keeps_its_voxels() {
     }
 }
 
+/// Issue 16's coarsening of the shared surface (the default preset's
+/// `shared_max_error_mm`), on the small atlas: far fewer faces than the same run without
+/// it, every label still closed, 2-manifold and voxel-exact (the collapses and the
+/// balancing are checked against the lattice), every label's surface within a fraction
+/// of a voxel (1 mm here: 0.25 mm) of its uncoarsened surface and its volume within
+/// issue 16's 0.5 % of the voxel volume.
+#[test]
+fn coarsened_shared_surface_keeps_every_voxel_centre() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/small-atlas.toml");
+    let source = format!("phantom:{}", path.display());
+    let preset = pipeline::load_preset(pipeline::DEFAULT_PRESET).unwrap();
+    assert_eq!(preset.shared_max_error_mm, Some(0.02));
+    let (input, coarse) = run(&source, |_| {});
+    let (_, fine) = run(&source, |o| o.shared_max_error_mm = None);
+    let map = label_of(&input);
+    let grid = map.volume.grid;
+    assert_eq!(coarse.len(), fine.len());
+    let faces = |s: &[(u16, Mesh)]| s.iter().map(|(_, m)| m.num_faces()).sum::<usize>();
+    let ratio = faces(&coarse) as f64 / faces(&fine) as f64;
+    // Measured: 0.418 at the preset's 0.02 mm (0.271 at 0.05 mm): the hybrid surface's
+    // 8 triangles per lattice square on flat interfaces mostly merged, below half.
+    assert!(ratio < 0.5, "coarsened / fine faces {ratio:.3}");
+    for ((label, mesh), (l2, f)) in coarse.iter().zip(&fine) {
+        assert_eq!(label, l2);
+        assert!(mesh.check().is_ok(), "label {label}: {:?}", mesh.check());
+        let inside = |[i, j, k]: [usize; 3]| map.volume.data[[i, j, k]] == *label;
+        assert_eq!(wrong_centres(mesh, &grid, &inside), 0, "label {label}");
+        let (a, b) = medsurf::metrics::hausdorff(mesh, f);
+        // Measured: at most 0.17 mm (label 1, the largest).
+        assert!(
+            a.max.max(b.max) < 0.25,
+            "label {label}: {:.3} / {:.3} mm",
+            a.max,
+            b.max
+        );
+        let voxels = map.volume.volume_where(|l| l == label);
+        let rel = medsurf::metrics::enclosed_volume(mesh) / voxels - 1.0;
+        assert!(
+            rel.abs() <= 0.005,
+            "label {label}: volume {:+.3} % of the voxels'",
+            100.0 * rel
+        );
+    }
+}
+
 /// Random label maps of one to three overlapping balls (later balls paint over earlier
 /// ones) on random anisotropic, rotated grids.
 fn random_map() -> impl proptest::strategy::Strategy<Value = medsurf::volume::LabelMap> {

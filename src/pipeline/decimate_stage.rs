@@ -12,14 +12,15 @@
 use super::extract::Extracted;
 use super::options::{Decimator, RunOptions};
 use super::Timings;
-use crate::decimate::balance::BalanceStats;
 use crate::decimate::{
     decimate_qem_mapped, decimate_schroeder, DecimationStats, QemOptions, SchroederOptions,
 };
 use crate::error::{Error, Result};
 use crate::mesh::Mesh;
 use crate::metrics;
+use crate::metrics::voxel::Lattice;
 use crate::shared_surface::SharedSurface;
+use crate::volume::Grid;
 use rayon::prelude::*;
 use std::time::Instant;
 
@@ -33,11 +34,16 @@ fn reduction(opts: &RunOptions) -> Option<f64> {
     }
 }
 
-/// QEM's options for this run, with `protected` vertices and a face target.
+/// QEM's options for this run, with `protected` vertices, a face target and the error
+/// bound. After voxel-consistent smoothing on `grid` every collapse keeps the voxel
+/// centres on their sides (`QemOptions::voxel_lattice`), so the decimated surface agrees
+/// with the mask as the smoothed one does.
 pub(super) fn qem_options(
     opts: &RunOptions,
+    grid: &Grid,
     protected: Vec<bool>,
     target_faces: Option<usize>,
+    max_error_mm: Option<f64>,
 ) -> QemOptions {
     let mut q = QemOptions {
         protected,
@@ -45,7 +51,8 @@ pub(super) fn qem_options(
         ..Default::default()
     };
     q.reduction = reduction(opts).unwrap_or(q.reduction);
-    q.max_error_mm = opts.max_error_mm.unwrap_or(q.max_error_mm);
+    q.max_error_mm = max_error_mm.unwrap_or(q.max_error_mm);
+    q.voxel_lattice = (opts.smoothing() && opts.voxel_consistency).then(|| Lattice::new(grid));
     q.region_faces = opts.qem_region_faces.unwrap_or(q.region_faces);
     q.balance = opts.qem_balance.unwrap_or(opts.smoothing());
     q
@@ -102,6 +109,7 @@ fn protected_vertices(ex: &Extracted, opts: &RunOptions) -> Vec<Vec<bool>> {
 /// Schroeder), for the measurement (`metrics::decimation_hausdorff`).
 pub(super) fn decimate_surfaces(
     ex: &mut Extracted,
+    grid: &Grid,
     opts: &RunOptions,
     timings: &mut Timings,
 ) -> Vec<Option<Vec<u32>>> {
@@ -115,7 +123,8 @@ pub(super) fn decimate_surfaces(
         .for_each(|((s, protected), merged)| {
             let (m, stats) = match opts.decimator {
                 Decimator::Qem => {
-                    let q = qem_options(opts, protected, opts.target_faces);
+                    let q =
+                        qem_options(opts, grid, protected, opts.target_faces, opts.max_error_mm);
                     let (m, st, map) = decimate_qem_mapped(&s.mesh, &q);
                     *merged = Some(map);
                     (m, DecimationStats::Qem(st))
@@ -149,12 +158,59 @@ impl SharedVertexMap {
     }
 }
 
+/// One label's decimation statistics on the shared route: the counts of the interface
+/// patches it holds summed, its largest error, and why it stopped (`MaxError` when any
+/// of its patches stopped at the bound, else `Exhausted` when any ran out of edges).
+fn label_stats(
+    label: u16,
+    per_patch: &[([u16; 2], crate::decimate::QemStats)],
+    [faces_before, faces_after]: [usize; 2],
+    [vertices_before, vertices_after]: [usize; 2],
+    q: &QemOptions,
+) -> crate::decimate::QemStats {
+    use crate::decimate::StopReason;
+    let mut out = crate::decimate::QemStats {
+        faces_before,
+        faces_after,
+        vertices_before,
+        vertices_after,
+        target_faces: q.target_faces.unwrap_or(0),
+        ..Default::default()
+    };
+    for (_, x) in per_patch.iter().filter(|(pair, _)| pair.contains(&label)) {
+        out.collapses += x.collapses;
+        out.max_error_mm = out.max_error_mm.max(x.max_error_mm);
+        out.rejected_link += x.rejected_link;
+        out.rejected_flip += x.rejected_flip;
+        out.rejected_quality += x.rejected_quality;
+        out.rejected_protected += x.rejected_protected;
+        out.rejected_voxel += x.rejected_voxel;
+        out.locked_vertices += x.locked_vertices;
+        out.passes = out.passes.max(x.passes);
+        out.regions += x.regions;
+        out.stop = match (out.stop, x.stop) {
+            (StopReason::MaxError, _) | (_, StopReason::MaxError) => StopReason::MaxError,
+            (StopReason::Exhausted, _) | (_, StopReason::Exhausted) => StopReason::Exhausted,
+            _ => StopReason::Target,
+        };
+        let b = &x.balance;
+        out.balance.moved += b.moved;
+        out.balance.undone += b.undone;
+        out.balance.undone_voxel += b.undone_voxel;
+        out.balance.max_shift_mm = out.balance.max_shift_mm.max(b.max_shift_mm);
+    }
+    out
+}
+
 /// Decimates the shared surface `sh` once per interface patch (QEM, junction lines
-/// fixed), recording each label's statistics. A per-label `target_faces` becomes one
-/// target for the whole surface. Returns where every label-mesh vertex went.
+/// fixed), recording each label's statistics: as the options' ratio / target / bound
+/// say, or, when they ask for none, the coarsening to `shared_max_error_mm`. A
+/// per-label `target_faces` becomes one target for the whole surface. Returns where
+/// every label-mesh vertex went.
 pub(super) fn decimate_shared(
     sh: &mut SharedSurface,
     ex: &mut Extracted,
+    grid: &Grid,
     opts: &RunOptions,
     timings: &mut Timings,
 ) -> SharedVertexMap {
@@ -177,7 +233,13 @@ pub(super) fn decimate_shared(
         (tf as f64 * ex.surfaces.len() as f64 * sh.num_faces() as f64 / label_faces.max(1) as f64)
             .round() as usize
     });
-    let q = qem_options(opts, protected, target_faces);
+    let q = qem_options(
+        opts,
+        grid,
+        protected,
+        target_faces,
+        opts.shared_error_bound(),
+    );
     let before: Vec<usize> = ex.surfaces.iter().map(|s| s.mesh.num_faces()).collect();
     // Complex vertex of every label-mesh vertex before decimation (the label meshes were
     // built by `label_mesh` from this complex; smoothing moved, not renumbered).
@@ -191,32 +253,22 @@ pub(super) fn decimate_shared(
     sh.positions = d.positions;
     sh.triangles = d.triangles;
     sh.face_labels = d.face_labels;
-    for (s, fb) in ex.surfaces.iter_mut().zip(before) {
+    for ((s, fb), back) in ex.surfaces.iter_mut().zip(before).zip(&backs) {
         let fa = sh
             .face_labels
             .iter()
             .filter(|l| l[0] == s.label || l[1] == s.label)
             .count();
-        s.decimation = Some(DecimationStats::Qem(crate::decimate::QemStats {
-            faces_before: fb,
-            faces_after: fa,
-            target_faces: q.target_faces.unwrap_or(0),
-            max_error_mm: st.max_error_mm,
-            collapses: st.per_patch.iter().map(|(_, x)| x.collapses).sum(),
-            // The balancing of the interface patches this label holds.
-            balance: st
-                .per_patch
-                .iter()
-                .filter(|(pair, _)| pair.contains(&s.label))
-                .fold(Default::default(), |acc: BalanceStats, (_, x)| {
-                    BalanceStats {
-                        moved: acc.moved + x.balance.moved,
-                        undone: acc.undone + x.balance.undone,
-                        max_shift_mm: acc.max_shift_mm.max(x.balance.max_shift_mm),
-                    }
-                }),
-            ..Default::default()
-        }));
+        let mut after: Vec<u32> = back.iter().map(|&c| vertex_map[c as usize]).collect();
+        after.sort_unstable();
+        after.dedup();
+        s.decimation = Some(DecimationStats::Qem(label_stats(
+            s.label,
+            &st.per_patch,
+            [fb, fa],
+            [back.len(), after.len()],
+            &q,
+        )));
     }
     timings.add("decimate", t);
     SharedVertexMap {

@@ -182,7 +182,8 @@ pub fn post_process(
     timings: &mut Timings,
 ) -> Result<()> {
     let (smoothing, decimating) = (opts.smoothing(), opts.decimating());
-    if !smoothing && !decimating {
+    let decimating_shared = ex.shared.is_some() && opts.decimating_shared();
+    if !smoothing && !decimating && !decimating_shared {
         return Ok(());
     }
     decimate_stage::check_shared_decimator(ex, opts)?;
@@ -196,7 +197,8 @@ pub fn post_process(
         if smoothing {
             smooth_stage::smooth_shared(&mut sh, ex, grid, opts, timings);
         }
-        let moved = decimating.then(|| decimate_stage::decimate_shared(&mut sh, ex, opts, timings));
+        let moved = decimating_shared
+            .then(|| decimate_stage::decimate_shared(&mut sh, ex, grid, opts, timings));
         for (i, s) in ex.surfaces.iter_mut().enumerate() {
             let (mesh, after) = sh.label_mesh(s.label);
             s.mesh = mesh;
@@ -210,7 +212,7 @@ pub fn post_process(
             smooth_stage::smooth_surfaces(ex, grid, opts, timings);
         }
         if decimating {
-            maps = decimate_stage::decimate_surfaces(ex, opts, timings);
+            maps = decimate_stage::decimate_surfaces(ex, grid, opts, timings);
         }
     }
     hausdorff_to_originals(ex, &originals, &maps, timings);

@@ -207,6 +207,13 @@ pub struct RunOptions {
     pub target_faces: Option<usize>,
     /// Decimation: stop before the error would exceed this, mm (> 0).
     pub max_error_mm: Option<f64>,
+    /// Coarsening of the smoothed shared multi-label surface when no decimation is asked
+    /// for: QEM once per interface patch (junction lines fixed) until the collapse error
+    /// `sqrt(Q/W)` would exceed this, mm (> 0), every voxel centre kept on its side when
+    /// the voxel-consistency constraint is on. Removes the hybrid surface's excess faces
+    /// on flat interfaces. `None` off; a `decimate` / `target_faces` / `max_error_mm`
+    /// replaces it (the shared route then decimates as they say).
+    pub shared_max_error_mm: Option<f64>,
     /// Decimation method.
     pub decimator: Decimator,
     /// QEM: region size of the region-parallel driver (`QemOptions::region_faces`;
@@ -267,6 +274,7 @@ impl Default for RunOptions {
             decimate: None,
             target_faces: None,
             max_error_mm: None,
+            shared_max_error_mm: None,
             decimator: Decimator::default(),
             qem_region_faces: None,
             qem_balance: None,
@@ -404,6 +412,17 @@ impl RunOptions {
         if let Some(e) = self.max_error_mm.filter(|e| !(e.is_finite() && *e > 0.0)) {
             return Err(bad("--max-error", "max_error_mm", e, "a distance > 0 mm"));
         }
+        if let Some(e) = self
+            .shared_max_error_mm
+            .filter(|e| !(e.is_finite() && *e > 0.0))
+        {
+            return Err(bad(
+                "--max-error",
+                "shared_max_error_mm",
+                e,
+                "a distance > 0 mm",
+            ));
+        }
         if !(self.pmc_epsilon.is_finite() && self.pmc_epsilon > 0.0) {
             return Err(bad(
                 "--pmc-epsilon",
@@ -485,6 +504,9 @@ impl RunOptions {
         if set("pass_band") {
             implied.push(("shared_pass_band", None));
         }
+        if set("decimate") || set("target_faces") || set("max_error_mm") {
+            implied.push(("shared_max_error_mm", None));
+        }
         for (k, value) in implied {
             if !set(k) {
                 obj.insert(
@@ -523,9 +545,26 @@ impl RunOptions {
         self.smooth != SmoothChoice::None || self.volume_correction
     }
 
-    /// True when a decimation stage runs (a ratio, a face target or an error bound).
+    /// True when a decimation stage runs on surfaces extracted one label at a time (a
+    /// ratio, a face target or an error bound).
     pub fn decimating(&self) -> bool {
         self.decimate.is_some() || self.target_faces.is_some() || self.max_error_mm.is_some()
+    }
+
+    /// True when a decimation stage runs on the shared multi-label surface: as
+    /// [`RunOptions::decimating`], or its coarsening after smoothing
+    /// (`shared_max_error_mm`).
+    pub fn decimating_shared(&self) -> bool {
+        self.decimating() || (self.smoothing() && self.shared_max_error_mm.is_some())
+    }
+
+    /// The decimation error bound on the shared surface: `max_error_mm`, else (no ratio
+    /// or target either) the coarsening's `shared_max_error_mm`.
+    pub fn shared_error_bound(&self) -> Option<f64> {
+        match self.decimate.is_some() || self.target_faces.is_some() {
+            true => self.max_error_mm,
+            false => self.max_error_mm.or(self.shared_max_error_mm),
+        }
     }
 }
 
@@ -591,6 +630,7 @@ mod tests {
             (|o| o.decimate = Some(0.0), "`decimate`"),
             (|o| o.target_faces = Some(3), "--target-faces"),
             (|o| o.max_error_mm = Some(0.0), "--max-error"),
+            (|o| o.shared_max_error_mm = Some(0.0), "shared_max_error_mm"),
             (|o| o.pmc_epsilon = 0.0, "pmc_epsilon"),
             (|o| o.pmc_sigma_mm = Some(-1.0), "pmc_sigma_mm"),
             (|o| o.remesh_edge_mm = Some(f64::INFINITY), "--remesh-edge"),
