@@ -225,6 +225,20 @@ pub struct QemStats {
     pub balance: super::balance::BalanceStats,
 }
 
+impl QemStats {
+    /// Adds the collapse and refusal counts of `s` (and takes the larger error): the
+    /// statistics of several runs (regions, interface patches) as one.
+    pub fn add_counts(&mut self, s: &QemStats) {
+        self.collapses += s.collapses;
+        self.max_error_mm = self.max_error_mm.max(s.max_error_mm);
+        self.rejected_link += s.rejected_link;
+        self.rejected_flip += s.rejected_flip;
+        self.rejected_quality += s.rejected_quality;
+        self.rejected_protected += s.rejected_protected;
+        self.rejected_voxel += s.rejected_voxel;
+    }
+}
+
 /// Symmetric 4×4 quadric (upper triangle) plus the summed face area `w`.
 #[derive(Debug, Clone, Copy, Default)]
 struct Quadric {

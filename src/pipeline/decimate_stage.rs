@@ -178,13 +178,7 @@ fn label_stats(
         ..Default::default()
     };
     for (_, x) in per_patch.iter().filter(|(pair, _)| pair.contains(&label)) {
-        out.collapses += x.collapses;
-        out.max_error_mm = out.max_error_mm.max(x.max_error_mm);
-        out.rejected_link += x.rejected_link;
-        out.rejected_flip += x.rejected_flip;
-        out.rejected_quality += x.rejected_quality;
-        out.rejected_protected += x.rejected_protected;
-        out.rejected_voxel += x.rejected_voxel;
+        out.add_counts(x);
         out.locked_vertices += x.locked_vertices;
         out.passes = out.passes.max(x.passes);
         out.regions += x.regions;

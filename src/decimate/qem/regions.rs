@@ -255,19 +255,8 @@ pub(super) fn decimate_in_regions(
     stats.faces_after = out.num_faces();
     stats.vertices_after = out.num_vertices();
     stats.regions = acc.regions;
-    add_counts(&mut stats, &acc);
+    stats.add_counts(&acc);
     (out, stats, ends)
-}
-
-/// Adds the collapse and refusal counts of `s` to `acc` (and its largest error).
-fn add_counts(acc: &mut QemStats, s: &QemStats) {
-    acc.collapses += s.collapses;
-    acc.max_error_mm = acc.max_error_mm.max(s.max_error_mm);
-    acc.rejected_link += s.rejected_link;
-    acc.rejected_flip += s.rejected_flip;
-    acc.rejected_quality += s.rejected_quality;
-    acc.rejected_protected += s.rejected_protected;
-    acc.rejected_voxel += s.rejected_voxel;
 }
 
 /// How a phase's partition is oriented.
@@ -429,7 +418,7 @@ fn region_phase(
     let map = follow_merges(&merged_into, &vmap);
     acc.regions += parts.len();
     for o in &outs {
-        add_counts(acc, &o.stats);
+        acc.add_counts(&o.stats);
     }
     PhaseOut {
         mesh: stitched,
