@@ -300,11 +300,19 @@ def test_gil_released_and_ctrl_c_interrupts(tmp_path):
     # Ctrl-C half a second in: KeyboardInterrupt long before the run would end, and the
     # output is absent or whole, never partial.
     out = tmp_path / "b.vtp"
+    # Python's own Ctrl-C handler, as an interactive session has it: a process started in
+    # the background (CI runners, `nohup … &`) inherits SIGINT ignored, and Python then
+    # leaves it ignored, so the signal below would never reach the interpreter.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = threading.Timer(0.5, lambda: os.kill(os.getpid(), signal.SIGINT))
     timer.start()
     s0 = time.monotonic()
-    with pytest.raises(KeyboardInterrupt):
-        medsurf.run("phantom:vessel-tree", out)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            medsurf.run("phantom:vessel-tree", out)
+    finally:
+        timer.cancel()
+        signal.signal(signal.SIGINT, previous)
     waited = time.monotonic() - s0
     assert waited < 0.5 + 0.5 * (t1 - t0), (waited, t1 - t0)
     time.sleep(t1 - t0)
