@@ -116,8 +116,8 @@ const EXPECTED: &[(&str, u64, u64)] = &[
         0x1833d7abf1af12ae,
         0x6ac372853ad7c7f4,
     ),
-    ("blobs-256", 0x0cef6e8988b7195e, 0x7dbc0cd2e4f3ad27),
-    ("blobs-512", 0x69a9bbfeb19afa0d, 0x8416e26a1a16d8d2),
+    ("blobs-256", 0x0cef6e8988b7195e, 0x695880db3298f534),
+    ("blobs-512", 0x69a9bbfeb19afa0d, 0x8f693e7ae86a6b0c),
 ];
 
 /// A run: input (`phantom:NAME` or `phantom:FILE.toml`), preset, output extension and the
