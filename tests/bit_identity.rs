@@ -519,7 +519,7 @@ cases! {
 /// default preset: 111 s in release on the 2-core machine (recorded with issues 16/17),
 /// so not in the default run (`cargo test --release --test bit_identity -- --ignored`).
 #[test]
-#[ignore = "slow: 111 s in release (blobs-256 through the default preset); run with --release --ignored"]
+#[ignore = "slow: 130-156 s in release (blobs-256 through the default preset); run with --release --ignored"]
 fn default_blobs_256() {
     check("blobs-256");
 }
@@ -528,7 +528,7 @@ fn default_blobs_256() {
 /// machine (recorded with issues 16/17; 3 258 s in the test profile before them), so not
 /// in the default run.
 #[test]
-#[ignore = "slow: 151 s in release (blobs-512 through the default preset); run with --release --ignored"]
+#[ignore = "slow: 184-385 s in release (blobs-512 through the default preset; the longer on a loaded box); run with --release --ignored"]
 fn default_blobs_512() {
     check("blobs-512");
 }

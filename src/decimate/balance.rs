@@ -125,8 +125,9 @@ pub fn balance_to_input(
     }
     // Nearest input points from a uniform grid of the input's faces: the query points
     // lie within the decimation error of the input, so a query reads a few cells. On the
-    // atlas-like phantom's shared surface balancing took 4.8 s this way and 7.5 s with
-    // `TriangleIndex` (k-d trees per size class), same output.
+    // atlas-like phantom (default preset, loaded box, two runs each) the decimate stage
+    // took 16.5-16.8 s this way and 19.0-19.6 s with `TriangleIndex` (k-d trees per size
+    // class), same output; 11.7-12.1 s without balancing.
     let tris: Vec<[DVec3; 3]> = (0..input.num_faces()).map(|f| input.tri(f)).collect();
     let (cell, reach) = grid_cell(&tris);
     let nf = tris.len();
