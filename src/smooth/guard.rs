@@ -80,10 +80,14 @@ pub(crate) struct FaceGrid {
     /// CSR over the cells: `start[c]..start[c + 1]` indexes `order`.
     start: Vec<u32>,
     order: Vec<u32>,
-    /// Per cell, the [`label_bit`]s of its faces' labels (a query skips the cells holding
-    /// no label it accepts without reading their faces: most cells hold only the
-    /// vertex's own label).
-    cell_mask: Vec<u128>,
+    /// Per cell, the [`label_bit`]s of its faces' labels, as a tag: [`EMPTY_CELL`], the
+    /// one label of all its faces (below 2¹⁶), or `MIXED_CELL + j` for the mask
+    /// `mixed[j]` (a query skips the cells holding no label it accepts without reading
+    /// their faces: most cells hold only the vertex's own label). Four bytes a cell
+    /// rather than a 16-byte mask: the grid has up to 2²⁴ cells, few of them mixed.
+    cell_label: Vec<u32>,
+    /// The label masks of the mixed cells.
+    mixed: Vec<u128>,
     /// Per label bit, how many distinct labels of the grid map to it.
     bit_labels: [u32; 128],
     /// Largest triangle radius (centroid to corner).
@@ -111,15 +115,33 @@ impl FaceGrid {
             order,
         } = Cells::bucket(&centre, cell);
         let n = dims[0] * dims[1] * dims[2];
-        let cell_mask: Vec<u128> = (0..n)
+        let faces_of = |c: usize| &order[start[c] as usize..start[c + 1] as usize];
+        let mut cell_label: Vec<u32> = (0..n)
             .into_par_iter()
             .with_min_len(4096)
-            .map(|c| {
-                order[start[c] as usize..start[c + 1] as usize]
-                    .iter()
-                    .fold(0u128, |m, &f| m | label_bit(label[f as usize]))
+            .map(|c| match faces_of(c).first() {
+                None => EMPTY_CELL,
+                Some(&f0) => {
+                    let l = label[f0 as usize];
+                    if faces_of(c).iter().all(|&f| label[f as usize] == l) {
+                        l as u32
+                    } else {
+                        MIXED_CELL
+                    }
+                }
             })
             .collect();
+        let mut mixed = Vec::new();
+        for (c, t) in cell_label.iter_mut().enumerate() {
+            if *t == MIXED_CELL {
+                *t = MIXED_CELL + mixed.len() as u32;
+                mixed.push(
+                    faces_of(c)
+                        .iter()
+                        .fold(0u128, |m, &f| m | label_bit(label[f as usize])),
+                );
+            }
+        }
         let mut distinct: Vec<u16> = label.clone();
         distinct.par_sort_unstable();
         distinct.dedup();
@@ -130,7 +152,8 @@ impl FaceGrid {
         }
         FaceGrid {
             distinct_bits: max_label < 128,
-            cell_mask,
+            cell_label,
+            mixed,
             bit_labels,
             tris,
             centre,
@@ -167,13 +190,37 @@ impl FaceGrid {
         ((reach + self.rmax) / self.cell).ceil() as i64 + 1
     }
 
-    /// Per cell, the label bits of the faces a query from that cell within `reach` may
-    /// read: a query whose accepted bits miss it has no hit, and answers without a search.
-    /// Separable dilation of the cell masks by [`FaceGrid::cells_within`] cells.
+    /// Per block of [`PRESENCE_BLOCK`]³ cells, the label bits of the faces a query from a
+    /// cell of the block within `reach` may read: a query whose accepted bits miss it has
+    /// no hit, and answers without a search. The block masks (the bits of the faces whose
+    /// centre lies in the block) dilated separably by `⌈k / PRESENCE_BLOCK⌉` blocks, `k` =
+    /// [`FaceGrid::cells_within`]: the cells within `k` of any cell of a block lie in
+    /// the blocks within that radius, so the test is conservative, never wrong. Blocks,
+    /// not cells, so the masks (16 bytes each) take 1/8 of a per-cell array.
     pub fn presence(&self, reach: f64) -> Presence {
-        let k = self.cells_within(reach).max(0) as usize;
+        let s = PRESENCE_BLOCK;
+        let k = (self.cells_within(reach).max(0) as usize).div_ceil(s);
         let [nx, ny, nz] = self.dims;
-        let mut a = self.cell_mask.clone();
+        let bd = [nx.div_ceil(s), ny.div_ceil(s), nz.div_ceil(s)];
+        let (bx, by, bz) = (bd[0], bd[1], bd[2]);
+        // Block masks, one z-layer of blocks per task.
+        let mut a = vec![0u128; bx * by * bz];
+        a.par_chunks_mut(bx * by)
+            .enumerate()
+            .for_each(|(zb, layer)| {
+                for z in zb * s..((zb + 1) * s).min(nz) {
+                    for y in 0..ny {
+                        for x in 0..nx {
+                            let c = x + nx * (y + ny * z);
+                            let (fs, fe) = (self.start[c] as usize, self.start[c + 1] as usize);
+                            let m = &mut layer[x / s + bx * (y / s)];
+                            for &f in &self.order[fs..fe] {
+                                *m |= label_bit(self.label[f as usize]);
+                            }
+                        }
+                    }
+                }
+            });
         let mut b = vec![0u128; a.len()];
         // Along x (rows contiguous), then y, then z: b[c] = OR of a over the window.
         let dilate = |src: &[u128], dst: &mut [u128], stride: usize, len: usize| {
@@ -192,21 +239,27 @@ impl FaceGrid {
                     *out = m;
                 });
         };
-        dilate(&a, &mut b, 1, nx);
-        dilate(&b, &mut a, nx, ny);
-        dilate(&a, &mut b, nx * ny, nz);
-        Presence { reach, mask: b }
+        dilate(&a, &mut b, 1, bx);
+        dilate(&b, &mut a, bx, by);
+        dilate(&a, &mut b, bx * by, bz);
+        Presence {
+            reach,
+            dims: bd,
+            mask: b,
+        }
     }
 
-    /// The cell of `p`, when `p` lies inside the grid's box.
-    fn cell_of(&self, p: DVec3) -> Option<usize> {
+    /// The block of `p` in a [`Presence`] of this grid, when `p` lies inside the grid's
+    /// box.
+    fn block_of(&self, p: DVec3, bd: [usize; 3]) -> Option<usize> {
         let k = ((p - self.lo) / self.cell).floor();
         let d = self.dims;
         if k.x < 0.0 || k.y < 0.0 || k.z < 0.0 {
             return None;
         }
         let (x, y, z) = (k.x as usize, k.y as usize, k.z as usize);
-        (x < d[0] && y < d[1] && z < d[2]).then(|| x + d[0] * (y + d[1] * z))
+        let s = PRESENCE_BLOCK;
+        (x < d[0] && y < d[1] && z < d[2]).then(|| x / s + bd[0] * (y / s + bd[1] * (z / s)))
     }
 
     /// The nearest point within `reach` of `p` on a triangle whose label `accept`s;
@@ -225,8 +278,9 @@ impl FaceGrid {
         if self.tris.is_empty() || reach.is_nan() || reach <= 0.0 || mask == 0 {
             return None;
         }
-        if let (Some(pr), Some(c)) = (presence, self.cell_of(p)) {
-            if pr.reach >= reach && pr.mask[c] & mask == 0 {
+        if let Some(pr) = presence {
+            let blk = self.block_of(p, pr.dims);
+            if pr.reach >= reach && blk.is_some_and(|b| pr.mask[b] & mask == 0) {
                 return None;
             }
         }
@@ -260,7 +314,12 @@ impl FaceGrid {
                             return;
                         }
                         let c = (x + d[0] * (y + d[1] * z)) as usize;
-                        if self.cell_mask[c] & mask == 0 {
+                        let bits = match self.cell_label[c] {
+                            EMPTY_CELL => 0,
+                            t if t >= MIXED_CELL => self.mixed[(t - MIXED_CELL) as usize],
+                            l => label_bit(l as u16),
+                        };
+                        if bits & mask == 0 {
                             return;
                         }
                         // The cell's box, grown by the largest triangle radius, against
@@ -406,8 +465,19 @@ pub(crate) fn label_bit(l: u16) -> u128 {
 /// A [`FaceGrid`]'s label bits dilated by a reach ([`FaceGrid::presence`]).
 pub(crate) struct Presence {
     reach: f64,
+    /// Blocks along x, y, z.
+    dims: [usize; 3],
     mask: Vec<u128>,
 }
+
+/// Edge of a [`Presence`] block, in grid cells.
+const PRESENCE_BLOCK: usize = 2;
+
+/// [`FaceGrid`] cell tag: no face.
+const EMPTY_CELL: u32 = u32::MAX;
+/// [`FaceGrid`] cell tags from here (below [`EMPTY_CELL`]): faces of more than one label,
+/// the mask in `mixed[tag - MIXED_CELL]` (at most 2²⁴ cells: they fit).
+const MIXED_CELL: u32 = 1 << 16;
 
 /// Which surfaces each vertex is guarded against (module docs).
 pub(crate) enum GuardRule {
