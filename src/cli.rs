@@ -282,6 +282,10 @@ struct RunArgs {
     /// Write the case report (JSON) here.
     #[arg(long)]
     report: Option<PathBuf>,
+    /// No progress bar and no per-surface summary on stderr (warnings and errors are
+    /// still printed).
+    #[arg(long, short)]
+    quiet: bool,
     /// Write uncompressed .vtp arrays.
     #[arg(long)]
     no_compress: bool,
@@ -496,20 +500,27 @@ fn parse_labels(s: &str) -> Result<LabelSelection> {
 }
 
 /// `run`: the preset, then the flags over it, checked by [`RunOptions::validate`] inside
-/// [`pipeline::run_with`]; one line per surface on stderr.
+/// [`pipeline::run_with`]; on a terminal a progress bar per stage (unless `--quiet`),
+/// then one line per surface on stderr.
 fn cmd_run(a: RunArgs) -> Result<()> {
     let opts = run_options(&a)?;
-    let pb = progress::spinner(&format!("{} → {}", a.input, a.output.display()));
+    let bar = std::sync::Arc::new(progress::RunBar::new(
+        &format!("{} → {}", a.input, a.output.display()),
+        a.quiet,
+    ));
     let report = pipeline::run_with(
         &a.input,
         Some(&a.output),
         a.report.as_deref(),
         &opts,
-        Timings::default(),
+        Timings::with_progress(bar.clone()),
     );
-    pb.finish_and_clear();
+    bar.finish();
     let report = report?;
     print_warnings(&report);
+    if a.quiet {
+        return Ok(());
+    }
     for s in &report.surfaces {
         eprintln!("{}", surface_line(s));
     }

@@ -705,3 +705,53 @@ fn compare_voxels_classifies_the_mask_centres() {
         stderr(&o)
     );
 }
+
+/// `medsurf ARGS` on a pseudo-terminal (util-linux `script`), its output with the
+/// terminal's carriage returns and escape sequences; `None` when `script` is missing.
+fn on_terminal(args: &[&str]) -> Option<String> {
+    let cmd = std::iter::once(env!("CARGO_BIN_EXE_medsurf"))
+        .chain(args.iter().copied())
+        .map(|a| format!("'{a}'"))
+        .collect::<Vec<_>>()
+        .join(" ");
+    let o = Command::new("script")
+        .args(["-qfec", &cmd, "/dev/null"])
+        .stdin(std::process::Stdio::null())
+        .output()
+        .ok()?;
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
+    Some(String::from_utf8_lossy(&o.stdout).into_owned())
+}
+
+#[test]
+fn run_on_a_terminal_shows_the_stages_and_quiet_silences_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("three.vtm");
+    let args = ["run", "phantom:three-labels", "-o", out.to_str().unwrap()];
+    let Some(shown) = on_terminal(&args) else {
+        eprintln!("skipped: no `script` to make a pseudo-terminal");
+        return;
+    };
+    // The stage line (drawn at least when each stage starts) and the summary.
+    for s in [
+        "smooth",
+        "decimate",
+        "patches",
+        "measure",
+        "surfaces",
+        "label   1",
+        "wrote",
+    ] {
+        assert!(shown.contains(s), "no {s:?} on the terminal:\n{shown}");
+    }
+    let quiet = on_terminal(&[&args[..], &["--quiet"]].concat()).unwrap();
+    assert!(out.exists());
+    for s in ["smooth", "patches", "label   1", "wrote"] {
+        assert!(!quiet.contains(s), "{s:?} printed with --quiet:\n{quiet}");
+    }
+    // Not a terminal: no progress line either (only the summary).
+    let o = medsurf(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("patches"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("wrote"), "{}", stderr(&o));
+}

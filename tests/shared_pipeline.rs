@@ -203,3 +203,129 @@ fn distance_to_labels_that_do_not_touch_is_kept() {
     }
     assert!(gap >= 1.4, "gap {gap}");
 }
+
+/// What a run told its [`pipeline::Progress`], in order.
+#[derive(Default)]
+struct Recorder(std::sync::Mutex<Vec<String>>);
+
+impl pipeline::Progress for Recorder {
+    fn stage_finished(&self, stage: &str) {
+        self.0.lock().unwrap().push(format!("finished {stage}"));
+    }
+    fn stage_started(&self, stage: &str, steps: usize, unit: &str) {
+        self.0
+            .lock()
+            .unwrap()
+            .push(format!("started {stage} {steps} {unit}"));
+    }
+    fn stage_step(&self, stage: &str, _done: usize) {
+        self.0.lock().unwrap().push(format!("step {stage}"));
+    }
+    fn stage_phase(&self, stage: &str, phase: &str) {
+        self.0
+            .lock()
+            .unwrap()
+            .push(format!("phase {stage} {phase}"));
+    }
+}
+
+/// Runs `opts` on the three-labels phantom with a [`Recorder`]; its events.
+fn progress_events(opts: &RunOptions) -> Vec<String> {
+    let rec = std::sync::Arc::new(Recorder::default());
+    pipeline::run_with(
+        "phantom:three-labels",
+        None,
+        None,
+        opts,
+        pipeline::Timings::with_progress(rec.clone()),
+    )
+    .expect("run");
+    let v = rec.0.lock().unwrap().clone();
+    v
+}
+
+/// Every stage that announced `N` steps reports exactly `N` before it finishes; each
+/// timed stage finishes once per time it was timed, in the report's order.
+fn check_steps(events: &[String]) {
+    let mut open: Option<(String, usize, usize)> = None;
+    for e in events {
+        let w: Vec<&str> = e.split(' ').collect();
+        match w[0] {
+            "started" => {
+                if let Some((s, n, k)) = open.take() {
+                    assert!(
+                        n == 0 || k == n,
+                        "{s}: {k} of {n} steps before the next stage"
+                    );
+                }
+                open = Some((w[1].to_string(), w[2].parse().unwrap(), 0));
+            }
+            "step" => {
+                let (s, n, k) = open.as_mut().expect("a step inside a started stage");
+                assert_eq!(w[1], s, "step of another stage");
+                *k += 1;
+                assert!(*k <= *n, "{s}: more steps than announced");
+            }
+            "phase" => {
+                let (s, _, _) = open.as_ref().expect("a phase inside a started stage");
+                assert_eq!(w[1], s, "phase of another stage");
+            }
+            _ => {}
+        }
+    }
+    if let Some((s, n, k)) = open {
+        assert!(n == 0 || k == n, "{s}: {k} of {n} steps at the end");
+    }
+}
+
+#[test]
+fn progress_reports_stages_steps_and_phases() {
+    // Shared route, default preset: smoothing reports its phases in order, decimation
+    // its patches, the measurement one step per surface.
+    let opts = pipeline::load_preset(pipeline::DEFAULT_PRESET).unwrap();
+    let ev = progress_events(&opts);
+    check_steps(&ev);
+    let phases: Vec<&str> = ev
+        .iter()
+        .filter_map(|e| e.strip_prefix("phase smooth "))
+        .collect();
+    assert_eq!(
+        phases,
+        [
+            "setup",
+            "guard",
+            "smooth",
+            "volume",
+            "voxel repair",
+            "verify"
+        ],
+        "{ev:?}"
+    );
+    assert!(
+        ev.iter().any(|e| e.starts_with("started decimate ")
+            && e.ends_with(" patches")
+            && !e.starts_with("started decimate 0 ")),
+        "{ev:?}"
+    );
+    assert!(
+        ev.contains(&"started measure 3 surfaces".to_string()),
+        "{ev:?}"
+    );
+    for stage in ["load", "extract", "smooth", "decimate", "measure"] {
+        assert!(ev.contains(&format!("finished {stage}")), "{stage}: {ev:?}");
+    }
+    // Separate route: smoothing and decimation count labels.
+    let mut sep = opts.clone();
+    sep.multilabel = MultiLabel::Separate;
+    sep.decimate = Some(0.5);
+    let ev = progress_events(&sep);
+    check_steps(&ev);
+    assert!(
+        ev.contains(&"started smooth 3 labels".to_string()),
+        "{ev:?}"
+    );
+    assert!(
+        ev.contains(&"started decimate 3 labels".to_string()),
+        "{ev:?}"
+    );
+}

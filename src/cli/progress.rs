@@ -1,9 +1,11 @@
 //! The CLI's progress display: for `batch`, on a terminal, one overall bar (done / failed
 //! / skipped, ETA) and one line per running case with its last finished stage; otherwise
-//! plain log lines on stderr, one per case start and end. For `run`, a spinner. And the
+//! plain log lines on stderr, one per case start and end. For `run`, one line for the
+//! running stage (a bar with its steps and ETA, or a spinner with its phase). And the
 //! signal handler that asks a batch to stop.
 
 use crate::batch::{self, summary::Status, BatchProgress};
+use crate::pipeline;
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::IsTerminal;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -141,12 +143,83 @@ impl BatchProgress for BatchBars {
     }
 }
 
-/// A spinner with `msg` on stderr while `run` works.
-pub fn spinner(msg: &str) -> ProgressBar {
-    let pb = ProgressBar::new_spinner();
-    pb.set_message(msg.to_string());
-    pb.enable_steady_tick(std::time::Duration::from_millis(120));
-    pb
+/// `run`'s [`pipeline::Progress`] on stderr: on a terminal (and not quiet) one line for
+/// the running stage, a bar with `k/N` steps and the ETA when the stage counts its work
+/// (labels, patches, surfaces), a spinner with its phase otherwise; nothing elsewhere.
+pub struct RunBar {
+    bar: Option<ProgressBar>,
+}
+
+impl RunBar {
+    /// The line, hidden when stderr is not a terminal or `quiet`; `what` names the job.
+    pub fn new(what: &str, quiet: bool) -> RunBar {
+        let tty = std::io::stderr().is_terminal() && !quiet;
+        let bar = tty.then(|| {
+            let b = ProgressBar::with_draw_target(None, ProgressDrawTarget::stderr());
+            b.set_style(spinner_style());
+            b.set_prefix("load");
+            b.set_message(what.to_string());
+            b.enable_steady_tick(std::time::Duration::from_millis(120));
+            b
+        });
+        RunBar { bar }
+    }
+
+    /// Clears the line (the summary lines follow).
+    pub fn finish(&self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}
+
+fn spinner_style() -> ProgressStyle {
+    ProgressStyle::with_template("{prefix:>9} {spinner} {msg} [{elapsed}]").expect("template")
+}
+
+impl pipeline::Progress for RunBar {
+    fn stage_finished(&self, stage: &str) {
+        // The line stays the running stage's (`labels` and `components` finish inside
+        // `extract`); its message says what finished.
+        if let Some(b) = &self.bar {
+            if b.length().is_none() {
+                b.set_message(format!("{stage} done"));
+            }
+        }
+    }
+
+    fn stage_started(&self, stage: &str, steps: usize, unit: &str) {
+        if let Some(b) = &self.bar {
+            b.reset();
+            b.set_prefix(stage.to_string());
+            if steps > 0 {
+                b.set_length(steps as u64);
+                b.set_style(
+                    ProgressStyle::with_template(
+                        "{prefix:>9} {bar:30} {pos}/{len} {msg} [{elapsed} eta {eta}]",
+                    )
+                    .expect("template"),
+                );
+                b.set_message(unit.to_string());
+            } else {
+                b.unset_length();
+                b.set_style(spinner_style());
+                b.set_message(String::new());
+            }
+        }
+    }
+
+    fn stage_step(&self, _stage: &str, _done: usize) {
+        if let Some(b) = &self.bar {
+            b.inc(1);
+        }
+    }
+
+    fn stage_phase(&self, _stage: &str, phase: &str) {
+        if let Some(b) = &self.bar {
+            b.set_message(phase.to_string());
+        }
+    }
 }
 
 /// Installs the SIGINT / SIGTERM handler (once per process): the first signal asks the

@@ -81,6 +81,19 @@ pub fn decimate_complex(
     face_labels: &[[u16; 2]],
     opts: &QemOptions,
 ) -> (DecimatedComplex, ComplexDecimateStats) {
+    decimate_complex_with(positions, triangles, face_labels, opts, &|_, _| {})
+}
+
+/// [`decimate_complex`], calling `patches(done, total)` with `done = 0` once the patches
+/// are known and then as each patch is decimated (from the worker threads; calls may
+/// arrive out of order), for a progress display.
+pub fn decimate_complex_with(
+    positions: &[Vec3],
+    triangles: &[[u32; 3]],
+    face_labels: &[[u16; 2]],
+    opts: &QemOptions,
+    patches_done: &(dyn Fn(usize, usize) + Sync),
+) -> (DecimatedComplex, ComplexDecimateStats) {
     assert_eq!(
         triangles.len(),
         face_labels.len(),
@@ -125,6 +138,8 @@ pub fn decimate_complex(
         ..opts.without_protected()
     };
     type PatchOut = ([u16; 2], Mesh, Vec<u32>, QemStats, Vec<u32>, Vec<u32>);
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    patches_done(0, patches.len());
     let results: Vec<PatchOut> = patches
         .par_iter()
         .map(|(&pair, fs)| {
@@ -166,6 +181,8 @@ pub fn decimate_complex(
                     ids[map[v] as usize] = back[v];
                 }
             }
+            let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            patches_done(k, patches.len());
             (pair, out, ids, stats, back, map)
         })
         .collect();

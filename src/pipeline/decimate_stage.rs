@@ -114,6 +114,7 @@ pub(super) fn decimate_surfaces(
     timings: &mut Timings,
 ) -> Vec<Option<Vec<u32>>> {
     let t = Instant::now();
+    let steps = timings.start("decimate", ex.surfaces.len(), "labels");
     let protected = protected_vertices(ex, opts);
     let mut maps: Vec<Option<Vec<u32>>> = vec![None; ex.surfaces.len()];
     ex.surfaces
@@ -137,6 +138,7 @@ pub(super) fn decimate_surfaces(
             };
             s.mesh = m;
             s.decimation = Some(stats);
+            steps.step();
         });
     timings.add("decimate", t);
     maps
@@ -208,9 +210,11 @@ pub(super) fn decimate_shared(
     opts: &RunOptions,
     timings: &mut Timings,
 ) -> SharedVertexMap {
-    use crate::decimate::shared::decimate_complex;
+    use crate::decimate::shared::decimate_complex_with;
     use crate::smooth::shared::nontouching_distances;
     let t = Instant::now();
+    let steps = timings.start("decimate", 0, "");
+    steps.phase("protect");
     let protected: Vec<bool> = match opts.distance_aware {
         Some(margin) => {
             nontouching_distances(&sh.positions, &sh.triangles, &sh.face_labels, margin)
@@ -242,7 +246,16 @@ pub(super) fn decimate_shared(
         .iter()
         .map(|s| sh.label_mesh(s.label).1)
         .collect();
-    let (d, st) = decimate_complex(&sh.positions, &sh.triangles, &sh.face_labels, &q);
+    steps.phase("collapse");
+    let progress = |k: usize, n: usize| {
+        if k == 0 {
+            steps.restart(n, "patches");
+        } else {
+            steps.step();
+        }
+    };
+    let (d, st) =
+        decimate_complex_with(&sh.positions, &sh.triangles, &sh.face_labels, &q, &progress);
     let vertex_map = d.vertex_map;
     sh.positions = d.positions;
     sh.triangles = d.triangles;

@@ -97,6 +97,7 @@ pub struct Extracted {
 /// Extracts one surface per selected label (or one iso/threshold surface). `opts` must
 /// have passed [`RunOptions::validate`].
 pub fn extract_all(input: &Input, opts: &RunOptions, timings: &mut Timings) -> Result<Extracted> {
+    let _steps = timings.start("extract", 0, "");
     let voxel_volume = input.image.grid().voxel_volume();
     let src = &input.source;
     if let Some(iso) = opts.iso {

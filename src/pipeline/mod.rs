@@ -39,7 +39,7 @@ pub use options::{
     Decimator, LabelSelection, Method, MultiLabel, RunOptions, SmoothChoice, Threshold,
 };
 pub use presets::{load_preset, DEFAULT_PRESET, PRESETS};
-pub use progress::{Progress, Timings};
+pub use progress::{Progress, Steps, Timings};
 pub use remesh_stage::{Remesh, RemeshReport};
 pub use report::{grid_json, measure, write_report, Report, SurfaceReport, TruthReport};
 pub use shared::labels_touch;
@@ -160,6 +160,7 @@ fn write_stage(
     timings: &mut Timings,
 ) -> Result<Vec<Option<String>>> {
     let t = Instant::now();
+    let _steps = timings.start("write", 0, "");
     let files = match remeshed {
         Some(r) => remesh_stage::write_remeshed(output, &ex.surfaces, r, opts)?,
         None => write_surfaces(output, &ex.surfaces, ex.shared.as_ref(), opts)?,
@@ -229,6 +230,7 @@ fn hausdorff_to_originals(
     timings: &mut Timings,
 ) {
     let t = Instant::now();
+    let steps = timings.start("measure", ex.surfaces.len(), "surfaces");
     ex.surfaces
         .par_iter_mut()
         .zip(originals.par_iter())
@@ -237,7 +239,8 @@ fn hausdorff_to_originals(
             s.hausdorff_to_extracted_mm = Some(match map {
                 Some(map) => metrics::decimation_hausdorff(o, &s.mesh, map),
                 None => metrics::vertex_hausdorff(&s.mesh, o),
-            })
+            });
+            steps.step();
         });
     timings.add("measure", t);
 }

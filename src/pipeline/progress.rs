@@ -4,6 +4,7 @@
 //! `batch`'s per-case lines) implements [`Progress`] and hands it to [`Timings`]; every
 //! stage tells it its name when it finishes, on the thread that runs the case.
 
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -14,6 +15,19 @@ pub trait Progress: Send + Sync {
     /// Stage `stage` (`load`, `labels`, `extract`, `components`, `smooth`, `decimate`,
     /// `remesh`, `write`, `measure`) finished.
     fn stage_finished(&self, stage: &str);
+
+    /// Stage `stage` starts and will report `steps` steps of `unit` (`labels`,
+    /// `patches`, `surfaces`, ...) through [`Progress::stage_step`]; `steps` is 0 when
+    /// the stage cannot count its work in advance (it may still report its phases).
+    fn stage_started(&self, _stage: &str, _steps: usize, _unit: &str) {}
+
+    /// `done` steps of the running stage `stage` are finished. Calls may come from any
+    /// thread of the stage, so two may arrive out of order.
+    fn stage_step(&self, _stage: &str, _done: usize) {}
+
+    /// The running stage `stage` entered its phase `phase` (e.g. `smooth`: `guard`,
+    /// `sinc`, `volume`, `voxel repair`, `verify`).
+    fn stage_phase(&self, _stage: &str, _phase: &str) {}
 
     /// True when the caller wants the run to stop (e.g. Ctrl-C in Python). The pipeline
     /// asks between stages and then returns [`crate::error::Error::Interrupted`] without
@@ -62,6 +76,19 @@ impl Timings {
         }
     }
 
+    /// Tells the progress callback that `stage` starts in `steps` steps of `unit`
+    /// ([`Progress::stage_started`]); the returned counter reports each finished step.
+    pub fn start(&self, stage: &'static str, steps: usize, unit: &str) -> Steps {
+        if let Some(p) = &self.progress {
+            p.stage_started(stage, steps, unit);
+        }
+        Steps {
+            progress: self.progress.clone(),
+            stage,
+            done: AtomicUsize::new(0),
+        }
+    }
+
     /// [`crate::error::Error::Interrupted`] when the progress callback says the caller
     /// cancelled the run ([`Progress::cancelled`]).
     pub fn check_cancelled(&self) -> crate::error::Result<()> {
@@ -82,5 +109,39 @@ impl Timings {
             .iter()
             .map(|(k, v)| (k.clone(), serde_json::json!(v)))
             .collect()
+    }
+}
+
+/// The steps of a running stage ([`Timings::start`]): [`Steps::step`] once per finished
+/// step, from any thread; [`Steps::phase`] when the stage enters a phase.
+pub struct Steps {
+    progress: Option<Arc<dyn Progress>>,
+    stage: &'static str,
+    done: AtomicUsize,
+}
+
+impl Steps {
+    /// One more step finished.
+    pub fn step(&self) {
+        if let Some(p) = &self.progress {
+            let d = self.done.fetch_add(1, Ordering::Relaxed) + 1;
+            p.stage_step(self.stage, d);
+        }
+    }
+
+    /// The stage now knows its work: `steps` steps of `unit`
+    /// ([`Progress::stage_started`] again; the count starts from 0).
+    pub fn restart(&self, steps: usize, unit: &str) {
+        self.done.store(0, Ordering::Relaxed);
+        if let Some(p) = &self.progress {
+            p.stage_started(self.stage, steps, unit);
+        }
+    }
+
+    /// The stage entered `phase`.
+    pub fn phase(&self, phase: &str) {
+        if let Some(p) = &self.progress {
+            p.stage_phase(self.stage, phase);
+        }
     }
 }

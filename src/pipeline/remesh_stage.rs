@@ -148,6 +148,7 @@ pub fn remesh_surfaces(
         return None;
     }
     let t = Instant::now();
+    let steps = timings.start("remesh", surfaces.len(), "surfaces");
     let out = surfaces
         .iter()
         .map(|s| {
@@ -162,6 +163,7 @@ pub fn remesh_surfaces(
                     rep.truth_to_mesh_mean_mm = Some(t2m.mean);
                 }
             }
+            steps.step();
             (pm, rep)
         })
         .collect();

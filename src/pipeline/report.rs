@@ -189,6 +189,7 @@ pub(super) fn measure_surfaces(
     timings: &mut Timings,
 ) -> Vec<SurfaceReport> {
     let t = Instant::now();
+    let steps = timings.start("measure", ex.surfaces.len(), "surfaces");
     let ph = if opts.measure_truth {
         input.phantom.as_ref()
     } else {
@@ -211,6 +212,7 @@ pub(super) fn measure_surfaces(
             with_stage_reports(&mut r, x);
             r.file = f;
             r.remesh = remeshed.map(|v| v[i].1.clone());
+            steps.step();
             r
         })
         .collect();

@@ -89,6 +89,7 @@ pub(super) fn smooth_surfaces(
 ) {
     use smoothing::{Constraint, DistanceAware, SmoothOptions, StaircaseAware, VolumeCorrection};
     let t = Instant::now();
+    let steps = timings.start("smooth", ex.surfaces.len(), "labels");
     let multi = ex.surfaces.len() > 1;
     let method = smooth_method(opts);
     let staircase = staircase_on(grid, opts);
@@ -128,6 +129,7 @@ pub(super) fn smooth_surfaces(
         };
         ex.surfaces[i].mesh = smoothed;
         ex.surfaces[i].smoothing = Some(stats);
+        steps.step();
     }
     timings.add("smooth", t);
 }
@@ -142,8 +144,9 @@ pub(super) fn smooth_shared(
     opts: &RunOptions,
     timings: &mut Timings,
 ) {
-    use smoothing::shared::{smooth_complex, LabelVolumes, SharedConstraint};
+    use smoothing::shared::{smooth_complex_with, LabelVolumes, SharedConstraint};
     let t = Instant::now();
+    let steps = timings.start("smooth", 0, "");
     let method = shared_smooth_method(opts);
     let volumes = if opts.volume_correction {
         LabelVolumes::ToValues(
@@ -164,13 +167,14 @@ pub(super) fn smooth_shared(
             .then(|| smoothing::VoxelConsistency::new(*grid)),
         correction_weights: opts.volume_correction_weights,
     };
-    let (p, st) = smooth_complex(
+    let (p, st) = smooth_complex_with(
         &sh.positions,
         &sh.triangles,
         &sh.face_labels,
         &method,
         &volumes,
         &c,
+        &|phase| steps.phase(phase),
     );
     sh.positions = p;
     for s in &mut ex.surfaces {

@@ -472,11 +472,34 @@ pub fn smooth_complex(
     volumes: &LabelVolumes,
     constraint: &SharedConstraint,
 ) -> (Vec<Vec3>, ComplexSmoothStats) {
+    smooth_complex_with(
+        positions,
+        triangles,
+        face_labels,
+        method,
+        volumes,
+        constraint,
+        &|_| {},
+    )
+}
+
+/// [`smooth_complex`], telling `phase` the name of each phase as it starts (`setup`, `guard`,
+/// `smooth`, `volume`, `voxel repair`, `verify`), for a progress display.
+pub fn smooth_complex_with(
+    positions: &[Vec3],
+    triangles: &[[u32; 3]],
+    face_labels: &[[u16; 2]],
+    method: &Method,
+    volumes: &LabelVolumes,
+    constraint: &SharedConstraint,
+    phase: &dyn Fn(&str),
+) -> (Vec<Vec3>, ComplexSmoothStats) {
     assert_eq!(
         triangles.len(),
         face_labels.len(),
         "one label pair per face"
     );
+    phase("setup");
     let n = positions.len();
     let orig: Vec<DVec3> = positions.iter().map(|q| q.as_dvec3()).collect();
     let centre = if n == 0 {
@@ -511,6 +534,7 @@ pub fn smooth_complex(
     let (labels, touching) = labels_and_touching(face_labels);
     let mut guard_cell = None;
     if let Some(margin) = constraint.distance_margin_mm {
+        phase("guard");
         let (guard, cell) = complex_guard(
             &orig,
             triangles,
@@ -531,6 +555,7 @@ pub fn smooth_complex(
         res,
     };
     let mut p = orig.clone();
+    phase("smooth");
     let iterations = match method {
         Method::None => 0,
         Method::Laplace(o) => laplace::run(&mut ctx, &mut p, o),
@@ -562,6 +587,9 @@ pub fn smooth_complex(
             constraint.correction_weights,
         )
     };
+    if !targets.is_empty() {
+        phase("volume");
+    }
     correct(&mut ctx, &mut p);
     let repair_once = |ctx: &mut Ctx, p: &mut Vec<DVec3>| {
         constraint
@@ -602,6 +630,9 @@ pub fn smooth_complex(
                 Some(st)
             })
     };
+    if constraint.voxel.as_ref().is_some_and(|v| v.repair) {
+        phase("voxel repair");
+    }
     let mut voxel_repair = repair_once(&mut ctx, &mut p);
     // The repair's pushes move the volumes off their targets: correct once more inside
     // the band, then repair what that moved (as `smooth::smooth` does).
@@ -612,6 +643,7 @@ pub fn smooth_complex(
         }
     }
     if let (Some(cell), Some(g)) = (guard_cell, ctx.res.guard.as_mut()) {
+        phase("verify");
         let rebuild = |q: &[DVec3]| background_faces(q, triangles, face_labels, cell);
         g.verify(GridSource::Rebuild(&rebuild), &orig, &mut p);
     }
