@@ -202,10 +202,11 @@ fn label_stats(
 /// fixed), recording each label's statistics: as the options' ratio / target / bound
 /// say, or, when they ask for none, the coarsening to `shared_max_error_mm`. A
 /// per-label `target_faces` becomes one target for the whole surface. Returns where
-/// every label-mesh vertex went.
+/// every label-mesh vertex went. `faces_before`: each label mesh's face count before.
 pub(super) fn decimate_shared(
     sh: &mut SharedSurface,
     ex: &mut Extracted,
+    faces_before: &[usize],
     grid: &Grid,
     opts: &RunOptions,
     timings: &mut Timings,
@@ -224,7 +225,7 @@ pub(super) fn decimate_shared(
         }
         None => Vec::new(),
     };
-    let label_faces: usize = ex.surfaces.iter().map(|s| s.mesh.num_faces()).sum();
+    let label_faces: usize = faces_before.iter().sum();
     // A per-label face target as a target for the complex (whose faces are counted
     // once although two labels hold each interface face).
     let target_faces = opts.target_faces.map(|tf| {
@@ -238,7 +239,7 @@ pub(super) fn decimate_shared(
         target_faces,
         opts.shared_error_bound(),
     );
-    let before: Vec<usize> = ex.surfaces.iter().map(|s| s.mesh.num_faces()).collect();
+    let before = faces_before;
     // Complex vertex of every label-mesh vertex before decimation (the label meshes were
     // built by `label_mesh` from this complex; smoothing moved, not renumbered).
     let backs: Vec<Vec<u32>> = ex
@@ -260,7 +261,7 @@ pub(super) fn decimate_shared(
     sh.positions = d.positions;
     sh.triangles = d.triangles;
     sh.face_labels = d.face_labels;
-    for ((s, fb), back) in ex.surfaces.iter_mut().zip(before).zip(&backs) {
+    for ((s, &fb), back) in ex.surfaces.iter_mut().zip(before).zip(&backs) {
         let fa = sh
             .face_labels
             .iter()

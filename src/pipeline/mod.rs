@@ -191,15 +191,26 @@ pub fn post_process(
     if smoothing {
         smooth_stage::warn_uneven_staircase(ex, grid, opts);
     }
-    let originals: Vec<Mesh> = ex.surfaces.iter().map(|s| s.mesh.clone()).collect();
+    let originals: Vec<Mesh> = if ex.shared.is_some() {
+        // The shared route rebuilds every label mesh from the complex afterwards: the
+        // extracted meshes are kept for the measurement only, moved rather than copied
+        // (on a 121-label atlas they are 100 MB the smoothing need not hold twice).
+        ex.surfaces
+            .iter_mut()
+            .map(|s| std::mem::take(&mut s.mesh))
+            .collect()
+    } else {
+        ex.surfaces.iter().map(|s| s.mesh.clone()).collect()
+    };
     // Where decimation put every extracted vertex (QEM only), for the measurement.
     let mut maps: Vec<Option<Vec<u32>>> = vec![None; ex.surfaces.len()];
     if let Some(mut sh) = ex.shared.take() {
         if smoothing {
             smooth_stage::smooth_shared(&mut sh, ex, grid, opts, timings);
         }
+        let faces: Vec<usize> = originals.iter().map(Mesh::num_faces).collect();
         let moved = decimating_shared
-            .then(|| decimate_stage::decimate_shared(&mut sh, ex, grid, opts, timings));
+            .then(|| decimate_stage::decimate_shared(&mut sh, ex, &faces, grid, opts, timings));
         for (i, s) in ex.surfaces.iter_mut().enumerate() {
             let (mesh, after) = sh.label_mesh(s.label);
             s.mesh = mesh;

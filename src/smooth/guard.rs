@@ -462,6 +462,30 @@ pub(crate) fn label_bit(l: u16) -> u128 {
     1u128 << (l as u32 % 128)
 }
 
+/// Per vertex, the touching labels guarded across a gap ([`GuardRule::complex`]), as CSR:
+/// most vertices have none, so no vector per vertex.
+pub(crate) struct Across {
+    start: Vec<u32>,
+    labels: Vec<u16>,
+}
+
+impl Across {
+    fn new(per_vertex: Vec<Vec<u16>>) -> Across {
+        let mut start = Vec::with_capacity(per_vertex.len() + 1);
+        let mut labels = Vec::new();
+        start.push(0);
+        for v in per_vertex {
+            labels.extend_from_slice(&v);
+            start.push(labels.len() as u32);
+        }
+        Across { start, labels }
+    }
+
+    fn of(&self, i: usize) -> &[u16] {
+        &self.labels[self.start[i] as usize..self.start[i + 1] as usize]
+    }
+}
+
 /// A [`FaceGrid`]'s label bits dilated by a reach ([`FaceGrid::presence`]).
 pub(crate) struct Presence {
     reach: f64,
@@ -492,7 +516,7 @@ pub(crate) enum GuardRule {
         tables: Vec<GroupTable>,
         /// Per vertex, the touching labels it is guarded against (their junction with its
         /// labels is not within the junction reach of its start position).
-        across: Vec<Vec<u16>>,
+        across: Across,
     },
 }
 
@@ -568,7 +592,7 @@ impl GuardRule {
     /// `junction_reach` mm.
     pub fn complex(
         p: &[DVec3],
-        sets: Vec<Vec<u16>>,
+        sets: &[Vec<u16>],
         touching: BTreeSet<(u16, u16)>,
         junction_reach: f64,
     ) -> Self {
@@ -663,7 +687,7 @@ impl GuardRule {
         GuardRule::Complex {
             group,
             tables,
-            across,
+            across: Across::new(across),
         }
     }
 
@@ -702,7 +726,7 @@ impl GuardRule {
                     return None;
                 }
                 let t = &tables[g as usize];
-                let across = &across[i];
+                let across = across.of(i);
                 let far = &t.far;
                 // On a grid of labels below 128 the mask is exact (labels above are not
                 // in it); otherwise conservative, and `accept` decides.
@@ -801,21 +825,18 @@ impl Guard {
         } else {
             first
         };
-        // Anything beyond `first` but within `reach` (only when reach > first).
-        let hits: Vec<Option<Hit>> = if reach > first {
+        // Anything beyond `first` but within `reach` (only when reach > first), in place:
+        // one hit per vertex is 48 bytes, not to be held twice.
+        let mut hits = hits;
+        drop(pres);
+        if reach > first {
             let pres = grid.presence(reach);
-            (0..p.len())
-                .into_par_iter()
+            hits.par_iter_mut()
+                .enumerate()
                 .with_min_len(256)
-                .map(|i| match hits[i] {
-                    Some(h) => Some(h),
-                    None if rule.guarded(i) => rule.nearest(grid, Some(&pres), i, p[i], reach),
-                    None => None,
-                })
-                .collect()
-        } else {
-            hits
-        };
+                .filter(|(i, h)| h.is_none() && rule.guarded(*i))
+                .for_each(|(i, h)| *h = rule.nearest(grid, Some(&pres), i, p[i], reach));
+        }
         let n = p.len();
         let mut d0 = vec![f64::INFINITY; n];
         let mut q = vec![DVec3::ZERO; n];

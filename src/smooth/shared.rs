@@ -405,7 +405,7 @@ fn complex_guard(
     p: &[DVec3],
     triangles: &[[u32; 3]],
     face_labels: &[[u16; 2]],
-    sets: Vec<Vec<u16>>,
+    sets: &[Vec<u16>],
     touching: BTreeSet<(u16, u16)>,
     margin: f64,
     motion: f64,
@@ -452,7 +452,7 @@ pub fn nontouching_distances(
         &p,
         triangles,
         face_labels,
-        sets,
+        &sets,
         touching,
         0.0,
         0.5 * reach_mm,
@@ -528,8 +528,10 @@ pub fn smooth_complex_with(
         ..Default::default()
     };
     let mut res = c.resolve(&all, &adj, &orig);
+    drop(all);
 
-    // Distance-aware.
+    // Distance-aware. The per-vertex label sets (a vector per vertex) are made again for
+    // the statistics at the end rather than held through the smoothing.
     let sets = vertex_label_sets(n, triangles, face_labels);
     let (labels, touching) = labels_and_touching(face_labels);
     let mut guard_cell = None;
@@ -539,7 +541,7 @@ pub fn smooth_complex_with(
             &orig,
             triangles,
             face_labels,
-            sets.clone(),
+            &sets,
             touching.clone(),
             margin,
             res.motion,
@@ -547,6 +549,7 @@ pub fn smooth_complex_with(
         guard_cell = Some(cell);
         res.set_guard(guard);
     }
+    drop(sets);
 
     let mut ctx = Ctx {
         tris: triangles,
@@ -661,6 +664,7 @@ pub fn smooth_complex_with(
     let mut md_before: BTreeMap<u16, f64> = BTreeMap::new();
     let mut md_after: BTreeMap<u16, f64> = BTreeMap::new();
     if let Some(g) = &ctx.res.guard {
+        let sets = vertex_label_sets(n, triangles, face_labels);
         for (i, s) in sets.iter().enumerate() {
             for &l in s.iter().filter(|&&l| l != 0) {
                 if g.d0[i].is_finite() {

@@ -50,7 +50,6 @@
 use crate::metrics::voxel::{IndexMap, RowCrossings};
 use crate::volume::Grid;
 use glam::{DMat3, DVec3};
-use std::collections::HashMap;
 
 /// Options of the voxel-consistency constraint.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -334,57 +333,62 @@ pub(crate) fn repair(
     if wrong.is_empty() {
         return st;
     }
-    // Vertices by the lattice cell of their extracted position.
+    // Vertices by the lattice cell of their extracted position: (cell key, vertex) sorted
+    // by key, vertices ascending within a cell (16 bytes a vertex, no map of vectors).
     let map = IndexMap::new(grid);
-    let mut cells: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
-    for (i, &o) in orig.iter().enumerate() {
-        let u = map.to_index(o);
-        cells
-            .entry([u.x.floor() as i64, u.y.floor() as i64, u.z.floor() as i64])
-            .or_default()
-            .push(i as u32);
-    }
+    let key = |c: [i64; 3]| -> Option<u64> {
+        let ok = (0..3).all(|a| c[a] >= -1 && c[a] <= grid.dims[a] as i64 && c[a] + 1 < 1 << 21);
+        // Extracted positions lie within a voxel of the grid: offset by one, 21 bits each.
+        ok.then(|| ((c[2] + 1) as u64) << 42 | ((c[1] + 1) as u64) << 21 | (c[0] + 1) as u64)
+    };
+    let mut cells: Vec<(u64, u32)> = orig
+        .iter()
+        .enumerate()
+        .filter_map(|(i, &o)| {
+            let u = map.to_index(o);
+            key([u.x.floor() as i64, u.y.floor() as i64, u.z.floor() as i64]).map(|k| (k, i as u32))
+        })
+        .collect();
+    cells.sort_unstable();
     let near = |c: [u32; 3], reach: i64, f: &mut dyn FnMut(usize)| {
         let c = [c[0] as i64, c[1] as i64, c[2] as i64];
         for dz in -reach..reach {
             for dy in -reach..reach {
                 for dx in -reach..reach {
-                    if let Some(vs) = cells.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                        vs.iter().for_each(|&v| f(v as usize));
+                    let Some(k) = key([c[0] + dx, c[1] + dy, c[2] + dz]) else {
+                        continue;
+                    };
+                    let s = cells.partition_point(|e| e.0 < k);
+                    for &(_, v) in cells[s..].iter().take_while(|e| e.0 == k) {
+                        f(v as usize);
                     }
                 }
             }
         }
     };
-    // Vertex → faces of every checked surface (faces wound as that surface sees them).
-    let mut vf: HashMap<u32, Vec<(u32, u32)>> = HashMap::new();
     let min_spacing = grid.spacing.iter().cloned().fold(f64::INFINITY, f64::min);
     let linear = grid.linear();
     for round in 0..PUSH_ROUNDS {
-        if vf.is_empty() {
-            for (k, s) in surfaces.iter().enumerate() {
-                for (f, t) in s.triangles.iter().enumerate() {
-                    for &v in t {
-                        vf.entry(v).or_default().push((k as u32, f as u32));
-                    }
-                }
-            }
-        }
         st.rounds = round + 1;
+        // The vertices around each wrong centre, and the faces holding them.
+        let cands: Vec<Vec<usize>> = wrong
+            .iter()
+            .map(|&(_, c, _)| {
+                let mut v = Vec::new();
+                near(c, 2, &mut |x| v.push(x));
+                v
+            })
+            .collect();
+        let vf = VertexFaces::of(surfaces, p.len(), cands.iter().flatten().copied());
         let mut shift = vec![DVec3::ZERO; 0];
         shift.resize(p.len(), DVec3::ZERO);
         let mut touched = Vec::new();
-        for &(k, c, want_inside) in &wrong {
+        for (&(k, c, want_inside), cand_v) in wrong.iter().zip(&cands) {
             let cw = grid.origin + linear * DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64);
             // Nearest point of surface k among the faces of the vertices around c.
             let mut best: Option<(f64, DVec3)> = None;
-            let mut cand_v = Vec::new();
-            near(c, 2, &mut |v| cand_v.push(v));
-            for &v in &cand_v {
-                let Some(fs) = vf.get(&(v as u32)) else {
-                    continue;
-                };
-                for &(sk, f) in fs {
+            for &v in cand_v {
+                for &(sk, f) in vf.of_vertex(v) {
                     if sk as usize != k {
                         continue;
                     }
@@ -407,7 +411,7 @@ pub(crate) fn repair(
             let amount = dist + 0.1 * min_spacing;
             let dir = if want_inside { n } else { -n };
             let radius = 1.5 * min_spacing;
-            for &v in &cand_v {
+            for &v in cand_v {
                 let r = (p[v] - cw).length();
                 if r < radius {
                     let w = 1.0 - r / radius;
@@ -443,6 +447,64 @@ pub(crate) fn repair(
         st.voxel_agreement = 1.0 - st.wrong_after as f64 / st.boundary_centres as f64;
     }
     st
+}
+
+/// For some vertices, the `(surface, face)` pairs of the faces holding them, in surface
+/// then face order (faces wound as that surface sees them). Only the vertices a repair
+/// round looks at: one scan of the faces, no table over every vertex's faces (on a
+/// 121-label atlas that table was 160 MB).
+struct VertexFaces {
+    /// Per vertex of the surfaces, its slot, `u32::MAX` when not asked for.
+    slot: Vec<u32>,
+    start: Vec<u32>,
+    items: Vec<(u32, u32)>,
+}
+
+impl VertexFaces {
+    fn of(surfaces: &[CheckedSurface], n: usize, vertices: impl Iterator<Item = usize>) -> Self {
+        let mut slot = vec![u32::MAX; n];
+        let mut slots = 0u32;
+        for v in vertices {
+            if slot[v] == u32::MAX {
+                slot[v] = slots;
+                slots += 1;
+            }
+        }
+        let mut start = vec![0u32; slots as usize + 1];
+        for s in surfaces {
+            for &v in s.triangles.iter().flatten() {
+                if let Some(&k) = slot.get(v as usize).filter(|&&k| k != u32::MAX) {
+                    start[k as usize + 1] += 1;
+                }
+            }
+        }
+        for i in 0..slots as usize {
+            start[i + 1] += start[i];
+        }
+        let mut fill = start.clone();
+        let mut items = vec![(0u32, 0u32); start[slots as usize] as usize];
+        for (k, s) in surfaces.iter().enumerate() {
+            for (f, t) in s.triangles.iter().enumerate() {
+                for &v in t {
+                    if let Some(&j) = slot.get(v as usize).filter(|&&j| j != u32::MAX) {
+                        items[fill[j as usize] as usize] = (k as u32, f as u32);
+                        fill[j as usize] += 1;
+                    }
+                }
+            }
+        }
+        VertexFaces { slot, start, items }
+    }
+
+    /// The faces of vertex `v` (none when it was not asked for).
+    fn of_vertex(&self, v: usize) -> &[(u32, u32)] {
+        match self.slot.get(v) {
+            Some(&k) if k != u32::MAX => {
+                &self.items[self.start[k as usize] as usize..self.start[k as usize + 1] as usize]
+            }
+            _ => &[],
+        }
+    }
 }
 
 /// Calls the callback with every vertex whose extracted position lies within `reach`
