@@ -191,16 +191,29 @@ pub fn post_process(
     if smoothing {
         smooth_stage::warn_uneven_staircase(ex, grid, opts);
     }
+    // The extracted meshes, for the measurement only: geometry, no attributes (the
+    // measurement reads none). The shared route rebuilds every label mesh from the
+    // complex afterwards, so there they are moved rather than copied (on a 121-label
+    // atlas they are 100 MB the smoothing need not hold twice, 1 GB at 512 × 512 × 400).
     let originals: Vec<Mesh> = if ex.shared.is_some() {
-        // The shared route rebuilds every label mesh from the complex afterwards: the
-        // extracted meshes are kept for the measurement only, moved rather than copied
-        // (on a 121-label atlas they are 100 MB the smoothing need not hold twice).
         ex.surfaces
             .iter_mut()
-            .map(|s| std::mem::take(&mut s.mesh))
+            .map(|s| {
+                let mut m = std::mem::take(&mut s.mesh);
+                m.point_data = Vec::new();
+                m.cell_data = Vec::new();
+                m
+            })
             .collect()
     } else {
-        ex.surfaces.iter().map(|s| s.mesh.clone()).collect()
+        ex.surfaces
+            .iter()
+            .map(|s| Mesh {
+                positions: s.mesh.positions.clone(),
+                triangles: s.mesh.triangles.clone(),
+                ..Default::default()
+            })
+            .collect()
     };
     // Where decimation put every extracted vertex (QEM only), for the measurement.
     let mut maps: Vec<Option<Vec<u32>>> = vec![None; ex.surfaces.len()];

@@ -783,9 +783,13 @@ pub(crate) struct Guard {
     reach: f64,
     /// Per vertex: start distance (`INFINITY` when nothing is within reach).
     pub d0: Vec<f64>,
-    /// Per vertex: allowed final distance.
-    pub allowed: Vec<f64>,
-    /// Per vertex: nearest point and unit direction from it to the vertex.
+    /// Per vertex: its slot in `allowed`, `q`, `u` (`u32::MAX` when `d0` is infinite:
+    /// most vertices of a multi-label complex are not guarded, so the per-slot data,
+    /// 56 bytes, is kept for the guarded ones only).
+    slot: Vec<u32>,
+    /// Per slot: allowed final distance.
+    allowed: Vec<f64>,
+    /// Per slot: nearest point and unit direction from it to the vertex.
     q: Vec<DVec3>,
     u: Vec<DVec3>,
     /// Per vertex: distance at the end (after [`Guard::verify`]; `INFINITY` when not
@@ -804,16 +808,14 @@ impl Guard {
         // then the vertices without a hit within the full reach `D⁰ + margin + 2·motion`.
         let first = (m + 2.0 * motion).max(1e-9);
         let pres = grid.presence(first);
-        let hits: Vec<Option<Hit>> = (0..p.len())
-            .into_par_iter()
+        // Hits of the vertices the rule may guard only (48 bytes each).
+        let cand: Vec<u32> = (0..p.len() as u32)
+            .filter(|&i| rule.guarded(i as usize))
+            .collect();
+        let hits: Vec<Option<Hit>> = cand
+            .par_iter()
             .with_min_len(256)
-            .map(|i| {
-                if rule.guarded(i) {
-                    rule.nearest(grid, Some(&pres), i, p[i], first)
-                } else {
-                    None
-                }
-            })
+            .map(|&i| rule.nearest(grid, Some(&pres), i as usize, p[i as usize], first))
             .collect();
         let dmin = hits
             .iter()
@@ -832,29 +834,34 @@ impl Guard {
         if reach > first {
             let pres = grid.presence(reach);
             hits.par_iter_mut()
-                .enumerate()
+                .zip(&cand)
                 .with_min_len(256)
-                .filter(|(i, h)| h.is_none() && rule.guarded(*i))
-                .for_each(|(i, h)| *h = rule.nearest(grid, Some(&pres), i, p[i], reach));
+                .filter(|(h, _)| h.is_none())
+                .for_each(|(h, &i)| {
+                    *h = rule.nearest(grid, Some(&pres), i as usize, p[i as usize], reach)
+                });
         }
         let n = p.len();
         let mut d0 = vec![f64::INFINITY; n];
-        let mut q = vec![DVec3::ZERO; n];
-        let mut u = vec![DVec3::ZERO; n];
-        for i in 0..n {
-            if let Some(h) = hits[i] {
+        let mut slot = vec![u32::MAX; n];
+        let (mut q, mut u, mut allowed) = (Vec::new(), Vec::new(), Vec::new());
+        for (h, &i) in hits.iter().zip(&cand) {
+            if let Some(h) = h {
+                let i = i as usize;
                 d0[i] = h.distance;
-                q[i] = h.point;
-                u[i] = (p[i] - h.point).normalize_or_zero();
+                slot[i] = q.len() as u32;
+                q.push(h.point);
+                u.push((p[i] - h.point).normalize_or_zero());
+                allowed.push(h.distance.min(dmin + m));
             }
         }
-        let allowed: Vec<f64> = d0.iter().map(|&d| d.min(dmin + m)).collect();
-        let guarded = d0.iter().filter(|d| d.is_finite()).count();
+        let guarded = q.len();
         Guard {
             rule,
             margin: m,
             reach,
             d0,
+            slot,
             allowed,
             q,
             u,
@@ -864,6 +871,14 @@ impl Guard {
                 min_distance_before: dmin.is_finite().then_some(dmin),
                 ..Default::default()
             },
+        }
+    }
+
+    /// Vertex `i`'s allowed final distance (`INFINITY` when it is not guarded).
+    pub fn allowed(&self, i: usize) -> f64 {
+        match self.slot[i] {
+            u32::MAX => f64::INFINITY,
+            s => self.allowed[s as usize],
         }
     }
 
@@ -877,7 +892,11 @@ impl Guard {
                 if m <= 0.0 || d.is_nan() || d >= 2.0 * m {
                     (DVec3::ZERO, 1.0)
                 } else {
-                    (-self.u[i], ((d - m) / m).clamp(0.0, 1.0))
+                    // d is finite here: the vertex has a slot.
+                    (
+                        -self.u[self.slot[i] as usize],
+                        ((d - m) / m).clamp(0.0, 1.0),
+                    )
                 }
             })
             .collect()
@@ -889,13 +908,15 @@ impl Guard {
         if !d.is_finite() {
             return cand;
         }
-        let t = 0.5 * (d + self.allowed[i]);
-        let s = (cand - self.q[i]).dot(self.u[i]);
-        if s >= t || self.u[i] == DVec3::ZERO {
+        let k = self.slot[i] as usize;
+        let t = 0.5 * (d + self.allowed[k]);
+        let u = self.u[k];
+        let s = (cand - self.q[k]).dot(u);
+        if s >= t || u == DVec3::ZERO {
             cand
         } else {
             self.stats.clamps += 1;
-            cand + (t - s) * self.u[i]
+            cand + (t - s) * u
         }
     }
 
@@ -913,7 +934,7 @@ impl Guard {
         let candidates: Vec<usize> = (0..p.len())
             .filter(|&i| {
                 self.d0[i].is_finite()
-                    && self.d0[i] - moved_by[i] - dmax < self.allowed[i] + self.margin
+                    && self.d0[i] - moved_by[i] - dmax < self.allowed(i) + self.margin
             })
             .collect();
         let mut moved = vec![false; p.len()];
@@ -950,7 +971,7 @@ impl Guard {
                 });
             let bad: Vec<usize> = dist
                 .iter()
-                .filter(|(i, d)| *d < self.allowed[*i] * (1.0 - 1e-9))
+                .filter(|(i, d)| *d < self.allowed(*i) * (1.0 - 1e-9))
                 .map(|x| x.0)
                 .collect();
             self.stats.unresolved = bad.len();
@@ -962,7 +983,7 @@ impl Guard {
             let fixes: Vec<(usize, DVec3)> = bad
                 .par_iter()
                 .map(|&i| {
-                    let a = self.allowed[i];
+                    let a = self.allowed(i);
                     let ok = |x: DVec3| {
                         self.rule
                             .nearest(g, Some(&pres), i, x, a)
