@@ -462,23 +462,27 @@ pub(crate) fn label_bit(l: u16) -> u128 {
     1u128 << (l as u32 % 128)
 }
 
-/// Per vertex, the touching labels guarded across a gap ([`GuardRule::complex`]), as CSR:
-/// most vertices have none, so no vector per vertex.
-pub(crate) struct Across {
+/// Per vertex, the touching labels that have a junction with its labels within the
+/// junction reach ([`GuardRule::complex`]; the others of its group's touching labels are
+/// guarded across a gap), as CSR: a few labels at most vertices, none at most (the
+/// guarded list itself, every touching label but these, was ~40 labels a vertex on a
+/// 121-label atlas).
+pub(crate) struct Near {
     start: Vec<u32>,
     labels: Vec<u16>,
 }
 
-impl Across {
-    fn new(per_vertex: Vec<Vec<u16>>) -> Across {
+impl Near {
+    fn new(per_vertex: Vec<Vec<u16>>) -> Near {
+        let total = per_vertex.iter().map(Vec::len).sum();
         let mut start = Vec::with_capacity(per_vertex.len() + 1);
-        let mut labels = Vec::new();
+        let mut labels = Vec::with_capacity(total);
         start.push(0);
         for v in per_vertex {
             labels.extend_from_slice(&v);
             start.push(labels.len() as u32);
         }
-        Across { start, labels }
+        Near { start, labels }
     }
 
     fn of(&self, i: usize) -> &[u16] {
@@ -514,9 +518,10 @@ pub(crate) enum GuardRule {
         /// Per vertex, its group (`u32::MAX`: not guarded, i.e. not on the background).
         group: Vec<u32>,
         tables: Vec<GroupTable>,
-        /// Per vertex, the touching labels it is guarded against (their junction with its
-        /// labels is not within the junction reach of its start position).
-        across: Across,
+        /// Per vertex, the touching labels whose junction with its labels is within the
+        /// junction reach of its start position; it is guarded against the group's other
+        /// touching labels.
+        near: Near,
     },
 }
 
@@ -649,10 +654,10 @@ impl GuardRule {
             group[i] = g;
         }
         let junctions = JunctionGrid::new(junction_points, junction_reach.max(1e-6));
-        // Per vertex, the touching labels guarded across a gap (the junction test at the
-        // start position, made once): the touching labels without a junction with one of
-        // the vertex's labels within the reach.
-        let across: Vec<Vec<u16>> = (0..sets.len())
+        // Per vertex, the touching labels with a junction with one of the vertex's labels
+        // within the reach (the junction test at the start position, made once); the
+        // others are guarded across a gap.
+        let near: Vec<Vec<u16>> = (0..sets.len())
             .into_par_iter()
             .with_min_len(256)
             .map(|i| {
@@ -677,17 +682,13 @@ impl GuardRule {
                         near.push(other);
                     }
                 });
-                t.touch
-                    .iter()
-                    .copied()
-                    .filter(|c| !near.contains(c))
-                    .collect()
+                near
             })
             .collect();
         GuardRule::Complex {
             group,
             tables,
-            across: Across::new(across),
+            near: Near::new(near),
         }
     }
 
@@ -719,29 +720,34 @@ impl GuardRule {
             GuardRule::Complex {
                 group,
                 tables,
-                across,
+                near,
             } => {
                 let g = group[i];
                 if g == u32::MAX {
                     return None;
                 }
                 let t = &tables[g as usize];
-                let across = across.of(i);
+                // The touching labels guarded across a gap: those without a junction
+                // near the vertex.
+                let near = near.of(i);
+                let across = || t.touch.iter().copied().filter(|c| !near.contains(c));
                 let far = &t.far;
                 // On a grid of labels below 128 the mask is exact (labels above are not
                 // in it); otherwise conservative, and `accept` decides.
                 let mask = if grid.distinct_bits {
-                    across
-                        .iter()
-                        .filter(|&&c| c < 128)
-                        .fold(t.far_mask_low, |m, &c| m | label_bit(c))
+                    across()
+                        .filter(|&c| c < 128)
+                        .fold(t.far_mask_low, |m, c| m | label_bit(c))
                 } else {
-                    across.iter().fold(t.far_mask, |m, &c| m | label_bit(c))
+                    across().fold(t.far_mask, |m, c| m | label_bit(c))
                 };
                 grid.nearest(
                     p,
                     reach,
-                    &|c| far.get(c as usize).copied().unwrap_or(false) || across.contains(&c),
+                    &|c| {
+                        far.get(c as usize).copied().unwrap_or(false)
+                            || (t.touch.contains(&c) && !near.contains(&c))
+                    },
                     mask,
                     presence,
                 )
