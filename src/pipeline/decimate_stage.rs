@@ -239,7 +239,6 @@ pub(super) fn decimate_shared(
         target_faces,
         opts.shared_error_bound(),
     );
-    let before = faces_before;
     // Complex vertex of every label-mesh vertex before decimation (the label meshes were
     // built by `label_mesh` from this complex; smoothing moved, not renumbered).
     let backs: Vec<Vec<u32>> = ex
@@ -261,7 +260,7 @@ pub(super) fn decimate_shared(
     sh.positions = d.positions;
     sh.triangles = d.triangles;
     sh.face_labels = d.face_labels;
-    for ((s, &fb), back) in ex.surfaces.iter_mut().zip(before).zip(&backs) {
+    for ((s, &fb), back) in ex.surfaces.iter_mut().zip(faces_before).zip(&backs) {
         let fa = sh
             .face_labels
             .iter()

@@ -1,8 +1,9 @@
 //! Stage timings and the progress callback.
 //!
-//! The library never prints: a caller that wants to show progress (the CLI's spinner,
+//! The library never prints: a caller that wants to show progress (the CLI's stage line,
 //! `batch`'s per-case lines) implements [`Progress`] and hands it to [`Timings`]; every
-//! stage tells it its name when it finishes, on the thread that runs the case.
+//! stage tells it when it starts (with the steps it will count), each step and phase,
+//! and when it finishes.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
@@ -25,8 +26,9 @@ pub trait Progress: Send + Sync {
     /// thread of the stage, so two may arrive out of order.
     fn stage_step(&self, _stage: &str, _done: usize) {}
 
-    /// The running stage `stage` entered its phase `phase` (e.g. `smooth`: `guard`,
-    /// `sinc`, `volume`, `voxel repair`, `verify`).
+    /// The running stage `stage` entered its phase `phase` (the shared route's `smooth`:
+    /// `setup`, `guard`, `smooth`, `volume`, `voxel repair`, `verify`; its `decimate`:
+    /// `protect`, `collapse`).
     fn stage_phase(&self, _stage: &str, _phase: &str) {}
 
     /// True when the caller wants the run to stop (e.g. Ctrl-C in Python). The pipeline

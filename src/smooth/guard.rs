@@ -464,9 +464,9 @@ pub(crate) fn label_bit(l: u16) -> u128 {
 
 /// Per vertex, the touching labels that have a junction with its labels within the
 /// junction reach ([`GuardRule::complex`]; the others of its group's touching labels are
-/// guarded across a gap), as CSR: a few labels at most vertices, none at most (the
-/// guarded list itself, every touching label but these, was ~40 labels a vertex on a
-/// 121-label atlas).
+/// guarded across a gap), as CSR: a few labels at most vertices, none at most. (The
+/// guarded list itself, nearly every touching label at every background vertex, took
+/// 898 MB of the 5.8 GB heap peak on the 121-label atlas-large.)
 pub(crate) struct Near {
     start: Vec<u32>,
     labels: Vec<u16>,
@@ -818,7 +818,7 @@ impl Guard {
         let cand: Vec<u32> = (0..p.len() as u32)
             .filter(|&i| rule.guarded(i as usize))
             .collect();
-        let hits: Vec<Option<Hit>> = cand
+        let mut hits: Vec<Option<Hit>> = cand
             .par_iter()
             .with_min_len(256)
             .map(|&i| rule.nearest(grid, Some(&pres), i as usize, p[i as usize], first))
@@ -835,7 +835,6 @@ impl Guard {
         };
         // Anything beyond `first` but within `reach` (only when reach > first), in place:
         // one hit per vertex is 48 bytes, not to be held twice.
-        let mut hits = hits;
         drop(pres);
         if reach > first {
             let pres = grid.presence(reach);
@@ -850,7 +849,10 @@ impl Guard {
         let n = p.len();
         let mut d0 = vec![f64::INFINITY; n];
         let mut slot = vec![u32::MAX; n];
-        let (mut q, mut u, mut allowed) = (Vec::new(), Vec::new(), Vec::new());
+        let guarded = hits.iter().flatten().count();
+        let mut q = Vec::with_capacity(guarded);
+        let mut u = Vec::with_capacity(guarded);
+        let mut allowed = Vec::with_capacity(guarded);
         for (h, &i) in hits.iter().zip(&cand) {
             if let Some(h) = h {
                 let i = i as usize;
@@ -861,7 +863,6 @@ impl Guard {
                 allowed.push(h.distance.min(dmin + m));
             }
         }
-        let guarded = q.len();
         Guard {
             rule,
             margin: m,
