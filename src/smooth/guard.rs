@@ -88,6 +88,14 @@ pub(crate) struct FaceGrid {
     cell_label: Vec<u32>,
     /// The label masks of the mixed cells.
     mixed: Vec<u128>,
+    /// Per block of [`SKIP_BLOCK`]³ cells, the [`label_bit`]s of its faces: a query skips
+    /// a block holding no label it accepts without reading its cells. The cell tags of a
+    /// query's cube (thousands of cells, most empty or of the vertex's own label) lie
+    /// scattered over a table that does not fit in cache; the block masks (1/64 as many)
+    /// do, and most of a cube's blocks are skipped whole.
+    block_mask: Vec<u128>,
+    /// Blocks along x, y, z.
+    block_dims: [usize; 3],
     /// Per label bit, how many distinct labels of the grid map to it.
     bit_labels: [u32; 128],
     /// Largest triangle radius (centroid to corner).
@@ -142,6 +150,23 @@ impl FaceGrid {
                 );
             }
         }
+        let block_dims = dims.map(|d| d.div_ceil(SKIP_BLOCK));
+        let mut block_mask = vec![0u128; block_dims[0] * block_dims[1] * block_dims[2]];
+        for (c, &t) in cell_label.iter().enumerate() {
+            let bits = match t {
+                EMPTY_CELL => continue,
+                t if t >= MIXED_CELL => mixed[(t - MIXED_CELL) as usize],
+                l => label_bit(l as u16),
+            };
+            let (x, y, z) = (
+                c % dims[0],
+                (c / dims[0]) % dims[1],
+                c / (dims[0] * dims[1]),
+            );
+            let b = x / SKIP_BLOCK
+                + block_dims[0] * (y / SKIP_BLOCK + block_dims[1] * (z / SKIP_BLOCK));
+            block_mask[b] |= bits;
+        }
         let mut distinct: Vec<u16> = label.clone();
         distinct.par_sort_unstable();
         distinct.dedup();
@@ -154,6 +179,8 @@ impl FaceGrid {
             distinct_bits: max_label < 128,
             cell_label,
             mixed,
+            block_mask,
+            block_dims,
             bit_labels,
             tris,
             centre,
@@ -306,13 +333,13 @@ impl FaceGrid {
                 let yhi = (centre[1] + r).min(d[1] - 1);
                 for y in ylo..=yhi {
                     let on_face = (z - centre[2]).abs() == r || (y - centre[1]).abs() == r;
-                    // On the shell's z/y faces every x; otherwise only the two x ends.
-                    let xs: [i64; 2] = [centre[0] - r, centre[0] + r];
                     let (xlo, xhi) = ((centre[0] - r).max(0), (centre[0] + r).min(d[0] - 1));
+                    // The blocks of this row of cells.
+                    let bs = SKIP_BLOCK as i64;
+                    let row_blocks =
+                        self.block_dims[0] as i64 * (y / bs + self.block_dims[1] as i64 * (z / bs));
+                    let block_bits = |x: i64| self.block_mask[(row_blocks + x / bs) as usize];
                     let mut visit = |x: i64| {
-                        if x < 0 || x >= d[0] {
-                            return;
-                        }
                         let c = (x + d[0] * (y + d[1] * z)) as usize;
                         let bits = match self.cell_label[c] {
                             EMPTY_CELL => 0,
@@ -335,14 +362,25 @@ impl FaceGrid {
                         self.scan_cell(c, p, accept, mask, exact, &mut bound, &mut best);
                     };
                     if on_face {
-                        for x in xlo..=xhi {
+                        // On the shell's z/y faces every x, a block of nothing accepted
+                        // skipped whole.
+                        let mut x = xlo;
+                        while x <= xhi {
+                            if block_bits(x) & mask == 0 {
+                                x = (x / bs + 1) * bs;
+                                continue;
+                            }
                             visit(x);
+                            x += 1;
                         }
-                    } else if r == 0 {
-                        visit(centre[0]);
                     } else {
-                        visit(xs[0]);
-                        visit(xs[1]);
+                        // Otherwise only the two x ends (one at r = 0).
+                        let ends = [centre[0] - r, centre[0] + r];
+                        for &x in &ends[..if r == 0 { 1 } else { 2 }] {
+                            if x >= 0 && x < d[0] && block_bits(x) & mask != 0 {
+                                visit(x);
+                            }
+                        }
                     }
                 }
             }
@@ -500,6 +538,9 @@ pub(crate) struct Presence {
 
 /// Edge of a [`Presence`] block, in grid cells.
 const PRESENCE_BLOCK: usize = 2;
+
+/// Edge of a [`FaceGrid`] skip block, in cells.
+const SKIP_BLOCK: usize = 4;
 
 /// [`FaceGrid`] cell tag: no face.
 const EMPTY_CELL: u32 = u32::MAX;
@@ -1017,5 +1058,74 @@ impl Guard {
             }
         }
         self.stats.corrected = moved.iter().filter(|&&m| m).count();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// The nearest accepted face point by brute force over every face.
+    fn brute(grid: &FaceGrid, p: DVec3, reach: f64, accept: &dyn Fn(u16) -> bool) -> f64 {
+        grid.tris
+            .iter()
+            .zip(&grid.label)
+            .filter(|(_, &l)| accept(l))
+            .map(|(t, _)| (closest_point_on_triangle(p, t[0], t[1], t[2]) - p).length())
+            .filter(|&d| d < reach)
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+
+        /// The grid's answer (cell shells, skip blocks, presence) is the brute-force
+        /// nearest accepted face within the reach, for labels below and above 128 (where
+        /// labels share mask bits and the rule decides).
+        #[test]
+        fn nearest_is_the_brute_force_nearest(
+            seed in any::<u64>(),
+            faces in 1usize..400,
+            labels in 1u16..6,
+            high in any::<bool>(),
+            cell in 0.3f64..3.0,
+            reach in 0.2f64..12.0,
+        ) {
+            let mut s = seed | 1;
+            let mut next = move || {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                (s >> 11) as f64 / (1u64 << 53) as f64
+            };
+            let base = if high { 126 } else { 1 };
+            let mut tris = Vec::new();
+            let mut lab = Vec::new();
+            for _ in 0..faces {
+                // Small triangles over a 30 mm box, one in ten large.
+                let c = DVec3::new(next(), next(), next()) * 30.0;
+                let size = if next() < 0.1 { 6.0 } else { 1.0 };
+                let mut corner = || c + (DVec3::new(next(), next(), next()) - 0.5) * size;
+                tris.push([corner(), corner(), corner()]);
+                lab.push(base + (next() * labels as f64) as u16 % labels);
+            }
+            let grid = FaceGrid::new(tris, lab, cell);
+            let pres = grid.presence(reach);
+            for q in 0..40 {
+                let p = DVec3::new(next(), next(), next()) * 36.0 - 3.0;
+                let own = base + (q % labels as usize) as u16;
+                let accept = |l: u16| l != own;
+                let got = grid.nearest(p, reach, &accept, grid.mask_except(own), Some(&pres));
+                let want = brute(&grid, p, reach, &accept);
+                match got {
+                    None => prop_assert!(want.is_infinite(), "missed a face at {want}"),
+                    Some(h) => {
+                        prop_assert!((h.distance - want).abs() <= 1e-12, "{} vs {want}", h.distance);
+                        prop_assert!(accept(h.label));
+                    }
+                }
+            }
+        }
     }
 }
