@@ -433,7 +433,7 @@ impl FaceGrid {
 }
 
 /// Points bucketed in a uniform grid of cubic cells over their bounding box: the layout
-/// of [`FaceGrid`] and [`JunctionGrid`].
+/// of [`FaceGrid`] and [`PointGrid`].
 struct Cells {
     lo: DVec3,
     /// Cell size, mm (coarsened so the grid has at most 2²⁴ cells).
@@ -539,6 +539,12 @@ pub(crate) struct Presence {
 /// Edge of a [`Presence`] block, in grid cells.
 const PRESENCE_BLOCK: usize = 2;
 
+/// [`Guard::verify`] moves the vertices found too close back at most this many times.
+pub const FIX_ROUNDS: usize = 3;
+
+/// [`Guard::build`] bounds the reach from every this-many-th guarded vertex.
+const SAMPLE_STRIDE: usize = 64;
+
 /// Edge of a [`FaceGrid`] skip block, in cells.
 const SKIP_BLOCK: usize = 4;
 
@@ -580,34 +586,47 @@ pub(crate) struct GroupTable {
     far_mask_low: u128,
 }
 
-/// The junction points of every label pair (vertices holding two non-zero labels), each
-/// tagged with its pair, in a dense grid of cubic cells of the junction reach: a test
-/// reads 27 cells whatever the number of pairs.
-pub(crate) struct JunctionGrid {
+/// Points with a payload in a dense grid of cubic cells of a query radius: a query reads
+/// 27 cells whatever the number of points. The junction points of every label pair
+/// (vertices holding two non-zero labels, tagged with their pair), and the moved
+/// vertices of [`Guard::verify`].
+pub(crate) struct PointGrid<T> {
     lo: DVec3,
     cell: f64,
     dims: [usize; 3],
-    /// CSR over the cells: `start[c]..start[c + 1]` indexes `points`.
+    /// CSR over the cells: `start[c]..start[c + 1]` indexes `at` and `payload`, sorted
+    /// by payload within a cell.
     start: Vec<u32>,
-    points: Vec<(DVec3, (u16, u16))>,
+    at: Vec<DVec3>,
+    payload: Vec<T>,
 }
 
-impl JunctionGrid {
-    fn new(points: Vec<(DVec3, (u16, u16))>, cell: f64) -> Self {
+impl<T: Copy + Ord> PointGrid<T> {
+    fn new(points: Vec<(DVec3, T)>, cell: f64) -> Self {
         let at: Vec<DVec3> = points.iter().map(|x| x.0).collect();
         let c = Cells::bucket(&at, cell);
-        JunctionGrid {
+        let mut order = c.order;
+        // Equal payloads next to each other in a cell: a query skips a run of points whose
+        // payload it has already found (a junction cell holds hundreds of points of a few
+        // pairs).
+        for w in c.start.windows(2) {
+            order[w[0] as usize..w[1] as usize].sort_by_key(|&i| points[i as usize].1);
+        }
+        PointGrid {
             lo: c.lo,
             cell: c.cell,
             dims: c.dims,
-            points: c.order.iter().map(|&i| points[i as usize]).collect(),
+            at: order.iter().map(|&i| points[i as usize].0).collect(),
+            payload: order.iter().map(|&i| points[i as usize].1).collect(),
             start: c.start,
         }
     }
 
-    /// Calls `f(pair)` for every junction point within `r` (≤ the cell size) of `p`.
-    fn for_each_within(&self, p: DVec3, r: f64, mut f: impl FnMut((u16, u16))) {
-        if self.points.is_empty() {
+    /// Calls `f(payload, points)` for every run of points of one payload in the cells
+    /// that may hold a point within `r` (≤ the cell size) of `p`; `f` tests the distance
+    /// of the points it needs (a payload may come in several runs, one per cell).
+    fn for_each_run_near(&self, p: DVec3, r: f64, mut f: impl FnMut(T, &[DVec3])) {
+        if self.at.is_empty() {
             return;
         }
         let a = ((p - DVec3::splat(r) - self.lo) / self.cell).floor();
@@ -619,17 +638,22 @@ impl JunctionGrid {
             for y in lo[1].max(0)..=hi[1].min(d[1] - 1) {
                 for x in lo[0].max(0)..=hi[0].min(d[0] - 1) {
                     let c = (x + d[0] * (y + d[1] * z)) as usize;
-                    for (q, pair) in
-                        &self.points[self.start[c] as usize..self.start[c + 1] as usize]
-                    {
-                        if (*q - p).length_squared() <= r * r {
-                            f(*pair);
-                        }
+                    let (mut s, e) = (self.start[c] as usize, self.start[c + 1] as usize);
+                    while s < e {
+                        let t = self.payload[s];
+                        let run = s + self.payload[s..e].partition_point(|&u| u == t);
+                        f(t, &self.at[s..run]);
+                        s = run;
                     }
                 }
             }
         }
     }
+}
+
+/// Whether a point of `pts` lies within `r` of `p`.
+fn any_within(pts: &[DVec3], p: DVec3, r: f64) -> bool {
+    pts.iter().any(|q| (*q - p).length_squared() <= r * r)
 }
 
 impl GuardRule {
@@ -694,7 +718,7 @@ impl GuardRule {
             });
             group[i] = g;
         }
-        let junctions = JunctionGrid::new(junction_points, junction_reach.max(1e-6));
+        let junctions = PointGrid::new(junction_points, junction_reach.max(1e-6));
         // Per vertex, the touching labels with a junction with one of the vertex's labels
         // within the reach (the junction test at the start position, made once); the
         // others are guarded across a gap.
@@ -711,7 +735,7 @@ impl GuardRule {
                     return Vec::new();
                 }
                 let mut near: Vec<u16> = Vec::new();
-                junctions.for_each_within(p[i], junction_reach, |(x, y)| {
+                junctions.for_each_run_near(p[i], junction_reach, |(x, y), pts| {
                     let other = if t.set.contains(&x) && x != 0 {
                         y
                     } else if t.set.contains(&y) && y != 0 {
@@ -719,7 +743,7 @@ impl GuardRule {
                     } else {
                         return;
                     };
-                    if !near.contains(&other) {
+                    if !near.contains(&other) && any_within(pts, p[i], junction_reach) {
                         near.push(other);
                     }
                 });
@@ -731,6 +755,24 @@ impl GuardRule {
             tables,
             near: Near::new(near),
         }
+    }
+
+    /// Per vertex at `p`, the distance to its nearest guarded point on `grid` when it is
+    /// within `reach` (`INFINITY` otherwise, and for a vertex the rule does not guard):
+    /// one query per vertex, no start distance, slack or reach derived from it.
+    pub fn distances_within(&self, grid: &FaceGrid, p: &[DVec3], reach: f64) -> Vec<f64> {
+        let pres = grid.presence(reach);
+        (0..p.len())
+            .into_par_iter()
+            .with_min_len(256)
+            .map(|i| {
+                if !self.guarded(i) {
+                    return f64::INFINITY;
+                }
+                self.nearest(grid, Some(&pres), i, p[i], reach)
+                    .map_or(f64::INFINITY, |h| h.distance)
+            })
+            .collect()
     }
 
     /// True when vertex `i` may be guarded at all.
@@ -851,41 +893,76 @@ impl Guard {
     /// may make in the run (mm; `INFINITY` when unbounded).
     pub fn build(grid: &FaceGrid, rule: GuardRule, p: &[DVec3], margin: f64, motion: f64) -> Guard {
         let m = margin.max(0.0);
-        // Pass 1 within `margin + 2·motion` (what can come within the margin); D⁰ from it;
-        // then the vertices without a hit within the full reach `D⁰ + margin + 2·motion`.
+        // What can come within the margin lies within `first = margin + 2·motion`; D⁰ is
+        // the smallest distance within it, and the full reach `max(D⁰ + first, 2·margin)`.
+        // The vertices the rule may guard only are queried (hits are 48 bytes each).
         let first = (m + 2.0 * motion).max(1e-9);
-        let pres = grid.presence(first);
-        // Hits of the vertices the rule may guard only (48 bytes each).
+        let reach_of = |dmin: f64| (dmin + m + 2.0 * motion).max(2.0 * m);
         let cand: Vec<u32> = (0..p.len() as u32)
             .filter(|&i| rule.guarded(i as usize))
             .collect();
-        let mut hits: Vec<Option<Hit>> = cand
+        let query = |i: u32, pres: &Presence, r: f64| {
+            rule.nearest(grid, Some(pres), i as usize, p[i as usize], r)
+        };
+        // One query per vertex, not one within `first` and then again within the reach
+        // for the vertices without a hit (most of them): the reach is bounded from a
+        // sample's smallest distance (an upper bound of D⁰), every vertex is queried
+        // within that bound and the hits beyond the true reach dropped. The nearest hit
+        // within a reach does not depend on a larger reach searched, so the result is
+        // that of the two passes.
+        let pres_first = grid.presence(first);
+        let sample = cand
             .par_iter()
-            .with_min_len(256)
-            .map(|&i| rule.nearest(grid, Some(&pres), i as usize, p[i as usize], first))
-            .collect();
+            .step_by(SAMPLE_STRIDE)
+            .filter_map(|&i| query(i, &pres_first, first))
+            .map(|h| h.distance)
+            .reduce(|| f64::INFINITY, f64::min);
+        let mut hits: Vec<Option<Hit>> = if sample.is_finite() {
+            drop(pres_first);
+            let bound = reach_of(sample);
+            let pres = grid.presence(bound);
+            cand.par_iter()
+                .with_min_len(256)
+                .map(|&i| query(i, &pres, bound))
+                .collect()
+        } else {
+            // No sampled hit: within `first` first, as D⁰ may be nothing at all.
+            let hits: Vec<Option<Hit>> = cand
+                .par_iter()
+                .with_min_len(256)
+                .map(|&i| query(i, &pres_first, first))
+                .collect();
+            drop(pres_first);
+            let dmin = hits
+                .iter()
+                .flatten()
+                .map(|h| h.distance)
+                .fold(f64::INFINITY, f64::min);
+            let mut hits = hits;
+            if dmin.is_finite() && reach_of(dmin) > first {
+                let (r, pres) = (reach_of(dmin), grid.presence(reach_of(dmin)));
+                hits.par_iter_mut()
+                    .zip(&cand)
+                    .with_min_len(256)
+                    .filter(|(h, _)| h.is_none())
+                    .for_each(|(h, &i)| *h = query(i, &pres, r));
+            }
+            hits
+        };
         let dmin = hits
             .iter()
             .flatten()
             .map(|h| h.distance)
             .fold(f64::INFINITY, f64::min);
         let reach = if dmin.is_finite() {
-            (dmin + m + 2.0 * motion).max(2.0 * m)
+            reach_of(dmin)
         } else {
             first
         };
-        // Anything beyond `first` but within `reach` (only when reach > first), in place:
-        // one hit per vertex is 48 bytes, not to be held twice.
-        drop(pres);
-        if reach > first {
-            let pres = grid.presence(reach);
-            hits.par_iter_mut()
-                .zip(&cand)
-                .with_min_len(256)
-                .filter(|(h, _)| h.is_none())
-                .for_each(|(h, &i)| {
-                    *h = rule.nearest(grid, Some(&pres), i as usize, p[i as usize], reach)
-                });
+        for h in hits.iter_mut() {
+            if h.is_some_and(|h| h.distance >= reach) {
+                *h = None;
+            }
         }
         let n = p.len();
         let mut d0 = vec![f64::INFINITY; n];
@@ -971,6 +1048,14 @@ impl Guard {
     /// The exact final check (module docs, step 3) of the final positions `p` (vertex `i`
     /// started at `orig[i]`), the guarded faces coming from `faces` (a grid of the
     /// surfaces that do not move, or one rebuilt from the current positions).
+    ///
+    /// Measure, move the vertices found too close back by bisection, measure again, up
+    /// to [`FIX_ROUNDS`] times; the last measurement is of the final positions, so
+    /// [`Guard::final_d`] and [`GuardStats::unresolved`] say what the output holds. A
+    /// measurement after a fix queries only the vertices whose distance it may have
+    /// changed: those that moved, and on rebuilt surfaces those within the reach plus a
+    /// face's diameter of a moved vertex's old or new position (every other vertex sees
+    /// the same faces within its reach as before).
     pub fn verify(&mut self, faces: GridSource, orig: &[DVec3], p: &mut [DVec3]) {
         // A vertex that moved by δ_i while no guarded surface moved more than δ_max keeps
         // at least d_i⁰ − δ_i − δ_max: only the others need an exact query.
@@ -985,9 +1070,15 @@ impl Guard {
                     && self.d0[i] - moved_by[i] - dmax < self.allowed(i) + self.margin
             })
             .collect();
+        drop(moved_by);
         let mut moved = vec![false; p.len()];
         let reach = self.reach;
-        for _round in 0..3 {
+        // The vertices to measure this round, and the positions (before, after) of the
+        // ones the last fix moved, with the largest face radius before it.
+        let mut stale: Vec<usize> = candidates.clone();
+        let mut changed: Vec<(DVec3, DVec3)> = Vec::new();
+        let mut rmax_before = 0.0f64;
+        for round in 0..=FIX_ROUNDS {
             let rebuilt;
             let g: &FaceGrid = match &faces {
                 GridSource::Fixed(g) => g,
@@ -996,34 +1087,56 @@ impl Guard {
                     &rebuilt
                 }
             };
+            if round > 0 {
+                stale = match &faces {
+                    // The guarded faces did not move: only the moved vertices' distances
+                    // changed (they are marked).
+                    GridSource::Fixed(_) => candidates
+                        .iter()
+                        .copied()
+                        .filter(|&i| self.final_d[i].is_nan())
+                        .collect(),
+                    GridSource::Rebuild(_) => {
+                        let r = reach + 2.0 * rmax_before.max(g.rmax);
+                        let ends: Vec<(DVec3, ())> = changed
+                            .iter()
+                            .flat_map(|&(a, b)| [(a, ()), (b, ())])
+                            .collect();
+                        let near = PointGrid::new(ends, r);
+                        candidates
+                            .par_iter()
+                            .copied()
+                            .filter(|&i| {
+                                let mut hit = false;
+                                near.for_each_run_near(p[i], r, |_, pts| {
+                                    hit = hit || any_within(pts, p[i], r)
+                                });
+                                hit
+                            })
+                            .collect()
+                    }
+                };
+            }
+            rmax_before = g.rmax;
             let pres = g.presence(reach);
-            let dist: Vec<(usize, f64)> = candidates
+            let dist: Vec<f64> = stale
                 .par_iter()
                 .map(|&i| {
-                    let d = self
-                        .rule
+                    self.rule
                         .nearest(g, Some(&pres), i, p[i], reach)
-                        .map_or(f64::INFINITY, |h| h.distance);
-                    (i, d)
+                        .map_or(f64::INFINITY, |h| h.distance)
                 })
                 .collect();
-            for &(i, d) in &dist {
+            for (&i, d) in stale.iter().zip(dist) {
                 self.final_d[i] = d;
             }
-            self.stats.min_distance_after = dist
+            let bad: Vec<usize> = candidates
                 .iter()
-                .map(|x| x.1)
-                .filter(|d| d.is_finite())
-                .fold(None, |acc: Option<f64>, d| {
-                    Some(acc.map_or(d, |a| a.min(d)))
-                });
-            let bad: Vec<usize> = dist
-                .iter()
-                .filter(|(i, d)| *d < self.allowed(*i) * (1.0 - 1e-9))
-                .map(|x| x.0)
+                .copied()
+                .filter(|&i| self.final_d[i] < self.allowed(i) * (1.0 - 1e-9))
                 .collect();
             self.stats.unresolved = bad.len();
-            if bad.is_empty() {
+            if bad.is_empty() || round == FIX_ROUNDS {
                 break;
             }
             // Bisection between the start and the current position, on exact distances to
@@ -1052,11 +1165,27 @@ impl Guard {
                     (i, orig[i] + lo * (p[i] - orig[i]))
                 })
                 .collect();
+            changed.clear();
             for (i, x) in fixes {
+                if x != p[i] {
+                    changed.push((p[i], x));
+                    // Marks the vertex for the next measurement on fixed surfaces.
+                    self.final_d[i] = f64::NAN;
+                }
                 p[i] = x;
                 moved[i] = true;
             }
+            if changed.is_empty() {
+                break;
+            }
         }
+        self.stats.min_distance_after = candidates
+            .iter()
+            .map(|&i| self.final_d[i])
+            .filter(|d| d.is_finite())
+            .fold(None, |acc: Option<f64>, d| {
+                Some(acc.map_or(d, |a| a.min(d)))
+            });
         self.stats.corrected = moved.iter().filter(|&&m| m).count();
     }
 }

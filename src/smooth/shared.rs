@@ -447,18 +447,23 @@ pub fn nontouching_distances(
     let p: Vec<DVec3> = positions.iter().map(|q| q.as_dvec3()).collect();
     let (_, touching) = labels_and_touching(face_labels);
     let sets = vertex_label_sets(p.len(), triangles, face_labels);
-    // Margin 0 and a motion of half the reach: the guard's reach is then at least it.
-    let (g, _) = complex_guard(
+    // The smoothing guard's grid and rule with margin 0 and a motion of half the reach
+    // (junction reach = the reach), but one query within the reach per vertex: only
+    // whether a vertex lies within it is asked, not how far the closest approach is.
+    let (margin, motion) = (0.0, 0.5 * reach_mm);
+    let cell = (0.5 * (margin + motion)).clamp(0.5, 4.0);
+    let grid = background_faces(&p, triangles, face_labels, cell);
+    let rule = GuardRule::complex(
         &p,
-        triangles,
-        face_labels,
         &sets,
         touching,
-        0.0,
-        0.5 * reach_mm,
+        super::guard::JUNCTION_FACTOR * (margin + motion),
     );
-    g.d0.iter()
-        .map(|&d| if d <= reach_mm { d } else { f64::INFINITY })
+    drop(sets);
+    // Slightly beyond the reach: a distance equal to it is within.
+    let d = rule.distances_within(&grid, &p, reach_mm * (1.0 + 1e-9) + 1e-12);
+    d.into_iter()
+        .map(|d| if d <= reach_mm { d } else { f64::INFINITY })
         .collect()
 }
 
