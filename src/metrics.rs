@@ -10,9 +10,11 @@ use glam::DVec3;
 use rayon::prelude::*;
 
 mod decimation_hausdorff;
+mod surface_grid;
 mod truth;
 mod vertex_hausdorff;
 pub use decimation_hausdorff::decimation_hausdorff;
+pub use surface_grid::SurfaceGrid;
 pub use truth::truth_distances;
 pub use vertex_hausdorff::vertex_hausdorff;
 pub mod voxel;

@@ -34,7 +34,7 @@
 
 use crate::mesh::Mesh;
 use crate::metrics::voxel::{Lattice, RowCrossings};
-use crate::smooth::guard::FaceGrid;
+use crate::metrics::SurfaceGrid;
 use glam::DVec3;
 use rayon::prelude::*;
 
@@ -56,24 +56,18 @@ fn face_normal(pos: &[DVec3], t: [u32; 3]) -> DVec3 {
     (b - a).cross(c - a)
 }
 
-/// The cell size of the face grid over `tris` and a reach that holds every point of
-/// their box: twice the mean edge, or coarser so the grid has about one cell per face
-/// (its memory then stays that of the faces, on a patch spanning the whole volume).
-fn grid_cell(tris: &[[DVec3; 3]]) -> (f64, f64) {
-    let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+/// The cell size of the face grid over the input: twice its mean edge (the grid coarsens
+/// itself to about one cell per face, so its memory stays that of the faces on a patch
+/// spanning the whole volume).
+fn grid_cell(input: &Mesh) -> f64 {
     let mut edges = 0.0;
-    for t in tris {
-        for (k, v) in t.iter().enumerate() {
-            lo = lo.min(*v);
-            hi = hi.max(*v);
-            edges += (*v - t[(k + 1) % 3]).length();
+    for f in 0..input.num_faces() {
+        let t = input.tri(f);
+        for k in 0..3 {
+            edges += (t[k] - t[(k + 1) % 3]).length();
         }
     }
-    let n = tris.len().max(1) as f64;
-    let ext = (hi - lo).max(DVec3::splat(1e-6));
-    let per_face = (ext.x * ext.y * ext.z / n).cbrt();
-    let cell = (2.0 * edges / (3.0 * n)).max(per_face).max(1e-6);
-    (cell, 2.0 * ext.length() + cell)
+    2.0 * edges / (3.0 * input.num_faces().max(1) as f64)
 }
 
 /// Moves the vertices of `out` (a decimation of `input`) to centre the signed distances
@@ -123,18 +117,17 @@ pub fn balance_to_input(
             free[v] = false;
         }
     }
-    // Nearest input points from a uniform grid of the input's faces: the query points
-    // lie within the decimation error of the input, so a query reads a few cells. On the
-    // atlas-like phantom (default preset, loaded box, two runs each) the decimate stage
-    // took 16.5-16.8 s this way and 19.0-19.6 s with `TriangleIndex` (k-d trees per size
-    // class), same output; 11.7-12.1 s without balancing.
+    // Nearest input points from a uniform grid of the input's faces binned by bounding
+    // box (`SurfaceGrid`): the query points lie within the decimation error of the input,
+    // so a query reads its own cell and seldom a neighbour. (Binned by centroid, as the
+    // guard's `FaceGrid`, every query read the 125 cells within the largest triangle's
+    // radius; perf on the atlas-like default run: 15.6 % of the samples in this function
+    // then, 10.9 % now, same output.)
     let tris: Vec<[DVec3; 3]> = (0..input.num_faces()).map(|f| input.tri(f)).collect();
-    let (cell, reach) = grid_cell(&tris);
-    let nf = tris.len();
-    let index = FaceGrid::new(tris, vec![0; nf], cell);
+    let index = SurfaceGrid::new(tris, grid_cell(input));
     let signed = |x: DVec3| -> Option<f64> {
-        let n = index.nearest(x, reach, &|_| true, u128::MAX, None)?;
-        let [a, b, c] = input.tri(n.face as usize);
+        let n = index.nearest(x)?;
+        let [a, b, c] = index.tri(n.triangle);
         let side = (x - n.point).dot((b - a).cross(c - a));
         Some(if side >= 0.0 { n.distance } else { -n.distance })
     };
