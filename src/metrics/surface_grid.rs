@@ -27,23 +27,25 @@ use super::{closest_point_on_triangle, Nearest};
 use glam::DVec3;
 use rayon::prelude::*;
 
-/// Triangles binned by bounding box in a uniform grid (module docs).
-pub struct SurfaceGrid {
-    tris: Vec<[DVec3; 3]>,
-    lo: DVec3,
-    cell: f64,
-    dims: [usize; 3],
-    /// CSR over the cells: `start[c]..start[c + 1]` indexes `items` (triangle indices).
-    start: Vec<u32>,
-    items: Vec<u32>,
+/// Triangles listed in every cell of a uniform grid that their bounding box overlaps:
+/// the layout of [`SurfaceGrid`]. (Tried for the distance guard's face grid too: on
+/// atlas-like 7 % fewer samples in its queries, 50-60 MB more peak, not kept.)
+struct BoxBins {
+    pub lo: DVec3,
+    /// Cell edge (coarsened from the one asked for until the grid has at most `most`
+    /// cells).
+    pub cell: f64,
+    pub dims: [usize; 3],
+    /// CSR over the cells: `start[c]..start[c + 1]` indexes `items` (triangle indices,
+    /// increasing within a cell).
+    pub start: Vec<u32>,
+    pub items: Vec<u32>,
 }
 
-impl SurfaceGrid {
-    /// A grid over `tris` with cells of about `cell` (coarsened to at most about one cell
-    /// per triangle and 2²⁴ cells).
-    pub fn new(tris: Vec<[DVec3; 3]>, cell: f64) -> Self {
+impl BoxBins {
+    pub fn new(tris: &[[DVec3; 3]], cell: f64, most: f64) -> BoxBins {
         let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
-        for t in &tris {
+        for t in tris {
             for v in t {
                 lo = lo.min(*v);
                 hi = hi.max(*v);
@@ -53,9 +55,8 @@ impl SurfaceGrid {
             (lo, hi) = (DVec3::ZERO, DVec3::ZERO);
         }
         let ext = (hi - lo).max(DVec3::splat(1e-9));
-        let most = (tris.len().max(1) as f64).min((1u64 << 24) as f64);
         let mut cell = cell.max(1e-9);
-        while (ext.x / cell + 1.0) * (ext.y / cell + 1.0) * (ext.z / cell + 1.0) > most {
+        while (ext.x / cell + 1.0) * (ext.y / cell + 1.0) * (ext.z / cell + 1.0) > most.max(1.0) {
             cell *= 1.25;
         }
         let dims = [0, 1, 2].map(|a| (ext[a] / cell).floor() as usize + 1);
@@ -96,13 +97,40 @@ impl SurfaceGrid {
                 fill[c] += 1;
             });
         }
-        SurfaceGrid {
-            tris,
+        BoxBins {
             lo,
             cell,
             dims,
             start,
             items,
+        }
+    }
+}
+
+/// Triangles binned by bounding box in a uniform grid (module docs).
+pub struct SurfaceGrid {
+    tris: Vec<[DVec3; 3]>,
+    lo: DVec3,
+    cell: f64,
+    dims: [usize; 3],
+    /// CSR over the cells: `start[c]..start[c + 1]` indexes `items` (triangle indices).
+    start: Vec<u32>,
+    items: Vec<u32>,
+}
+
+impl SurfaceGrid {
+    /// A grid over `tris` with cells of about `cell` (coarsened to at most about one cell
+    /// per triangle and 2²⁴ cells).
+    pub fn new(tris: Vec<[DVec3; 3]>, cell: f64) -> Self {
+        let most = (tris.len().max(1) as f64).min((1u64 << 24) as f64);
+        let b = BoxBins::new(&tris, cell, most);
+        SurfaceGrid {
+            tris,
+            lo: b.lo,
+            cell: b.cell,
+            dims: b.dims,
+            start: b.start,
+            items: b.items,
         }
     }
 
