@@ -23,5 +23,7 @@ pub mod poly_mesh;
 pub mod remesh;
 pub mod shared_surface;
 pub mod smooth;
+#[cfg(test)]
+mod test_rng;
 pub mod union_find;
 pub mod volume;

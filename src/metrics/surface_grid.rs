@@ -249,13 +249,7 @@ mod tests {
             faces in 1usize..1500,
             cell in 0.2f64..5.0,
         ) {
-            let mut s = seed | 1;
-            let mut next = move || {
-                s ^= s << 13;
-                s ^= s >> 7;
-                s ^= s << 17;
-                (s >> 11) as f64 / (1u64 << 53) as f64
-            };
+            let mut next = crate::test_rng::unit_stream(seed);
             let mut tris = Vec::new();
             for _ in 0..faces {
                 let c = DVec3::new(next(), next(), next()) * 20.0;

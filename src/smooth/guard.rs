@@ -1221,13 +1221,7 @@ mod tests {
             cell in 0.3f64..3.0,
             reach in 0.2f64..12.0,
         ) {
-            let mut s = seed | 1;
-            let mut next = move || {
-                s ^= s << 13;
-                s ^= s >> 7;
-                s ^= s << 17;
-                (s >> 11) as f64 / (1u64 << 53) as f64
-            };
+            let mut next = crate::test_rng::unit_stream(seed);
             let base = if high { 126 } else { 1 };
             let mut tris = Vec::new();
             let mut lab = Vec::new();
