@@ -133,28 +133,41 @@ pub fn label_volumes(
     v
 }
 
-/// Edge → number of faces, for every edge of `tris`.
-fn edge_face_counts(tris: &[[u32; 3]]) -> HashMap<(u32, u32), u32> {
-    let mut m: HashMap<(u32, u32), u32> = HashMap::with_capacity(tris.len() * 3 / 2 + 1);
-    for t in tris {
-        for e in 0..3 {
-            let (a, b) = (t[e], t[(e + 1) % 3]);
-            *m.entry((a.min(b), a.max(b))).or_default() += 1;
+/// The edges of `tris` held by more than two faces (the junction lines), `(min, max)`,
+/// in increasing order: every edge's key sorted once and counted by runs (a hash map of
+/// the ~5 M edges took 4 % of the atlas-like default run's samples).
+fn junction_edges(tris: &[[u32; 3]]) -> Vec<(u32, u32)> {
+    use rayon::prelude::*;
+    let mut keys: Vec<u64> = tris
+        .par_iter()
+        .flat_map_iter(|t| {
+            (0..3).map(move |e| {
+                let (a, b) = (t[e], t[(e + 1) % 3]);
+                ((a.min(b) as u64) << 32) | a.max(b) as u64
+            })
+        })
+        .collect();
+    keys.par_sort_unstable();
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < keys.len() {
+        let k = keys[i];
+        let run = keys[i..].partition_point(|&x| x == k);
+        if run > 2 {
+            out.push(((k >> 32) as u32, k as u32));
         }
+        i += run;
     }
-    m
+    out
 }
 
 /// The complex's one-ring with junction vertices restricted to their junction lines;
 /// returns it with the junction flags and the fixed flags.
 fn complex_adjacency(n: usize, tris: &[[u32; 3]]) -> (Adjacency, Vec<bool>, Vec<bool>) {
-    let counts = edge_face_counts(tris);
     let mut junction_nb: Vec<Vec<u32>> = vec![Vec::new(); n];
-    for (&(a, b), &c) in &counts {
-        if c > 2 {
-            junction_nb[a as usize].push(b);
-            junction_nb[b as usize].push(a);
-        }
+    for (a, b) in junction_edges(tris) {
+        junction_nb[a as usize].push(b);
+        junction_nb[b as usize].push(a);
     }
     let junction: Vec<bool> = junction_nb.iter().map(|l| !l.is_empty()).collect();
     let fixed: Vec<bool> = junction_nb
