@@ -156,23 +156,10 @@ impl SharedSurface {
     /// Per vertex: true when it lies on an edge with more than two incident faces, i.e. on
     /// a line where three or more labels (background included) meet.
     pub fn junction_vertices(&self) -> Vec<bool> {
-        let mut keys: Vec<u64> = self
-            .triangles
-            .par_iter()
-            .flat_map_iter(|t| {
-                (0..3).map(move |e| {
-                    let (a, b) = (t[e], t[(e + 1) % 3]);
-                    ((a.min(b) as u64) << 32) | a.max(b) as u64
-                })
-            })
-            .collect();
-        keys.par_sort_unstable();
         let mut out = vec![false; self.positions.len()];
-        for run in keys.chunk_by(|a, b| a == b) {
-            if run.len() > 2 {
-                out[(run[0] >> 32) as usize] = true;
-                out[(run[0] & 0xffff_ffff) as usize] = true;
-            }
+        for (a, b) in junction_edges(&self.triangles) {
+            out[a as usize] = true;
+            out[b as usize] = true;
         }
         out
     }
@@ -190,6 +177,27 @@ impl SharedSurface {
         }
         out
     }
+}
+
+/// The edges of `tris` held by more than two faces (the junction lines, where three or
+/// more labels meet), as `(min, max)` in increasing order: every edge's key sorted once
+/// and counted by runs (a hash map of the ~5 M edges of the atlas-like complex took 4 %
+/// of its default run's samples).
+pub(crate) fn junction_edges(tris: &[[u32; 3]]) -> Vec<(u32, u32)> {
+    let mut keys: Vec<u64> = tris
+        .par_iter()
+        .flat_map_iter(|t| {
+            (0..3).map(move |e| {
+                let (a, b) = (t[e], t[(e + 1) % 3]);
+                ((a.min(b) as u64) << 32) | a.max(b) as u64
+            })
+        })
+        .collect();
+    keys.par_sort_unstable();
+    keys.chunk_by(|a, b| a == b)
+        .filter(|run| run.len() > 2)
+        .map(|run| ((run[0] >> 32) as u32, run[0] as u32))
+        .collect()
 }
 
 #[cfg(test)]

@@ -133,39 +133,11 @@ pub fn label_volumes(
     v
 }
 
-/// The edges of `tris` held by more than two faces (the junction lines), `(min, max)`,
-/// in increasing order: every edge's key sorted once and counted by runs (a hash map of
-/// the ~5 M edges took 4 % of the atlas-like default run's samples).
-fn junction_edges(tris: &[[u32; 3]]) -> Vec<(u32, u32)> {
-    use rayon::prelude::*;
-    let mut keys: Vec<u64> = tris
-        .par_iter()
-        .flat_map_iter(|t| {
-            (0..3).map(move |e| {
-                let (a, b) = (t[e], t[(e + 1) % 3]);
-                ((a.min(b) as u64) << 32) | a.max(b) as u64
-            })
-        })
-        .collect();
-    keys.par_sort_unstable();
-    let mut out = Vec::new();
-    let mut i = 0;
-    while i < keys.len() {
-        let k = keys[i];
-        let run = keys[i..].partition_point(|&x| x == k);
-        if run > 2 {
-            out.push(((k >> 32) as u32, k as u32));
-        }
-        i += run;
-    }
-    out
-}
-
 /// The complex's one-ring with junction vertices restricted to their junction lines;
 /// returns it with the junction flags and the fixed flags.
 fn complex_adjacency(n: usize, tris: &[[u32; 3]]) -> (Adjacency, Vec<bool>, Vec<bool>) {
     let mut junction_nb: Vec<Vec<u32>> = vec![Vec::new(); n];
-    for (a, b) in junction_edges(tris) {
+    for (a, b) in crate::shared_surface::junction_edges(tris) {
         junction_nb[a as usize].push(b);
         junction_nb[b as usize].push(a);
     }
