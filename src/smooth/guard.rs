@@ -927,7 +927,7 @@ impl Guard {
                 .collect()
         } else {
             // No sampled hit: within `first` first, as D⁰ may be nothing at all.
-            let hits: Vec<Option<Hit>> = cand
+            let mut hits: Vec<Option<Hit>> = cand
                 .par_iter()
                 .with_min_len(256)
                 .map(|&i| query(i, &pres_first, first))
@@ -938,7 +938,6 @@ impl Guard {
                 .flatten()
                 .map(|h| h.distance)
                 .fold(f64::INFINITY, f64::min);
-            let mut hits = hits;
             if dmin.is_finite() && reach_of(dmin) > first {
                 let (r, pres) = (reach_of(dmin), grid.presence(reach_of(dmin)));
                 hits.par_iter_mut()
@@ -1204,6 +1203,76 @@ mod tests {
             .map(|(t, _)| (closest_point_on_triangle(p, t[0], t[1], t[2]) - p).length())
             .filter(|&d| d < reach)
             .fold(f64::INFINITY, f64::min)
+    }
+
+    /// Two parallel 8 × 8 vertex plates 1 mm apart (labels 1 and 2), half the vertices of
+    /// each pushed towards the other by different amounts, as a smoothing that broke
+    /// the half-spaces would: after `verify` on surfaces rebuilt from the positions,
+    /// `final_d` is the exact distance of the output (a fresh query on the final
+    /// surfaces, although rounds after the first re-measure only part of the vertices),
+    /// `unresolved` counts the vertices still closer than allowed, and no vertex is
+    /// closer than allowed unless counted.
+    #[test]
+    fn verify_measures_the_output() {
+        let n = 8usize;
+        let mut p = Vec::new();
+        let mut own = Vec::new();
+        let mut tris: Vec<[u32; 3]> = Vec::new();
+        for (l, z) in [(1u16, 0.0), (2u16, 1.0)] {
+            let base = p.len() as u32;
+            for y in 0..n {
+                for x in 0..n {
+                    p.push(DVec3::new(x as f64 * 0.5, y as f64 * 0.5, z));
+                    own.push(l);
+                }
+            }
+            for y in 0..n - 1 {
+                for x in 0..n - 1 {
+                    let v = base + (x + n * y) as u32;
+                    tris.push([v, v + 1, v + n as u32 + 1]);
+                    tris.push([v, v + n as u32 + 1, v + n as u32]);
+                }
+            }
+        }
+        let faces = |q: &[DVec3]| {
+            let t: Vec<[DVec3; 3]> = tris.iter().map(|t| t.map(|v| q[v as usize])).collect();
+            let l: Vec<u16> = tris.iter().map(|t| own[t[0] as usize]).collect();
+            FaceGrid::new(t, l, 0.5)
+        };
+        let orig = p.clone();
+        let mut g = Guard::build(
+            &faces(&orig),
+            GuardRule::AllOthers { own: own.clone() },
+            &orig,
+            0.5,
+            0.5,
+        );
+        assert_eq!(g.stats.min_distance_before, Some(1.0));
+        let mut next = crate::test_rng::unit_stream(7);
+        for (x, &l) in p.iter_mut().zip(&own) {
+            // Half the vertices stay: their distance changes only through the fixes of
+            // the others.
+            if next() < 0.5 {
+                let towards = if l == 1 { 1.0 } else { -1.0 };
+                x.z += towards * 0.45 * next();
+            }
+        }
+        g.verify(GridSource::Rebuild(&faces), &orig, &mut p);
+        assert!(g.stats.corrected > 0, "the pushes must have needed fixing");
+        assert!(g.stats.corrected < p.len(), "some vertices need no fix");
+        let fin = faces(&p);
+        let mut closer = 0;
+        for (i, &x) in p.iter().enumerate() {
+            let fresh = g
+                .rule
+                .nearest(&fin, None, i, x, g.reach)
+                .map_or(f64::INFINITY, |h| h.distance);
+            assert_eq!(g.final_d[i], fresh, "vertex {i}");
+            if fresh < g.allowed(i) * (1.0 - 1e-9) {
+                closer += 1;
+            }
+        }
+        assert_eq!(g.stats.unresolved, closer);
     }
 
     proptest! {
