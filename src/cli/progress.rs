@@ -206,6 +206,9 @@ impl pipeline::Progress for RunBar {
                 b.set_style(spinner_style());
                 b.set_message(String::new());
             }
+            // Every stage start is drawn: the rate limit (20 Hz) would skip a stage
+            // shorter than a frame, and the line would never name it.
+            b.force_draw();
         }
     }
 
