@@ -16,6 +16,7 @@ mod vertex_hausdorff;
 pub use decimation_hausdorff::decimation_hausdorff;
 pub use surface_grid::SurfaceGrid;
 pub use truth::truth_distances;
+pub(crate) use vertex_hausdorff::vertex_face_table;
 pub use vertex_hausdorff::vertex_hausdorff;
 pub mod voxel;
 

@@ -106,17 +106,75 @@ impl SharedSurface {
     /// background). Also returns, per mesh vertex, its index in `self.positions`, so
     /// results computed on the mesh can be written back to the shared vertices.
     pub fn label_mesh(&self, label: u16) -> (Mesh, Vec<u32>) {
+        let faces = faces_by_label(&self.face_labels, &[label]);
         let mut map = vec![u32::MAX; self.positions.len()];
+        self.mesh_of_faces(label, &faces[0], &mut map)
+    }
+
+    /// [`SharedSurface::label_mesh`] of each of `labels`, in their order: one pass sorts
+    /// the faces into the labels' lists ([`faces_by_label`]) and the meshes are built in
+    /// parallel, each thread reusing one vertex map (a label at a time cost a scan of
+    /// every face and a map the size of all vertices: 121 labels of a 3.4 M-face complex,
+    /// 1 s a set).
+    pub fn label_meshes_of(&self, labels: &[u16]) -> Vec<(Mesh, Vec<u32>)> {
+        self.per_label(labels, |label, faces, map| {
+            self.mesh_of_faces(label, faces, map)
+        })
+    }
+
+    /// The second half of [`SharedSurface::label_meshes_of`] only: per label, the shared
+    /// vertex of each of its mesh's vertices, without building the meshes.
+    pub fn label_vertices_of(&self, labels: &[u16]) -> Vec<Vec<u32>> {
+        self.per_label(labels, |label, faces, map| {
+            self.number_faces(label, faces, map, |_, _| {})
+        })
+    }
+
+    /// `build(label, its faces, vertex map)` for each of `labels`, in parallel, each thread
+    /// reusing one map (all `u32::MAX` on entry; reset here from the faces after).
+    fn per_label<R: Send>(
+        &self,
+        labels: &[u16],
+        build: impl Fn(u16, &[u32], &mut [u32]) -> R + Sync,
+    ) -> Vec<R> {
+        let faces = faces_by_label(&self.face_labels, labels);
+        let n = self.positions.len();
+        labels
+            .par_iter()
+            .zip(&faces)
+            .map_init(
+                || vec![u32::MAX; n],
+                |map, (&label, fs)| {
+                    let out = build(label, fs, map);
+                    for &f in fs.iter() {
+                        for &v in &self.triangles[f as usize] {
+                            map[v as usize] = u32::MAX;
+                        }
+                    }
+                    out
+                },
+            )
+            .collect()
+    }
+
+    /// Walks `faces` (ascending, each naming `label`) oriented outward from `label`,
+    /// numbering the shared vertices in order of first use through `map` (all `u32::MAX`
+    /// on entry, left with the used entries set); calls `each(triangle in the numbering,
+    /// label on the other side)` per face and returns the numbered shared vertices.
+    fn number_faces(
+        &self,
+        label: u16,
+        faces: &[u32],
+        map: &mut [u32],
+        mut each: impl FnMut([u32; 3], u16),
+    ) -> Vec<u32> {
         let mut back = Vec::new();
-        let mut tris = Vec::new();
-        let mut neighbour = Vec::new();
-        for (t, l) in self.triangles.iter().zip(&self.face_labels) {
+        for &f in faces {
+            let (t, l) = (self.triangles[f as usize], self.face_labels[f as usize]);
             let (t, other) = if l[0] == label {
-                (*t, l[1])
-            } else if l[1] == label {
-                ([t[0], t[2], t[1]], l[0])
+                (t, l[1])
             } else {
-                continue;
+                ([t[0], t[2], t[1]], l[0])
             };
             let t = t.map(|v| {
                 if map[v as usize] == u32::MAX {
@@ -125,9 +183,19 @@ impl SharedSurface {
                 }
                 map[v as usize]
             });
+            each(t, other);
+        }
+        back
+    }
+
+    /// The mesh of `label` from the faces `faces` ([`SharedSurface::number_faces`]).
+    fn mesh_of_faces(&self, label: u16, faces: &[u32], map: &mut [u32]) -> (Mesh, Vec<u32>) {
+        let mut tris = Vec::with_capacity(faces.len());
+        let mut neighbour = Vec::with_capacity(faces.len());
+        let back = self.number_faces(label, faces, map, |t, other| {
             tris.push(t);
             neighbour.push(other as i32);
-        }
+        });
         let mut mesh = Mesh {
             positions: back.iter().map(|&v| self.positions[v as usize]).collect(),
             triangles: tris,
@@ -200,6 +268,36 @@ pub(crate) fn junction_edges(tris: &[[u32; 3]]) -> Vec<(u32, u32)> {
         .collect()
 }
 
+/// The faces naming each of `labels` (ascending; a face naming a label on both sides once),
+/// in one pass over the face labels; a repeated label gets its first occurrence's list.
+pub(crate) fn faces_by_label(face_labels: &[[u16; 2]], labels: &[u16]) -> Vec<Vec<u32>> {
+    let mut slot = vec![u32::MAX; 1 << 16];
+    for (k, &l) in labels.iter().enumerate() {
+        if slot[l as usize] == u32::MAX {
+            slot[l as usize] = k as u32;
+        }
+    }
+    let mut faces: Vec<Vec<u32>> = vec![Vec::new(); labels.len()];
+    for (f, l) in face_labels.iter().enumerate() {
+        for (c, &x) in l.iter().enumerate() {
+            if c == 1 && l[0] == x {
+                continue;
+            }
+            let k = slot[x as usize];
+            if k != u32::MAX {
+                faces[k as usize].push(f as u32);
+            }
+        }
+    }
+    for (k, &l) in labels.iter().enumerate() {
+        let first = slot[l as usize] as usize;
+        if first != k {
+            faces[k] = faces[first].clone();
+        }
+    }
+    faces
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -230,6 +328,30 @@ mod tests {
             triangles,
             face_labels: vec![[2, 1], [2, 0], [2, 0], [2, 0], [1, 0], [1, 0], [1, 0]],
         }
+    }
+
+    /// The batched meshes are the one-label meshes (same faces, vertex order, map and
+    /// cell data), for repeated and absent labels too, and the vertices-only lists are
+    /// their maps.
+    #[test]
+    fn label_meshes_of_equals_label_mesh() {
+        let s = two_tets();
+        let wanted = [2, 1, 2, 7];
+        let batch = s.label_meshes_of(&wanted);
+        assert_eq!(batch.len(), wanted.len());
+        for (&l, (m, back)) in wanted.iter().zip(&batch) {
+            let (m1, back1) = s.label_mesh(l);
+            assert_eq!(m.triangles, m1.triangles, "label {l}");
+            assert_eq!(m.positions, m1.positions, "label {l}");
+            assert_eq!(back, &back1, "label {l}");
+            assert_eq!(m.cell_data, m1.cell_data, "label {l}");
+        }
+        let vertices = s.label_vertices_of(&wanted);
+        for (b, v) in batch.iter().zip(&vertices) {
+            assert_eq!(&b.1, v);
+        }
+        assert!(batch[3].0.triangles.is_empty());
+        assert!(!batch[0].0.triangles.is_empty());
     }
 
     #[test]

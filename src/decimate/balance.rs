@@ -91,10 +91,10 @@ pub fn balance_to_input(
     let mut free: Vec<bool> = (0..nv)
         .map(|v| !fixed.get(v).copied().unwrap_or(false))
         .collect();
-    let em = crate::mesh::EdgeMap::new(out);
+    let edges = Edges::of(&out.triangles);
     let mut shortest = vec![f64::INFINITY; nv];
-    for (&(a, b), fs) in &em.edges {
-        if fs.len() != 2 {
+    for (r, &(a, b)) in edges.keys.iter().enumerate() {
+        if edges.faces(r).len() != 2 {
             free[a as usize] = false;
             free[b as usize] = false;
         }
@@ -102,20 +102,21 @@ pub fn balance_to_input(
         shortest[a as usize] = shortest[a as usize].min(l);
         shortest[b as usize] = shortest[b as usize].min(l);
     }
-    let mut faces_of: Vec<Vec<u32>> = vec![Vec::new(); nv];
+    // Per vertex its faces (once per corner it holds), ascending, as CSR.
+    let (fat, fitems) = crate::metrics::vertex_face_table(nv, &out.triangles);
     let mut normal = vec![DVec3::ZERO; nv];
-    for (f, &t) in out.triangles.iter().enumerate() {
+    for &t in &out.triangles {
         let n = face_normal(&pos, t);
         for &v in &t {
-            faces_of[v as usize].push(f as u32);
             normal[v as usize] += n;
         }
     }
+    let faces_of = |v: usize| &fitems[fat[v] as usize..fat[v + 1] as usize];
     // A vertex whose faces are not one edge-connected fan (e.g. two surfaces glued at a
     // point) is non-manifold: it stays, like the decimator's locked vertices.
-    for v in 0..nv {
-        if free[v] && !one_fan(out, &em, v as u32, &faces_of[v]) {
-            free[v] = false;
+    for (v, f) in free.iter_mut().enumerate() {
+        if *f && !one_fan(out, &edges, v as u32, faces_of(v)) {
+            *f = false;
         }
     }
     // Nearest input points from a uniform grid of the input's faces binned by bounding
@@ -139,29 +140,20 @@ pub fn balance_to_input(
         .into_par_iter()
         .map(|v| if free[v] { signed(pos[v]) } else { None })
         .collect();
-    let edges: Vec<(u32, u32)> = {
-        let mut e: Vec<(u32, u32)> = em.edges.keys().copied().collect();
-        e.sort_unstable();
-        e
-    };
-    let at_edge: std::collections::HashMap<(u32, u32), f64> = edges
+    let at_edge: Vec<Option<f64>> = edges
+        .keys
         .par_iter()
-        .filter_map(|&(a, b)| {
-            let s = signed((pos[a as usize] + pos[b as usize]) * 0.5)?;
-            Some(((a, b), s))
-        })
+        .map(|&(a, b)| signed((pos[a as usize] + pos[b as usize]) * 0.5))
         .collect();
     let at_faces: Vec<(f64, f64)> = out
         .triangles
         .par_iter()
-        .map(|t| {
+        .zip(&edges.of_face)
+        .map(|(t, ids)| {
             let (a, b, c) = (pos[t[0] as usize], pos[t[1] as usize], pos[t[2] as usize]);
             let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
             let centre = signed((a + b + c) / 3.0);
-            let mids = (0..3).map(|k| {
-                let (u, w) = (t[k], t[(k + 1) % 3]);
-                at_edge.get(&(u.min(w), u.max(w))).copied()
-            });
+            let mids = ids.iter().map(|&e| at_edge[e as usize]);
             for s in mids.chain([centre]).flatten() {
                 lo = lo.min(s);
                 hi = hi.max(s);
@@ -175,7 +167,7 @@ pub fn balance_to_input(
                 return DVec3::ZERO;
             };
             let (mut lo, mut hi) = (s, s);
-            for &f in &faces_of[v] {
+            for &f in faces_of(v) {
                 let (a, b) = at_faces[f as usize];
                 lo = lo.min(a);
                 hi = hi.max(b);
@@ -209,9 +201,9 @@ pub fn balance_to_input(
             })
             .collect();
         let mut any = false;
-        for (v, fs) in faces_of.iter().enumerate() {
-            if moved[v] && fs.iter().any(|&f| bad[f as usize]) {
-                moved[v] = false;
+        for (v, m) in moved.iter_mut().enumerate() {
+            if *m && faces_of(v).iter().any(|&f| bad[f as usize]) {
+                *m = false;
                 stats.undone += 1;
                 any = true;
             }
@@ -290,24 +282,76 @@ pub fn balance_to_input(
     stats
 }
 
+/// The undirected edges of a triangle list: keys `(min, max)` sorted, the faces of each
+/// (CSR, once per face side that uses the edge, ascending), and each face's three edges
+/// (`of_face[f][k]`: the edge from corner `k` to corner `k + 1`). One parallel sort of
+/// the corner edges instead of a hash map of face vectors.
+struct Edges {
+    keys: Vec<(u32, u32)>,
+    start: Vec<u32>,
+    items: Vec<u32>,
+    of_face: Vec<[u32; 3]>,
+}
+
+impl Edges {
+    fn of(tris: &[[u32; 3]]) -> Edges {
+        let mut corner: Vec<(u64, u32)> = tris
+            .par_iter()
+            .enumerate()
+            .flat_map_iter(|(f, t)| {
+                (0..3).map(move |k| {
+                    let (a, b) = (t[k], t[(k + 1) % 3]);
+                    let key = (a.min(b) as u64) << 32 | a.max(b) as u64;
+                    (key, (3 * f + k) as u32)
+                })
+            })
+            .collect();
+        corner.par_sort_unstable();
+        let mut keys = Vec::new();
+        let mut start = Vec::new();
+        let mut items = Vec::with_capacity(corner.len());
+        let mut of_face = vec![[0u32; 3]; tris.len()];
+        for (i, &(key, fk)) in corner.iter().enumerate() {
+            if i == 0 || corner[i - 1].0 != key {
+                start.push(items.len() as u32);
+                keys.push(((key >> 32) as u32, key as u32));
+            }
+            items.push(fk / 3);
+            of_face[(fk / 3) as usize][(fk % 3) as usize] = (keys.len() - 1) as u32;
+        }
+        start.push(items.len() as u32);
+        Edges {
+            keys,
+            start,
+            items,
+            of_face,
+        }
+    }
+
+    /// The faces of edge `e`.
+    fn faces(&self, e: usize) -> &[u32] {
+        &self.items[self.start[e] as usize..self.start[e + 1] as usize]
+    }
+}
+
 /// Whether the faces `fs` around `v` are reached from the first across edges at `v`.
-fn one_fan(mesh: &Mesh, em: &crate::mesh::EdgeMap, v: u32, fs: &[u32]) -> bool {
+fn one_fan(mesh: &Mesh, edges: &Edges, v: u32, fs: &[u32]) -> bool {
     let Some(&first) = fs.first() else {
         return true;
     };
     let mut seen = vec![first];
     let mut stack = vec![first];
     while let Some(f) = stack.pop() {
-        for &w in &mesh.triangles[f as usize] {
-            if w == v {
+        let t = mesh.triangles[f as usize];
+        // The face's edges at v (exactly one end is v).
+        for k in 0..3 {
+            if (t[k] == v) == (t[(k + 1) % 3] == v) {
                 continue;
             }
-            if let Some(adj) = em.edges.get(&(v.min(w), v.max(w))) {
-                for &(g, _) in adj {
-                    if !seen.contains(&g) {
-                        seen.push(g);
-                        stack.push(g);
-                    }
+            for &g in edges.faces(edges.of_face[f as usize][k] as usize) {
+                if !seen.contains(&g) {
+                    seen.push(g);
+                    stack.push(g);
                 }
             }
         }

@@ -585,8 +585,11 @@ pub fn separating_surface(
 /// The label surfaces of a [`SharedSurface`] as separate meshes, in label order: a
 /// convenience for callers that want one [`Mesh`] per label (e.g. a `.vtm` writer).
 pub fn label_meshes(s: &SharedSurface) -> Vec<(u16, Mesh)> {
-    s.labels()
+    let labels = s.labels();
+    let meshes = s.label_meshes_of(&labels);
+    labels
         .into_iter()
-        .map(|l| (l, s.label_mesh(l).0))
+        .zip(meshes)
+        .map(|(l, (m, _))| (l, m))
         .collect()
 }

@@ -250,13 +250,7 @@ mod tests {
             cell in 0.2f64..5.0,
         ) {
             let mut next = crate::test_rng::unit_stream(seed);
-            let mut tris = Vec::new();
-            for _ in 0..faces {
-                let c = DVec3::new(next(), next(), next()) * 20.0;
-                let size = if next() < 0.05 { 8.0 } else { 0.5 };
-                let mut corner = || c + (DVec3::new(next(), next(), next()) - 0.5) * size;
-                tris.push([corner(), corner(), corner()]);
-            }
+            let tris = crate::test_rng::triangle_soup(&mut next, faces, 20.0, 0.5, 8.0, 0.05);
             // Through f32, as a mesh holds them, so the k-d index sees the same triangles.
             let tris: Vec<[DVec3; 3]> = tris
                 .iter()

@@ -36,9 +36,15 @@ pub fn vertex_hausdorff(a: &Mesh, b: &Mesh) -> f64 {
 /// Vertex → incident faces of `m` as CSR: the faces of vertex `i` are
 /// `faces[start[i]..start[i + 1]]`.
 pub(super) fn vertex_faces(m: &Mesh) -> (Vec<u32>, Vec<u32>) {
-    let n = m.positions.len();
+    vertex_face_table(m.positions.len(), &m.triangles)
+}
+
+/// Vertex → incident faces of the triangles `tris` over `n` vertices as CSR `(start,
+/// faces)`: the faces of vertex `i` are `faces[start[i]..start[i + 1]]`, ascending, a face
+/// once per corner it gives the vertex. Counting sort, no per-vertex allocation.
+pub(crate) fn vertex_face_table(n: usize, tris: &[[u32; 3]]) -> (Vec<u32>, Vec<u32>) {
     let mut start = vec![0u32; n + 1];
-    for t in &m.triangles {
+    for t in tris {
         for &v in t {
             start[v as usize + 1] += 1;
         }
@@ -48,7 +54,7 @@ pub(super) fn vertex_faces(m: &Mesh) -> (Vec<u32>, Vec<u32>) {
     }
     let mut fill = start.clone();
     let mut faces = vec![0u32; start[n] as usize];
-    for (f, t) in m.triangles.iter().enumerate() {
+    for (f, t) in tris.iter().enumerate() {
         for &v in t {
             faces[fill[v as usize] as usize] = f as u32;
             fill[v as usize] += 1;

@@ -241,11 +241,8 @@ pub(super) fn decimate_shared(
     );
     // Complex vertex of every label-mesh vertex before decimation (the label meshes were
     // built by `label_mesh` from this complex; smoothing moved, not renumbered).
-    let backs: Vec<Vec<u32>> = ex
-        .surfaces
-        .iter()
-        .map(|s| sh.label_mesh(s.label).1)
-        .collect();
+    let wanted: Vec<u16> = ex.surfaces.iter().map(|s| s.label).collect();
+    let backs: Vec<Vec<u32>> = sh.label_vertices_of(&wanted);
     steps.phase("collapse");
     let progress = |k: usize, n: usize| {
         if k == 0 {
@@ -260,12 +257,16 @@ pub(super) fn decimate_shared(
     sh.positions = d.positions;
     sh.triangles = d.triangles;
     sh.face_labels = d.face_labels;
+    // Faces per label after (a face naming a label twice counts once), in one pass.
+    let mut faces_after = vec![0usize; 1 << 16];
+    for l in &sh.face_labels {
+        faces_after[l[0] as usize] += 1;
+        if l[1] != l[0] {
+            faces_after[l[1] as usize] += 1;
+        }
+    }
     for ((s, &fb), back) in ex.surfaces.iter_mut().zip(faces_before).zip(&backs) {
-        let fa = sh
-            .face_labels
-            .iter()
-            .filter(|l| l[0] == s.label || l[1] == s.label)
-            .count();
+        let fa = faces_after[s.label as usize];
         let mut after: Vec<u32> = back.iter().map(|&c| vertex_map[c as usize]).collect();
         after.sort_unstable();
         after.dedup();

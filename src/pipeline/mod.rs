@@ -224,8 +224,9 @@ pub fn post_process(
         let faces: Vec<usize> = originals.iter().map(Mesh::num_faces).collect();
         let moved = decimating_shared
             .then(|| decimate_stage::decimate_shared(&mut sh, ex, &faces, grid, opts, timings));
-        for (i, s) in ex.surfaces.iter_mut().enumerate() {
-            let (mesh, after) = sh.label_mesh(s.label);
+        let wanted: Vec<u16> = ex.surfaces.iter().map(|s| s.label).collect();
+        let meshes = sh.label_meshes_of(&wanted);
+        for (i, (s, (mesh, after))) in ex.surfaces.iter_mut().zip(meshes).enumerate() {
             s.mesh = mesh;
             if let Some(m) = &moved {
                 maps[i] = Some(m.label_map(i, &after));

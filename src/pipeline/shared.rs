@@ -89,10 +89,12 @@ pub(super) fn extract_shared(
         },
     );
     timings.add("extract", t);
+    let wanted: Vec<u16> = counts.iter().map(|c| c.0).collect();
+    let meshes = shared.label_meshes_of(&wanted);
     let surfaces = counts
         .into_iter()
-        .map(|(label, voxel_count, components)| {
-            let mesh = shared.label_mesh(label).0;
+        .zip(meshes)
+        .map(|((label, voxel_count, components), (mesh, _))| {
             let mm3 = voxels_mm3(&map.volume, voxel_count, |&v| v == label);
             let mut s = ExtractedSurface::new(label, labels.name_of(label), mesh, voxel_count, mm3);
             s.components = components;

@@ -500,18 +500,20 @@ pub(crate) fn label_bit(l: u16) -> u128 {
     1u128 << (l as u32 % 128)
 }
 
-/// Per vertex, the touching labels that have a junction with its labels within the
-/// junction reach ([`GuardRule::complex`]; the others of its group's touching labels are
-/// guarded across a gap), as CSR: a few labels at most vertices, none at most. (The
-/// guarded list itself, nearly every touching label at every background vertex, took
-/// 898 MB of the 5.8 GB heap peak on the 121-label atlas-large.)
-pub(crate) struct Near {
+/// A short list of labels per vertex, as CSR (one allocation, not one per vertex). Used
+/// for the labels of the faces around each vertex of a multi-label complex, and for the
+/// touching labels that have a junction with a vertex's labels within the junction reach
+/// ([`GuardRule::complex`]; the others of its group's touching labels are guarded across
+/// a gap): a few labels at most vertices, none at most. (That guarded list itself, nearly
+/// every touching label at every background vertex, took 898 MB of the 5.8 GB heap peak
+/// on the 121-label atlas-large.)
+pub(crate) struct VertexLabels {
     start: Vec<u32>,
     labels: Vec<u16>,
 }
 
-impl Near {
-    fn new(per_vertex: Vec<Vec<u16>>) -> Near {
+impl VertexLabels {
+    fn new(per_vertex: Vec<Vec<u16>>) -> VertexLabels {
         let total = per_vertex.iter().map(Vec::len).sum();
         let mut start = Vec::with_capacity(per_vertex.len() + 1);
         let mut labels = Vec::with_capacity(total);
@@ -520,11 +522,38 @@ impl Near {
             labels.extend_from_slice(&v);
             start.push(labels.len() as u32);
         }
-        Near { start, labels }
+        VertexLabels { start, labels }
     }
 
-    fn of(&self, i: usize) -> &[u16] {
+    /// From CSR arrays: vertex `i`'s labels are `labels[start[i]..start[i + 1]]`.
+    pub(crate) fn from_csr(start: Vec<u32>, labels: Vec<u16>) -> VertexLabels {
+        assert!(
+            start.first() == Some(&0) && start.last().copied() == Some(labels.len() as u32),
+            "CSR offsets must span the labels"
+        );
+        VertexLabels { start, labels }
+    }
+
+    /// Number of vertices.
+    pub(crate) fn len(&self) -> usize {
+        self.start.len() - 1
+    }
+
+    /// Vertex `i`'s labels.
+    pub(crate) fn of(&self, i: usize) -> &[u16] {
         &self.labels[self.start[i] as usize..self.start[i + 1] as usize]
+    }
+
+    /// Every vertex's labels, in vertex order.
+    pub(crate) fn iter(&self) -> impl Iterator<Item = &[u16]> + '_ {
+        self.start
+            .windows(2)
+            .map(|w| &self.labels[w[0] as usize..w[1] as usize])
+    }
+
+    /// All labels of all vertices.
+    fn all(&self) -> &[u16] {
+        &self.labels
     }
 }
 
@@ -568,7 +597,7 @@ pub(crate) enum GuardRule {
         /// Per vertex, the touching labels whose junction with its labels is within the
         /// junction reach of its start position; it is guarded against the group's other
         /// touching labels.
-        near: Near,
+        near: VertexLabels,
     },
 }
 
@@ -662,33 +691,35 @@ impl GuardRule {
     /// `junction_reach` mm.
     pub fn complex(
         p: &[DVec3],
-        sets: &[Vec<u16>],
+        sets: &VertexLabels,
         touching: BTreeSet<(u16, u16)>,
         junction_reach: f64,
     ) -> Self {
-        let max_label = sets.iter().flatten().copied().max().unwrap_or(0) as usize;
+        let max_label = sets.all().iter().copied().max().unwrap_or(0) as usize;
         let touches = |a: u16, c: u16| a == c || touching.contains(&(a.min(c), a.max(c)));
         let all: Vec<u16> = {
-            let mut v: Vec<u16> = sets.iter().flatten().copied().filter(|&l| l != 0).collect();
+            let mut v: Vec<u16> = sets.all().iter().copied().filter(|&l| l != 0).collect();
             v.sort_unstable();
             v.dedup();
             v
         };
-        let mut index: HashMap<Vec<u16>, u32> = HashMap::new();
+        let mut index: HashMap<&[u16], u32> = HashMap::new();
         let mut tables: Vec<GroupTable> = Vec::new();
         let mut group = vec![u32::MAX; sets.len()];
         let mut junction_points: Vec<(DVec3, (u16, u16))> = Vec::new();
         for (i, s) in sets.iter().enumerate() {
-            let nz: Vec<u16> = s.iter().copied().filter(|&l| l != 0).collect();
+            // The sets are sorted: the background, if held, comes first.
+            let has_background = s.first() == Some(&0);
+            let nz = &s[has_background as usize..];
             for x in 0..nz.len() {
                 for y in x + 1..nz.len() {
                     junction_points.push((p[i], (nz[x].min(nz[y]), nz[x].max(nz[y]))));
                 }
             }
-            if !s.contains(&0) {
+            if !has_background {
                 continue;
             }
-            let g = *index.entry(s.clone()).or_insert_with(|| {
+            let g = *index.entry(s).or_insert_with(|| {
                 let mut far = vec![false; max_label + 1];
                 let mut touch = Vec::new();
                 let mut far_mask = 0u128;
@@ -708,7 +739,7 @@ impl GuardRule {
                     }
                 }
                 tables.push(GroupTable {
-                    set: s.clone(),
+                    set: s.to_vec(),
                     far,
                     touch,
                     far_mask,
@@ -753,7 +784,7 @@ impl GuardRule {
         GuardRule::Complex {
             group,
             tables,
-            near: Near::new(near),
+            near: VertexLabels::new(near),
         }
     }
 
@@ -1044,6 +1075,12 @@ impl Guard {
         }
     }
 
+    /// The reach of its queries, mm: the smallest start distance found plus margin +
+    /// 2·motion (at least twice the margin).
+    pub(crate) fn reach(&self) -> f64 {
+        self.reach
+    }
+
     /// The exact final check (module docs, step 3) of the final positions `p` (vertex `i`
     /// started at `orig[i]`), the guarded faces coming from `faces` (a grid of the
     /// surfaces that do not move, or one rebuilt from the current positions).
@@ -1096,19 +1133,29 @@ impl Guard {
                         .filter(|&i| self.final_d[i].is_nan())
                         .collect(),
                     GridSource::Rebuild(_) => {
-                        let r = reach + 2.0 * rmax_before.max(g.rmax);
+                        // A vertex's distance d (exact within the reach) can change only
+                        // if a moved face was within d before (its nearest may have moved
+                        // away) or comes within d now: a moved corner then lies within
+                        // d + a face diameter (2·rmax) of the vertex, at its old or new
+                        // position. d is the last measurement (the reach when nothing was
+                        // within it, or for a vertex the fix moved, marked NaN).
+                        let grow = 2.0 * rmax_before.max(g.rmax);
+                        let r = reach + grow;
                         let ends: Vec<(DVec3, ())> = changed
                             .iter()
                             .flat_map(|&(a, b)| [(a, ()), (b, ())])
                             .collect();
                         let near = PointGrid::new(ends, r);
+                        let final_d = &self.final_d;
                         candidates
                             .par_iter()
                             .copied()
                             .filter(|&i| {
+                                let d = final_d[i];
+                                let ri = if d.is_nan() { r } else { d.min(reach) + grow };
                                 let mut hit = false;
-                                near.for_each_run_near(p[i], r, |_, pts| {
-                                    hit = hit || any_within(pts, p[i], r)
+                                near.for_each_run_near(p[i], ri, |_, pts| {
+                                    hit = hit || any_within(pts, p[i], ri)
                                 });
                                 hit
                             })
@@ -1292,16 +1339,11 @@ mod tests {
         ) {
             let mut next = crate::test_rng::unit_stream(seed);
             let base = if high { 126 } else { 1 };
-            let mut tris = Vec::new();
-            let mut lab = Vec::new();
-            for _ in 0..faces {
-                // Small triangles over a 30 mm box, one in ten large.
-                let c = DVec3::new(next(), next(), next()) * 30.0;
-                let size = if next() < 0.1 { 6.0 } else { 1.0 };
-                let mut corner = || c + (DVec3::new(next(), next(), next()) - 0.5) * size;
-                tris.push([corner(), corner(), corner()]);
-                lab.push(base + (next() * labels as f64) as u16 % labels);
-            }
+            // Small triangles over a 30 mm box, one in ten large.
+            let tris = crate::test_rng::triangle_soup(&mut next, faces, 30.0, 1.0, 6.0, 0.1);
+            let lab: Vec<u16> = (0..faces)
+                .map(|_| base + (next() * labels as f64) as u16 % labels)
+                .collect();
             let grid = FaceGrid::new(tris, lab, cell);
             let pres = grid.presence(reach);
             for q in 0..40 {

@@ -28,16 +28,17 @@
 //!   a non-junction vertex on the interface `(a, b)` moves by `(t_a − t_b)·n_i` along its
 //!   area normal pointing from `a` into `b`. The volumes are linear in `t` to first order
 //!   with the (symmetric, interface-area) Jacobian `∂V_a/∂t_a = area(a)`,
-//!   `∂V_a/∂t_b = −area(a|b)`, solved by Newton steps (dense Gaussian elimination; the
-//!   number of labels is small). Junction vertices are not moved by it. Bounds and the
-//!   distance guard are re-applied.
+//!   `∂V_a/∂t_b = −area(a|b)`, solved by up to four Newton steps, each a sparse
+//!   conjugate-gradient solve (one unknown per label, one entry per touching pair).
+//!   Junction vertices are not moved by it. Bounds and the distance guard are re-applied.
 
 use super::constraint::{Constraint, StaircaseAware};
-use super::guard::{FaceGrid, GridSource, Guard, GuardRule};
-use super::{face_normals, hc, laplace, taubin, windowed_sinc, Adjacency, Ctx, Method};
+use super::guard::{FaceGrid, GridSource, Guard, GuardRule, VertexLabels};
+use super::{hc, laplace, taubin, windowed_sinc, Adjacency, Ctx, Method};
 use crate::mesh::Mesh;
 use glam::{DVec3, Vec3};
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use rayon::prelude::*;
+use std::collections::{BTreeMap, BTreeSet};
 
 /// What constrains a smoothing run on a complex. `Default` is unconstrained.
 #[derive(Debug, Clone, Default)]
@@ -119,18 +120,33 @@ pub fn label_volumes(
     p: &[DVec3],
     centre: DVec3,
 ) -> BTreeMap<u16, f64> {
-    let mut v: BTreeMap<u16, f64> = BTreeMap::new();
-    for (t, l) in tris.iter().zip(face_labels) {
-        let [a, b, c] = t.map(|i| p[i as usize] - centre);
-        let s = a.dot(b.cross(c)) / 6.0;
+    // The faces' signed tetrahedron volumes in parallel, then summed per label in face
+    // order into a table indexed by label (the sums of a sequential pass, bit for bit,
+    // without a map lookup per face).
+    let s: Vec<f64> = tris
+        .par_iter()
+        .with_min_len(4096)
+        .map(|t| {
+            let [a, b, c] = t.map(|i| p[i as usize] - centre);
+            a.dot(b.cross(c)) / 6.0
+        })
+        .collect();
+    let mut sum = vec![0.0f64; 1 << 16];
+    let mut seen = vec![false; 1 << 16];
+    for (&s, l) in s.iter().zip(face_labels) {
         if l[0] != 0 {
-            *v.entry(l[0]).or_default() += s;
+            sum[l[0] as usize] += s;
+            seen[l[0] as usize] = true;
         }
         if l[1] != 0 {
-            *v.entry(l[1]).or_default() -= s;
+            sum[l[1] as usize] -= s;
+            seen[l[1] as usize] = true;
         }
     }
-    v
+    (1..1usize << 16)
+        .filter(|&l| seen[l])
+        .map(|l| (l as u16, sum[l]))
+        .collect()
 }
 
 /// The complex's one-ring with junction vertices restricted to their junction lines;
@@ -177,38 +193,40 @@ fn complex_adjacency(n: usize, tris: &[[u32; 3]]) -> (Adjacency, Vec<bool>, Vec<
 }
 
 /// Sorted label set of every vertex (labels of its incident faces, background included).
-fn vertex_label_sets(n: usize, tris: &[[u32; 3]], face_labels: &[[u16; 2]]) -> Vec<Vec<u16>> {
-    let mut sets: Vec<Vec<u16>> = vec![Vec::new(); n];
-    for (t, l) in tris.iter().zip(face_labels) {
-        for &v in t {
-            let s = &mut sets[v as usize];
-            for &x in l {
-                if !s.contains(&x) {
-                    s.push(x);
+/// A vertex → faces table by counting sort, then each vertex's set gathered from its
+/// faces into one CSR array: no allocation per vertex (a vector per vertex took 0.2 s
+/// on the 1.7 M vertices of atlas-like, three times a run).
+fn vertex_label_sets(n: usize, tris: &[[u32; 3]], face_labels: &[[u16; 2]]) -> VertexLabels {
+    let (at, faces) = crate::metrics::vertex_face_table(n, tris);
+    let mut start = Vec::with_capacity(n + 1);
+    let mut labels: Vec<u16> = Vec::with_capacity(n * 3);
+    start.push(0u32);
+    for v in 0..n {
+        let from = labels.len();
+        for &f in &faces[at[v] as usize..at[v + 1] as usize] {
+            for &l in &face_labels[f as usize] {
+                if !labels[from..].contains(&l) {
+                    labels.push(l);
                 }
             }
         }
+        labels[from..].sort_unstable();
+        start.push(labels.len() as u32);
     }
-    for s in &mut sets {
-        s.sort_unstable();
-    }
-    sets
+    VertexLabels::from_csr(start, labels)
 }
 
 /// Solves the symmetric positive definite system `A x = b` with `A = diag + Σ off`
-/// (`off[(r, c)]` with `r < c`, mirrored) by conjugate gradients with a Jacobi
-/// preconditioner: the label-adjacency Jacobian of the volume correction is sparse (a
-/// label touches a few others), so a case with thousands of labels costs what its
-/// interfaces cost. `None` when it does not converge.
-fn solve_sparse(diag: &[f64], off: &HashMap<(usize, usize), f64>, b: &[f64]) -> Option<Vec<f64>> {
+/// (`entries` = `(r, c, value)` with `r < c`, mirrored, sorted by `(r, c)` so the products
+/// are summed in a fixed order) by conjugate gradients with a Jacobi preconditioner: the
+/// label-adjacency Jacobian of the volume correction is sparse (a label touches a few
+/// others), so a case with thousands of labels costs what its interfaces cost. `None`
+/// when it does not converge.
+fn solve_sparse(diag: &[f64], entries: &[(usize, usize, f64)], b: &[f64]) -> Option<Vec<f64>> {
     let n = b.len();
-    // In index order: the products are summed in a fixed order, so the run is
-    // reproducible (a hash map's order changes from run to run).
-    let mut entries: Vec<(usize, usize, f64)> = off.iter().map(|(&(r, c), &v)| (r, c, v)).collect();
-    entries.sort_unstable_by_key(|e| (e.0, e.1));
     let mul = |x: &[f64]| -> Vec<f64> {
         let mut y: Vec<f64> = diag.iter().zip(x).map(|(d, v)| d * v).collect();
-        for &(r, c, v) in &entries {
+        for &(r, c, v) in entries {
             y[r] += v * x[c];
             y[c] += v * x[r];
         }
@@ -264,36 +282,75 @@ fn correct_volumes(
     weights: super::CorrectionWeights,
 ) {
     let labels: Vec<u16> = targets.keys().copied().collect();
-    let slot: HashMap<u16, usize> = labels.iter().enumerate().map(|(i, &l)| (l, i)).collect();
     let k = labels.len();
     if k == 0 {
         return;
     }
-    // Per-vertex pair (lower label, higher label) and area normal from the lower label
-    // into the higher one.
-    let pair_normals = |p: &[DVec3]| -> (Vec<DVec3>, Vec<[u16; 2]>) {
-        let fnrm = face_normals(ctx.tris, p);
+    // Label → unknown (u32::MAX: no target, e.g. the background).
+    let mut slot = vec![u32::MAX; 1 << 16];
+    for (i, &l) in labels.iter().enumerate() {
+        slot[l as usize] = i as u32;
+    }
+    // Per vertex the interface pair (lower label, higher label) of its last face: fixed by
+    // the topology, so its unknowns and its Jacobian entry are looked up once.
+    let mut pair = vec![[0u16; 2]; p.len()];
+    for (t, fl) in ctx.tris.iter().zip(face_labels) {
+        for &v in t {
+            pair[v as usize] = [fl[0].min(fl[1]), fl[0].max(fl[1])];
+        }
+    }
+    let unknown = |l: u16| Some(slot[l as usize] as usize).filter(|&s| s != u32::MAX as usize);
+    let ends: Vec<[Option<usize>; 2]> = pair
+        .iter()
+        .map(|&[lo, hi]| [unknown(lo), unknown(hi)])
+        .collect();
+    drop(pair);
+    // The off-diagonal entries (l, h), l < h, of the vertices with both ends unknown, in
+    // (l, h) order; `entry[i]` indexes them.
+    let mut keys: Vec<(usize, usize)> = ends
+        .iter()
+        .filter_map(|e| Some(((*e)[0]?, (*e)[1]?)))
+        .map(|(l, h)| (l.min(h), l.max(h)))
+        .collect();
+    keys.sort_unstable();
+    keys.dedup();
+    let entry: Vec<u32> = ends
+        .iter()
+        .map(|e| match *e {
+            [Some(l), Some(h)] => keys.partition_point(|&x| x < (l.min(h), l.max(h))) as u32,
+            _ => u32::MAX,
+        })
+        .collect();
+    // Area normal per vertex, from the lower label into the higher one: the faces' terms
+    // in parallel, summed per vertex in face order (a sequential pass's sums).
+    let area_normals = |p: &[DVec3]| -> Vec<DVec3> {
+        let term: Vec<DVec3> = ctx
+            .tris
+            .par_iter()
+            .zip(face_labels)
+            .with_min_len(4096)
+            .map(|(t, fl)| {
+                let [a, b, c] = t.map(|v| p[v as usize]);
+                let cr = (b - a).cross(c - a);
+                let area = 0.5 * cr.length();
+                // Face normal points from inside (fl[0]) to outside (fl[1]).
+                let sgn = if fl[0] <= fl[1] { 1.0 } else { -1.0 };
+                (sgn * area / 3.0) * cr.normalize_or_zero()
+            })
+            .collect();
         let mut nrm = vec![DVec3::ZERO; p.len()];
-        let mut pair = vec![[0u16; 2]; p.len()];
-        for (f, t) in ctx.tris.iter().enumerate() {
-            let [a, b, c] = t.map(|v| p[v as usize]);
-            let area = 0.5 * (b - a).cross(c - a).length();
-            let fl = face_labels[f];
-            let (lo, hi) = (fl[0].min(fl[1]), fl[0].max(fl[1]));
-            // Face normal points from inside (fl[0]) to outside (fl[1]).
-            let sgn = if fl[0] == lo { 1.0 } else { -1.0 };
+        for (t, d) in ctx.tris.iter().zip(&term) {
             for &v in t {
-                nrm[v as usize] += (sgn * area / 3.0) * fnrm[f];
-                pair[v as usize] = [lo, hi];
+                nrm[v as usize] += *d;
             }
         }
-        (nrm, pair)
+        nrm
     };
     // Displacement weights: how far smoothing moved each vertex across its interface.
     let w: Vec<f64> = match weights {
         super::CorrectionWeights::Uniform => vec![1.0; p.len()],
         super::CorrectionWeights::Displacement => {
-            let (nrm, _) = pair_normals(p);
+            let nrm = area_normals(p);
             let d: Vec<f64> = (0..p.len())
                 .map(|i| (p[i] - ctx.orig[i]).dot(nrm[i].normalize_or_zero()))
                 .collect();
@@ -321,40 +378,48 @@ fn correct_volumes(
         if worst < 1e-7 {
             break;
         }
-        let (nrm, pair) = pair_normals(p);
+        let nrm = area_normals(p);
         let mut diag = vec![0.0; k];
-        let mut off: HashMap<(usize, usize), f64> = HashMap::new();
+        let mut off = vec![0.0; keys.len()];
+        let mut used = vec![false; keys.len()];
         for i in 0..p.len() {
             if junction[i] {
                 continue;
             }
             let a = nrm[i].length() * w[i];
-            let [lo, hi] = pair[i];
-            let (sl, sh) = (slot.get(&lo).copied(), slot.get(&hi).copied());
+            let [sl, sh] = ends[i];
             if let Some(h) = sh {
                 diag[h] += a;
             }
             if let Some(l) = sl {
                 diag[l] += a;
             }
-            if let (Some(l), Some(h)) = (sl, sh) {
-                *off.entry((l.min(h), l.max(h))).or_default() -= a;
+            if let Some(&e) = entry.get(i).filter(|&&e| e != u32::MAX) {
+                off[e as usize] -= a;
+                used[e as usize] = true;
             }
         }
+        let entries: Vec<(usize, usize, f64)> = keys
+            .iter()
+            .zip(&off)
+            .zip(&used)
+            .filter(|(_, &u)| u)
+            .map(|((&(r, c), &v), _)| (r, c, v))
+            .collect();
         let trace: f64 = diag.iter().sum();
         for d in &mut diag {
             *d += 1e-9 * trace.max(1e-300);
         }
-        let Some(t) = solve_sparse(&diag, &off, &rhs) else {
+        let Some(t) = solve_sparse(&diag, &entries, &rhs) else {
             break;
         };
         for i in 0..p.len() {
             if junction[i] || ctx.res.w[i] <= 0.0 {
                 continue;
             }
-            let [lo, hi] = pair[i];
-            let tl = slot.get(&lo).map_or(0.0, |&s| t[s]);
-            let th = slot.get(&hi).map_or(0.0, |&s| t[s]);
+            let [sl, sh] = ends[i];
+            let tl = sl.map_or(0.0, |s| t[s]);
+            let th = sh.map_or(0.0, |s| t[s]);
             let n = nrm[i].normalize_or_zero();
             // Growing `hi` (t_hi > 0) pushes the interface towards `lo`, i.e. along −n.
             let cand = p[i] + ((tl - th) * w[i]) * n;
@@ -363,6 +428,47 @@ fn correct_volumes(
             p[i] = ctx.res.guard(i, ctx.orig[i], prev, b);
         }
     }
+}
+
+/// Every label's closed surface in the complex, wound outwards for it (the faces where
+/// it is `outside` reversed), in face order, with its reference classification at the
+/// extracted positions `orig`: the surfaces the voxel repair checks. One pass over the
+/// faces sorts them into the labels' lists ([`crate::shared_surface::faces_by_label`]);
+/// the labels' crossings are found in parallel.
+fn checked_surfaces(
+    labels: &[u16],
+    triangles: &[[u32; 3]],
+    face_labels: &[[u16; 2]],
+    grid: &crate::volume::Grid,
+    orig: &[DVec3],
+) -> Vec<super::voxel_band::CheckedSurface<'static>> {
+    let faces = crate::shared_surface::faces_by_label(face_labels, labels);
+    let tris: Vec<Vec<[u32; 3]>> = labels
+        .par_iter()
+        .zip(faces)
+        .map(|(&l, fs)| {
+            fs.iter()
+                .map(|&f| {
+                    let t = triangles[f as usize];
+                    if face_labels[f as usize][0] == l {
+                        t
+                    } else {
+                        [t[0], t[2], t[1]]
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    let orig_index = super::voxel_band::to_index(grid, orig);
+    tris.into_par_iter()
+        .map(|t| {
+            super::voxel_band::CheckedSurface::new(
+                std::borrow::Cow::Owned(t),
+                &orig_index,
+                grid.dims,
+            )
+        })
+        .collect()
 }
 
 /// The complex's faces that face the background (`[l, 0]`), tagged with `l`, in a
@@ -390,7 +496,7 @@ fn complex_guard(
     p: &[DVec3],
     triangles: &[[u32; 3]],
     face_labels: &[[u16; 2]],
-    sets: &[Vec<u16>],
+    sets: &VertexLabels,
     touching: BTreeSet<(u16, u16)>,
     margin: f64,
     motion: f64,
@@ -404,19 +510,26 @@ fn complex_guard(
 
 /// Labels in the complex and the touching pairs `(min, max)` (both non-zero).
 fn labels_and_touching(face_labels: &[[u16; 2]]) -> (Vec<u16>, BTreeSet<(u16, u16)>) {
-    let mut labels = BTreeSet::new();
+    let mut seen = vec![false; 1 << 16];
     let mut touching = BTreeSet::new();
+    // A patch's faces mostly come one after another: a pair is inserted when it changes.
+    let mut last = None;
     for fl in face_labels {
-        for &l in fl {
-            if l != 0 {
-                labels.insert(l);
+        seen[fl[0] as usize] = true;
+        seen[fl[1] as usize] = true;
+        if fl[0] != 0 && fl[1] != 0 {
+            let pair = (fl[0].min(fl[1]), fl[0].max(fl[1]));
+            if last != Some(pair) {
+                touching.insert(pair);
+                last = Some(pair);
             }
         }
-        if fl[0] != 0 && fl[1] != 0 {
-            touching.insert((fl[0].min(fl[1]), fl[0].max(fl[1])));
-        }
     }
-    (labels.into_iter().collect(), touching)
+    let labels = (1..1usize << 16)
+        .filter(|&l| seen[l])
+        .map(|l| l as u16)
+        .collect();
+    (labels, touching)
 }
 
 /// Per vertex, the distance to the surfaces it must keep its distance from (the
@@ -435,8 +548,12 @@ pub fn nontouching_distances(
     // The smoothing guard's grid and rule with margin 0 and a motion of half the reach
     // (junction reach = the reach), but one query within the reach per vertex: only
     // whether a vertex lies within it is asked, not how far the closest approach is.
+    // Only distances are returned, which do not depend on the grid's cell: cells of twice
+    // the reach, so a query reads a few cells of a few hundred faces rather than hundreds
+    // of mostly empty ones (the guard's 0.5 mm cells: 1.09 s of queries on atlas-like,
+    // 0.74 s with 2 mm cells, same distances).
     let (margin, motion) = (0.0, 0.5 * reach_mm);
-    let cell = (0.5 * (margin + motion)).clamp(0.5, 4.0);
+    let cell = (2.0 * reach_mm).clamp(0.5, 4.0);
     let grid = background_faces(&p, triangles, face_labels, cell);
     let rule = GuardRule::complex(
         &p,
@@ -520,13 +637,13 @@ pub fn smooth_complex_with(
     let mut res = c.resolve(&all, &adj, &orig);
     drop(all);
 
-    // Distance-aware. The per-vertex label sets (a vector per vertex) are made again for
-    // the statistics at the end rather than held through the smoothing.
-    let sets = vertex_label_sets(n, triangles, face_labels);
+    // Distance-aware. The per-vertex label sets are made again for the statistics at the
+    // end rather than held through the smoothing.
     let (labels, touching) = labels_and_touching(face_labels);
     let mut guard_cell = None;
     if let Some(margin) = constraint.distance_margin_mm {
         phase("guard");
+        let sets = vertex_label_sets(n, triangles, face_labels);
         let (guard, cell) = complex_guard(
             &orig,
             triangles,
@@ -539,7 +656,6 @@ pub fn smooth_complex_with(
         guard_cell = Some(cell);
         res.set_guard(guard);
     }
-    drop(sets);
 
     let mut ctx = Ctx {
         tris: triangles,
@@ -584,46 +700,28 @@ pub fn smooth_complex_with(
         phase("volume");
     }
     correct(&mut ctx, &mut p);
+    // Every label's surface with its reference classification, built once for both
+    // repairs (the extracted positions do not change).
+    let voxel = constraint.voxel.as_ref().filter(|v| v.repair);
+    let checked = voxel
+        .filter(|_| ctx.res.band.is_some())
+        .map(|v| checked_surfaces(&labels, triangles, face_labels, &v.band.grid, &orig));
     let repair_once = |ctx: &mut Ctx, p: &mut Vec<DVec3>| {
-        constraint
-            .voxel
-            .as_ref()
-            .filter(|v| v.repair)
-            .and_then(|v| {
-                let mut band = ctx.res.band.take()?;
-                let grid = &v.band.grid;
-                let orig_index = super::voxel_band::to_index(grid, &orig);
-                let surfaces: Vec<super::voxel_band::CheckedSurface> = labels
-                    .iter()
-                    .map(|&l| {
-                        // Wound outwards for label l (faces where it is `outside` reversed).
-                        let tris: Vec<[u32; 3]> = triangles
-                            .iter()
-                            .zip(face_labels)
-                            .filter(|(_, fl)| fl[0] == l || fl[1] == l)
-                            .map(|(t, fl)| if fl[0] == l { *t } else { [t[0], t[2], t[1]] })
-                            .collect();
-                        super::voxel_band::CheckedSurface::new(
-                            std::borrow::Cow::Owned(tris),
-                            &orig_index,
-                            grid.dims,
-                        )
-                    })
-                    .collect();
-                let res = &mut ctx.res;
-                let st = super::voxel_band::repair(
-                    &mut band,
-                    grid,
-                    &surfaces,
-                    &orig,
-                    p,
-                    |i, prev, cand| res.guard_quiet(i, orig[i], prev, cand),
-                );
-                ctx.res.band = Some(band);
-                Some(st)
-            })
+        let (v, surfaces) = (voxel?, checked.as_ref()?);
+        let mut band = ctx.res.band.take()?;
+        let res = &mut ctx.res;
+        let st = super::voxel_band::repair(
+            &mut band,
+            &v.band.grid,
+            surfaces,
+            &orig,
+            p,
+            |i, prev, cand| res.guard_quiet(i, orig[i], prev, cand),
+        );
+        ctx.res.band = Some(band);
+        Some(st)
     };
-    if constraint.voxel.as_ref().is_some_and(|v| v.repair) {
+    if voxel.is_some() {
         phase("voxel repair");
     }
     let mut voxel_repair = repair_once(&mut ctx, &mut p);
@@ -635,8 +733,13 @@ pub fn smooth_complex_with(
             voxel_repair = repair_once(&mut ctx, &mut p).map(|second| first.then(second));
         }
     }
+    drop(checked);
     if let (Some(cell), Some(g)) = (guard_cell, ctx.res.guard.as_mut()) {
         phase("verify");
+        // The verification reads distances only, which do not depend on the grid's cell:
+        // cells of half its reach (atlas-like, reach 3.8 mm: its first measurement of
+        // 193 k vertices 0.91 s with the guard's 1.04 mm cells, 0.63 s with 2 mm).
+        let cell = (0.5 * g.reach()).clamp(cell, 4.0);
         let rebuild = |q: &[DVec3]| background_faces(q, triangles, face_labels, cell);
         g.verify(GridSource::Rebuild(&rebuild), &orig, &mut p);
     }

@@ -50,6 +50,7 @@
 use crate::metrics::voxel::{IndexMap, RowCrossings};
 use crate::volume::Grid;
 use glam::{DMat3, DVec3};
+use rayon::prelude::*;
 
 /// Options of the voxel-consistency constraint.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -277,26 +278,72 @@ pub(crate) fn to_index(grid: &Grid, p: &[DVec3]) -> Vec<DVec3> {
     p.iter().map(|&q| map.to_index(q)).collect()
 }
 
-/// The centres some surface classifies differently at positions `p` than its reference:
-/// `(surface, centre, inside by the reference)`.
-fn wrong_centres(
-    grid: &Grid,
-    surfaces: &[CheckedSurface],
-    p: &[DVec3],
-) -> Vec<(usize, [u32; 3], bool)> {
-    let u = to_index(grid, p);
-    let mut all = Vec::new();
-    for (k, s) in surfaces.iter().enumerate() {
-        let rows = RowCrossings::from_index_positions(&s.triangles, &u, grid.dims);
-        all.extend(rows.differences(&s.reference).into_iter().map(|c| {
-            let want = s
-                .reference
-                .inside(c[0] as usize, c[1] as usize, c[2] as usize);
-            (k, c, want)
-        }));
+/// The centres each surface classifies differently than its reference, kept per surface
+/// with the positions they were found at, so that after a round of moves only the
+/// surfaces with a moved vertex are classified again (a repair round moves a few hundred
+/// vertices of a few labels; classifying all 121 labels of an atlas took 0.1 s a round).
+struct Wrong {
+    /// Positions at the last classification.
+    at: Vec<DVec3>,
+    /// Per surface, its wrong centres there.
+    per: Vec<Vec<[u32; 3]>>,
+}
+
+impl Wrong {
+    /// Every surface classified at `p`.
+    fn new(grid: &Grid, surfaces: &[CheckedSurface], p: &[DVec3]) -> Self {
+        let u = to_index(grid, p);
+        let per = surfaces
+            .iter()
+            .map(|s| {
+                RowCrossings::from_index_positions(&s.triangles, &u, grid.dims)
+                    .differences(&s.reference)
+            })
+            .collect();
+        Wrong {
+            at: p.to_vec(),
+            per,
+        }
     }
-    all.sort_unstable();
-    all
+
+    /// Classifies again, at `p`, the surfaces with a vertex that moved since the last
+    /// classification; the others' crossings, hence their wrong centres, are unchanged.
+    fn update(&mut self, grid: &Grid, surfaces: &[CheckedSurface], p: &[DVec3]) {
+        let moved: Vec<bool> = p.par_iter().zip(&self.at).map(|(a, b)| a != b).collect();
+        let dirty: Vec<bool> = surfaces
+            .par_iter()
+            .map(|s| s.triangles.iter().flatten().any(|&v| moved[v as usize]))
+            .collect();
+        if !dirty.contains(&true) {
+            return;
+        }
+        let u = to_index(grid, p);
+        for (k, s) in surfaces.iter().enumerate().filter(|(k, _)| dirty[*k]) {
+            self.per[k] = RowCrossings::from_index_positions(&s.triangles, &u, grid.dims)
+                .differences(&s.reference);
+        }
+        self.at.copy_from_slice(p);
+    }
+
+    /// All wrong centres: `(surface, centre, inside by the reference)`, sorted.
+    fn all(&self, surfaces: &[CheckedSurface]) -> Vec<(usize, [u32; 3], bool)> {
+        let mut all: Vec<(usize, [u32; 3], bool)> = self
+            .per
+            .iter()
+            .enumerate()
+            .flat_map(|(k, cs)| {
+                cs.iter().map(move |&c| {
+                    let want =
+                        surfaces[k]
+                            .reference
+                            .inside(c[0] as usize, c[1] as usize, c[2] as usize);
+                    (k, c, want)
+                })
+            })
+            .collect();
+        all.sort_unstable();
+        all
+    }
 }
 
 /// Rounds of local pushes before the fallback to the lattice edges.
@@ -328,7 +375,8 @@ pub(crate) fn repair(
         voxel_agreement: 1.0,
         ..Default::default()
     };
-    let mut wrong = wrong_centres(grid, surfaces, p);
+    let mut classified = Wrong::new(grid, surfaces, p);
+    let mut wrong = classified.all(surfaces);
     st.wrong_before = wrong.len();
     if wrong.is_empty() {
         return st;
@@ -428,7 +476,8 @@ pub(crate) fn repair(
             p[v] = guard(v, prev, cand);
         }
         st.pushed += touched.len();
-        wrong = wrong_centres(grid, surfaces, p);
+        classified.update(grid, surfaces, p);
+        wrong = classified.all(surfaces);
         if wrong.is_empty() {
             break;
         }
@@ -438,9 +487,19 @@ pub(crate) fn repair(
         centres.sort_unstable();
         centres.dedup();
         fallback(
-            band, grid, surfaces, orig, p, &mut guard, &near, centres, &mut st,
+            band,
+            grid,
+            surfaces,
+            orig,
+            p,
+            &mut guard,
+            &near,
+            centres,
+            &mut classified,
+            &mut st,
         );
-        wrong = wrong_centres(grid, surfaces, p);
+        classified.update(grid, surfaces, p);
+        wrong = classified.all(surfaces);
     }
     st.wrong_after = wrong.len();
     if st.boundary_centres > 0 {
@@ -522,6 +581,7 @@ fn fallback(
     guard: &mut impl FnMut(usize, DVec3, DVec3) -> DVec3,
     near: &NearVertices,
     mut wrong: Vec<[u32; 3]>,
+    classified: &mut Wrong,
     st: &mut RepairStats,
 ) {
     let mut state = vec![0u8; p.len()]; // 0 free, 1 tightened, 2 pinned
@@ -557,12 +617,96 @@ fn fallback(
         if !changed && round >= 2 {
             break;
         }
-        let w = wrong_centres(grid, surfaces, p);
+        classified.update(grid, surfaces, p);
+        let w = classified.all(surfaces);
         if w.is_empty() {
             break;
         }
         wrong = w.into_iter().map(|x| x.1).collect();
         wrong.sort_unstable();
         wrong.dedup();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::extract::marching_cubes::{marching_cubes, McOptions};
+    use crate::volume::Volume;
+    use std::borrow::Cow;
+
+    type Faces = Vec<[u32; 3]>;
+
+    /// Two balls' marching-cubes surfaces on one grid, in one position array.
+    fn two_balls() -> (Grid, Faces, Faces, Vec<DVec3>) {
+        let n = 30;
+        let g = Grid::new([n, n, n], [1.0, 1.0, 1.5], DVec3::ZERO);
+        let mut v = Volume::<u8>::zeros(g);
+        for k in 0..n {
+            for j in 0..n {
+                for i in 0..n {
+                    let x = DVec3::new(i as f64, j as f64, k as f64 * 1.5);
+                    for c in [DVec3::new(8.0, 8.0, 12.0), DVec3::new(20.0, 20.0, 30.0)] {
+                        if (x - c).length() <= 5.5 {
+                            v.data[[i, j, k]] = 1;
+                        }
+                    }
+                }
+            }
+        }
+        let mesh = marching_cubes(&v, &McOptions::default());
+        let p: Vec<DVec3> = mesh.positions.iter().map(|q| q.as_dvec3()).collect();
+        // Split the faces by ball (the balls are far apart).
+        let (a, b): (Faces, Faces) = mesh
+            .triangles
+            .iter()
+            .partition(|t| p[t[0] as usize].x < 14.0);
+        (g, a, b, p)
+    }
+
+    /// After moves of one surface's vertices, the incremental classification equals a
+    /// classification from scratch (it fails when a moved surface is not re-classified,
+    /// or an unmoved one is wrongly changed).
+    #[test]
+    fn update_equals_a_fresh_classification() {
+        let (g, a, b, orig) = two_balls();
+        assert!(!a.is_empty() && !b.is_empty());
+        let u = to_index(&g, &orig);
+        let surfaces = vec![
+            CheckedSurface::new(Cow::Owned(a.clone()), &u, g.dims),
+            CheckedSurface::new(Cow::Owned(b), &u, g.dims),
+        ];
+        let mut p = orig.clone();
+        let mut w = Wrong::new(&g, &surfaces, &p);
+        assert!(
+            w.all(&surfaces).is_empty(),
+            "the extraction agrees with itself"
+        );
+        let mut next = crate::test_rng::unit_stream(7);
+        let verts: Vec<usize> = {
+            let mut v: Vec<usize> = a.iter().flatten().map(|&i| i as usize).collect();
+            v.sort_unstable();
+            v.dedup();
+            v
+        };
+        for round in 0..3 {
+            // Shrink a random third of ball A's vertices towards its centre by up to 1.2.
+            for &i in &verts {
+                if next() < 0.33 {
+                    let c = DVec3::new(8.0, 8.0, 12.0);
+                    let d = (p[i] - c).normalize_or_zero();
+                    p[i] -= (1.2 * next()) * d;
+                }
+            }
+            w.update(&g, &surfaces, &p);
+            let got = w.all(&surfaces);
+            let fresh = Wrong::new(&g, &surfaces, &p).all(&surfaces);
+            assert!(
+                !fresh.is_empty(),
+                "round {round}: the moves put centres outside"
+            );
+            assert!(fresh.iter().all(|e| e.0 == 0), "only ball A moved");
+            assert_eq!(got, fresh, "round {round}");
+        }
     }
 }
