@@ -89,6 +89,58 @@ fn pipeline_decimation_equals_the_library_call() {
     assert_same_mesh(&ex.surfaces[0].mesh, &want, "smoothed + balanced");
 }
 
+/// The maximum found where the bounds must be refined: a vertex of the decimation pushed
+/// off the input (the `b → a` side), a vertex of the input pushed off the decimation (the
+/// `a → b` side), and a map that places only every other vertex.
+#[test]
+fn decimation_hausdorff_finds_a_vertex_pushed_off_either_surface() {
+    let lm = phantom::load("vessel-tree").unwrap().voxelise();
+    let label = lm.label_counts()[0].0;
+    let m = marching_cubes(&lm.mask_of(label), &McOptions::default());
+    let (d, _, map) = decimate_qem_mapped(&m, &QemOptions::default());
+    let check = |a: &Mesh, b: &Mesh, map: &[u32], what: &str| {
+        let brute = vertex_hausdorff_brute(a, b);
+        let got = decimation_hausdorff(a, b, map);
+        assert!(
+            (got - brute).abs() <= 1e-9 * brute.max(1.0),
+            "{what}: {got} vs brute force {brute}"
+        );
+        brute
+    };
+    let base = check(&m, &d, &map, "as decimated");
+    // Pushed along its normal, by less than the tree's thinnest radius (1.2 mm) beyond
+    // the base maximum, so no other part of the surface comes nearer.
+    let push = |mesh: &Mesh, v: usize, by: f32| {
+        let mut n = glam::Vec3::ZERO;
+        for t in mesh.triangles.iter().filter(|t| t.contains(&(v as u32))) {
+            let [a, b, c] = t.map(|i| mesh.positions[i as usize]);
+            n += (b - a).cross(c - a);
+        }
+        let mut out = mesh.clone();
+        out.positions[v] += n.normalize() * by;
+        out
+    };
+    let by = base as f32 + 0.8;
+    let off = push(&d, d.num_vertices() / 2, by);
+    let h = check(&m, &off, &map, "decimation vertex pushed off");
+    assert!(
+        h > base + 0.5,
+        "the pushed vertex sets the maximum: {h} vs {base}"
+    );
+    let off = push(&m, m.num_vertices() / 3, by);
+    let h = check(&off, &d, &map, "input vertex pushed off");
+    assert!(
+        h > base + 0.5,
+        "the pushed vertex sets the maximum: {h} vs {base}"
+    );
+    let half: Vec<u32> = map
+        .iter()
+        .enumerate()
+        .map(|(v, &w)| if v % 2 == 0 { w } else { u32::MAX })
+        .collect();
+    check(&m, &d, &half, "every other vertex placed");
+}
+
 #[test]
 fn decimation_hausdorff_is_the_brute_force_value_whatever_the_map() {
     let lm = phantom::load("vessel-tree").unwrap().voxelise();

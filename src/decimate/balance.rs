@@ -56,21 +56,6 @@ fn face_normal(pos: &[DVec3], t: [u32; 3]) -> DVec3 {
     (b - a).cross(c - a)
 }
 
-/// The cell size of the face grid over the input triangles `tris`: twice their mean
-/// edge (the grid coarsens itself to about one cell per face, so its memory stays that of
-/// the faces on a patch spanning the whole volume).
-fn grid_cell(tris: &[[DVec3; 3]]) -> f64 {
-    let edges: f64 = tris
-        .iter()
-        .map(|t| {
-            (0..3)
-                .map(|k| (t[k] - t[(k + 1) % 3]).length())
-                .sum::<f64>()
-        })
-        .sum();
-    2.0 * edges / (3.0 * tris.len().max(1) as f64)
-}
-
 /// Moves the vertices of `out` (a decimation of `input`) to centre the signed distances
 /// of their 1-ring samples on `input`; `fixed[v]` (indexed like `out.positions`; shorter
 /// = the rest free) never move. See the module docs.
@@ -126,8 +111,7 @@ pub fn balance_to_input(
     // radius; perf on the atlas-like default run: 15.6 % of the samples in this function
     // then, 10.9 % now, same output.)
     let tris: Vec<[DVec3; 3]> = (0..input.num_faces()).map(|f| input.tri(f)).collect();
-    let cell = grid_cell(&tris);
-    let index = SurfaceGrid::new(tris, cell);
+    let index = SurfaceGrid::with_mean_edge_cells(tris);
     let signed = |x: DVec3| -> Option<f64> {
         let n = index.nearest(x)?;
         let [a, b, c] = index.tri(n.triangle);

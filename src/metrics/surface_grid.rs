@@ -134,6 +134,22 @@ impl SurfaceGrid {
         }
     }
 
+    /// A grid over `tris` with cells of twice their mean edge (coarsened as in
+    /// [`SurfaceGrid::new`]): about one cell per face on a surface, so a query on or near
+    /// it reads its own cell and seldom a neighbour.
+    pub fn with_mean_edge_cells(tris: Vec<[DVec3; 3]>) -> Self {
+        let edges: f64 = tris
+            .iter()
+            .map(|t| {
+                (0..3)
+                    .map(|k| (t[k] - t[(k + 1) % 3]).length())
+                    .sum::<f64>()
+            })
+            .sum();
+        let cell = 2.0 * edges / (3.0 * tris.len().max(1) as f64);
+        SurfaceGrid::new(tris, cell)
+    }
+
     /// Number of triangles.
     pub fn len(&self) -> usize {
         self.tris.len()
