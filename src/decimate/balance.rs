@@ -111,7 +111,10 @@ pub fn balance_to_input(
     // radius; perf on the atlas-like default run: 15.6 % of the samples in this function
     // then, 10.9 % now, same output.)
     let tris: Vec<[DVec3; 3]> = (0..input.num_faces()).map(|f| input.tri(f)).collect();
-    let index = SurfaceGrid::with_mean_edge_cells(tris);
+    // Cells of one mean edge and up to 8 cells a face (the default 2 edges / 1 cell a
+    // face coarsened the grid of a patch spanning a large box, and each query scanned
+    // more faces): on atlas-like 17 % less time in the balancing, same answers.
+    let index = SurfaceGrid::with_mean_edge_cells(tris, 1.0, 8.0);
     let signed = |x: DVec3| -> Option<f64> {
         let n = index.nearest(x)?;
         let [a, b, c] = index.tri(n.triangle);

@@ -131,6 +131,8 @@ impl<'m> LazyGrid<'m> {
                     .par_iter()
                     .map(|t| t.map(|v| self.pos[v as usize]))
                     .collect(),
+                2.0,
+                1.0,
             )
         });
         g.nearest(p).map_or(f64::INFINITY, |n| n.distance)

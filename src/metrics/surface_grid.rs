@@ -21,7 +21,8 @@
 //!   the point, equal to a brute-force scan and to [`super::TriangleIndex::nearest`].
 //! - Meant for query points near the surface (the cost grows with the cube of the
 //!   distance in cells); the cell is chosen by the caller, the grid coarsened so it holds
-//!   at most about one cell per triangle and never more than 2²⁴ cells.
+//!   at most about one cell per triangle ([`SurfaceGrid::new`]; a caller may allow more,
+//!   [`SurfaceGrid::with_mean_edge_cells`]) and never more than 2²⁴ cells.
 
 use super::{closest_point_on_triangle, Nearest};
 use glam::DVec3;
@@ -122,7 +123,28 @@ impl SurfaceGrid {
     /// A grid over `tris` with cells of about `cell` (coarsened to at most about one cell
     /// per triangle and 2²⁴ cells).
     pub fn new(tris: Vec<[DVec3; 3]>, cell: f64) -> Self {
-        let most = (tris.len().max(1) as f64).min((1u64 << 24) as f64);
+        Self::with_budget(tris, cell, 1.0)
+    }
+
+    /// A grid over `tris` with cells of `edges` times their mean edge, coarsened until it
+    /// has at most about `per_face` cells per triangle (and 2²⁴ cells): with 2 and 1, about
+    /// one cell per face on a surface, so a query on or near it reads its own cell and
+    /// seldom a neighbour; finer cells list fewer faces each, for more memory.
+    pub fn with_mean_edge_cells(tris: Vec<[DVec3; 3]>, edges: f64, per_face: f64) -> Self {
+        let sum: f64 = tris
+            .iter()
+            .map(|t| {
+                (0..3)
+                    .map(|k| (t[k] - t[(k + 1) % 3]).length())
+                    .sum::<f64>()
+            })
+            .sum();
+        let cell = edges * sum / (3.0 * tris.len().max(1) as f64);
+        Self::with_budget(tris, cell, per_face)
+    }
+
+    fn with_budget(tris: Vec<[DVec3; 3]>, cell: f64, per_face: f64) -> Self {
+        let most = (per_face * tris.len().max(1) as f64).min((1u64 << 24) as f64);
         let b = BoxBins::new(&tris, cell, most);
         SurfaceGrid {
             tris,
@@ -132,22 +154,6 @@ impl SurfaceGrid {
             start: b.start,
             items: b.items,
         }
-    }
-
-    /// A grid over `tris` with cells of twice their mean edge (coarsened as in
-    /// [`SurfaceGrid::new`]): about one cell per face on a surface, so a query on or near
-    /// it reads its own cell and seldom a neighbour.
-    pub fn with_mean_edge_cells(tris: Vec<[DVec3; 3]>) -> Self {
-        let edges: f64 = tris
-            .iter()
-            .map(|t| {
-                (0..3)
-                    .map(|k| (t[k] - t[(k + 1) % 3]).length())
-                    .sum::<f64>()
-            })
-            .sum();
-        let cell = 2.0 * edges / (3.0 * tris.len().max(1) as f64);
-        SurfaceGrid::new(tris, cell)
     }
 
     /// Number of triangles.
