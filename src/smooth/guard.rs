@@ -108,13 +108,15 @@ impl FaceGrid {
     /// A grid over `tris` with `label[f]` per triangle and cells of about `cell` mm
     /// (coarsened so the grid has at most 2²⁴ cells).
     pub fn new(tris: Vec<[DVec3; 3]>, label: Vec<u16>, cell: f64) -> Self {
-        let centre: Vec<DVec3> = tris.iter().map(|t| (t[0] + t[1] + t[2]) / 3.0).collect();
-        let radius: Vec<f64> = tris
-            .iter()
-            .zip(&centre)
-            .map(|(t, c)| t.iter().map(|v| (*v - *c).length()).fold(0.0, f64::max))
-            .collect();
-        let rmax = radius.iter().cloned().fold(0.0, f64::max);
+        let (centre, radius): (Vec<DVec3>, Vec<f64>) = tris
+            .par_iter()
+            .with_min_len(4096)
+            .map(|t| {
+                let c = (t[0] + t[1] + t[2]) / 3.0;
+                (c, t.iter().map(|v| (*v - c).length()).fold(0.0, f64::max))
+            })
+            .unzip();
+        let rmax = radius.par_iter().cloned().reduce(|| 0.0, f64::max);
         let Cells {
             lo,
             cell,
@@ -447,11 +449,12 @@ struct Cells {
 
 impl Cells {
     fn bucket(points: &[DVec3], cell: f64) -> Cells {
-        let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
-        for c in points {
-            lo = lo.min(*c);
-            hi = hi.max(*c);
-        }
+        let inf = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+        let (mut lo, mut hi) = points
+            .par_iter()
+            .with_min_len(4096)
+            .fold(|| inf, |(l, h), c| (l.min(*c), h.max(*c)))
+            .reduce(|| inf, |(l, h), (a, b)| (l.min(a), h.max(b)));
         if points.is_empty() {
             lo = DVec3::ZERO;
             hi = DVec3::ZERO;
@@ -912,6 +915,11 @@ pub(crate) struct Guard {
     /// Per slot: nearest point and unit direction from it to the vertex.
     q: Vec<DVec3>,
     u: Vec<DVec3>,
+    /// Per slot: the nearest face (its index in the build's grid), and how many faces
+    /// that grid had. [`Guard::verify`] bounds a vertex's query by its distance to that
+    /// face now, on a grid of the same faces in the same order.
+    face: Vec<u32>,
+    faces_at_build: usize,
     /// Per vertex: distance at the end (after [`Guard::verify`]; `INFINITY` when not
     /// guarded or nothing within reach).
     pub final_d: Vec<f64>,
@@ -1001,11 +1009,13 @@ impl Guard {
         let mut q = Vec::with_capacity(guarded);
         let mut u = Vec::with_capacity(guarded);
         let mut allowed = Vec::with_capacity(guarded);
+        let mut face = Vec::with_capacity(guarded);
         for (h, &i) in hits.iter().zip(&cand) {
             if let Some(h) = h {
                 let i = i as usize;
                 d0[i] = h.distance;
                 slot[i] = q.len() as u32;
+                face.push(h.face);
                 q.push(h.point);
                 u.push((p[i] - h.point).normalize_or_zero());
                 allowed.push(h.distance.min(dmin + m));
@@ -1020,6 +1030,8 @@ impl Guard {
             allowed,
             q,
             u,
+            face,
+            faces_at_build: grid.tris.len(),
             final_d: vec![f64::INFINITY; n],
             stats: GuardStats {
                 guarded_vertices: guarded,
@@ -1027,6 +1039,23 @@ impl Guard {
                 ..Default::default()
             },
         }
+    }
+
+    /// The radius within which [`Guard::verify`] queries vertex `i` at `x` on `g`: the
+    /// reach, or less when the face nearest at the build is nearer than the reach now. That
+    /// face is one the rule accepts for `i`, so the nearest accepted face lies within its
+    /// distance, and the bounded query returns the same distance as one within the reach
+    /// (the cost falls with the cube of the radius). Only on a grid of the build's faces
+    /// in the build's order (the guarded surfaces, fixed or at their current positions).
+    fn seeded_reach(&self, g: &FaceGrid, i: usize, x: DVec3) -> f64 {
+        let k = self.slot[i];
+        if k == u32::MAX || g.tris.len() != self.faces_at_build {
+            return self.reach;
+        }
+        let [a, b, c] = g.tris[self.face[k as usize] as usize];
+        let u = (closest_point_on_triangle(x, a, b, c) - x).length();
+        // Strictly beyond it (a hit must be nearer than the radius).
+        (u * (1.0 + 1e-9) + 1e-12).min(self.reach)
     }
 
     /// Vertex `i`'s allowed final distance (`INFINITY` when it is not guarded).
@@ -1168,8 +1197,9 @@ impl Guard {
             let dist: Vec<f64> = stale
                 .par_iter()
                 .map(|&i| {
+                    let r = self.seeded_reach(g, i, p[i]);
                     self.rule
-                        .nearest(g, Some(&pres), i, p[i], reach)
+                        .nearest(g, Some(&pres), i, p[i], r)
                         .map_or(f64::INFINITY, |h| h.distance)
                 })
                 .collect();

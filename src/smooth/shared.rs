@@ -480,14 +480,14 @@ fn background_faces(
     face_labels: &[[u16; 2]],
     cell: f64,
 ) -> FaceGrid {
-    let mut tris = Vec::new();
-    let mut labels = Vec::new();
-    for (t, fl) in triangles.iter().zip(face_labels) {
-        if fl[1] == 0 && fl[0] != 0 {
-            tris.push(t.map(|v| p[v as usize]));
-            labels.push(fl[0]);
-        }
-    }
+    // In face order (an indexed parallel collect keeps it): the guard's face ids.
+    let (tris, labels): (Vec<[DVec3; 3]>, Vec<u16>) = triangles
+        .par_iter()
+        .zip(face_labels)
+        .with_min_len(4096)
+        .filter(|(_, fl)| fl[1] == 0 && fl[0] != 0)
+        .map(|(t, fl)| (t.map(|v| p[v as usize]), fl[0]))
+        .unzip();
     FaceGrid::new(tris, labels, cell)
 }
 
