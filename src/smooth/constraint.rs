@@ -7,8 +7,7 @@ use super::{face_normals, Adjacency};
 use crate::mesh::{Mesh, Surface};
 use crate::volume::Grid;
 use glam::DVec3;
-use std::cmp::Reverse;
-use std::collections::BinaryHeap;
+use rayon::prelude::*;
 
 /// Distance-aware constraint (Mönch et al.): keep the distance to neighbouring
 /// structures (see [`super::guard`]).
@@ -173,32 +172,54 @@ pub fn staircase_vertices(mesh: &Mesh, p: &[DVec3], n: DVec3, threshold: f64) ->
     lo.iter().zip(&hi).map(|(l, h)| h - l > threshold).collect()
 }
 
-/// Dijkstra edge-path distance (mm) from the `seeds`, up to `cutoff` (INFINITY beyond).
+/// Edge-path distance (mm) from the `seeds`, up to `cutoff` (INFINITY beyond): per
+/// vertex the smallest sum of edge lengths along a path from a seed, summed from the seed
+/// outwards, among the paths whose sum stays within `cutoff`.
+///
+/// Label-correcting in parallel rounds (Bellman–Ford over a frontier): each round relaxes
+/// the edges of the vertices whose distance fell in the round before, with an atomic
+/// minimum, until none falls. Floating-point addition of a non-negative length is monotone
+/// and never decreases a sum, so the values are the unique fixed point of
+/// `d[j] = min_i (d[i] + |p_j − p_i|)`, the same bits Dijkstra's algorithm gives (the
+/// single-threaded heap it replaces: 3 s of atlas-large's smoothing setup, where the
+/// staircase decay of 9 mm spans most of the 4 M-vertex complex), in whatever order the
+/// threads relax.
 pub fn edge_path_distance(adj: &Adjacency, p: &[DVec3], seeds: &[bool], cutoff: f64) -> Vec<f64> {
-    let mut d = vec![f64::INFINITY; p.len()];
-    let mut heap = BinaryHeap::new();
-    for (i, &s) in seeds.iter().enumerate() {
-        if s {
-            d[i] = 0.0;
-            heap.push(Reverse((0u64, i as u32)));
-        }
+    use std::sync::atomic::{AtomicU32, AtomicU64, Ordering::Relaxed};
+    let n = p.len();
+    let d: Vec<AtomicU64> = (0..n)
+        .into_par_iter()
+        .map(|i| AtomicU64::new(if seeds[i] { 0.0f64 } else { f64::INFINITY }.to_bits()))
+        .collect();
+    // The round in which a vertex last joined the frontier (each joins a round once).
+    let joined: Vec<AtomicU32> = (0..n).into_par_iter().map(|_| AtomicU32::new(0)).collect();
+    let mut frontier: Vec<u32> = (0..n as u32)
+        .into_par_iter()
+        .filter(|&i| seeds[i as usize])
+        .collect();
+    let mut round = 0u32;
+    while !frontier.is_empty() {
+        round += 1;
+        let (d, joined) = (&d, &joined);
+        frontier = frontier
+            .par_iter()
+            .with_min_len(256)
+            .flat_map_iter(|&i| {
+                let i = i as usize;
+                let di = f64::from_bits(d[i].load(Relaxed));
+                adj.of(i).iter().filter_map(move |&j| {
+                    let nd = di + (p[j as usize] - p[i]).length();
+                    // Non-negative f64 bit patterns order like the values.
+                    let fell = nd <= cutoff
+                        && nd < f64::from_bits(d[j as usize].fetch_min(nd.to_bits(), Relaxed));
+                    (fell && joined[j as usize].swap(round, Relaxed) != round).then_some(j)
+                })
+            })
+            .collect();
     }
-    while let Some(Reverse((dk, i))) = heap.pop() {
-        let di = f64::from_bits(dk);
-        let i = i as usize;
-        if di > d[i] {
-            continue;
-        }
-        for &j in adj.of(i) {
-            let nd = di + (p[j as usize] - p[i]).length();
-            if nd < d[j as usize] && nd <= cutoff {
-                d[j as usize] = nd;
-                // Non-negative f64 bit patterns order like the values.
-                heap.push(Reverse((nd.to_bits(), j)));
-            }
-        }
-    }
-    d
+    d.into_iter()
+        .map(|x| f64::from_bits(x.into_inner()))
+        .collect()
 }
 
 /// A constraint resolved on one mesh.
@@ -405,6 +426,68 @@ impl<'a> Constraint<'a> {
             guard,
             neighbour_grid,
             staircase_share,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::extract::marching_cubes::{marching_cubes, McOptions};
+
+    /// The single-threaded Dijkstra the parallel rounds replaced.
+    fn dijkstra(adj: &Adjacency, p: &[DVec3], seeds: &[bool], cutoff: f64) -> Vec<f64> {
+        use std::cmp::Reverse;
+        use std::collections::BinaryHeap;
+        let mut d = vec![f64::INFINITY; p.len()];
+        let mut heap = BinaryHeap::new();
+        for (i, &s) in seeds.iter().enumerate() {
+            if s {
+                d[i] = 0.0;
+                heap.push(Reverse((0u64, i as u32)));
+            }
+        }
+        while let Some(Reverse((dk, i))) = heap.pop() {
+            let (di, i) = (f64::from_bits(dk), i as usize);
+            if di > d[i] {
+                continue;
+            }
+            for &j in adj.of(i) {
+                let nd = di + (p[j as usize] - p[i]).length();
+                if nd < d[j as usize] && nd <= cutoff {
+                    d[j as usize] = nd;
+                    heap.push(Reverse((nd.to_bits(), j)));
+                }
+            }
+        }
+        d
+    }
+
+    /// Bit for bit Dijkstra's distances, for sparse and dense seeds and cutoffs from a
+    /// fraction of an edge to beyond the whole surface (the vessel tree's many branches
+    /// give paths of many lengths to the same vertex).
+    #[test]
+    fn edge_path_distance_is_dijkstras() {
+        let lm = crate::phantom::load("vessel-tree").unwrap().voxelise();
+        let label = lm.label_counts()[0].0;
+        let m = marching_cubes(&lm.mask_of(label), &McOptions::default());
+        let p: Vec<DVec3> = m.positions.iter().map(|q| q.as_dvec3()).collect();
+        let adj = Adjacency::new(&m);
+        for (every, cutoff) in [(997, 0.1), (997, 3.0), (31, 2.0), (3, 9.0), (20011, 1e9)] {
+            let seeds: Vec<bool> = (0..p.len())
+                .map(|i| (i * 2654435761) % every == 0)
+                .collect();
+            let got = edge_path_distance(&adj, &p, &seeds, cutoff);
+            let want = dijkstra(&adj, &p, &seeds, cutoff);
+            let differ = got
+                .iter()
+                .zip(&want)
+                .filter(|(a, b)| a.to_bits() != b.to_bits())
+                .count();
+            assert_eq!(differ, 0, "seeds 1 in {every}, cutoff {cutoff}");
+            if cutoff >= 1.0 {
+                assert!(want.iter().any(|d| d.is_finite() && *d > 0.0));
+            }
         }
     }
 }
