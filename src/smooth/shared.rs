@@ -299,58 +299,68 @@ fn correct_volumes(
             pair[v as usize] = [fl[0].min(fl[1]), fl[0].max(fl[1])];
         }
     }
-    let unknown = |l: u16| Some(slot[l as usize] as usize).filter(|&s| s != u32::MAX as usize);
-    let ends: Vec<[Option<usize>; 2]> = pair
-        .iter()
-        .map(|&[lo, hi]| [unknown(lo), unknown(hi)])
+    // The unknowns of each vertex's pair (u32::MAX: none), 8 bytes a vertex.
+    let ends: Vec<[u32; 2]> = pair
+        .par_iter()
+        .with_min_len(4096)
+        .map(|&[lo, hi]| [slot[lo as usize], slot[hi as usize]])
         .collect();
     drop(pair);
+    let unknowns = |e: [u32; 2]| e.map(|s| (s != u32::MAX).then_some(s as usize));
     // The off-diagonal entries (l, h), l < h, of the vertices with both ends unknown, in
     // (l, h) order; `entry[i]` indexes them.
     let mut keys: Vec<(usize, usize)> = ends
         .iter()
-        .filter_map(|e| Some(((*e)[0]?, (*e)[1]?)))
+        .filter_map(|&e| {
+            let [l, h] = unknowns(e);
+            Some((l?, h?))
+        })
         .map(|(l, h)| (l.min(h), l.max(h)))
         .collect();
     keys.sort_unstable();
     keys.dedup();
     let entry: Vec<u32> = ends
-        .iter()
-        .map(|e| match *e {
+        .par_iter()
+        .with_min_len(4096)
+        .map(|&e| match unknowns(e) {
             [Some(l), Some(h)] => keys.partition_point(|&x| x < (l.min(h), l.max(h))) as u32,
             _ => u32::MAX,
         })
         .collect();
     // Area normal per vertex, from the lower label into the higher one: the faces' terms
-    // in parallel, summed per vertex in face order (a sequential pass's sums).
-    let area_normals = |p: &[DVec3]| -> Vec<DVec3> {
-        let term: Vec<DVec3> = ctx
-            .tris
-            .par_iter()
+    // in parallel, summed per vertex in face order (a sequential pass's sums). Into
+    // buffers allocated once for every iteration: fresh ones per call were page faults,
+    // most of this function's time on atlas-large (8.7 M faces: 210 MB of terms).
+    let mut term = vec![DVec3::ZERO; ctx.tris.len()];
+    let mut nrm = vec![DVec3::ZERO; p.len()];
+    let tris = ctx.tris;
+    let area_normals = |p: &[DVec3], term: &mut [DVec3], nrm: &mut [DVec3]| {
+        term.par_iter_mut()
+            .zip(tris)
             .zip(face_labels)
             .with_min_len(4096)
-            .map(|(t, fl)| {
+            .for_each(|((d, t), fl)| {
                 let [a, b, c] = t.map(|v| p[v as usize]);
                 let cr = (b - a).cross(c - a);
                 let area = 0.5 * cr.length();
                 // Face normal points from inside (fl[0]) to outside (fl[1]).
                 let sgn = if fl[0] <= fl[1] { 1.0 } else { -1.0 };
-                (sgn * area / 3.0) * cr.normalize_or_zero()
-            })
-            .collect();
-        let mut nrm = vec![DVec3::ZERO; p.len()];
-        for (t, d) in ctx.tris.iter().zip(&term) {
+                *d = (sgn * area / 3.0) * cr.normalize_or_zero();
+            });
+        nrm.par_iter_mut()
+            .with_min_len(4096)
+            .for_each(|x| *x = DVec3::ZERO);
+        for (t, d) in tris.iter().zip(term.iter()) {
             for &v in t {
                 nrm[v as usize] += *d;
             }
         }
-        nrm
     };
     // Displacement weights: how far smoothing moved each vertex across its interface.
     let w: Vec<f64> = match weights {
         super::CorrectionWeights::Uniform => vec![1.0; p.len()],
         super::CorrectionWeights::Displacement => {
-            let nrm = area_normals(p);
+            area_normals(p, &mut term, &mut nrm);
             let d: Vec<f64> = (0..p.len())
                 .map(|i| (p[i] - ctx.orig[i]).dot(nrm[i].normalize_or_zero()))
                 .collect();
@@ -364,6 +374,11 @@ fn correct_volumes(
             w
         }
     };
+    let mut moves = vec![DVec3::ZERO; p.len()];
+    // Vertices the correction never moves: junctions and the ones without weight.
+    let skip: Vec<bool> = (0..p.len())
+        .map(|i| junction[i] || ctx.res.w[i] <= 0.0)
+        .collect();
     for _ in 0..4 {
         let vols = label_volumes(ctx.tris, face_labels, p, centre);
         let rhs: Vec<f64> = labels
@@ -378,7 +393,7 @@ fn correct_volumes(
         if worst < 1e-7 {
             break;
         }
-        let nrm = area_normals(p);
+        area_normals(p, &mut term, &mut nrm);
         let mut diag = vec![0.0; k];
         let mut off = vec![0.0; keys.len()];
         let mut used = vec![false; keys.len()];
@@ -387,7 +402,7 @@ fn correct_volumes(
                 continue;
             }
             let a = nrm[i].length() * w[i];
-            let [sl, sh] = ends[i];
+            let [sl, sh] = unknowns(ends[i]);
             if let Some(h) = sh {
                 diag[h] += a;
             }
@@ -413,19 +428,32 @@ fn correct_volumes(
         let Some(t) = solve_sparse(&diag, &entries, &rhs) else {
             break;
         };
-        for i in 0..p.len() {
-            if junction[i] || ctx.res.w[i] <= 0.0 {
-                continue;
-            }
-            let [sl, sh] = ends[i];
+        // The bounded moves in parallel (into `moves`, allocated once), then the guard's
+        // projections in vertex order (it counts its clamps).
+        let moves_of = |i: usize, res: &crate::smooth::constraint::Resolved| {
+            let [sl, sh] = unknowns(ends[i]);
             let tl = sl.map_or(0.0, |s| t[s]);
             let th = sh.map_or(0.0, |s| t[s]);
             let n = nrm[i].normalize_or_zero();
             // Growing `hi` (t_hi > 0) pushes the interface towards `lo`, i.e. along −n.
             let cand = p[i] + ((tl - th) * w[i]) * n;
-            let b = ctx.res.bound(i, ctx.orig[i], cand);
+            res.bound(i, ctx.orig[i], cand)
+        };
+        {
+            let res = &ctx.res;
+            moves
+                .par_iter_mut()
+                .enumerate()
+                .with_min_len(4096)
+                .filter(|(i, _)| !skip[*i])
+                .for_each(|(i, m)| *m = moves_of(i, res));
+        }
+        for i in 0..p.len() {
+            if skip[i] {
+                continue;
+            }
             let prev = p[i];
-            p[i] = ctx.res.guard(i, ctx.orig[i], prev, b);
+            p[i] = ctx.res.guard(i, ctx.orig[i], prev, moves[i]);
         }
     }
 }
