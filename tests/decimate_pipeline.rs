@@ -90,8 +90,9 @@ fn pipeline_decimation_equals_the_library_call() {
 }
 
 /// The maximum found where the bounds must be refined: a vertex of the decimation pushed
-/// off the input (the `b → a` side), a vertex of the input pushed off the decimation (the
-/// `a → b` side), and a map that places only every other vertex.
+/// off the input (the `b → a` side; also with an unused input vertex mapped onto it), a
+/// vertex of the input pushed off the decimation (the `a → b` side), and a map that
+/// places only every other vertex.
 #[test]
 fn decimation_hausdorff_finds_a_vertex_pushed_off_either_surface() {
     let lm = phantom::load("vessel-tree").unwrap().voxelise();
@@ -127,6 +128,20 @@ fn decimation_hausdorff_finds_a_vertex_pushed_off_either_surface() {
         h > base + 0.5,
         "the pushed vertex sets the maximum: {h} vs {base}"
     );
+    // A vertex of the input no face uses, sitting on the pushed vertex and mapped to it:
+    // not a point of the input surface, so it must not bound the pushed vertex's
+    // distance to it (the maximum stays the pushed vertex's).
+    let mut lone = m.clone();
+    lone.positions.push(off.positions[d.num_vertices() / 2]);
+    let mut lone_map = map.clone();
+    lone_map.push((d.num_vertices() / 2) as u32);
+    let hl = check(
+        &lone,
+        &off,
+        &lone_map,
+        "an unused input vertex on the pushed one",
+    );
+    assert_eq!(hl, h);
     let off = push(&m, m.num_vertices() / 3, by);
     let h = check(&off, &d, &map, "input vertex pushed off");
     assert!(

@@ -17,11 +17,15 @@ use rayon::prelude::*;
 /// find a near triangle quickly, so a wrong entry costs time, never correctness:
 ///
 /// 1. **Upper bounds from the collapse map.** A vertex `v` of `a` is at most its distance
-///    `u_v` to the faces of `b` around `map[v]` (found by branch and bound over that ring:
-///    faces in increasing plane/box lower bound, exact distances until the next lower
-///    bound cannot win, usually one or two of the six); a vertex `w` of `b` is at most its
-///    distance `u_w` to the faces of `a` that have a corner mapped to `w` (the part of `a`
-///    merged into it and its rim). One pass over each mesh's faces.
+///    to `w = map[v]` (a point of `b`: one length per vertex). The 1 024 vertices of the
+///    largest such bounds are made exact, which gives a first lower bound of the maximum;
+///    only the vertices whose bound exceeds it get the tighter ring bound `u_v`, the
+///    distance to the faces of `b` around `w` (branch and bound over the ring: faces in
+///    increasing plane/box lower bound, exact distances until the next lower bound cannot
+///    win, about 1.7 of 6), cluster by cluster. A vertex `w` of `b` is at most its
+///    distance to the nearest used vertex of its cluster, and where that can beat the
+///    `a → b` maximum, its distance `u_w` to the faces of `a` around the cluster (the part
+///    of `a` merged into it and its rim).
 /// 2. **Exact values only where the maximum can be.** Vertices are taken in decreasing
 ///    `u`, a chunk at a time, and queried exactly on a [`SurfaceGrid`] of the other mesh
 ///    (built when the first chunk needs it; a point within `u` of the surface reads a few
@@ -70,14 +74,16 @@ fn decimation_hausdorff_probing(a: &Mesh, b: &Mesh, map: &[u32], probe: usize) -
     let ua = ring_bounds(&pa, &pb, b, &cstart, &members, &cheap, lower);
     let h = refine_max(&pa, &ua, &used_a, &grid_b, lower);
 
-    // b → a: the distance to the nearest vertex of w's cluster, and where that can beat
-    // h, the distance to the faces of a around the cluster.
+    // b → a: the distance to the nearest vertex of w's cluster that a face of a uses (a
+    // point of a's surface), and where that can beat h, the distance to the faces of a
+    // around the cluster.
     let ub: Vec<f64> = (0..pb.len())
         .into_par_iter()
         .with_min_len(1024)
         .map(|w| {
             members[cstart[w] as usize..cstart[w + 1] as usize]
                 .iter()
+                .filter(|&&v| used_a[v as usize])
                 .map(|&v| (pb[w] - pa[v as usize]).length())
                 .fold(f64::INFINITY, f64::min)
         })
