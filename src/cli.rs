@@ -225,6 +225,15 @@ struct RunArgs {
     /// Turn the voxel-consistency constraint off.
     #[arg(long)]
     no_voxel_consistency: bool,
+    /// Shape-bias removal after the windowed sinc filter (default on; off on thick-slice
+    /// grids and for the other smoothers): the filter's low-frequency normal displacement
+    /// (a thin vessel's shrinkage, a filled crotch) is taken back, concave creases are not
+    /// filled.
+    #[arg(long, overrides_with = "no_shape_bias")]
+    shape_bias: bool,
+    /// Turn the shape-bias removal off.
+    #[arg(long)]
+    no_shape_bias: bool,
     /// Where volume correction moves the surface: `uniform` (one offset everywhere,
     /// default) or `displacement` (where smoothing moved it).
     #[arg(long, value_parser = ["displacement", "uniform"])]
@@ -686,6 +695,12 @@ fn apply_smoothing_flags(a: &RunArgs, opts: &mut RunOptions) {
     }
     if a.no_voxel_consistency {
         opts.voxel_consistency = false;
+    }
+    if a.shape_bias {
+        opts.shape_bias = true;
+    }
+    if a.no_shape_bias {
+        opts.shape_bias = false;
     }
     if let Some(w) = a.volume_correction_weights.as_deref() {
         opts.volume_correction_weights = match w {
@@ -1396,10 +1411,12 @@ mod tests {
                 &[
                     "--no-distance-aware",
                     "--no-voxel-consistency",
+                    "--no-shape-bias",
                     "--no-compress",
                     "--no-truth",
                 ],
                 serde_json::json!({"distance_aware": null, "voxel_consistency": false,
+                                   "shape_bias": false,
                                    "compress": false, "measure_truth": false}),
             ),
         ];

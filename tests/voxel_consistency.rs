@@ -123,10 +123,13 @@ fn label_of(input: &pipeline::Input) -> medsurf::volume::LabelMap {
     input.phantom.as_ref().unwrap().voxelise()
 }
 
-/// Thin tubes (radius 1.2–3.5 mm at 0.45 mm voxels): every voxel centre on its side, and
-/// the tree no longer cut back by the global smoothing strength. Measured on this
-/// phantom: Hausdorff 0.373 mm with the constraint, 0.740 mm without it, 0.315 mm for raw
-/// marching cubes; mean 0.048 / 0.093 / 0.074 mm.
+/// Thin tubes (radius 1.5–4 mm at 0.5 mm voxels): every voxel centre on its side, and
+/// the tree no longer cut back or its crotches filled by the global smoothing strength
+/// (issue 17: the default preset at least as accurate as raw marching cubes, mean at most
+/// 0.6× raw). Measured on this phantom (Hausdorff / mean to the truth, mm): default
+/// 0.294 / 0.033; raw marching cubes 0.315 / 0.076; without the shape-bias removal
+/// 0.373 / 0.049 (the thin branch shrunk, the crotches filled); without the voxel
+/// constraint 0.384 / 0.036.
 #[test]
 fn vessel_tree_keeps_its_voxels_and_its_branches() {
     let (input, s) = run("phantom:vessel-tree", |_| {});
@@ -141,6 +144,12 @@ fn vessel_tree_keeps_its_voxels_and_its_branches() {
         "voxel centres on the wrong side"
     );
     let (h, mean) = to_truth(&input, *label, mesh);
+    let (_, raw) = run("phantom:vessel-tree", |o| {
+        o.smooth = pipeline::SmoothChoice::None;
+    });
+    let (h_raw, mean_raw) = to_truth(&input, *label, &raw[0].1);
+    let (_, nsb) = run("phantom:vessel-tree", |o| o.shape_bias = false);
+    let (h_nsb, mean_nsb) = to_truth(&input, *label, &nsb[0].1);
     let (_, off) = run("phantom:vessel-tree", |o| o.voxel_consistency = false);
     let (h_off, mean_off) = to_truth(&input, *label, &off[0].1);
     // The check can fail: without the constraint the same smoothing leaves centres out.
@@ -150,11 +159,15 @@ fn vessel_tree_keeps_its_voxels_and_its_branches() {
         "{wrong_off} centres wrong with the constraint off"
     );
     eprintln!(
-        "vessel-tree H {h:.3} mean {mean:.3}; constraint off H {h_off:.3} mean {mean_off:.3}"
+        "vessel-tree H / mean: default {h:.3} / {mean:.3}, raw MC {h_raw:.3} / {mean_raw:.3}, \
+         no shape bias {h_nsb:.3} / {mean_nsb:.3}, constraint off {h_off:.3} / {mean_off:.3}"
     );
-    assert!(h <= 0.40, "Hausdorff {h}");
+    assert!(h <= h_raw, "Hausdorff {h} vs raw marching cubes' {h_raw}");
+    assert!(mean <= 0.6 * mean_raw, "mean {mean} vs raw {mean_raw}");
+    // The bounds can fail: without the shape-bias removal the same preset misses both.
+    assert!(h_nsb > h_raw, "no shape bias: {h_nsb} vs raw {h_raw}");
     assert!(
-        h < 0.6 * h_off,
+        h < h_off,
         "Hausdorff {h} vs {h_off} with the constraint off"
     );
     assert!(mean < mean_off, "mean {mean} vs {mean_off}");

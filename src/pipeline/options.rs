@@ -194,6 +194,11 @@ pub struct RunOptions {
     /// stays between the voxel centres around it and the result classifies every voxel
     /// centre as the extraction did.
     pub voxel_consistency: bool,
+    /// Shape-bias removal after the windowed sinc filter (`smooth::shape_bias`): the
+    /// filter's low-frequency normal displacement (a thin vessel's shrinkage, a filled
+    /// crotch) is taken back and concave creases are not filled; off on thick-slice grids
+    /// and for the other smoothers.
+    pub shape_bias: bool,
     /// Distance-aware constraint: safety margin in mm (≥ 0) to the other labels
     /// (multi-label cases); `None` off.
     pub distance_aware: Option<f64>,
@@ -269,6 +274,7 @@ impl Default for RunOptions {
             volume_correction: false,
             volume_correction_weights: Default::default(),
             voxel_consistency: true,
+            shape_bias: true,
             distance_aware: None,
             staircase_aware: None,
             decimate: None,

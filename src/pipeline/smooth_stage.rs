@@ -104,6 +104,7 @@ pub(super) fn smooth_surfaces(
             method: method.clone(),
             volume_correction,
             correction_weights: opts.volume_correction_weights,
+            shape_bias: opts.shape_bias.then(smoothing::ShapeBias::default),
         };
         let (smoothed, stats) = {
             let neighbours: Vec<&Mesh> = ex
@@ -192,6 +193,7 @@ pub(super) fn smooth_shared(
             guard: st.guard,
             staircase_share: st.staircase_share,
             bounded_vertices: st.bounded_vertices,
+            shape_bias: None,
             volume_correction: None,
             voxel_repair: st.voxel_repair,
         });

@@ -231,6 +231,9 @@ pub(crate) struct Resolved<'a> {
     iso: Option<f64>,
     dir: Option<(DVec3, f64)>,
     pub(crate) band: Option<Band>,
+    /// Shape-bias removal's concave-crease vertices: per vertex, the outward normal along
+    /// which it may not move (`smooth::shape_bias`); set by the windowed sinc run.
+    pub(crate) creases: Option<super::shape_bias::Creases>,
     pub(crate) guard: Option<Guard>,
     /// The neighbours' grid the guard was built on (single-mesh runs against other
     /// meshes; `None` for the complex, whose guard checks its own moved faces).
@@ -253,6 +256,9 @@ impl Resolved<'_> {
             if l > r {
                 d *= r / l;
             }
+        }
+        if let Some(n) = self.creases.as_ref().and_then(|c| c[i]) {
+            d = super::shape_bias::clamp_outward(d, n);
         }
         match &self.band {
             Some(b) => b.clamp(i, o + d),
@@ -422,6 +428,7 @@ impl<'a> Constraint<'a> {
             iso: self.max_displacement_mm,
             dir,
             band,
+            creases: None,
             motion,
             guard,
             neighbour_grid,

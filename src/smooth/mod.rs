@@ -24,7 +24,8 @@
 //!
 //! ```text
 //! pub fn smooth(mesh: &Mesh, opts: &SmoothOptions, constraint: &Constraint) -> (Mesh, SmoothStats)
-//! SmoothOptions { method: Method, volume_correction: VolumeCorrection }
+//! SmoothOptions { method: Method, volume_correction: VolumeCorrection,
+//!                 correction_weights: CorrectionWeights, shape_bias: Option<ShapeBias> }
 //! Method::{None, Laplace(LaplaceOptions), Taubin(TaubinOptions), Hc(HcOptions),
 //!          WindowedSinc(SincOptions)}
 //! Constraint { distance: Option<DistanceAware>, staircase: Option<StaircaseAware>,
@@ -78,6 +79,7 @@ pub mod constraint;
 pub mod guard;
 pub mod hc;
 pub mod laplace;
+pub mod shape_bias;
 pub mod shared;
 pub mod taubin;
 pub mod volume_correction;
@@ -88,6 +90,7 @@ pub use constraint::{Constraint, DistanceAware, NeighbourGrid, StaircaseAware, V
 pub use guard::GuardStats;
 pub use hc::HcOptions;
 pub use laplace::{LaplaceOptions, LaplaceWeights};
+pub use shape_bias::{ShapeBias, ShapeBiasStats};
 pub use taubin::TaubinOptions;
 pub use volume_correction::{CorrectionStats, CorrectionWeights, VolumeCorrection};
 pub use voxel_band::{RepairStats, VoxelBand};
@@ -132,9 +135,13 @@ pub struct SmoothOptions {
     pub method: Method,
     /// Volume correction after smoothing. Default: restore the original volume.
     pub volume_correction: VolumeCorrection,
-    /// Where the volume correction moves the surface. Default: where smoothing moved it
-    /// ([`CorrectionWeights::Displacement`]).
+    /// Where the volume correction moves the surface. Default:
+    /// [`CorrectionWeights::Uniform`].
     pub correction_weights: CorrectionWeights,
+    /// Shape-bias removal after the windowed sinc filter ([`shape_bias`]); ignored by the
+    /// other smoothers and when the staircase-aware constraint is on. Default: off (the
+    /// `surgical-planning` preset turns it on).
+    pub shape_bias: Option<ShapeBias>,
 }
 
 impl Default for SmoothOptions {
@@ -143,6 +150,7 @@ impl Default for SmoothOptions {
             method: Method::WindowedSinc(SincOptions::default()),
             volume_correction: VolumeCorrection::ToOriginal,
             correction_weights: CorrectionWeights::default(),
+            shape_bias: None,
         }
     }
 }
@@ -150,7 +158,7 @@ impl Default for SmoothOptions {
 impl SmoothOptions {
     /// The smoothing of the `surgical-planning` preset: windowed sinc with pass band
     /// 0.001 and 30 terms (stronger than Slicer's 0.01 / 20, which leaves the thick-slice
-    /// terraces), then volume correction to `volume_target` (mm³; pass the label's
+    /// terraces) with its shape bias taken out ([`shape_bias`]), then volume correction to `volume_target` (mm³; pass the label's
     /// voxel count × voxel volume, the unbiased estimate for a binary mask) or, without
     /// one, to the input mesh's volume. Combine with [`StaircaseAware`] on anisotropic
     /// grids and [`DistanceAware`] in multi-label cases.
@@ -165,6 +173,7 @@ impl SmoothOptions {
                 None => VolumeCorrection::ToOriginal,
             },
             correction_weights: CorrectionWeights::default(),
+            shape_bias: Some(ShapeBias::default()),
         }
     }
 }
@@ -196,6 +205,8 @@ pub struct SmoothStats {
     pub staircase_share: Option<f64>,
     /// Number of vertices whose displacement hit their bound at the end.
     pub bounded_vertices: usize,
+    /// What the shape-bias removal did (when it ran).
+    pub shape_bias: Option<ShapeBiasStats>,
     /// What the volume correction did (when on).
     pub volume_correction: Option<CorrectionStats>,
     /// Voxel consistency: what the repair did (when on with a mask).
@@ -383,12 +394,22 @@ pub fn smooth(mesh: &Mesh, opts: &SmoothOptions, constraint: &Constraint) -> (Me
         res,
     };
     let mut p = orig.clone();
+    // Off on thick-slice grids: there the removed terraces are the low frequencies.
+    let bias = opts
+        .shape_bias
+        .as_ref()
+        .filter(|_| constraint.staircase.is_none());
+    let mut shape_bias = None;
     let iterations = match &opts.method {
         Method::None => 0,
         Method::Laplace(o) => laplace::run(&mut ctx, &mut p, o),
         Method::Taubin(o) => taubin::run(&mut ctx, &mut p, o),
         Method::Hc(o) => hc::run(&mut ctx, &mut p, o),
-        Method::WindowedSinc(o) => windowed_sinc::run(&mut ctx, &mut p, o),
+        Method::WindowedSinc(o) => {
+            let (n, st) = windowed_sinc::run(&mut ctx, &mut p, o, bias);
+            shape_bias = st;
+            n
+        }
     };
     let target = match opts.volume_correction {
         VolumeCorrection::Off => None,
@@ -442,6 +463,7 @@ pub fn smooth(mesh: &Mesh, opts: &SmoothOptions, constraint: &Constraint) -> (Me
         bounded_vertices: (0..after.len())
             .filter(|&i| ctx.res.at_bound(i, orig[i], after[i]))
             .count(),
+        shape_bias,
         volume_correction,
         voxel_repair,
     };

@@ -698,7 +698,7 @@ pub fn smooth_complex_with(
         Method::Laplace(o) => laplace::run(&mut ctx, &mut p, o),
         Method::Taubin(o) => taubin::run(&mut ctx, &mut p, o),
         Method::Hc(o) => hc::run(&mut ctx, &mut p, o),
-        Method::WindowedSinc(o) => windowed_sinc::run(&mut ctx, &mut p, o),
+        Method::WindowedSinc(o) => windowed_sinc::run(&mut ctx, &mut p, o, None).0,
     };
     let targets: BTreeMap<u16, f64> = match volumes {
         LabelVolumes::Off => BTreeMap::new(),

@@ -13,6 +13,7 @@
 //! weights, scale invariant, so running it directly in world mm is equivalent and
 //! needs no normalisation.
 
+use super::shape_bias::{ShapeBias, ShapeBiasStats};
 use super::Ctx;
 use glam::DVec3;
 use rayon::prelude::*;
@@ -82,7 +83,15 @@ pub fn coefficients(pass_band: f64, n: usize) -> Vec<f64> {
     a.iter().map(|x| x / sum).collect()
 }
 
-pub(crate) fn run(ctx: &mut Ctx, p: &mut [DVec3], o: &SincOptions) -> usize {
+/// Filters `p` (the original positions) and applies the result through the constraint;
+/// with `bias`, the shape bias is taken out of the filtered positions first and the
+/// crease bounds are installed (`smooth::shape_bias`).
+pub(crate) fn run(
+    ctx: &mut Ctx,
+    p: &mut [DVec3],
+    o: &SincOptions,
+    bias: Option<&ShapeBias>,
+) -> (usize, Option<ShapeBiasStats>) {
     debug_assert!(o.iterations >= 1, "windowed sinc needs at least one term");
     let n = o.iterations;
     let a = coefficients(o.pass_band, n);
@@ -129,6 +138,11 @@ pub(crate) fn run(ctx: &mut Ctx, p: &mut [DVec3], o: &SincOptions) -> usize {
         }
         std::mem::swap(&mut tm, &mut t1);
     }
+    let stats = bias.map(|b| {
+        let (creases, st) = super::shape_bias::remove(ctx.tris, &ctx.adj, p, &mut acc, b);
+        ctx.res.creases = Some(creases);
+        st
+    });
     ctx.apply(p, &acc);
-    n
+    (n, stats)
 }

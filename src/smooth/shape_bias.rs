@@ -1,0 +1,270 @@
+//! Shape-bias removal for the windowed sinc filter: the filter's low-frequency normal
+//! displacement is taken back, and concave creases are not filled.
+//!
+//! # Method
+//!
+//! A low-pass filter moves a voxel-lattice surface in two ways. It removes the voxel
+//! steps: an in/out displacement that alternates over one or two voxels. It also changes
+//! the shape wherever the shape itself is close to the cut-off: it shrinks a tube a few
+//! voxels in radius and fills the concave crease where two vessels meet. The second
+//! motion is smooth along the surface, so it survives a low-pass filter of the
+//! displacement field; the first averages out. Taubin's filter analysis names the first
+//! (the filter's response below its pass band is its shrinkage; Taubin 1995, §4), and
+//! Vollmer et al.'s HC correction pushes smoothed points back by an average of their
+//! differences (Vollmer, Mencl & Müller 1999). Here, after the filter:
+//!
+//! 1. `s_i = n_i · (S(p)_i − p_i)`, the normal displacement, with `n_i` the extracted
+//!    surface's area-weighted normal.
+//! 2. `b = L^k s`, with `L` one pass of `x_i ← (x_i + mean of the one-ring)/2` and
+//!    `k =` [`ShapeBias::passes`] (24: a diffusion length of about four edges, the
+//!    low-pass the displacement-weighted volume correction uses).
+//! 3. A dead zone of [`ShapeBias::dead_zone`] mean edge lengths: `b' = sign(b)·max(|b| −
+//!    z, 0)`. The terraces of a large sphere are wider than the low-pass (on R 40 mm at
+//!    1 mm voxels they span 6–9 voxels), so a small part of their removal reads as bias;
+//!    without the dead zone sphere-r40 went from 0.293 to 0.314 mm.
+//! 4. `S(p)_i − b'_i·n_i` replaces the filtered position: the local mean of the surface
+//!    stays where the extraction put it, the steps are still removed.
+//! 5. Concave creases: where `L^c s` (`c =` [`ShapeBias::crease_passes`], a narrower
+//!    window) exceeds [`ShapeBias::crease_threshold`] mean edge lengths, the filter pushed
+//!    a whole neighbourhood outwards: it is filling a crease. Those vertices get a
+//!    one-sided bound for the rest of the run (volume correction and voxel repair
+//!    included): no displacement along `+n_i`, so the crotch stays as sharp as the
+//!    extraction made it.
+//!
+//! # Contract
+//!
+//! - Applied to the windowed sinc filter's result only (a one-shot filter; Taubin,
+//!   Laplace and HC are left as they are), before the constraint layer's weights and
+//!   bounds, so every bound, the voxel band and the distance guard still hold.
+//! - Off with the staircase-aware constraint (thick-slice grids): there the terraces are
+//!   many voxels wide, their removal is itself a low-frequency displacement, and taking
+//!   it back restores them (sphere-aniso, 0.8 × 0.8 × 3 mm: Hausdorff 0.807 → 1.14 mm).
+//! - Thresholds are in mean edge lengths of the extracted surface, so the same options
+//!   serve every voxel size.
+//! - Connectivity, vertex order and attributes are untouched, like every smoother.
+//!
+//! Tried and not kept (measured on the phantoms; docs/smooth.md): telling a crease from a
+//! convex bulge by the volume-integral concavity of the voxelisation (Pottmann et al.
+//! 2007, ball of 2–5 voxels): on the lattice the share varies by ±0.1 between terrace
+//! corners, and smoothed enough to be stable it no longer finds the crotches; gating the
+//! bias by that curvature (the tube next to a touching one reads as flatter and stays
+//! shrunk: vessel-kissing 0.311 → 0.403 mm); clipping the displacement before the
+//! low-pass (every vessel worse); the crease test on the displacement left after the bias
+//! (vessel-thin 0.500 → 0.448 mm, but the flat terraces of a sphere read as creases:
+//! 0.186 → 0.499 mm).
+
+use super::{vertex_normals, Adjacency};
+use glam::DVec3;
+
+/// Options of the shape-bias removal (module docs).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ShapeBias {
+    /// Passes of one-ring averaging that give the bias. Default 24.
+    pub passes: usize,
+    /// Dead zone of the bias, in mean edge lengths. Default 0.05 (0 leaves sphere-r40 at
+    /// 0.314 mm, 0.1 loses a little on the r 20 sphere: 0.189 → 0.206 mm).
+    pub dead_zone: f64,
+    /// Passes of one-ring averaging that detect a crease. Default 8.
+    pub crease_passes: usize,
+    /// Crease threshold, in mean edge lengths of outward low-passed displacement.
+    /// Default 0.1 (0.05 gives the same vessel phantoms; 0.25 lets the crotches fill:
+    /// vessel-tree 0.307 → 0.392 mm).
+    pub crease_threshold: f64,
+}
+
+impl Default for ShapeBias {
+    fn default() -> Self {
+        ShapeBias {
+            passes: 24,
+            dead_zone: 0.05,
+            crease_passes: 8,
+            crease_threshold: 0.1,
+        }
+    }
+}
+
+/// What the shape-bias removal did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct ShapeBiasStats {
+    /// Largest normal bias taken back, mm.
+    pub max_bias_mm: f64,
+    /// Vertices bounded as concave-crease vertices (no outward displacement).
+    pub crease_vertices: usize,
+}
+
+/// The result of [`remove`]: per crease vertex its outward normal (others `None`).
+pub(crate) type Creases = Vec<Option<DVec3>>;
+
+/// Takes the shape bias out of the filtered positions `filtered` of the original
+/// positions `orig` (module docs, steps 1–4) and returns the concave-crease vertices with
+/// their normals (step 5).
+pub(crate) fn remove(
+    tris: &[[u32; 3]],
+    adj: &Adjacency,
+    orig: &[DVec3],
+    filtered: &mut [DVec3],
+    o: &ShapeBias,
+) -> (Creases, ShapeBiasStats) {
+    use super::volume_correction::low_pass_n;
+    let nrm = vertex_normals(tris, orig);
+    let s: Vec<f64> = filtered
+        .iter()
+        .zip(orig)
+        .zip(&nrm)
+        .map(|((f, p), n)| (*f - *p).dot(*n))
+        .collect();
+    let edge = mean_edge_length(adj, orig);
+    let fill = low_pass_n(adj, s.clone(), o.crease_passes);
+    let bias = low_pass_n(adj, s, o.passes);
+    let dead = o.dead_zone * edge;
+    let mut st = ShapeBiasStats::default();
+    for ((f, b), n) in filtered.iter_mut().zip(&bias).zip(&nrm) {
+        let b = b.signum() * (b.abs() - dead).max(0.0);
+        *f -= b * *n;
+        st.max_bias_mm = st.max_bias_mm.max(b.abs());
+    }
+    let limit = o.crease_threshold * edge;
+    let creases: Creases = fill
+        .iter()
+        .zip(&nrm)
+        .map(|(c, n)| (*c > limit && *n != DVec3::ZERO).then_some(*n))
+        .collect();
+    st.crease_vertices = creases.iter().filter(|c| c.is_some()).count();
+    (creases, st)
+}
+
+/// Mean length of the edges of `adj` (each counted from both ends), mm.
+fn mean_edge_length(adj: &Adjacency, p: &[DVec3]) -> f64 {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (i, q) in p.iter().enumerate() {
+        for &j in adj.of(i) {
+            sum += (*q - p[j as usize]).length();
+            n += 1;
+        }
+    }
+    if n == 0 {
+        0.0
+    } else {
+        sum / n as f64
+    }
+}
+
+/// The one-sided crease bound of a displacement `d`: no component along `+n`.
+pub(crate) fn clamp_outward(d: DVec3, n: DVec3) -> DVec3 {
+    let a = d.dot(n);
+    if a > 0.0 {
+        d - a * n
+    } else {
+        d
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::Mesh;
+
+    /// A unit-spaced cylinder of radius `r` (closed by two fans), positions in mm.
+    fn cylinder(r: f64, rings: usize, seg: usize) -> (Vec<[u32; 3]>, Vec<DVec3>) {
+        let mut p = Vec::new();
+        for k in 0..rings {
+            for j in 0..seg {
+                let a = j as f64 / seg as f64 * std::f64::consts::TAU;
+                p.push(DVec3::new(r * a.cos(), r * a.sin(), k as f64 * 0.7));
+            }
+        }
+        let mut t = Vec::new();
+        for k in 0..rings - 1 {
+            for j in 0..seg {
+                let a = (k * seg + j) as u32;
+                let b = (k * seg + (j + 1) % seg) as u32;
+                let c = a + seg as u32;
+                let d = b + seg as u32;
+                t.push([a, b, d]);
+                t.push([a, d, c]);
+            }
+        }
+        let bot = p.len() as u32;
+        p.push(DVec3::new(0.0, 0.0, 0.0));
+        let top = p.len() as u32;
+        p.push(DVec3::new(0.0, 0.0, (rings - 1) as f64 * 0.7));
+        for j in 0..seg {
+            let a = j as u32;
+            let b = ((j + 1) % seg) as u32;
+            t.push([bot, b, a]);
+            let o = ((rings - 1) * seg) as u32;
+            t.push([top, o + a, o + b]);
+        }
+        (t, p)
+    }
+
+    #[test]
+    fn a_uniform_shrink_is_taken_back_and_alternation_is_kept() {
+        let (t, p) = cylinder(3.0, 30, 24);
+        let mesh = Mesh {
+            triangles: t.clone(),
+            positions: p.iter().map(|q| q.as_vec3()).collect(),
+            ..Default::default()
+        };
+        let adj = Adjacency::new(&mesh);
+        let nrm = vertex_normals(&t, &p);
+        // A filter that shrinks by 0.2 mm everywhere and adds an alternating ±0.1 mm.
+        let mut f: Vec<DVec3> = p
+            .iter()
+            .zip(&nrm)
+            .enumerate()
+            .map(|(i, (q, n))| *q + (-0.2 + if i % 2 == 0 { 0.1 } else { -0.1 }) * *n)
+            .collect();
+        let (creases, st) = remove(&t, &adj, &p, &mut f, &ShapeBias::default());
+        // Mid-cylinder vertices (away from the caps): the mean shrink is gone but for the
+        // dead zone, the alternation stays (one-ring averaging of an alternating sign does
+        // not vanish exactly on this mesh, so a tolerance of a quarter of it).
+        let dead = ShapeBias::default().dead_zone * mean_edge_length(&adj, &p);
+        for k in 10..20 {
+            for j in 0..24 {
+                let i = k * 24 + j;
+                let a = (f[i] - p[i]).dot(nrm[i]);
+                let want = if i % 2 == 0 { 0.1 } else { -0.1 } - dead;
+                assert!((a - want).abs() < 0.025, "vertex {i}: {a} vs {want}");
+            }
+        }
+        assert!(st.max_bias_mm > 0.15);
+        // A shrink is no crease.
+        assert_eq!(st.crease_vertices, 0);
+        assert!(creases.iter().all(|c| c.is_none()));
+    }
+
+    #[test]
+    fn a_filled_neighbourhood_is_a_crease() {
+        let (t, p) = cylinder(3.0, 30, 24);
+        let mesh = Mesh {
+            triangles: t.clone(),
+            positions: p.iter().map(|q| q.as_vec3()).collect(),
+            ..Default::default()
+        };
+        let adj = Adjacency::new(&mesh);
+        let nrm = vertex_normals(&t, &p);
+        // The filter pushes rings 12..18 outwards by 0.3 mm (a filled crease line).
+        let mut f: Vec<DVec3> = p
+            .iter()
+            .zip(&nrm)
+            .enumerate()
+            .map(|(i, (q, n))| {
+                let k = i / 24;
+                *q + if (12..18).contains(&k) && i < 30 * 24 {
+                    0.3
+                } else {
+                    0.0
+                } * *n
+            })
+            .collect();
+        let (creases, st) = remove(&t, &adj, &p, &mut f, &ShapeBias::default());
+        assert!(st.crease_vertices >= 4 * 24, "{}", st.crease_vertices);
+        assert!(creases[15 * 24].is_some() && creases[2 * 24].is_none());
+        let n = creases[15 * 24].unwrap();
+        let d = clamp_outward(DVec3::new(0.3, 0.1, 0.0) + 0.5 * n, n);
+        assert!(d.dot(n).abs() < 1e-12);
+        let inward = -0.5 * n;
+        assert_eq!(clamp_outward(inward, n), inward);
+    }
+}
