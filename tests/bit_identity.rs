@@ -49,7 +49,7 @@ use std::path::{Path, PathBuf};
 /// vessel-y); the shared route, the thick-slice grids and the other smoothers are
 /// unchanged (blobs-256 / blobs-512 re-run in release: models unchanged).
 const EXPECTED: &[(&str, u64, u64)] = &[
-    ("islands", 0x8636ee59f659167a, 0x8abed4dc3ba9ce7f),
+    ("islands", 0xd586ffb7b97a44b0, 0xa8012f7ff1013e8f),
     ("sphere", 0x59567c4369296883, 0x09907f32fbc8b4f5),
     ("sphere-aniso", 0x2dfd24df68127983, 0x476be2e17ffbd66d),
     ("sphere-oblique", 0x03dfc0451f8f0657, 0x45975e241c01406e),
@@ -59,9 +59,9 @@ const EXPECTED: &[(&str, u64, u64)] = &[
     ("three-labels", 0x7e16a16de87e2fc6, 0x5635608657cf224b),
     ("torus", 0x2cbdc5115508b93c, 0xb10cb1452abce5bd),
     ("two-spheres", 0x82d02e0b942c2ebb, 0xb176bd75db3f9d27),
-    ("vessel-cross", 0x6a47ef9331bfe916, 0x68497a0ed8f306e1),
-    ("vessel-tree", 0xb6f9cec63d4355d4, 0xf69ab13e1e291f51),
-    ("vessel-y", 0xa31ff6c71324b36a, 0xdcc2369b797345fa),
+    ("vessel-cross", 0x0a1b1d51e34a14e1, 0x455861d61bd3a3f0),
+    ("vessel-tree", 0xce5a21344b047c14, 0x708f4ddab8bdee42),
+    ("vessel-y", 0xc483afc0ba660e63, 0x6e3acf8556310dae),
     (
         "islands-keep-largest-26",
         0x7ab6c611cb52ca96,

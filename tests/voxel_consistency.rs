@@ -126,10 +126,11 @@ fn label_of(input: &pipeline::Input) -> medsurf::volume::LabelMap {
 /// Thin tubes (radius 1.5–4 mm at 0.5 mm voxels): every voxel centre on its side, and
 /// the tree no longer cut back or its crotches filled by the global smoothing strength
 /// (issue 17: the default preset at least as accurate as raw marching cubes, mean at most
-/// 0.6× raw). Measured on this phantom (Hausdorff / mean to the truth, mm): default
-/// 0.294 / 0.033; raw marching cubes 0.315 / 0.076; without the shape-bias removal
-/// 0.373 / 0.049 (the thin branch shrunk, the crotches filled); without the voxel
-/// constraint 0.384 / 0.036.
+/// 0.6× raw). Measured on this phantom with this test's sampling (Hausdorff / mean to
+/// the truth, mm): default 0.315 / 0.033; raw marching cubes 0.323 / 0.073; without the
+/// shape-bias removal 0.373 / 0.048 (the thin branch shrunk, the crotches filled);
+/// without the voxel constraint 0.315 / 0.035 (the same maximum, at a crotch that both
+/// keep where the extraction put it).
 #[test]
 fn vessel_tree_keeps_its_voxels_and_its_branches() {
     let (input, s) = run("phantom:vessel-tree", |_| {});

@@ -231,8 +231,9 @@ pub(crate) struct Resolved<'a> {
     iso: Option<f64>,
     dir: Option<(DVec3, f64)>,
     pub(crate) band: Option<Band>,
-    /// Shape-bias removal's concave-crease vertices: per vertex, the outward normal along
-    /// which it may not move (`smooth::shape_bias`); set by the windowed sinc run.
+    /// Shape-bias removal's concave-crease vertices: per vertex, the outward normal; such a
+    /// vertex may only move inwards along it (`smooth::shape_bias`); set by the windowed
+    /// sinc run.
     pub(crate) creases: Option<super::shape_bias::Creases>,
     pub(crate) guard: Option<Guard>,
     /// The neighbours' grid the guard was built on (single-mesh runs against other

@@ -27,9 +27,9 @@
 //! 5. Concave creases: where `L^c s` (`c =` [`ShapeBias::crease_passes`], a narrower
 //!    window) exceeds [`ShapeBias::crease_threshold`] mean edge lengths, the filter pushed
 //!    a whole neighbourhood outwards: it is filling a crease. Those vertices get a
-//!    one-sided bound for the rest of the run (volume correction and voxel repair
-//!    included): no displacement along `+n_i`, so the crotch stays as sharp as the
-//!    extraction made it.
+//!    bound for the rest of the run (volume correction and voxel repair included): it may
+//!    only move inwards along `n_i` (not outwards, not sideways), so the crotch stays as
+//!    sharp as the extraction made it.
 //!
 //! # Contract
 //!
@@ -88,7 +88,7 @@ impl Default for ShapeBias {
 pub struct ShapeBiasStats {
     /// Largest normal bias taken back, mm.
     pub max_bias_mm: f64,
-    /// Vertices bounded as concave-crease vertices (no outward displacement).
+    /// Vertices bounded as concave-crease vertices (inward motion along the normal only).
     pub crease_vertices: usize,
 }
 
@@ -149,14 +149,14 @@ fn mean_edge_length(adj: &Adjacency, p: &[DVec3]) -> f64 {
     }
 }
 
-/// The one-sided crease bound of a displacement `d`: no component along `+n`.
+/// The crease bound of a displacement `d`: only its inward part along `n` is kept. A
+/// one-sided bound on `n · d` alone is not enough: a concave crease vertex that slides
+/// sideways leaves the crease line and rounds it as surely as one pushed outwards (on
+/// vessel-cross the crotch vertices kept `n · d ≈ 0` and moved 0.2–0.3 mm sideways:
+/// Hausdorff 0.280 mm; pinned, 0.259 mm). Idempotent, as a bound applied to the whole
+/// displacement at every step must be.
 pub(crate) fn clamp_outward(d: DVec3, n: DVec3) -> DVec3 {
-    let a = d.dot(n);
-    if a > 0.0 {
-        d - a * n
-    } else {
-        d
-    }
+    d.dot(n).min(0.0) * n
 }
 
 #[cfg(test)]
@@ -262,9 +262,11 @@ mod tests {
         assert!(st.crease_vertices >= 4 * 24, "{}", st.crease_vertices);
         assert!(creases[15 * 24].is_some() && creases[2 * 24].is_none());
         let n = creases[15 * 24].unwrap();
-        let d = clamp_outward(DVec3::new(0.3, 0.1, 0.0) + 0.5 * n, n);
-        assert!(d.dot(n).abs() < 1e-12);
-        let inward = -0.5 * n;
-        assert_eq!(clamp_outward(inward, n), inward);
+        let side = DVec3::new(0.3, 0.1, 0.0);
+        let side = side - side.dot(n) * n;
+        assert_eq!(clamp_outward(side + 0.5 * n, n), DVec3::ZERO);
+        let inward = clamp_outward(side - 0.5 * n, n);
+        assert!((inward + 0.5 * n).length() < 1e-12, "{inward}");
+        assert!((clamp_outward(inward, n) - inward).length() < 1e-12);
     }
 }
