@@ -110,7 +110,12 @@ fn prove(name: &str, preset: &str) -> Result<(), String> {
 }
 
 /// Cases that meet the whole list (measured, docs/remesh.md "Issue 20").
-const MEETS: &[(&str, &str)] = &[("vessel-tree", "vessels"), ("vessel-y", "vessels")];
+const MEETS: &[(&str, &str)] = &[
+    ("vessel-tree", "vessels"),
+    ("vessel-y", "vessels"),
+    ("vessel-tree", "surgical-planning"),
+    ("vessel-y", "surgical-planning"),
+];
 
 #[test]
 fn remeshed_vessels_are_never_farther_from_the_truth_than_raw_marching_cubes() {
@@ -123,9 +128,9 @@ fn remeshed_vessels_are_never_farther_from_the_truth_than_raw_marching_cubes() {
 
 #[test]
 #[ignore = "issue 20 not met on every case: the thin tree, the kissing tubes and the noisy \
-            tree fall back to triangles; the ring, the four-way cross and every phantom \
-            with the default preset exceed raw MC's Hausdorff; the measured table is in \
-            docs/remesh.md (run with --ignored)"]
+            tree fall back to triangles; the ring and the four-way cross exceed raw MC's \
+            Hausdorff with both presets; the measured table is in docs/remesh.md (run \
+            with --ignored)"]
 fn issue_20_prove_it_on_every_vessel_phantom_and_both_presets() {
     let mut failures = Vec::new();
     for name in PHANTOMS {
