@@ -198,8 +198,8 @@ mod tests {
         (t, p)
     }
 
-    #[test]
-    fn a_uniform_shrink_is_taken_back_and_alternation_is_kept() {
+    /// The r 3 mm cylinder of 30 rings × 24 with its adjacency and vertex normals.
+    fn fixture() -> (Vec<[u32; 3]>, Vec<DVec3>, Adjacency, Vec<DVec3>) {
         let (t, p) = cylinder(3.0, 30, 24);
         let mesh = Mesh {
             triangles: t.clone(),
@@ -208,6 +208,12 @@ mod tests {
         };
         let adj = Adjacency::new(&mesh);
         let nrm = vertex_normals(&t, &p);
+        (t, p, adj, nrm)
+    }
+
+    #[test]
+    fn a_uniform_shrink_is_taken_back_and_alternation_is_kept() {
+        let (t, p, adj, nrm) = fixture();
         // A filter that shrinks by 0.2 mm everywhere and adds an alternating ±0.1 mm.
         let mut f: Vec<DVec3> = p
             .iter()
@@ -236,14 +242,7 @@ mod tests {
 
     #[test]
     fn a_filled_neighbourhood_is_a_crease() {
-        let (t, p) = cylinder(3.0, 30, 24);
-        let mesh = Mesh {
-            triangles: t.clone(),
-            positions: p.iter().map(|q| q.as_vec3()).collect(),
-            ..Default::default()
-        };
-        let adj = Adjacency::new(&mesh);
-        let nrm = vertex_normals(&t, &p);
+        let (t, p, adj, nrm) = fixture();
         // The filter pushes rings 12..18 outwards by 0.3 mm (a filled crease line).
         let mut f: Vec<DVec3> = p
             .iter()
