@@ -158,8 +158,9 @@ impl Default for SmoothOptions {
 impl SmoothOptions {
     /// The smoothing of the `surgical-planning` preset: windowed sinc with pass band
     /// 0.001 and 30 terms (stronger than Slicer's 0.01 / 20, which leaves the thick-slice
-    /// terraces) with its shape bias taken out ([`shape_bias`]), then volume correction to `volume_target` (mm³; pass the label's
-    /// voxel count × voxel volume, the unbiased estimate for a binary mask) or, without
+    /// terraces) with its shape bias taken out ([`shape_bias`]), then volume correction
+    /// to `volume_target` (mm³; pass the label's voxel count × voxel volume, the
+    /// unbiased estimate for a binary mask) or, without
     /// one, to the input mesh's volume. Combine with [`StaircaseAware`] on anisotropic
     /// grids and [`DistanceAware`] in multi-label cases.
     pub fn surgical_planning(volume_target: Option<f64>) -> Self {
