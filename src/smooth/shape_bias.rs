@@ -114,8 +114,17 @@ pub(crate) fn remove(
         .map(|((f, p), n)| (*f - *p).dot(*n))
         .collect();
     let edge = mean_edge_length(adj, orig);
-    let fill = low_pass_n(adj, s.clone(), o.crease_passes);
-    let bias = low_pass_n(adj, s, o.passes);
+    // L^passes = L^(passes − crease) · L^crease: the crease window is a step on the way.
+    let (fill, bias) = if o.crease_passes <= o.passes {
+        let fill = low_pass_n(adj, s, o.crease_passes);
+        let bias = low_pass_n(adj, fill.clone(), o.passes - o.crease_passes);
+        (fill, bias)
+    } else {
+        (
+            low_pass_n(adj, s.clone(), o.crease_passes),
+            low_pass_n(adj, s, o.passes),
+        )
+    };
     let dead = o.dead_zone * edge;
     let mut st = ShapeBiasStats::default();
     for ((f, b), n) in filtered.iter_mut().zip(&bias).zip(&nrm) {

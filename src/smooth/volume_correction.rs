@@ -89,18 +89,24 @@ pub(crate) fn low_pass(adj: &super::Adjacency, d: Vec<f64>) -> Vec<f64> {
     low_pass_n(adj, d, DISPLACEMENT_SMOOTHING_PASSES)
 }
 
-/// [`low_pass`] with `passes` passes.
+/// [`low_pass`] with `passes` passes (each vertex of a pass in parallel, from the pass
+/// before: the same values in any thread order).
 pub(crate) fn low_pass_n(adj: &super::Adjacency, mut d: Vec<f64>, passes: usize) -> Vec<f64> {
+    use rayon::prelude::*;
     let mut next = d.clone();
     for _ in 0..passes {
-        for (i, x) in next.iter_mut().enumerate() {
-            let nb = adj.of(i);
-            if nb.is_empty() {
-                continue;
-            }
-            let m = nb.iter().map(|&j| d[j as usize]).sum::<f64>() / nb.len() as f64;
-            *x = 0.5 * (d[i] + m);
-        }
+        let prev = &d;
+        next.par_iter_mut()
+            .enumerate()
+            .with_min_len(4096)
+            .for_each(|(i, x)| {
+                let nb = adj.of(i);
+                if nb.is_empty() {
+                    return;
+                }
+                let m = nb.iter().map(|&j| prev[j as usize]).sum::<f64>() / nb.len() as f64;
+                *x = 0.5 * (prev[i] + m);
+            });
         std::mem::swap(&mut d, &mut next);
     }
     d
