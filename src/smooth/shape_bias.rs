@@ -67,8 +67,9 @@ pub struct ShapeBias {
     /// Passes of one-ring averaging that detect a crease. Default 8.
     pub crease_passes: usize,
     /// Crease threshold, in mean edge lengths of outward low-passed displacement.
-    /// Default 0.1 (0.05 gives the same vessel phantoms; 0.25 lets the crotches fill:
-    /// vessel-tree 0.307 → 0.392 mm).
+    /// Default 0.1. Measured (Hausdorff, mm): 0.05 gives vessel-cross 0.252 instead of
+    /// 0.259 but reads the r 20 sphere's terraces as creases (0.189 → 0.412); 0.25 lets
+    /// the crotches fill (vessel-tree 0.315 → 0.332, vessel-cross 0.259 → 0.346).
     pub crease_threshold: f64,
 }
 
