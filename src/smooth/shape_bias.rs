@@ -38,7 +38,8 @@
 //!   bounds, so every bound, the voxel band and the distance guard still hold.
 //! - Off with the staircase-aware constraint (thick-slice grids): there the terraces are
 //!   many voxels wide, their removal is itself a low-frequency displacement, and taking
-//!   it back restores them (sphere-aniso, 0.8 × 0.8 × 3 mm: Hausdorff 0.807 → 1.14 mm).
+//!   it back restores them (sphere-aniso, 0.8 × 0.8 × 3 mm: Hausdorff 0.807 → 1.047 mm
+//!   with the bias alone, 1.390 with the crease bounds; docs/smooth.md).
 //! - Thresholds are in mean edge lengths of the extracted surface, so the same options
 //!   serve every voxel size.
 //! - Connectivity, vertex order and attributes are untouched, like every smoother.
