@@ -7,7 +7,7 @@
 //! [`medsurf::pipeline::run`], then fingerprints
 //! - the model files, byte for byte (for `.vtm`: the index and every block file), and
 //! - the report JSON with what legitimately differs between runs taken out (`timings_s`,
-//!   the temporary output paths),
+//!   `phase_timings_s`, the temporary output paths),
 //!
 //! and compares them with [`EXPECTED`]: first recorded on the commit before the
 //! restructuring (`1b6bc0f`; blobs-512 on the same code, its run finished later), then
@@ -413,6 +413,7 @@ fn normalised_report(path: &Path) -> Vec<u8> {
     let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
     let o = v.as_object_mut().unwrap();
     o.remove("timings_s");
+    o.remove("phase_timings_s");
     o.remove("output");
     for s in o["surfaces"].as_array_mut().unwrap() {
         let s = s.as_object_mut().unwrap();

@@ -229,10 +229,10 @@ impl pipeline::Progress for Recorder {
     }
 }
 
-/// Runs `opts` on the three-labels phantom with a [`Recorder`]; its events.
-fn progress_events(opts: &RunOptions) -> Vec<String> {
+/// Runs `opts` on the three-labels phantom with a [`Recorder`]; its events and the report.
+fn progress_run(opts: &RunOptions) -> (Vec<String>, pipeline::Report) {
     let rec = std::sync::Arc::new(Recorder::default());
-    pipeline::run_with(
+    let report = pipeline::run_with(
         "phantom:three-labels",
         None,
         None,
@@ -241,7 +241,12 @@ fn progress_events(opts: &RunOptions) -> Vec<String> {
     )
     .expect("run");
     let v = rec.0.lock().unwrap().clone();
-    v
+    (v, report)
+}
+
+/// [`progress_run`]'s events.
+fn progress_events(opts: &RunOptions) -> Vec<String> {
+    progress_run(opts).0
 }
 
 /// Every stage that announced `N` steps reports exactly `N` before it finishes; each
@@ -283,8 +288,27 @@ fn progress_reports_stages_steps_and_phases() {
     // Shared route, default preset: smoothing reports its phases in order, decimation
     // its patches, the measurement one step per surface.
     let opts = pipeline::load_preset(pipeline::DEFAULT_PRESET).unwrap();
-    let ev = progress_events(&opts);
+    let (ev, report) = progress_run(&opts);
     check_steps(&ev);
+    // The report times every phase the progress was told of, within its stage's time.
+    for (stage, want) in [
+        (
+            "smooth",
+            &["setup", "guard", "smooth", "volume", "voxel repair", "verify"][..],
+        ),
+        ("decimate", &["protect", "collapse"][..]),
+    ] {
+        let ph = report.phase_timings_s[stage].as_object().expect(stage);
+        let mut keys: Vec<&str> = ph.keys().map(|k| k.as_str()).collect();
+        let mut want = want.to_vec();
+        keys.sort_unstable();
+        want.sort_unstable();
+        assert_eq!(keys, want, "{stage}: {ph:?}");
+        let sum: f64 = ph.values().map(|v| v.as_f64().unwrap()).sum();
+        assert!(ph.values().all(|v| v.as_f64().unwrap() >= 0.0), "{ph:?}");
+        let total = report.timings_s[stage].as_f64().unwrap();
+        assert!(sum <= total + 1e-9, "{stage}: phases {sum} s > stage {total} s");
+    }
     let phases: Vec<&str> = ev
         .iter()
         .filter_map(|e| e.strip_prefix("phase smooth "))

@@ -6,7 +6,7 @@
 //! and when it finishes.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 /// Told of the pipeline's progress. Calls come from the thread running the case, once
@@ -44,6 +44,17 @@ pub trait Progress: Send + Sync {
 pub struct Timings {
     stages: Vec<(String, f64)>,
     progress: Option<Arc<dyn Progress>>,
+    /// When each phase of a stage began and each stage ended, in order
+    /// ([`Timings::phases_json`]).
+    marks: Arc<Mutex<Vec<Mark>>>,
+}
+
+/// A phase of `stage` began (`phase` its name), or the stage ended (`phase` `None`).
+#[derive(Clone, Debug)]
+struct Mark {
+    stage: &'static str,
+    phase: Option<&'static str>,
+    at: Instant,
 }
 
 impl std::fmt::Debug for Timings {
@@ -59,8 +70,8 @@ impl Timings {
     /// No stage yet; `progress` is told of every stage from now on.
     pub fn with_progress(progress: Arc<dyn Progress>) -> Timings {
         Timings {
-            stages: Vec::new(),
             progress: Some(progress),
+            ..Default::default()
         }
     }
 
@@ -70,7 +81,19 @@ impl Timings {
         if let Some(p) = &self.progress {
             p.stage_finished(stage);
         }
-        let s = t.elapsed().as_secs_f64();
+        let now = Instant::now();
+        let s = (now - t).as_secs_f64();
+        if let Ok(mut m) = self.marks.lock() {
+            // The open phase of this stage ends with it.
+            if let Some(k) = m.last().filter(|k| k.phase.is_some() && k.stage == stage) {
+                let stage = k.stage;
+                m.push(Mark {
+                    stage,
+                    phase: None,
+                    at: now,
+                });
+            }
+        }
         if let Some(e) = self.stages.iter_mut().find(|(n, _)| n == stage) {
             e.1 += s;
         } else {
@@ -88,6 +111,7 @@ impl Timings {
             progress: self.progress.clone(),
             stage,
             done: AtomicUsize::new(0),
+            marks: self.marks.clone(),
         }
     }
 
@@ -112,6 +136,43 @@ impl Timings {
             .map(|(k, v)| (k.clone(), serde_json::json!(v)))
             .collect()
     }
+
+    /// The report's `phase_timings_s`: per stage that reported phases ([`Steps::phase`]),
+    /// seconds per phase, a phase lasting from its start to the next phase's or the
+    /// stage's end (a phase entered twice adds up). The phases of a stage add up to its
+    /// `timings_s` entry but for what the stage did before its first phase.
+    pub fn phases_json(&self) -> serde_json::Map<String, serde_json::Value> {
+        let marks = match self.marks.lock() {
+            Ok(m) => m.clone(),
+            Err(_) => return Default::default(),
+        };
+        let mut out: Vec<(&str, Vec<(&str, f64)>)> = Vec::new();
+        for (k, next) in marks.iter().zip(marks.iter().skip(1)) {
+            let Some(phase) = k.phase else { continue };
+            let s = (next.at - k.at).as_secs_f64();
+            if out.last().is_none_or(|(st, _)| *st != k.stage) {
+                out.push((k.stage, Vec::new()));
+            }
+            let list = &mut out.last_mut().expect("pushed").1;
+            match list.iter_mut().find(|(p, _)| *p == phase) {
+                Some(e) => e.1 += s,
+                None => list.push((phase, s)),
+            }
+        }
+        let mut map = serde_json::Map::new();
+        for (stage, list) in out {
+            let entry = map
+                .entry(stage.to_string())
+                .or_insert_with(|| serde_json::Value::Object(Default::default()));
+            if let serde_json::Value::Object(o) = entry {
+                for (p, s) in list {
+                    let v = o.get(p).and_then(|v| v.as_f64()).unwrap_or(0.0) + s;
+                    o.insert(p.to_string(), serde_json::json!(v));
+                }
+            }
+        }
+        map
+    }
 }
 
 /// The steps of a running stage ([`Timings::start`]): [`Steps::step`] once per finished
@@ -120,6 +181,7 @@ pub struct Steps {
     progress: Option<Arc<dyn Progress>>,
     stage: &'static str,
     done: AtomicUsize,
+    marks: Arc<Mutex<Vec<Mark>>>,
 }
 
 impl Steps {
@@ -140,10 +202,49 @@ impl Steps {
         }
     }
 
-    /// The stage entered `phase`.
-    pub fn phase(&self, phase: &str) {
+    /// The stage entered `phase` (timed in the report's `phase_timings_s`).
+    pub fn phase(&self, phase: &'static str) {
+        if let Ok(mut m) = self.marks.lock() {
+            m.push(Mark {
+                stage: self.stage,
+                phase: Some(phase),
+                at: Instant::now(),
+            });
+        }
         if let Some(p) = &self.progress {
             p.stage_phase(self.stage, phase);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn phases_add_up_within_their_stage() {
+        let mut t = Timings::default();
+        let t0 = Instant::now();
+        let steps = t.start("smooth", 0, "");
+        steps.phase("setup");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        steps.phase("guard");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+        steps.phase("setup");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+        // Another stage timed meanwhile does not end the open phase.
+        t.add("labels", Instant::now());
+        t.add("smooth", t0);
+        let t1 = Instant::now();
+        t.start("write", 0, "");
+        t.add("write", t1);
+        let ph = t.phases_json();
+        let st = t.to_json();
+        assert_eq!(ph.keys().collect::<Vec<_>>(), ["smooth"], "{ph:?}");
+        let s = ph["smooth"].as_object().unwrap();
+        assert_eq!(s.keys().collect::<Vec<_>>(), ["guard", "setup"], "{s:?}");
+        let (setup, guard) = (s["setup"].as_f64().unwrap(), s["guard"].as_f64().unwrap());
+        assert!(setup >= 0.030 && guard >= 0.010, "{s:?}");
+        assert!(setup + guard <= st["smooth"].as_f64().unwrap() + 1e-9, "{s:?} {st:?}");
     }
 }

@@ -102,6 +102,9 @@ pub struct Report {
     pub output: Option<String>,
     /// Seconds per stage.
     pub timings_s: serde_json::Map<String, serde_json::Value>,
+    /// Seconds per phase of the stages that have phases (the shared route's `smooth` and
+    /// `decimate`), by stage.
+    pub phase_timings_s: serde_json::Map<String, serde_json::Value>,
     /// One entry per surface.
     pub surfaces: Vec<SurfaceReport>,
     /// What the stages chose that the user should know (the loader's own are in
@@ -247,6 +250,7 @@ impl Report {
             config: opts.clone(),
             output: output.map(|o| o.display().to_string()),
             timings_s: timings.to_json(),
+            phase_timings_s: timings.phases_json(),
             surfaces,
             warnings,
         }

@@ -627,7 +627,7 @@ pub fn smooth_complex_with(
     method: &Method,
     volumes: &LabelVolumes,
     constraint: &SharedConstraint,
-    phase: &dyn Fn(&str),
+    phase: &dyn Fn(&'static str),
 ) -> (Vec<Vec3>, ComplexSmoothStats) {
     assert_eq!(
         triangles.len(),
