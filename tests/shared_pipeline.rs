@@ -294,7 +294,14 @@ fn progress_reports_stages_steps_and_phases() {
     for (stage, want) in [
         (
             "smooth",
-            &["setup", "guard", "smooth", "volume", "voxel repair", "verify"][..],
+            &[
+                "setup",
+                "guard",
+                "smooth",
+                "volume",
+                "voxel repair",
+                "verify",
+            ][..],
         ),
         ("decimate", &["protect", "collapse"][..]),
     ] {
@@ -307,7 +314,10 @@ fn progress_reports_stages_steps_and_phases() {
         let sum: f64 = ph.values().map(|v| v.as_f64().unwrap()).sum();
         assert!(ph.values().all(|v| v.as_f64().unwrap() >= 0.0), "{ph:?}");
         let total = report.timings_s[stage].as_f64().unwrap();
-        assert!(sum <= total + 1e-9, "{stage}: phases {sum} s > stage {total} s");
+        assert!(
+            sum <= total + 1e-9,
+            "{stage}: phases {sum} s > stage {total} s"
+        );
     }
     let phases: Vec<&str> = ev
         .iter()

@@ -245,6 +245,9 @@ mod tests {
         assert_eq!(s.keys().collect::<Vec<_>>(), ["guard", "setup"], "{s:?}");
         let (setup, guard) = (s["setup"].as_f64().unwrap(), s["guard"].as_f64().unwrap());
         assert!(setup >= 0.030 && guard >= 0.010, "{s:?}");
-        assert!(setup + guard <= st["smooth"].as_f64().unwrap() + 1e-9, "{s:?} {st:?}");
+        assert!(
+            setup + guard <= st["smooth"].as_f64().unwrap() + 1e-9,
+            "{s:?} {st:?}"
+        );
     }
 }

@@ -151,36 +151,98 @@ pub fn label_volumes(
 
 /// The complex's one-ring with junction vertices restricted to their junction lines;
 /// returns it with the junction flags and the fixed flags.
+///
+/// A junction edge is one held by 3+ faces; vertex `a` lists neighbour `b` once per face
+/// holding the edge `(a, b)`, so one counting sort of the face corners gives both the
+/// one-ring (the distinct entries) and the junction lines (entries listed 3+ times), the
+/// per-vertex sorts in parallel: no sort of every edge key, no list per vertex, no copy
+/// of the triangles (atlas-large, 23 M faces: 2.3 s with a sort of the 69 M edge keys
+/// and a list per vertex; with the voxel band's boxes in parallel, the `setup` phase went
+/// from 4.3 to 3.2 s).
 fn complex_adjacency(n: usize, tris: &[[u32; 3]]) -> (Adjacency, Vec<bool>, Vec<bool>) {
-    let mut junction_nb: Vec<Vec<u32>> = vec![Vec::new(); n];
-    for (a, b) in crate::shared_surface::junction_edges(tris) {
-        junction_nb[a as usize].push(b);
-        junction_nb[b as usize].push(a);
-    }
-    let junction: Vec<bool> = junction_nb.iter().map(|l| !l.is_empty()).collect();
-    let fixed: Vec<bool> = junction_nb
-        .iter()
-        .map(|l| !l.is_empty() && l.len() != 2)
-        .collect();
-    let full = Adjacency::new(&Mesh {
-        positions: vec![Vec3::ZERO; n],
-        triangles: tris.to_vec(),
-        ..Default::default()
-    });
-    let mut offsets = Vec::with_capacity(n + 1);
-    let mut neighbours = Vec::with_capacity(full.neighbours.len());
-    offsets.push(0);
-    for i in 0..n {
-        if fixed[i] {
-            // no neighbours: the Laplacian is zero
-        } else if junction[i] {
-            let mut l = junction_nb[i].clone();
-            l.sort_unstable();
-            neighbours.extend_from_slice(&l);
-        } else {
-            neighbours.extend_from_slice(full.of(i));
+    let mut start = vec![0usize; n + 1];
+    for t in tris {
+        for &v in t {
+            start[v as usize + 1] += 2;
         }
-        offsets.push(neighbours.len());
+    }
+    for i in 0..n {
+        start[i + 1] += start[i];
+    }
+    let mut raw = vec![0u32; start[n]];
+    {
+        let mut fill = start.clone();
+        for t in tris {
+            for e in 0..3 {
+                let (a, b) = (t[e] as usize, t[(e + 1) % 3]);
+                let c = t[(e + 2) % 3];
+                raw[fill[a]] = b;
+                raw[fill[a] + 1] = c;
+                fill[a] += 2;
+            }
+        }
+    }
+    // Blocks of vertices, each with its part of `raw`, in parallel.
+    const BLOCK: usize = 4096;
+    let mut parts: Vec<(usize, &mut [u32])> = Vec::with_capacity(n.div_ceil(BLOCK));
+    let mut rest: &mut [u32] = &mut raw;
+    for v0 in (0..n).step_by(BLOCK) {
+        let v1 = (v0 + BLOCK).min(n);
+        let (head, tail) = rest.split_at_mut(start[v1] - start[v0]);
+        parts.push((v0, head));
+        rest = tail;
+    }
+    let blocks: Vec<(Vec<u32>, Vec<u32>, Vec<bool>, Vec<bool>)> = parts
+        .into_par_iter()
+        .map(|(v0, seg)| {
+            let v1 = (v0 + BLOCK).min(n);
+            let mut out = Vec::with_capacity(seg.len() / 2);
+            let mut lens = Vec::with_capacity(v1 - v0);
+            let mut junction = Vec::with_capacity(v1 - v0);
+            let mut fixed = Vec::with_capacity(v1 - v0);
+            let mut line: Vec<u32> = Vec::new();
+            let base = start[v0];
+            for v in v0..v1 {
+                let s = &mut seg[start[v] - base..start[v + 1] - base];
+                s.sort_unstable();
+                let from = out.len();
+                line.clear();
+                for run in s.chunk_by(|a, b| a == b) {
+                    out.push(run[0]);
+                    if run.len() > 2 {
+                        line.push(run[0]);
+                    }
+                }
+                let j = !line.is_empty();
+                let f = j && line.len() != 2;
+                if f {
+                    // No neighbours: the Laplacian is zero.
+                    out.truncate(from);
+                } else if j {
+                    out.truncate(from);
+                    out.extend_from_slice(&line);
+                }
+                lens.push((out.len() - from) as u32);
+                junction.push(j);
+                fixed.push(f);
+            }
+            (out, lens, junction, fixed)
+        })
+        .collect();
+    drop(raw);
+    let total: usize = blocks.iter().map(|b| b.0.len()).sum();
+    let mut offsets = Vec::with_capacity(n + 1);
+    let mut neighbours = Vec::with_capacity(total);
+    let mut junction = Vec::with_capacity(n);
+    let mut fixed = Vec::with_capacity(n);
+    offsets.push(0);
+    for (out, lens, j, f) in blocks {
+        for l in lens {
+            offsets.push(offsets.last().copied().unwrap_or(0) + l as usize);
+        }
+        neighbours.extend_from_slice(&out);
+        junction.extend_from_slice(&j);
+        fixed.extend_from_slice(&f);
     }
     (
         Adjacency {
@@ -499,38 +561,62 @@ fn checked_surfaces(
         .collect()
 }
 
-/// The complex's faces that face the background (`[l, 0]`), tagged with `l`, in a
-/// [`FaceGrid`]: the guarded surfaces of the module docs (the distance between two
-/// structures across a gap is attained on their background faces).
-fn background_faces(
-    p: &[DVec3],
-    triangles: &[[u32; 3]],
-    face_labels: &[[u16; 2]],
-    cell: f64,
-) -> FaceGrid {
-    // In face order (an indexed parallel collect keeps it): the guard's face ids.
-    let (tris, labels): (Vec<[DVec3; 3]>, Vec<u16>) = triangles
-        .par_iter()
-        .zip(face_labels)
-        .with_min_len(4096)
-        .filter(|(_, fl)| fl[1] == 0 && fl[0] != 0)
-        .map(|(t, fl)| (t.map(|v| p[v as usize]), fl[0]))
-        .unzip();
-    FaceGrid::new(tris, labels, cell)
+/// The complex's faces that face the background (`[l, 0]`), tagged with `l`: the guarded
+/// surfaces of the module docs (the distance between two structures across a gap is
+/// attained on their background faces). Found once per run; [`BackgroundFaces::grid`]
+/// puts them, at any positions, in a [`FaceGrid`].
+struct BackgroundFaces {
+    /// Face indices in the complex, in face order (the guard's face ids).
+    faces: Vec<u32>,
+    /// `l` of each.
+    labels: Vec<u16>,
+}
+
+impl BackgroundFaces {
+    fn new(face_labels: &[[u16; 2]]) -> Self {
+        // The indices first (4 bytes a face, not the 72 of its corners), then indexed
+        // gathers: the verification builds a grid of the same faces up to 4 times
+        // (atlas-large, 9.8 M faces: 0.75 s a grid through a filtered gather of corners).
+        let faces: Vec<u32> = (0..face_labels.len() as u32)
+            .into_par_iter()
+            .with_min_len(4096)
+            .filter(|&f| {
+                let fl = face_labels[f as usize];
+                fl[1] == 0 && fl[0] != 0
+            })
+            .collect();
+        let labels = faces
+            .par_iter()
+            .with_min_len(4096)
+            .map(|&f| face_labels[f as usize][0])
+            .collect();
+        BackgroundFaces { faces, labels }
+    }
+
+    /// The faces at positions `p` in a [`FaceGrid`] of cells of about `cell` mm.
+    fn grid(&self, p: &[DVec3], triangles: &[[u32; 3]], cell: f64) -> FaceGrid {
+        let tris: Vec<[DVec3; 3]> = self
+            .faces
+            .par_iter()
+            .with_min_len(4096)
+            .map(|&f| triangles[f as usize].map(|v| p[v as usize]))
+            .collect();
+        FaceGrid::new(tris, self.labels.clone(), cell)
+    }
 }
 
 /// The distance guard of the module docs on the complex at positions `p`.
 fn complex_guard(
     p: &[DVec3],
     triangles: &[[u32; 3]],
-    face_labels: &[[u16; 2]],
+    background: &BackgroundFaces,
     sets: &VertexLabels,
     touching: BTreeSet<(u16, u16)>,
     margin: f64,
     motion: f64,
 ) -> (Guard, f64) {
     let cell = (0.5 * (margin + motion)).clamp(0.5, 4.0);
-    let grid = background_faces(p, triangles, face_labels, cell);
+    let grid = background.grid(p, triangles, cell);
     let junction_reach = super::guard::JUNCTION_FACTOR * (margin + motion);
     let rule = GuardRule::complex(p, sets, touching, junction_reach);
     (Guard::build(&grid, rule, p, margin, motion), cell)
@@ -582,7 +668,7 @@ pub fn nontouching_distances(
     // 0.74 s with 2 mm cells, same distances).
     let (margin, motion) = (0.0, 0.5 * reach_mm);
     let cell = (2.0 * reach_mm).clamp(0.5, 4.0);
-    let grid = background_faces(&p, triangles, face_labels, cell);
+    let grid = BackgroundFaces::new(face_labels).grid(&p, triangles, cell);
     let rule = GuardRule::complex(
         &p,
         &sets,
@@ -644,10 +730,15 @@ pub fn smooth_complex_with(
     };
     let volume_before = label_volumes(triangles, face_labels, &orig, centre);
     let (adj, junction, fixed) = complex_adjacency(n, triangles);
-    let all = Mesh {
-        positions: positions.to_vec(),
-        triangles: triangles.to_vec(),
-        ..Default::default()
+    // The constraint reads the mesh for the staircase detection only: no copy of the
+    // complex otherwise (atlas-large: 23 M faces, 0.2 s and 400 MB).
+    let all = match constraint.staircase {
+        Some(_) => Mesh {
+            positions: positions.to_vec(),
+            triangles: triangles.to_vec(),
+            ..Default::default()
+        },
+        None => Mesh::default(),
     };
     let mut weights = constraint.weights.clone().unwrap_or_else(|| vec![1.0; n]);
     assert_eq!(weights.len(), n, "one weight per vertex");
@@ -669,13 +760,15 @@ pub fn smooth_complex_with(
     // end rather than held through the smoothing.
     let (labels, touching) = labels_and_touching(face_labels);
     let mut guard_cell = None;
+    let mut background = None;
     if let Some(margin) = constraint.distance_margin_mm {
         phase("guard");
         let sets = vertex_label_sets(n, triangles, face_labels);
+        let bg = background.insert(BackgroundFaces::new(face_labels));
         let (guard, cell) = complex_guard(
             &orig,
             triangles,
-            face_labels,
+            bg,
             &sets,
             touching.clone(),
             margin,
@@ -768,7 +861,8 @@ pub fn smooth_complex_with(
         // cells of half its reach (atlas-like, reach 3.8 mm: its first measurement of
         // 193 k vertices 0.91 s with the guard's 1.04 mm cells, 0.63 s with 2 mm).
         let cell = (0.5 * g.reach()).clamp(cell, 4.0);
-        let rebuild = |q: &[DVec3]| background_faces(q, triangles, face_labels, cell);
+        let background = background.as_ref().expect("made with the guard");
+        let rebuild = |q: &[DVec3]| background.grid(q, triangles, cell);
         g.verify(GridSource::Rebuild(&rebuild), &orig, &mut p);
     }
     let guard_stats = ctx.res.guard_stats();

@@ -110,14 +110,18 @@ impl Band {
     /// Boxes of the vertices at their extracted positions `orig` (world).
     pub fn new(v: &VoxelBand, orig: &[DVec3]) -> Band {
         let map = IndexMap::new(&v.grid);
-        let mut lo = Vec::with_capacity(orig.len());
-        let mut hi = Vec::with_capacity(orig.len());
-        for &p in orig {
-            let u = map.to_index(p);
-            let r = [0, 1, 2].map(|a| axis_range(u[a], v.inset, v.lateral));
-            lo.push(DVec3::new(r[0].0, r[1].0, r[2].0));
-            hi.push(DVec3::new(r[0].1, r[1].1, r[2].1));
-        }
+        let (lo, hi): (Vec<DVec3>, Vec<DVec3>) = orig
+            .par_iter()
+            .with_min_len(4096)
+            .map(|&p| {
+                let u = map.to_index(p);
+                let r = [0, 1, 2].map(|a| axis_range(u[a], v.inset, v.lateral));
+                (
+                    DVec3::new(r[0].0, r[1].0, r[2].0),
+                    DVec3::new(r[0].1, r[1].1, r[2].1),
+                )
+            })
+            .unzip();
         Band {
             map,
             linear: v.grid.linear(),
@@ -141,7 +145,8 @@ impl Band {
     /// The largest distance (mm) any vertex may move inside its box: per vertex the
     /// farthest corner of its box from its extracted position `orig[i]`.
     pub fn max_motion(&self, orig: &[DVec3]) -> f64 {
-        orig.iter()
+        orig.par_iter()
+            .with_min_len(4096)
             .enumerate()
             .map(|(i, &o)| {
                 let u = self.map.to_index(o);
@@ -157,7 +162,7 @@ impl Band {
                 }
                 m
             })
-            .fold(0.0, f64::max)
+            .reduce(|| 0.0, f64::max)
     }
 
     /// True when `q` lies on the boundary of vertex `i`'s box (within 1e-4 voxel).
