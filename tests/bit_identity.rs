@@ -79,7 +79,7 @@ const EXPECTED: &[(&str, u64, u64)] = &[
     (
         "three-labels-dual-cells-ras",
         0x107fdf75114734a3,
-        0xc08bd20167a5edf1,
+        0xb41208cc2f144234,
     ),
     (
         "three-labels-raw-vtk",
@@ -122,8 +122,8 @@ const EXPECTED: &[(&str, u64, u64)] = &[
         0x1833d7abf1af12ae,
         0x314d6389d44f26f9,
     ),
-    ("blobs-256", 0x0cef6e8988b7195e, 0x8ccff5d9ce9feee9),
-    ("blobs-512", 0x69a9bbfeb19afa0d, 0xb486142e5151fb33),
+    ("blobs-256", 0x0cef6e8988b7195e, 0xe223ffbc742a0c66),
+    ("blobs-512", 0xb0e8fb1a8b52a8bc, 0x662c869829967cef),
 ];
 
 /// A run: input (`phantom:NAME` or `phantom:FILE.toml`), preset, output extension and the

@@ -120,28 +120,39 @@ pub fn label_volumes(
     p: &[DVec3],
     centre: DVec3,
 ) -> BTreeMap<u16, f64> {
-    // The faces' signed tetrahedron volumes in parallel, then summed per label in face
-    // order into a table indexed by label (the sums of a sequential pass, bit for bit,
-    // without a map lookup per face).
-    let s: Vec<f64> = tris
-        .par_iter()
-        .with_min_len(4096)
-        .map(|t| {
-            let [a, b, c] = t.map(|i| p[i as usize] - centre);
-            a.dot(b.cross(c)) / 6.0
+    // Chunks of a fixed size in parallel, each summing its faces' signed tetrahedra per
+    // label in face order (a chunk holds a few patches: a short list, searched from its
+    // last entry), the chunks' sums then added per label in chunk order: the same sums
+    // for any number of threads, no per-face buffer (atlas-large, 23 M faces: 0.27 s a
+    // call with a serial pass over a 184 MB buffer of terms, ten calls a run).
+    const CHUNK: usize = 1 << 16;
+    let partial: Vec<Vec<(u16, f64)>> = tris
+        .par_chunks(CHUNK)
+        .zip(face_labels.par_chunks(CHUNK))
+        .map(|(ts, fls)| {
+            let mut sums: Vec<(u16, f64)> = Vec::new();
+            let mut add = |l: u16, x: f64| match sums.iter_mut().rev().find(|(m, _)| *m == l) {
+                Some(e) => e.1 += x,
+                None => sums.push((l, x)),
+            };
+            for (t, l) in ts.iter().zip(fls) {
+                let [a, b, c] = t.map(|i| p[i as usize] - centre);
+                let s = a.dot(b.cross(c)) / 6.0;
+                if l[0] != 0 {
+                    add(l[0], s);
+                }
+                if l[1] != 0 {
+                    add(l[1], -s);
+                }
+            }
+            sums
         })
         .collect();
     let mut sum = vec![0.0f64; 1 << 16];
     let mut seen = vec![false; 1 << 16];
-    for (&s, l) in s.iter().zip(face_labels) {
-        if l[0] != 0 {
-            sum[l[0] as usize] += s;
-            seen[l[0] as usize] = true;
-        }
-        if l[1] != 0 {
-            sum[l[1] as usize] -= s;
-            seen[l[1] as usize] = true;
-        }
+    for (l, x) in partial.into_iter().flatten() {
+        sum[l as usize] += x;
+        seen[l as usize] = true;
     }
     (1..1usize << 16)
         .filter(|&l| seen[l])
