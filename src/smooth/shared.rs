@@ -203,7 +203,14 @@ fn complex_adjacency(n: usize, tris: &[[u32; 3]]) -> (Adjacency, Vec<bool>, Vec<
         parts.push((v0, head));
         rest = tail;
     }
-    let blocks: Vec<(Vec<u32>, Vec<u32>, Vec<bool>, Vec<bool>)> = parts
+    /// A block's one-rings (concatenated), their lengths, junction and fixed flags.
+    struct RingBlock {
+        out: Vec<u32>,
+        lens: Vec<u32>,
+        junction: Vec<bool>,
+        fixed: Vec<bool>,
+    }
+    let blocks: Vec<RingBlock> = parts
         .into_par_iter()
         .map(|(v0, seg)| {
             let v1 = (v0 + BLOCK).min(n);
@@ -237,23 +244,28 @@ fn complex_adjacency(n: usize, tris: &[[u32; 3]]) -> (Adjacency, Vec<bool>, Vec<
                 junction.push(j);
                 fixed.push(f);
             }
-            (out, lens, junction, fixed)
+            RingBlock {
+                out,
+                lens,
+                junction,
+                fixed,
+            }
         })
         .collect();
     drop(raw);
-    let total: usize = blocks.iter().map(|b| b.0.len()).sum();
+    let total: usize = blocks.iter().map(|b| b.out.len()).sum();
     let mut offsets = Vec::with_capacity(n + 1);
     let mut neighbours = Vec::with_capacity(total);
     let mut junction = Vec::with_capacity(n);
     let mut fixed = Vec::with_capacity(n);
     offsets.push(0);
-    for (out, lens, j, f) in blocks {
-        for l in lens {
+    for b in blocks {
+        for l in b.lens {
             offsets.push(offsets.last().copied().unwrap_or(0) + l as usize);
         }
-        neighbours.extend_from_slice(&out);
-        junction.extend_from_slice(&j);
-        fixed.extend_from_slice(&f);
+        neighbours.extend_from_slice(&b.out);
+        junction.extend_from_slice(&b.junction);
+        fixed.extend_from_slice(&b.fixed);
     }
     (
         Adjacency {
