@@ -48,6 +48,10 @@ use std::path::{Path, PathBuf};
 /// sphere, sphere-oblique, sphere-r40, torus, two-spheres, vessel-cross, vessel-tree,
 /// vessel-y); the shared route, the thick-slice grids and the other smoothers are
 /// unchanged (blobs-256 / blobs-512 re-run in release: models unchanged).
+/// Then the shared route's label volumes summed by parallel chunks (`smooth::shared::
+/// label_volumes`), which rounds the sums differently: the reports of
+/// three-labels-dual-cells-ras and blobs-256, and blobs-512's model (2 of 724 061 vertices
+/// one f32 ulp apart, 3.8e-6 mm).
 const EXPECTED: &[(&str, u64, u64)] = &[
     ("islands", 0xd586ffb7b97a44b0, 0xa8012f7ff1013e8f),
     ("sphere", 0x59567c4369296883, 0x09907f32fbc8b4f5),

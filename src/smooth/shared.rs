@@ -163,46 +163,17 @@ pub fn label_volumes(
 /// The complex's one-ring with junction vertices restricted to their junction lines;
 /// returns it with the junction flags and the fixed flags.
 ///
-/// A junction edge is one held by 3+ faces; vertex `a` lists neighbour `b` once per face
-/// holding the edge `(a, b)`, so one counting sort of the face corners gives both the
-/// one-ring (the distinct entries) and the junction lines (entries listed 3+ times), the
-/// per-vertex sorts in parallel: no sort of every edge key, no list per vertex, no copy
-/// of the triangles (atlas-large, 23 M faces: 2.3 s with a sort of the 69 M edge keys
-/// and a list per vertex; with the voxel band's boxes in parallel, the `setup` phase went
-/// from 4.3 to 3.2 s).
+/// A junction edge is one held by 3+ faces; a vertex's faces list neighbour `b` once per
+/// face holding the edge to `b`, so the vertex → faces table alone gives both the one-ring
+/// (the distinct neighbours) and the junction lines (neighbours listed 3+ times), the
+/// vertices in parallel blocks: no sort of every edge key, no list per vertex, no copy of
+/// the triangles (atlas-large, 23 M faces: 2.3 s with a sort of the 69 M edge keys and a
+/// list per vertex; with the voxel band's boxes in parallel, the `setup` phase went from
+/// 4.3 to 3.2 s).
 fn complex_adjacency(n: usize, tris: &[[u32; 3]]) -> (Adjacency, Vec<bool>, Vec<bool>) {
-    let mut start = vec![0usize; n + 1];
-    for t in tris {
-        for &v in t {
-            start[v as usize + 1] += 2;
-        }
-    }
-    for i in 0..n {
-        start[i + 1] += start[i];
-    }
-    let mut raw = vec![0u32; start[n]];
-    {
-        let mut fill = start.clone();
-        for t in tris {
-            for e in 0..3 {
-                let (a, b) = (t[e] as usize, t[(e + 1) % 3]);
-                let c = t[(e + 2) % 3];
-                raw[fill[a]] = b;
-                raw[fill[a] + 1] = c;
-                fill[a] += 2;
-            }
-        }
-    }
-    // Blocks of vertices, each with its part of `raw`, in parallel.
+    let (at, faces) = crate::metrics::vertex_face_table(n, tris);
+    // Blocks of vertices in parallel, joined in vertex order.
     const BLOCK: usize = 4096;
-    let mut parts: Vec<(usize, &mut [u32])> = Vec::with_capacity(n.div_ceil(BLOCK));
-    let mut rest: &mut [u32] = &mut raw;
-    for v0 in (0..n).step_by(BLOCK) {
-        let v1 = (v0 + BLOCK).min(n);
-        let (head, tail) = rest.split_at_mut(start[v1] - start[v0]);
-        parts.push((v0, head));
-        rest = tail;
-    }
     /// A block's one-rings (concatenated), their lengths, junction and fixed flags.
     struct RingBlock {
         out: Vec<u32>,
@@ -210,22 +181,29 @@ fn complex_adjacency(n: usize, tris: &[[u32; 3]]) -> (Adjacency, Vec<bool>, Vec<
         junction: Vec<bool>,
         fixed: Vec<bool>,
     }
-    let blocks: Vec<RingBlock> = parts
+    let blocks: Vec<RingBlock> = (0..n.div_ceil(BLOCK))
         .into_par_iter()
-        .map(|(v0, seg)| {
-            let v1 = (v0 + BLOCK).min(n);
-            let mut out = Vec::with_capacity(seg.len() / 2);
+        .map(|k| {
+            let (v0, v1) = (k * BLOCK, ((k + 1) * BLOCK).min(n));
+            let mut out = Vec::with_capacity((at[v1] - at[v0]) as usize);
             let mut lens = Vec::with_capacity(v1 - v0);
             let mut junction = Vec::with_capacity(v1 - v0);
             let mut fixed = Vec::with_capacity(v1 - v0);
-            let mut line: Vec<u32> = Vec::new();
-            let base = start[v0];
+            let (mut ring, mut line): (Vec<u32>, Vec<u32>) = (Vec::new(), Vec::new());
             for v in v0..v1 {
-                let s = &mut seg[start[v] - base..start[v + 1] - base];
-                s.sort_unstable();
+                ring.clear();
+                for &f in &faces[at[v] as usize..at[v + 1] as usize] {
+                    ring.extend(
+                        tris[f as usize]
+                            .iter()
+                            .copied()
+                            .filter(|&w| w as usize != v),
+                    );
+                }
+                ring.sort_unstable();
                 let from = out.len();
                 line.clear();
-                for run in s.chunk_by(|a, b| a == b) {
+                for run in ring.chunk_by(|a, b| a == b) {
                     out.push(run[0]);
                     if run.len() > 2 {
                         line.push(run[0]);
@@ -252,7 +230,7 @@ fn complex_adjacency(n: usize, tris: &[[u32; 3]]) -> (Adjacency, Vec<bool>, Vec<
             }
         })
         .collect();
-    drop(raw);
+    drop(faces);
     let total: usize = blocks.iter().map(|b| b.out.len()).sum();
     let mut offsets = Vec::with_capacity(n + 1);
     let mut neighbours = Vec::with_capacity(total);
