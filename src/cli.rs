@@ -206,12 +206,18 @@ struct RunArgs {
     #[arg(long)]
     no_volume_correction: bool,
     /// Keep distances to neighbouring labels: smoothing weight 0 within MARGIN mm, and no
-    /// vertex ends closer to a neighbour than before (default margin 1 mm).
+    /// vertex ends closer to a neighbour than its neighbourhood was (`--distance-rings`)
+    /// nor than MARGIN above the closest approach (default margin 1 mm).
     #[arg(long, num_args = 0..=1, default_missing_value = "1.0", require_equals = true)]
     distance_aware: Option<f64>,
     /// Turn the distance-aware constraint off.
     #[arg(long)]
     no_distance_aware: bool,
+    /// Distance-aware: a vertex may come as close to a neighbour as the closest vertex
+    /// within N mesh rings of it was (a voxel staircase's steps are a voxel apart); 0 =
+    /// only as close as it was itself. The closest approach never shrinks [default: 2]
+    #[arg(long, value_name = "N")]
+    distance_rings: Option<usize>,
     /// Staircase-aware smoothing along the slice normal (default: on for thick slices).
     #[arg(long, overrides_with = "no_staircase_aware")]
     staircase_aware: bool,
@@ -683,6 +689,9 @@ fn apply_smoothing_flags(a: &RunArgs, opts: &mut RunOptions) {
     }
     if a.no_distance_aware {
         opts.distance_aware = None;
+    }
+    if let Some(r) = a.distance_rings {
+        opts.distance_rings = r;
     }
     if a.staircase_aware {
         opts.staircase_aware = Some(true);
@@ -1377,8 +1386,11 @@ mod tests {
                     "sinc",
                     "--volume-correction",
                     "--distance-aware=0.5",
+                    "--distance-rings",
+                    "0",
                 ],
-                serde_json::json!({"smooth": "sinc", "volume_correction": true, "distance_aware": 0.5}),
+                serde_json::json!({"smooth": "sinc", "volume_correction": true, "distance_aware": 0.5,
+                                   "distance_rings": 0}),
             ),
             (
                 "preview",

@@ -52,82 +52,87 @@ use std::path::{Path, PathBuf};
 /// label_volumes`), which rounds the sums differently: the reports of
 /// three-labels-dual-cells-ras and blobs-256, and blobs-512's model (2 of 724 061 vertices
 /// one f32 ulp apart, 3.8e-6 mm).
+/// Then the distance guard's allowed distance taken from each vertex's 2-ring
+/// (`smooth::guard`, "Neighbourhood"; option `distance_rings`): every report gains
+/// `distance_rings` in its config; the models change where the guard is active between
+/// labels that do not touch (two-spheres, two-spheres-separate-decimate, blobs-256 and
+/// blobs-512, re-run in release).
 const EXPECTED: &[(&str, u64, u64)] = &[
-    ("islands", 0xd586ffb7b97a44b0, 0xa8012f7ff1013e8f),
-    ("sphere", 0x59567c4369296883, 0x09907f32fbc8b4f5),
-    ("sphere-aniso", 0x2dfd24df68127983, 0x476be2e17ffbd66d),
-    ("sphere-oblique", 0x03dfc0451f8f0657, 0x45975e241c01406e),
-    ("sphere-r40", 0x5bc1e8bfda69c0b3, 0x84f7c1a2460d04ed),
-    ("sphere-r40-aniso", 0x52dcadfe1b6bf630, 0xea6ff1657320169f),
-    ("sphere-r40-oblique", 0x44e6653baabffe55, 0x91c4d2392b4dc954),
-    ("three-labels", 0x7e16a16de87e2fc6, 0x5635608657cf224b),
-    ("torus", 0x2cbdc5115508b93c, 0xb10cb1452abce5bd),
-    ("two-spheres", 0x82d02e0b942c2ebb, 0xb176bd75db3f9d27),
-    ("vessel-cross", 0x0a1b1d51e34a14e1, 0x455861d61bd3a3f0),
-    ("vessel-tree", 0xce5a21344b047c14, 0x708f4ddab8bdee42),
-    ("vessel-y", 0xc483afc0ba660e63, 0x6e3acf8556310dae),
+    ("islands", 0xd586ffb7b97a44b0, 0x901795fbce0be44e),
+    ("sphere", 0x59567c4369296883, 0x6151819f8e0f64d0),
+    ("sphere-aniso", 0x2dfd24df68127983, 0xa8aa288183936c06),
+    ("sphere-oblique", 0x03dfc0451f8f0657, 0x41e1af761554be0b),
+    ("sphere-r40", 0x5bc1e8bfda69c0b3, 0xdb6534cb1bd92574),
+    ("sphere-r40-aniso", 0x52dcadfe1b6bf630, 0xea728245722fc192),
+    ("sphere-r40-oblique", 0x44e6653baabffe55, 0xc6d1553c2dcafe45),
+    ("three-labels", 0x7e16a16de87e2fc6, 0x88ce67d3052bcf10),
+    ("torus", 0x2cbdc5115508b93c, 0x52257416eeea948c),
+    ("two-spheres", 0x26fb4a0c50ecb2ae, 0xedb077af03855852),
+    ("vessel-cross", 0x0a1b1d51e34a14e1, 0x3aef98efe3ef77c1),
+    ("vessel-tree", 0xce5a21344b047c14, 0xc0efcb2580c06bdd),
+    ("vessel-y", 0xc483afc0ba660e63, 0xe315d681457e8633),
     (
         "islands-keep-largest-26",
         0x7ab6c611cb52ca96,
-        0x73d70425d64ecf0b,
+        0x776ae800e196cb2c,
     ),
     (
         "sphere-aniso-hc-uncompressed",
         0x00c26ea9677073ba,
-        0xf50e86c1a0821332,
+        0xafb33cf29576f18d,
     ),
-    ("sphere-iso", 0x3bcbcd62f08c3ff8, 0x9b9b360163f55c47),
-    ("sphere-pmc", 0xd9fc22457cecae69, 0x85019eb5be270ebd),
-    ("sphere-qem-regions", 0x03f28dbdd6a73b6b, 0x6fc6b112c643fab0),
-    ("sphere-schroeder", 0x2bb2c4b75e20bcdb, 0xb395887e13019540),
+    ("sphere-iso", 0x3bcbcd62f08c3ff8, 0x559b911d196ecbd8),
+    ("sphere-pmc", 0xd9fc22457cecae69, 0x9a162c41dd1f8948),
+    ("sphere-qem-regions", 0x03f28dbdd6a73b6b, 0x45292fc504a7e35d),
+    ("sphere-schroeder", 0x2bb2c4b75e20bcdb, 0x88093a9627dd6ca1),
     (
         "three-labels-dual-cells-ras",
         0x107fdf75114734a3,
-        0xb41208cc2f144234,
+        0x7176d656cff6c36b,
     ),
     (
         "three-labels-raw-vtk",
         0x407438b49c0b0c71,
-        0x1775b24bcfc0022a,
+        0x54a81d62da89c2c1,
     ),
     (
         "three-labels-shared-target-faces",
         0x73b8fa97cc50688e,
-        0x0e2594532a7e7209,
+        0xc7c90162db7dde6a,
     ),
     (
         "three-labels-threshold",
         0x0f476c78c6dd2c8d,
-        0x722b8f96029fff9d,
+        0xa0489588f5da1a9e,
     ),
     (
         "three-labels-vtm-interfaces",
         0x3ca74f9456df5970,
-        0x40d700beb6c80b54,
+        0x92b612076cf14f39,
     ),
     (
         "torus-cuberille-laplace",
         0xc994649900cc1a30,
-        0xe6eb85258cca6885,
+        0x9eb8a8b64560b514,
     ),
     (
         "two-spheres-preview-stl",
         0x6a4966c677673690,
-        0x50ba70a1362bd4c0,
+        0x26dfe73a33b324d7,
     ),
     (
         "two-spheres-separate-decimate",
-        0xca1accfb619ad96b,
-        0x2e2daa36521bd05c,
+        0x7bfb149379d7ebf3,
+        0x6aab3105459b1c6c,
     ),
-    ("vessel-tree-remesh", 0xbebffaa1b0534f27, 0x25cd95d10a128cbb),
+    ("vessel-tree-remesh", 0xbebffaa1b0534f27, 0x27ba806f7b154090),
     (
         "vessel-y-remesh-vtm",
         0x1833d7abf1af12ae,
-        0x314d6389d44f26f9,
+        0x9dd9c5198197a958,
     ),
-    ("blobs-256", 0x0cef6e8988b7195e, 0xe223ffbc742a0c66),
-    ("blobs-512", 0xb0e8fb1a8b52a8bc, 0x662c869829967cef),
+    ("blobs-256", 0x9966d625e6083eee, 0x939446ec1174a90e),
+    ("blobs-512", 0x7fd63a747a93678b, 0x06969da8d65125b4),
 ];
 
 /// A run: input (`phantom:NAME` or `phantom:FILE.toml`), preset, output extension and the

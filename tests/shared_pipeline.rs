@@ -204,6 +204,47 @@ fn distance_to_labels_that_do_not_touch_is_kept() {
     assert!(gap >= 1.4, "gap {gap}");
 }
 
+/// The guard lets a vertex come as close as its 2-ring was (`distance_rings`, default 2):
+/// the shared route's label-only staircase starts 1.0 mm from the other sphere where the
+/// truth is 2.0 mm, and with the strict per-vertex rule (0 rings) the inner corners of
+/// the steps could not move in while the outer ones retreated, leaving the facing sides
+/// 0.49–0.51 mm inside the truth. Measured with 2 rings: 0.252 / 0.200 mm, the figures of
+/// a run without any guard; the distances are still kept.
+#[test]
+fn the_guard_does_not_pull_the_facing_sides_back() {
+    let worst = |o: &RunOptions| {
+        let dir = tempfile::tempdir().unwrap();
+        let (report, meshes) = run("phantom:two-spheres", o, dir.path());
+        for s in &report.surfaces {
+            let sm = s.smoothing.as_ref().unwrap();
+            let (b, a) = (
+                sm.min_distance_before.unwrap(),
+                sm.min_distance_after.unwrap(),
+            );
+            assert!(a >= b - 1e-4, "label {}: min distance {b} -> {a}", s.label);
+            assert_eq!(sm.guard.unwrap().unresolved, 0, "label {}", s.label);
+        }
+        assert!(min_distance_between(&meshes[&1], &meshes[&2]) >= 1.4);
+        report
+            .surfaces
+            .iter()
+            .map(|s| s.truth.as_ref().unwrap().hausdorff_mm)
+            .fold(0.0, f64::max)
+    };
+    let o = shared_opts();
+    assert_eq!(o.distance_rings, 2);
+    let h = worst(&o);
+    assert!(h <= 0.30, "Hausdorff {h} mm with 2 rings");
+    let strict = worst(&RunOptions {
+        distance_rings: 0,
+        ..o
+    });
+    assert!(
+        strict > 0.40,
+        "Hausdorff {strict} mm with the per-vertex rule"
+    );
+}
+
 /// What a run told its [`pipeline::Progress`], in order.
 #[derive(Default)]
 struct Recorder(std::sync::Mutex<Vec<String>>);

@@ -202,6 +202,10 @@ pub struct RunOptions {
     /// Distance-aware constraint: safety margin in mm (≥ 0) to the other labels
     /// (multi-label cases); `None` off.
     pub distance_aware: Option<f64>,
+    /// Distance-aware: a vertex may come as close to a neighbour as the closest vertex
+    /// within this many mesh rings of it was (0: as close as it was itself); the closest
+    /// approach never shrinks (`smooth::guard`, "Neighbourhood"). Default 2.
+    pub distance_rings: usize,
     /// Staircase-aware constraint: `Some(true)` on, `Some(false)` off, `None` automatic
     /// (on when the slice spacing exceeds 1.5× the in-plane spacing).
     pub staircase_aware: Option<bool>,
@@ -276,6 +280,7 @@ impl Default for RunOptions {
             voxel_consistency: true,
             shape_bias: true,
             distance_aware: None,
+            distance_rings: crate::smooth::guard::NEIGHBOURHOOD_RINGS,
             staircase_aware: None,
             decimate: None,
             target_faces: None,
@@ -305,6 +310,10 @@ pub const OPTION_ALIASES: &[(&str, &str)] = &[
     ("series", "series_uid"),
     ("resample_slices", "resample_slices_mm"),
 ];
+
+/// Largest `distance_rings` accepted (a ring is a voxel or less; beyond a few the rule is
+/// the run's global closest approach plus the margin anyway).
+pub const MAX_DISTANCE_RINGS: usize = 16;
 
 /// A usage error naming the option as a flag and as a preset key.
 fn bad(flag: &str, key: &str, value: impl std::fmt::Display, expected: &str) -> Error {
@@ -402,6 +411,14 @@ impl RunOptions {
                 "distance_aware",
                 m,
                 "a margin ≥ 0 mm",
+            ));
+        }
+        if self.distance_rings > MAX_DISTANCE_RINGS {
+            return Err(bad(
+                "--distance-rings",
+                "distance_rings",
+                self.distance_rings,
+                &format!("at most {MAX_DISTANCE_RINGS} rings"),
             ));
         }
         if let Some(r) = self.decimate.filter(|r| !(*r > 0.0 && *r < 1.0)) {
@@ -632,6 +649,7 @@ mod tests {
                 "`shared_pass_band`",
             ),
             (|o| o.distance_aware = Some(-0.5), "--distance-aware"),
+            (|o| o.distance_rings = 17, "--distance-rings"),
             (|o| o.decimate = Some(1.0), "--decimate"),
             (|o| o.decimate = Some(0.0), "`decimate`"),
             (|o| o.target_faces = Some(3), "--target-faces"),

@@ -118,6 +118,7 @@ pub(super) fn smooth_surfaces(
             if let (Some(margin), true) = (opts.distance_aware, multi) {
                 let mut d = DistanceAware::new(neighbours);
                 d.margin_mm = margin;
+                d.rings = opts.distance_rings;
                 c.distance = Some(d);
             }
             if staircase {
@@ -161,6 +162,7 @@ pub(super) fn smooth_shared(
     };
     let c = SharedConstraint {
         distance_margin_mm: opts.distance_aware,
+        distance_rings: opts.distance_rings,
         staircase: staircase_on(grid, opts).then(|| smoothing::StaircaseAware::from_grid(grid)),
         weights: None,
         voxel: opts

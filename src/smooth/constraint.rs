@@ -22,6 +22,13 @@ pub struct DistanceAware<'a> {
     /// of the surface being smoothed (its own faces in the grid are skipped). Many labels
     /// then share one grid instead of each building one of all the others.
     pub shared: Option<(&'a NeighbourGrid, u16)>,
+    /// A vertex may come as close to a neighbour as the closest vertex within this many
+    /// rings of it was at the start (guarded against the same label), not only as close
+    /// as it was itself: the steps of a voxel staircase facing a neighbour are at
+    /// distances a voxel apart, and the per-vertex rule (`0`) keeps the far ones from
+    /// moving in. The run's closest approach never shrinks either way
+    /// ([`super::guard::Guard::localise`]). Default [`super::guard::NEIGHBOURHOOD_RINGS`].
+    pub rings: usize,
 }
 
 impl<'a> DistanceAware<'a> {
@@ -31,6 +38,7 @@ impl<'a> DistanceAware<'a> {
             neighbours,
             margin_mm: 1.0,
             shared: None,
+            rings: super::guard::NEIGHBOURHOOD_RINGS,
         }
     }
 
@@ -40,6 +48,7 @@ impl<'a> DistanceAware<'a> {
             neighbours: Vec::new(),
             margin_mm: 1.0,
             shared: Some((grid, label)),
+            rings: super::guard::NEIGHBOURHOOD_RINGS,
         }
     }
 }
@@ -417,7 +426,8 @@ impl<'a> Constraint<'a> {
                 let rule = GuardRule::AllOthers {
                     own: vec![own; p.len()],
                 };
-                let g = Guard::build(grid, rule, p, m, motion);
+                let mut g = Guard::build(grid, rule, p, m, motion);
+                g.localise(adj, da.rings);
                 toward = Some(g.toward());
                 guard = Some(g);
                 neighbour_grid = Some(src);

@@ -5,9 +5,27 @@
 //! # Constraint (Mönch et al.)
 //!
 //! Vertex `i` starts at distance `d_i⁰` from the surfaces it is guarded against; it may
-//! end no closer than `a_i = min(d_i⁰, D⁰ + margin)`, `D⁰` the smallest `d_i⁰` of the run:
-//! a part already inside the margin keeps its distance, a part further away may come to
-//! the margin above the closest approach, and the closest approach never shrinks.
+//! end no closer than `a_i = min(m_i, D⁰ + margin)`, `D⁰` the smallest `d_i⁰` of the run
+//! and `m_i` the smallest start distance in `i`'s neighbourhood (below): a part already
+//! inside the margin keeps its distance, a part further away may come to the margin
+//! above the closest approach, and the closest approach never shrinks.
+//!
+//! # Neighbourhood
+//!
+//! `m_i` is the smallest `d_j⁰` over the vertices `j` within [`NEIGHBOURHOOD_RINGS`]
+//! (an option: [`super::DistanceAware::rings`]) mesh rings of `i` whose nearest guarded
+//! face has the same label as `i`'s, relayed through such vertices only
+//! ([`Guard::localise`]); with 0 rings `m_i = d_i⁰`, the strict per-vertex rule. Why: an
+//! extracted surface facing a neighbour is a voxel staircase, its outer corners a voxel
+//! closer to the neighbour than its inner corners. Under the per-vertex rule the inner
+//! corners may not move in at all while the outer ones retreat freely, so smoothing
+//! pulls the whole facing side back: on two-spheres (true gap 2 mm) the per-vertex rule
+//! left the facing sides 0.29–0.32 mm inside the truth (separate route) and 0.49–0.51
+//! mm (shared route, whose label-only staircase starts 1.0 mm apart), against 0.22 and
+//! 0.20–0.25 mm with 2 rings, which equals the run without any guard. The neighbourhood
+//! of a staircase step is its voxel's worth of the same surface, so what may shrink is a
+//! quantisation step of the data, never the closest approach `D⁰`, and never a vertex's
+//! distance below that of a vertex of the same surface a voxel away.
 //!
 //! # Method: cached nearest points with split slack, checked exactly at the end
 //!
@@ -56,6 +74,15 @@ use std::collections::{BTreeSet, HashMap};
 /// A touching label is guarded against when its junction with the vertex's labels is
 /// further than this factor times `margin + motion` from the vertex's start (module docs).
 pub const JUNCTION_FACTOR: f64 = 2.0;
+
+/// Rings of the neighbourhood a guarded vertex's allowed distance is taken from
+/// ([`Guard::localise`]; module docs, "Neighbourhood"): the default of
+/// [`super::DistanceAware::rings`], [`super::shared::SharedConstraint::distance_rings`]
+/// and the pipeline's `distance_rings`. Measured on two-spheres (Hausdorff to the truth
+/// of the two labels, mm): shared route 0 rings 0.505 / 0.491, 1 ring 0.386 / 0.384,
+/// 2 rings 0.252 / 0.200, 3 and 4 the same as 2; separate route 0.286 / 0.319 → 0.216 /
+/// 0.219 from 1 ring on (the figures without any guard).
+pub const NEIGHBOURHOOD_RINGS: usize = 2;
 
 /// The nearest guarded face point of a query.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -919,6 +946,8 @@ pub(crate) struct Guard {
     /// that grid had. [`Guard::verify`] bounds a vertex's query by its distance to that
     /// face now, on a grid of the same faces in the same order.
     face: Vec<u32>,
+    /// Per slot: the label of the nearest guarded face at the build.
+    hit_label: Vec<u16>,
     faces_at_build: usize,
     /// Per vertex: distance at the end (after [`Guard::verify`]; `INFINITY` when not
     /// guarded or nothing within reach).
@@ -1010,12 +1039,14 @@ impl Guard {
         let mut u = Vec::with_capacity(guarded);
         let mut allowed = Vec::with_capacity(guarded);
         let mut face = Vec::with_capacity(guarded);
+        let mut hit_label = Vec::with_capacity(guarded);
         for (h, &i) in hits.iter().zip(&cand) {
             if let Some(h) = h {
                 let i = i as usize;
                 d0[i] = h.distance;
                 slot[i] = q.len() as u32;
                 face.push(h.face);
+                hit_label.push(h.label);
                 q.push(h.point);
                 u.push((p[i] - h.point).normalize_or_zero());
                 allowed.push(h.distance.min(dmin + m));
@@ -1031,6 +1062,7 @@ impl Guard {
             q,
             u,
             face,
+            hit_label,
             faces_at_build: grid.tris.len(),
             final_d: vec![f64::INFINITY; n],
             stats: GuardStats {
@@ -1038,6 +1070,53 @@ impl Guard {
                 min_distance_before: dmin.is_finite().then_some(dmin),
                 ..Default::default()
             },
+        }
+    }
+
+    /// Takes each guarded vertex's allowed distance from its neighbourhood rather than
+    /// from itself (module docs, "Neighbourhood"): `a_i = min(m_i, D⁰ + margin)`, with
+    /// `m_i` the smallest start distance over the vertices within `rings` rings of `i`
+    /// (through `adj`, the mesh's one-rings) that are guarded against the same label as
+    /// `i` (their nearest guarded face carries it), relayed through such vertices only.
+    /// `rings = 0` keeps the per-vertex rule `a_i = min(d_i⁰, D⁰ + margin)`. Never below
+    /// `D⁰`, never above `d_i⁰`: the closest approach of the run still never shrinks.
+    pub fn localise(&mut self, adj: &super::Adjacency, rings: usize) {
+        let Some(dmin) = self.stats.min_distance_before else {
+            return;
+        };
+        if rings == 0 || self.allowed.is_empty() {
+            return;
+        }
+        let slot = &self.slot;
+        let label = &self.hit_label;
+        // Slot → vertex, for the passes.
+        let mut vertex = vec![0u32; self.allowed.len()];
+        for (i, &s) in slot.iter().enumerate() {
+            if s != u32::MAX {
+                vertex[s as usize] = i as u32;
+            }
+        }
+        let mut m: Vec<f64> = vertex.iter().map(|&i| self.d0[i as usize]).collect();
+        for _ in 0..rings {
+            let prev = &m;
+            m = vertex
+                .par_iter()
+                .enumerate()
+                .with_min_len(1024)
+                .map(|(k, &i)| {
+                    let mut best = prev[k];
+                    for &j in adj.of(i as usize) {
+                        let sj = slot[j as usize];
+                        if sj != u32::MAX && label[sj as usize] == label[k] {
+                            best = best.min(prev[sj as usize]);
+                        }
+                    }
+                    best
+                })
+                .collect();
+        }
+        for (a, mk) in self.allowed.iter_mut().zip(m) {
+            *a = mk.min(dmin + self.margin);
         }
     }
 
@@ -1280,6 +1359,77 @@ mod tests {
             .map(|(t, _)| (closest_point_on_triangle(p, t[0], t[1], t[2]) - p).length())
             .filter(|&d| d < reach)
             .fold(f64::INFINITY, f64::min)
+    }
+
+    /// A strip (label 1) between two planes, label 2 at z = 0 and label 3 at z = 3:
+    /// columns 0–3 rise from 1.0 to 1.45 mm above the first (nearest to label 2),
+    /// columns 4–7 lie 1.0 mm below the second (nearest to label 3). `localise` takes
+    /// each vertex's allowed distance from its rings, among vertices guarded against the
+    /// same label only (column 3 does not take column 4's 1.0 to another label), never
+    /// below the closest approach nor above its own start distance.
+    #[test]
+    fn localise_takes_the_rings_minimum_per_label() {
+        let z = [1.0, 1.2, 1.4, 1.45, 2.0, 2.0, 2.0, 2.0];
+        let mut p = Vec::new();
+        for y in 0..2 {
+            for (x, &zx) in z.iter().enumerate() {
+                p.push(DVec3::new(x as f64, y as f64, zx));
+            }
+        }
+        let mut tris: Vec<[u32; 3]> = Vec::new();
+        for x in 0..7u32 {
+            tris.push([x, x + 1, x + 9]);
+            tris.push([x, x + 9, x + 8]);
+        }
+        let mesh = crate::mesh::Mesh {
+            positions: p.iter().map(|q| q.as_vec3()).collect(),
+            triangles: tris,
+            ..Default::default()
+        };
+        let adj = super::super::Adjacency::new(&mesh);
+        let plane = |h: f64| {
+            let c = [(-5.0, -5.0), (12.0, -5.0), (12.0, 6.0), (-5.0, 6.0)]
+                .map(|(x, y)| DVec3::new(x, y, h));
+            [[c[0], c[1], c[2]], [c[0], c[2], c[3]]]
+        };
+        let mut faces = plane(0.0).to_vec();
+        faces.extend(plane(3.0));
+        let grid = FaceGrid::new(faces, vec![2, 2, 3, 3], 1.0);
+        let build = || {
+            Guard::build(
+                &grid,
+                GuardRule::AllOthers {
+                    own: vec![1; p.len()],
+                },
+                &p,
+                1.0,
+                0.25,
+            )
+        };
+        let allowed = |g: &Guard| (0..8).map(|x| g.allowed(x)).collect::<Vec<f64>>();
+        let near = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-9);
+        let per_vertex = allowed(&build());
+        assert!(
+            near(&per_vertex, &[1.0, 1.2, 1.4, 1.45, 1.0, 1.0, 1.0, 1.0]),
+            "{per_vertex:?}"
+        );
+        let mut g = build();
+        g.localise(&adj, 0);
+        assert_eq!(allowed(&g), per_vertex);
+        for (rings, want) in [
+            (1, [1.0, 1.0, 1.2, 1.4, 1.0, 1.0, 1.0, 1.0]),
+            (2, [1.0, 1.0, 1.0, 1.2, 1.0, 1.0, 1.0, 1.0]),
+            (5, [1.0; 8]),
+        ] {
+            let mut g = build();
+            g.localise(&adj, rings);
+            let a = allowed(&g);
+            assert!(near(&a, &want), "{rings} rings: {a:?}");
+            // The other row: the same column, the same allowed distance.
+            for x in 0..8 {
+                assert_eq!(g.allowed(x), g.allowed(x + 8));
+            }
+        }
     }
 
     /// Two parallel 8 × 8 vertex plates 1 mm apart (labels 1 and 2), half the vertices of

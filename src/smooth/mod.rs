@@ -30,7 +30,7 @@
 //!          WindowedSinc(SincOptions)}
 //! Constraint { distance: Option<DistanceAware>, staircase: Option<StaircaseAware>,
 //!              weights: Option<Vec<f64>>, max_displacement_mm: Option<f64> }
-//! DistanceAware { neighbours: Vec<&Mesh>, margin_mm }   // other labels' surfaces
+//! DistanceAware { neighbours: Vec<&Mesh>, margin_mm, rings }   // other labels' surfaces
 //! StaircaseAware::from_grid(&grid) / StaircaseAware { slice_normal, slice_spacing, .. }
 //! VolumeCorrection::{Off, ToOriginal, ToValue(mm³)}
 //! ```
@@ -53,9 +53,11 @@
 //!   For the windowed sinc (a one-shot polynomial filter) the weight and bound are
 //!   applied to the filtered result.
 //! - Distance-aware: no vertex ends (or passes, at any iteration) closer to a given
-//!   neighbour surface than `min(d_i⁰, D⁰ + margin)`, where `d_i⁰` is its original
-//!   distance and `D⁰` the original minimum over the mesh; this is re-checked after every
-//!   iteration (a move that violates it is shortened by bisection).
+//!   neighbour surface than `min(m_i, D⁰ + margin)`, where `m_i` is the smallest
+//!   original distance within [`DistanceAware::rings`] mesh rings of it (its own with 0
+//!   rings; [`guard`], "Neighbourhood") and `D⁰` the original minimum over the mesh; the
+//!   final positions are checked exactly (a vertex that ends too close is moved back by
+//!   bisection).
 //! - Volume correction (optional) moves all vertices along their area-weighted normals
 //!   by one common offset, solved by Newton steps, then re-applies the bounds.
 //!

@@ -41,10 +41,14 @@ use rayon::prelude::*;
 use std::collections::{BTreeMap, BTreeSet};
 
 /// What constrains a smoothing run on a complex. `Default` is unconstrained.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct SharedConstraint {
     /// Distance-aware safety margin, mm (see the module docs); `None` = off.
     pub distance_margin_mm: Option<f64>,
+    /// Distance-aware: rings of the neighbourhood whose closest start distance a vertex
+    /// may come to ([`super::DistanceAware::rings`]). Default
+    /// [`super::guard::NEIGHBOURHOOD_RINGS`].
+    pub distance_rings: usize,
     /// Staircase-aware constraint.
     pub staircase: Option<StaircaseAware>,
     /// Extra per-vertex weights in [0, 1] (multiplied in).
@@ -53,6 +57,19 @@ pub struct SharedConstraint {
     pub voxel: Option<super::VoxelConsistency>,
     /// Where the per-label volume correction moves the interfaces.
     pub correction_weights: super::CorrectionWeights,
+}
+
+impl Default for SharedConstraint {
+    fn default() -> Self {
+        SharedConstraint {
+            distance_margin_mm: None,
+            distance_rings: super::guard::NEIGHBOURHOOD_RINGS,
+            staircase: None,
+            weights: None,
+            voxel: None,
+            correction_weights: Default::default(),
+        }
+    }
 }
 
 /// Per-label volume correction of [`smooth_complex`].
@@ -766,7 +783,7 @@ pub fn smooth_complex_with(
         phase("guard");
         let sets = vertex_label_sets(n, triangles, face_labels);
         let bg = background.insert(BackgroundFaces::new(face_labels));
-        let (guard, cell) = complex_guard(
+        let (mut guard, cell) = complex_guard(
             &orig,
             triangles,
             bg,
@@ -775,6 +792,7 @@ pub fn smooth_complex_with(
             margin,
             res.motion,
         );
+        guard.localise(&adj, constraint.distance_rings);
         guard_cell = Some(cell);
         res.set_guard(guard);
     }
