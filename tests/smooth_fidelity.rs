@@ -102,8 +102,9 @@ fn two_spheres_distance_aware() {
     check_sound(&b0, &b);
     // Issue bound: gap ≥ 1.98 mm (truth 2.0). The raw MC gap is 1.414 mm (each surface
     // bulges ~0.3 mm towards the other); the distance-aware weight damps only motion
-    // TOWARDS the neighbour, so smoothing relaxes the bulges: measured 1.863 mm (3D
-    // Slicer's windowed sinc on the same mesh: 1.865, by shrinking the spheres 2.6 %).
+    // TOWARDS the neighbour, so smoothing relaxes the bulges: measured 1.871 mm (1.875
+    // with the guard's per-vertex rule, `rings: 0`; 3D Slicer's windowed sinc on the same
+    // mesh: 1.865, by shrinking the spheres 2.6 %).
     // 1.98 would need each surface within 0.01 mm of the truth at the gap, below the mean
     // error of a voxel-mask reconstruction (0.068 mm): out of reach. Measured bound:
     assert!(gap >= 1.85, "gap {gap} (raw {gap0})");
@@ -115,12 +116,22 @@ fn two_spheres_distance_aware() {
     for p in &b.positions {
         assert!(ph.sdf(1, p.as_dvec3()) > 0.0, "vertex of 2 inside 1");
     }
-    // Issue bound mean ≤ 0.06 mm; measured 0.068 / 0.065 (misses it).
+    // Issue bound mean ≤ 0.06 mm; measured 0.042 / 0.054 (0.068 / 0.065 before the
+    // shape-bias removal).
     assert!(
-        fa.mean <= 0.07 && fb.mean <= 0.07,
+        fa.mean <= 0.06 && fb.mean <= 0.06,
         "mean {} {}",
         fa.mean,
         fb.mean
+    );
+    // The guard takes each vertex's allowed distance from its 2-ring (`DistanceAware::
+    // rings`): measured max 0.166 / 0.185 mm; the per-vertex rule (`rings: 0`) held the
+    // staircase's inner corners facing the other sphere back, 0.286 / 0.341 mm.
+    assert!(
+        fa.max <= 0.25 && fb.max <= 0.25,
+        "max {} {}",
+        fa.max,
+        fb.max
     );
 }
 
