@@ -233,6 +233,47 @@ fn small_atlas_every_label_keeps_its_voxels() {
     }
 }
 
+/// The guard's exact final check on a 24-cell atlas where the guard rule is not symmetric
+/// between two facing vertices (a touching label is guarded against unless their
+/// junction is near, tested at each vertex's own start): a vertex too close even at its
+/// start position is fixed by moving the offending face's corners back too. Measured: the
+/// per-vertex fix (the vertex alone to its start) left 2 vertices closer than allowed
+/// here; now none, and every label still keeps every voxel centre on its side.
+#[test]
+fn small_atlas_24_guard_leaves_nothing_unresolved() {
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/small-atlas-24.toml");
+    let source = format!("phantom:{}", path.display());
+    let opts = pipeline::load_preset(pipeline::DEFAULT_PRESET).unwrap();
+    let input = load_input(&source, None).unwrap();
+    let mut t = Timings::default();
+    let mut ex = extract_all(&input, &opts, &mut t).unwrap();
+    post_process(&mut ex, input.image.grid(), &opts, &mut t).unwrap();
+    let map = label_of(&input);
+    let grid = map.volume.grid;
+    assert!(ex.surfaces.len() >= 24, "{} labels", ex.surfaces.len());
+    let sm = ex.surfaces[0].smoothing.as_ref().unwrap();
+    let g = sm.guard.unwrap();
+    assert!(g.corrected > 0, "the check must have had work: {g:?}");
+    assert_eq!(g.unresolved, 0, "{g:?}");
+    assert!(g.min_distance_after.unwrap() >= g.min_distance_before.unwrap());
+    for s in &ex.surfaces {
+        assert!(
+            s.mesh.check().is_ok(),
+            "label {}: {:?}",
+            s.label,
+            s.mesh.check()
+        );
+        let inside = |[i, j, k]: [usize; 3]| map.volume.data[[i, j, k]] == s.label;
+        assert_eq!(
+            wrong_centres(&s.mesh, &grid, &inside),
+            0,
+            "label {}",
+            s.label
+        );
+    }
+}
+
 /// Issue 16's coarsening of the shared surface (the default preset's
 /// `shared_max_error_mm`), on the small atlas: far fewer faces than the same run without
 /// it, every label still closed, 2-manifold and voxel-exact (the collapses and the

@@ -427,7 +427,7 @@ impl<'a> Constraint<'a> {
                     own: vec![own; p.len()],
                 };
                 let mut g = Guard::build(grid, rule, p, m, motion);
-                g.localise(adj, da.rings);
+                g.localise(adj, da.rings, None);
                 toward = Some(g.toward());
                 guard = Some(g);
                 neighbour_grid = Some(src);

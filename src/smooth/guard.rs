@@ -44,7 +44,11 @@
 //!    surfaces (a [`FaceGrid`] of the final positions); a vertex that ended closer than
 //!    `a_i` (the half-space is a linearisation: a curved neighbour, or one that moved more
 //!    than its half) is moved back towards its start by bisection on exact distances.
-//!    The run reports how many were.
+//!    A vertex too close even at its start met a surface that moved more than its share
+//!    (the rule need not guard the other side against it: a touching label's junction is
+//!    tested at each vertex's own start); on surfaces that move with the vertices (the
+//!    complex) the offending face's corners then go back to their starts as well. The
+//!    run reports how many were moved and how many are still too close.
 //!
 //! Which surfaces vertex `i` is guarded against is a [`GuardRule`]: on separate label
 //! meshes, every other label; on a multi-label complex (`smooth::shared`), every label
@@ -905,8 +909,13 @@ pub(crate) enum GridSource<'g> {
     /// Surfaces that did not move in the run (other labels' meshes).
     Fixed(&'g FaceGrid),
     /// Surfaces that moved with the vertices (the complex's own faces): rebuilt from the
-    /// current positions.
-    Rebuild(&'g dyn Fn(&[DVec3]) -> FaceGrid),
+    /// current positions, with the vertex ids of each grid face (`corners(face)`, the
+    /// face's index in the grid's list), so that a vertex too close even at its start is
+    /// fixed by moving the offending face's corners back too.
+    Rebuild {
+        grid: &'g dyn Fn(&[DVec3]) -> FaceGrid,
+        corners: &'g (dyn Fn(u32) -> [u32; 3] + Sync),
+    },
 }
 
 /// What the guard did.
@@ -1078,9 +1087,17 @@ impl Guard {
     /// `m_i` the smallest start distance over the vertices within `rings` rings of `i`
     /// (through `adj`, the mesh's one-rings) that are guarded against the same label as
     /// `i` (their nearest guarded face carries it), relayed through such vertices only.
-    /// `rings = 0` keeps the per-vertex rule `a_i = min(d_i⁰, D⁰ + margin)`. Never below
-    /// `D⁰`, never above `d_i⁰`: the closest approach of the run still never shrinks.
-    pub fn localise(&mut self, adj: &super::Adjacency, rings: usize) {
+    /// On a complex, `labels` (each vertex's labels) restricts the rings further to
+    /// vertices that hold every non-background label of `i` (a relation that chains, so
+    /// relays stay valid): a label's closest approach then never shrinks below its own
+    /// start, not only the run's. `rings = 0` keeps the per-vertex rule
+    /// `a_i = min(d_i⁰, D⁰ + margin)`. Never below `D⁰`, never above `d_i⁰`.
+    pub fn localise(
+        &mut self,
+        adj: &super::Adjacency,
+        rings: usize,
+        labels: Option<&VertexLabels>,
+    ) {
         let Some(dmin) = self.stats.min_distance_before else {
             return;
         };
@@ -1096,6 +1113,13 @@ impl Guard {
                 vertex[s as usize] = i as u32;
             }
         }
+        // Vertex j may relay to vertex i: it holds every non-background label of i.
+        let holds = |i: usize, j: usize| {
+            labels.is_none_or(|s| {
+                let lj = s.of(j);
+                s.of(i).iter().all(|l| *l == 0 || lj.contains(l))
+            })
+        };
         let mut m: Vec<f64> = vertex.iter().map(|&i| self.d0[i as usize]).collect();
         for _ in 0..rings {
             let prev = &m;
@@ -1107,7 +1131,10 @@ impl Guard {
                     let mut best = prev[k];
                     for &j in adj.of(i as usize) {
                         let sj = slot[j as usize];
-                        if sj != u32::MAX && label[sj as usize] == label[k] {
+                        if sj != u32::MAX
+                            && label[sj as usize] == label[k]
+                            && holds(i as usize, j as usize)
+                        {
                             best = best.min(prev[sj as usize]);
                         }
                     }
@@ -1206,7 +1233,7 @@ impl Guard {
         let moved_by: Vec<f64> = (0..p.len()).map(|i| (p[i] - orig[i]).length()).collect();
         let dmax = match faces {
             GridSource::Fixed(_) => 0.0,
-            GridSource::Rebuild(_) => moved_by.iter().cloned().fold(0.0, f64::max),
+            GridSource::Rebuild { .. } => moved_by.iter().cloned().fold(0.0, f64::max),
         };
         let candidates: Vec<usize> = (0..p.len())
             .filter(|&i| {
@@ -1226,8 +1253,8 @@ impl Guard {
             let rebuilt;
             let g: &FaceGrid = match &faces {
                 GridSource::Fixed(g) => g,
-                GridSource::Rebuild(f) => {
-                    rebuilt = f(p);
+                GridSource::Rebuild { grid, .. } => {
+                    rebuilt = grid(p);
                     &rebuilt
                 }
             };
@@ -1240,7 +1267,7 @@ impl Guard {
                         .copied()
                         .filter(|&i| self.final_d[i].is_nan())
                         .collect(),
-                    GridSource::Rebuild(_) => {
+                    GridSource::Rebuild { .. } => {
                         // A vertex's distance d (exact within the reach) can change only
                         // if a moved face was within d before (its nearest may have moved
                         // away) or comes within d now: a moved corner then lies within
@@ -1295,18 +1322,26 @@ impl Guard {
                 break;
             }
             // Bisection between the start and the current position, on exact distances to
-            // the current surfaces.
+            // the current surfaces. A vertex too close even at its start has met a surface
+            // that moved more than its share of the slack: on surfaces that moved with the
+            // vertices, the offending face's corners go back to their starts as well (the
+            // start geometry kept the distance; later rounds re-measure what that moved).
+            let corners = match &faces {
+                GridSource::Rebuild { corners, .. } => Some(*corners),
+                GridSource::Fixed(_) => None,
+            };
             let fixes: Vec<(usize, DVec3)> = bad
                 .par_iter()
-                .map(|&i| {
+                .flat_map_iter(|&i| {
                     let a = self.allowed(i);
-                    let ok = |x: DVec3| {
-                        self.rule
-                            .nearest(g, Some(&pres), i, x, a)
-                            .is_none_or(|h| h.distance >= a)
-                    };
-                    if !ok(orig[i]) {
-                        return (i, orig[i]);
+                    let nearest = |x: DVec3| self.rule.nearest(g, Some(&pres), i, x, a);
+                    let ok = |x: DVec3| nearest(x).is_none_or(|h| h.distance >= a);
+                    if let Some(h) = nearest(orig[i]).filter(|h| h.distance < a) {
+                        let mut out = vec![(i, orig[i])];
+                        if let Some(c) = corners {
+                            out.extend(c(h.face).map(|v| (v as usize, orig[v as usize])));
+                        }
+                        return out;
                     }
                     let (mut lo, mut hi) = (0.0, 1.0);
                     for _ in 0..10 {
@@ -1317,7 +1352,7 @@ impl Guard {
                             hi = mid;
                         }
                     }
-                    (i, orig[i] + lo * (p[i] - orig[i]))
+                    vec![(i, orig[i] + lo * (p[i] - orig[i]))]
                 })
                 .collect();
             changed.clear();
@@ -1326,9 +1361,9 @@ impl Guard {
                     changed.push((p[i], x));
                     // Marks the vertex for the next measurement on fixed surfaces.
                     self.final_d[i] = f64::NAN;
+                    p[i] = x;
+                    moved[i] = true;
                 }
-                p[i] = x;
-                moved[i] = true;
             }
             if changed.is_empty() {
                 break;
@@ -1414,7 +1449,7 @@ mod tests {
             "{per_vertex:?}"
         );
         let mut g = build();
-        g.localise(&adj, 0);
+        g.localise(&adj, 0, None);
         assert_eq!(allowed(&g), per_vertex);
         for (rings, want) in [
             (1, [1.0, 1.0, 1.2, 1.4, 1.0, 1.0, 1.0, 1.0]),
@@ -1422,7 +1457,7 @@ mod tests {
             (5, [1.0; 8]),
         ] {
             let mut g = build();
-            g.localise(&adj, rings);
+            g.localise(&adj, rings, None);
             let a = allowed(&g);
             assert!(near(&a, &want), "{rings} rings: {a:?}");
             // The other row: the same column, the same allowed distance.
@@ -1484,7 +1519,15 @@ mod tests {
                 x.z += towards * 0.45 * next();
             }
         }
-        g.verify(GridSource::Rebuild(&faces), &orig, &mut p);
+        let corners = |f: u32| tris[f as usize];
+        g.verify(
+            GridSource::Rebuild {
+                grid: &faces,
+                corners: &corners,
+            },
+            &orig,
+            &mut p,
+        );
         assert!(g.stats.corrected > 0, "the pushes must have needed fixing");
         assert!(g.stats.corrected < p.len(), "some vertices need no fix");
         let fin = faces(&p);

@@ -792,7 +792,7 @@ pub fn smooth_complex_with(
             margin,
             res.motion,
         );
-        guard.localise(&adj, constraint.distance_rings);
+        guard.localise(&adj, constraint.distance_rings, Some(&sets));
         guard_cell = Some(cell);
         res.set_guard(guard);
     }
@@ -882,7 +882,15 @@ pub fn smooth_complex_with(
         let cell = (0.5 * g.reach()).clamp(cell, 4.0);
         let background = background.as_ref().expect("made with the guard");
         let rebuild = |q: &[DVec3]| background.grid(q, triangles, cell);
-        g.verify(GridSource::Rebuild(&rebuild), &orig, &mut p);
+        let corners = |k: u32| triangles[background.faces[k as usize] as usize];
+        g.verify(
+            GridSource::Rebuild {
+                grid: &rebuild,
+                corners: &corners,
+            },
+            &orig,
+            &mut p,
+        );
     }
     let guard_stats = ctx.res.guard_stats();
     let out: Vec<Vec3> = p.iter().map(|q| q.as_vec3()).collect();
