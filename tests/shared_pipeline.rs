@@ -186,13 +186,11 @@ fn raw_shared_extraction_is_the_separating_surface() {
     }
 }
 
-#[test]
-fn distance_to_labels_that_do_not_touch_is_kept() {
-    // two-spheres: 2.0 mm apart, so nothing is shared; the shared route must still guard
-    // their distance (it is measured between labels that do not touch).
+/// two-spheres through the shared route with `opts`: every label's closest approach to
+/// the other kept (the guard's statistics) and the final surfaces at least 1.4 mm apart.
+fn two_spheres_keep_their_distance(opts: &RunOptions) -> pipeline::Report {
     let dir = tempfile::tempdir().unwrap();
-    let (report, meshes) = run("phantom:two-spheres", &shared_opts(), dir.path());
-    let gap = min_distance_between(&meshes[&1], &meshes[&2]);
+    let (report, meshes) = run("phantom:two-spheres", opts, dir.path());
     for s in &report.surfaces {
         let sm = s.smoothing.as_ref().unwrap();
         let (b, a) = (
@@ -201,7 +199,16 @@ fn distance_to_labels_that_do_not_touch_is_kept() {
         );
         assert!(a >= b - 1e-4, "label {}: min distance {b} -> {a}", s.label);
     }
+    let gap = min_distance_between(&meshes[&1], &meshes[&2]);
     assert!(gap >= 1.4, "gap {gap}");
+    report
+}
+
+#[test]
+fn distance_to_labels_that_do_not_touch_is_kept() {
+    // two-spheres: 2.0 mm apart, so nothing is shared; the shared route must still guard
+    // their distance (it is measured between labels that do not touch).
+    two_spheres_keep_their_distance(&shared_opts());
 }
 
 /// The guard lets a vertex come as close as its 2-ring was (`distance_rings`, default 2):
@@ -213,18 +220,11 @@ fn distance_to_labels_that_do_not_touch_is_kept() {
 #[test]
 fn the_guard_does_not_pull_the_facing_sides_back() {
     let worst = |o: &RunOptions| {
-        let dir = tempfile::tempdir().unwrap();
-        let (report, meshes) = run("phantom:two-spheres", o, dir.path());
+        let report = two_spheres_keep_their_distance(o);
         for s in &report.surfaces {
-            let sm = s.smoothing.as_ref().unwrap();
-            let (b, a) = (
-                sm.min_distance_before.unwrap(),
-                sm.min_distance_after.unwrap(),
-            );
-            assert!(a >= b - 1e-4, "label {}: min distance {b} -> {a}", s.label);
-            assert_eq!(sm.guard.unwrap().unresolved, 0, "label {}", s.label);
+            let g = s.smoothing.as_ref().unwrap().guard.unwrap();
+            assert_eq!(g.unresolved, 0, "label {}", s.label);
         }
-        assert!(min_distance_between(&meshes[&1], &meshes[&2]) >= 1.4);
         report
             .surfaces
             .iter()
