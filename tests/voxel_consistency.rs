@@ -190,7 +190,8 @@ fn thin_shell_keeps_every_voxel_centre() {
 }
 
 /// Two labels 2 mm apart: the guard never lets the closest approach shrink below the
-/// extraction's (`min(d⁰, D⁰ + margin)` per vertex, so at least `D⁰` overall).
+/// extraction's (`min(m_i, D⁰ + margin)` per vertex, `m_i` the 2-ring minimum of `d⁰`, so
+/// at least `D⁰` overall). Measured 1.414 → 1.907 mm (1.828 with the per-vertex rule).
 #[test]
 fn two_spheres_closest_approach_is_kept() {
     let (input, s) = run("phantom:two-spheres", |_| {});
