@@ -1085,7 +1085,8 @@ impl Guard {
     /// Takes each guarded vertex's allowed distance from its neighbourhood rather than
     /// from itself (module docs, "Neighbourhood"): `a_i = min(m_i, D⁰ + margin)`, with
     /// `m_i` the smallest start distance over the vertices within `rings` rings of `i`
-    /// (through `adj`, the mesh's one-rings) that are guarded against the same label as
+    /// (through `adj`, the smoothing's one-rings: on a complex a junction vertex's ring is
+    /// its junction line, a fixed vertex's is empty) that are guarded against the same label as
     /// `i` (their nearest guarded face carries it), relayed through such vertices only.
     /// On a complex, `labels` (each vertex's labels) restricts the rings further to
     /// vertices that hold every non-background label of `i` (a relation that chains, so
