@@ -57,6 +57,10 @@ use std::path::{Path, PathBuf};
 /// `distance_rings` in its config; the models change where the guard is active between
 /// labels that do not touch (two-spheres, two-spheres-separate-decimate, blobs-256 and
 /// blobs-512, re-run in release).
+/// Then the shared route's decimation protecting the vertices the smoothing guard left
+/// within the margin (its final distances, its rule) instead of measuring them again
+/// under a rule of its own: blobs-256 and blobs-512 (labels a sulcus apart) change,
+/// every other case is unchanged (re-run in release).
 const EXPECTED: &[(&str, u64, u64)] = &[
     ("islands", 0xd586ffb7b97a44b0, 0x901795fbce0be44e),
     ("sphere", 0x59567c4369296883, 0x6151819f8e0f64d0),
@@ -131,8 +135,8 @@ const EXPECTED: &[(&str, u64, u64)] = &[
         0x1833d7abf1af12ae,
         0x9dd9c5198197a958,
     ),
-    ("blobs-256", 0x9966d625e6083eee, 0x939446ec1174a90e),
-    ("blobs-512", 0x7fd63a747a93678b, 0x06969da8d65125b4),
+    ("blobs-256", 0x089db1712ed15ca8, 0x97cba1afdf4764d8),
+    ("blobs-512", 0x2effda06449b0a88, 0x3bff3989d8084aa9),
 ];
 
 /// A run: input (`phantom:NAME` or `phantom:FILE.toml`), preset, output extension and the

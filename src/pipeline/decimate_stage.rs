@@ -202,11 +202,14 @@ fn label_stats(
 /// fixed), recording each label's statistics: as the options' ratio / target / bound
 /// say, or, when they ask for none, the coarsening to `shared_max_error_mm`. A
 /// per-label `target_faces` becomes one target for the whole surface. Returns where
-/// every label-mesh vertex went. `faces_before`: each label mesh's face count before.
+/// every label-mesh vertex went. `faces_before`: each label mesh's face count before;
+/// `guard_distances`: the smoothing guard's final distances per complex vertex, when it
+/// ran (the vertices within the margin are protected; without them they are measured).
 pub(super) fn decimate_shared(
     sh: &mut SharedSurface,
     ex: &mut Extracted,
     faces_before: &[usize],
+    guard_distances: Option<Vec<f64>>,
     grid: &Grid,
     opts: &RunOptions,
     timings: &mut Timings,
@@ -216,14 +219,20 @@ pub(super) fn decimate_shared(
     let t = Instant::now();
     let steps = timings.start("decimate", 0, "");
     steps.phase("protect");
-    let protected: Vec<bool> = match opts.distance_aware {
-        Some(margin) => {
+    // The vertices within the margin of a surface they are kept from: the smoothing
+    // guard measured them on the final positions (its rule: the same pairs as the
+    // smoothing kept apart); without a guard run they are measured here.
+    let protected: Vec<bool> = match (opts.distance_aware, guard_distances) {
+        (Some(margin), Some(d)) if d.len() == sh.num_vertices() => {
+            d.into_iter().map(|d| d <= margin).collect()
+        }
+        (Some(margin), _) => {
             nontouching_distances(&sh.positions, &sh.triangles, &sh.face_labels, margin)
                 .into_iter()
                 .map(|d| d <= margin)
                 .collect()
         }
-        None => Vec::new(),
+        (None, _) => Vec::new(),
     };
     let label_faces: usize = faces_before.iter().sum();
     // A per-label face target as a target for the complex (whose faces are counted

@@ -218,12 +218,21 @@ pub fn post_process(
     // Where decimation put every extracted vertex (QEM only), for the measurement.
     let mut maps: Vec<Option<Vec<u32>>> = vec![None; ex.surfaces.len()];
     if let Some(mut sh) = ex.shared.take() {
-        if smoothing {
-            smooth_stage::smooth_shared(&mut sh, ex, grid, opts, timings);
-        }
+        let guard_distances = smoothing
+            .then(|| smooth_stage::smooth_shared(&mut sh, ex, grid, opts, timings))
+            .flatten();
         let faces: Vec<usize> = originals.iter().map(Mesh::num_faces).collect();
-        let moved = decimating_shared
-            .then(|| decimate_stage::decimate_shared(&mut sh, ex, &faces, grid, opts, timings));
+        let moved = decimating_shared.then(|| {
+            decimate_stage::decimate_shared(
+                &mut sh,
+                ex,
+                &faces,
+                guard_distances,
+                grid,
+                opts,
+                timings,
+            )
+        });
         let wanted: Vec<u16> = ex.surfaces.iter().map(|s| s.label).collect();
         let meshes = sh.label_meshes_of(&wanted);
         for (i, (s, (mesh, after))) in ex.surfaces.iter_mut().zip(meshes).enumerate() {

@@ -138,14 +138,15 @@ pub(super) fn smooth_surfaces(
 
 /// Smooths the shared surface `sh` once for all labels of `ex` (junction lines along
 /// themselves, per-label volume correction, distance guard against the labels a
-/// vertex's labels do not touch), recording each label's statistics.
+/// vertex's labels do not touch), recording each label's statistics. Returns the
+/// guard's final distances per complex vertex (`SmoothedComplex::guard_distances`).
 pub(super) fn smooth_shared(
     sh: &mut SharedSurface,
     ex: &mut Extracted,
     grid: &Grid,
     opts: &RunOptions,
     timings: &mut Timings,
-) {
+) -> Option<Vec<f64>> {
     use smoothing::shared::{smooth_complex_with, LabelVolumes, SharedConstraint};
     let t = Instant::now();
     let steps = timings.start("smooth", 0, "");
@@ -170,7 +171,7 @@ pub(super) fn smooth_shared(
             .then(|| smoothing::VoxelConsistency::new(*grid)),
         correction_weights: opts.volume_correction_weights,
     };
-    let (p, st) = smooth_complex_with(
+    let out = smooth_complex_with(
         &sh.positions,
         &sh.triangles,
         &sh.face_labels,
@@ -179,7 +180,8 @@ pub(super) fn smooth_shared(
         &c,
         &|phase| steps.phase(phase),
     );
-    sh.positions = p;
+    let st = out.stats;
+    sh.positions = out.positions;
     for s in &mut ex.surfaces {
         let l = st.labels.iter().find(|x| x.label == s.label);
         s.smoothing = Some(SmoothStats {
@@ -201,4 +203,5 @@ pub(super) fn smooth_shared(
         });
     }
     timings.add("smooth", t);
+    out.guard_distances
 }

@@ -711,7 +711,7 @@ pub fn smooth_complex(
     volumes: &LabelVolumes,
     constraint: &SharedConstraint,
 ) -> (Vec<Vec3>, ComplexSmoothStats) {
-    smooth_complex_with(
+    let out = smooth_complex_with(
         positions,
         triangles,
         face_labels,
@@ -719,7 +719,24 @@ pub fn smooth_complex(
         volumes,
         constraint,
         &|_| {},
-    )
+    );
+    (out.positions, out.stats)
+}
+
+/// What [`smooth_complex_with`] returns.
+#[derive(Debug, Clone)]
+pub struct SmoothedComplex {
+    /// The new positions (same count and order as the input's).
+    pub positions: Vec<Vec3>,
+    /// The measurements.
+    pub stats: ComplexSmoothStats,
+    /// With the distance guard on, per vertex the distance of its final position to the
+    /// surfaces the guard holds it from (the guard's exact final measurement, mm): exact
+    /// wherever it is below the margin, `INFINITY` for a vertex known to be no closer
+    /// than the margin (or guarded against nothing). `None` when the guard was off. The
+    /// pipeline protects the vertices within the margin from decimation with it, so the
+    /// two stages keep the same pairs apart without measuring the distances twice.
+    pub guard_distances: Option<Vec<f64>>,
 }
 
 /// [`smooth_complex`], telling `phase` the name of each phase as it starts (`setup`, `guard`,
@@ -732,7 +749,7 @@ pub fn smooth_complex_with(
     volumes: &LabelVolumes,
     constraint: &SharedConstraint,
     phase: &dyn Fn(&'static str),
-) -> (Vec<Vec3>, ComplexSmoothStats) {
+) -> SmoothedComplex {
     assert_eq!(
         triangles.len(),
         face_labels.len(),
@@ -946,5 +963,10 @@ pub fn smooth_complex_with(
         voxel_repair,
         labels: label_stats,
     };
-    (out, stats)
+    let guard_distances = ctx.res.guard.map(|g| g.final_d);
+    SmoothedComplex {
+        positions: out,
+        stats,
+        guard_distances,
+    }
 }
