@@ -278,20 +278,39 @@ fn complex_adjacency(n: usize, tris: &[[u32; 3]]) -> (Adjacency, Vec<bool>, Vec<
 /// on the 1.7 M vertices of atlas-like, three times a run).
 fn vertex_label_sets(n: usize, tris: &[[u32; 3]], face_labels: &[[u16; 2]]) -> VertexLabels {
     let (at, faces) = crate::metrics::vertex_face_table(n, tris);
-    let mut start = Vec::with_capacity(n + 1);
-    let mut labels: Vec<u16> = Vec::with_capacity(n * 3);
-    start.push(0u32);
-    for v in 0..n {
-        let from = labels.len();
-        for &f in &faces[at[v] as usize..at[v + 1] as usize] {
-            for &l in &face_labels[f as usize] {
-                if !labels[from..].contains(&l) {
-                    labels.push(l);
+    // Blocks of vertices in parallel, each a CSR of its own, then joined in vertex order
+    // (the same table as one sequential pass).
+    const BLOCK: usize = 1 << 16;
+    let blocks: Vec<(Vec<u32>, Vec<u16>)> = (0..n.div_ceil(BLOCK))
+        .into_par_iter()
+        .map(|b| {
+            let vs = b * BLOCK..((b + 1) * BLOCK).min(n);
+            let mut ends = Vec::with_capacity(vs.len());
+            let mut labels: Vec<u16> = Vec::with_capacity(vs.len() * 3);
+            for v in vs {
+                let from = labels.len();
+                for &f in &faces[at[v] as usize..at[v + 1] as usize] {
+                    for &l in &face_labels[f as usize] {
+                        if !labels[from..].contains(&l) {
+                            labels.push(l);
+                        }
+                    }
                 }
+                labels[from..].sort_unstable();
+                ends.push(labels.len() as u32);
             }
-        }
-        labels[from..].sort_unstable();
-        start.push(labels.len() as u32);
+            (ends, labels)
+        })
+        .collect();
+    drop((at, faces));
+    let total: usize = blocks.iter().map(|(_, l)| l.len()).sum();
+    let mut start = Vec::with_capacity(n + 1);
+    let mut labels: Vec<u16> = Vec::with_capacity(total);
+    start.push(0u32);
+    for (ends, ls) in blocks {
+        let base = labels.len() as u32;
+        start.extend(ends.iter().map(|&e| base + e));
+        labels.extend_from_slice(&ls);
     }
     VertexLabels::from_csr(start, labels)
 }
