@@ -61,6 +61,9 @@ use std::path::{Path, PathBuf};
 /// within the margin (its final distances, its rule) instead of measuring them again
 /// under a rule of its own: blobs-256 and blobs-512 (labels a sulcus apart) change,
 /// every other case is unchanged (re-run in release).
+/// Then `FaceGrid::nearest` breaking ties between equally near faces by the smallest face
+/// index instead of by cell scan order (its answer no longer depends on the cell size):
+/// blobs-256, blobs-512 change (every case re-run in release), the others are unchanged.
 const EXPECTED: &[(&str, u64, u64)] = &[
     ("islands", 0xd586ffb7b97a44b0, 0x901795fbce0be44e),
     ("sphere", 0x59567c4369296883, 0x6151819f8e0f64d0),
@@ -135,8 +138,8 @@ const EXPECTED: &[(&str, u64, u64)] = &[
         0x1833d7abf1af12ae,
         0x9dd9c5198197a958,
     ),
-    ("blobs-256", 0x089db1712ed15ca8, 0x97cba1afdf4764d8),
-    ("blobs-512", 0x2effda06449b0a88, 0x3bff3989d8084aa9),
+    ("blobs-256", 0x263b26c0ac0e13a1, 0xca47de4681f7fef2),
+    ("blobs-512", 0xfd5ae12caab5aaa2, 0x0eb358a27123f268),
 ];
 
 /// A run: input (`phantom:NAME` or `phantom:FILE.toml`), preset, output extension and the

@@ -98,6 +98,13 @@ pub(crate) struct Hit {
     pub face: u32,
 }
 
+/// A running best distance widened by a relative 10⁻⁹ (and 10⁻¹² mm): what the nearest
+/// searches prune must be farther than this, so rounding in the cell and sphere bounds
+/// never drops a face exactly as near as the best (ties go to the smallest index).
+fn tie_slack(bound: f64) -> f64 {
+    bound * (1.0 + 1e-9) + 1e-12
+}
+
 /// Triangles in a uniform grid of cubic cells (each triangle in the cell of its
 /// centroid), tagged with a label.
 pub(crate) struct FaceGrid {
@@ -327,6 +334,8 @@ impl FaceGrid {
     /// this grid, for a reach ≥ `reach`) lets a query with nothing accepted nearby answer
     /// at once. When no two labels of the grid share a bit, `mask` must hold exactly the
     /// accepted labels' bits: the faces are then filtered by bit, `accept` is not called.
+    /// Of equally near faces the one of smallest index is returned, so the answer does
+    /// not depend on the cell size (the searches prune only what is strictly farther).
     pub fn nearest(
         &self,
         p: DVec3,
@@ -356,7 +365,7 @@ impl FaceGrid {
         // With at most one label per bit the mask is the rule: no call per face.
         let exact = self.distinct_bits;
         for r in 0..=max_r {
-            if (r - 1) as f64 * self.cell - self.rmax >= bound {
+            if (r - 1) as f64 * self.cell - self.rmax > tie_slack(bound) {
                 break;
             }
             let zlo = (centre[2] - r).max(0);
@@ -388,8 +397,8 @@ impl FaceGrid {
                         let gap = (lo - p)
                             .max(p - (lo + DVec3::splat(self.cell)))
                             .max(DVec3::ZERO);
-                        let reach = bound + self.rmax;
-                        if gap.length_squared() >= reach * reach {
+                        let reach = tie_slack(bound) + self.rmax;
+                        if gap.length_squared() > reach * reach {
                             return;
                         }
                         self.scan_cell(c, p, accept, mask, exact, &mut bound, &mut best);
@@ -442,8 +451,8 @@ impl FaceGrid {
             if label_bit(l) & mask == 0 {
                 continue;
             }
-            let r = *bound + self.radius[f];
-            if (p - self.centre[f]).length_squared() >= r * r {
+            let r = tie_slack(*bound) + self.radius[f];
+            if (p - self.centre[f]).length_squared() > r * r {
                 continue;
             }
             if !exact && !accept(l) {
@@ -452,7 +461,8 @@ impl FaceGrid {
             let [x, y, w] = self.tris[f];
             let q = closest_point_on_triangle(p, x, y, w);
             let dd = (q - p).length();
-            if dd < *bound {
+            // Equally near faces: the smallest index, whatever the cells' order.
+            if dd < *bound || (dd == *bound && best.is_some_and(|b| (f as u32) < b.face)) {
                 *bound = dd;
                 *best = Some(Hit {
                     distance: dd,
@@ -1583,6 +1593,47 @@ mod tests {
                         prop_assert!(accept(h.label));
                     }
                 }
+            }
+        }
+
+        /// On a voxel-lattice surface, where many faces are equally near a query, the
+        /// answer (face, point, distance) is the same whatever the cell size: ties go to
+        /// the smallest face index.
+        #[test]
+        fn nearest_does_not_depend_on_the_cell(
+            seed in any::<u64>(),
+            a in 0.3f64..3.0,
+            b in 0.3f64..3.0,
+            reach in 0.5f64..6.0,
+        ) {
+            let mut next = crate::test_rng::unit_stream(seed);
+            // The two triangles of every unit square of the planes z = 0 and x = 0 over
+            // a 12 mm patch, labels 1 and 2, queried from lattice and half-lattice points.
+            let mut tris = Vec::new();
+            let mut lab = Vec::new();
+            for i in 0..12 {
+                for j in 0..12 {
+                    let (x, y) = (i as f64, j as f64);
+                    let q = |u: f64, v: f64, w: f64| DVec3::new(u, v, w);
+                    tris.push([q(x, y, 0.0), q(x + 1.0, y, 0.0), q(x + 1.0, y + 1.0, 0.0)]);
+                    tris.push([q(x, y, 0.0), q(x + 1.0, y + 1.0, 0.0), q(x, y + 1.0, 0.0)]);
+                    tris.push([q(0.0, x, y), q(0.0, x + 1.0, y), q(0.0, x + 1.0, y + 1.0)]);
+                    tris.push([q(0.0, x, y), q(0.0, x + 1.0, y + 1.0), q(0.0, x, y + 1.0)]);
+                    lab.extend([1, 1, 2, 2]);
+                }
+            }
+            let ga = FaceGrid::new(tris.clone(), lab.clone(), a);
+            let gb = FaceGrid::new(tris, lab, b);
+            for _ in 0..40 {
+                let p = DVec3::new(
+                    (next() * 24.0).floor() * 0.5,
+                    (next() * 24.0).floor() * 0.5,
+                    (next() * 8.0).floor() * 0.5,
+                );
+                let accept = |l: u16| l != 3;
+                let x = ga.nearest(p, reach, &accept, ga.mask_except(3), None);
+                let y = gb.nearest(p, reach, &accept, gb.mask_except(3), None);
+                prop_assert_eq!(x, y, "at {:?}", p);
             }
         }
     }
