@@ -394,15 +394,17 @@ pub(crate) fn repair(
         // Extracted positions lie within a voxel of the grid: offset by one, 21 bits each.
         ok.then(|| ((c[2] + 1) as u64) << 42 | ((c[1] + 1) as u64) << 21 | (c[0] + 1) as u64)
     };
+    // In parallel: the pairs are distinct (one per vertex), so the order is the same.
     let mut cells: Vec<(u64, u32)> = orig
-        .iter()
+        .par_iter()
+        .with_min_len(4096)
         .enumerate()
         .filter_map(|(i, &o)| {
             let u = map.to_index(o);
             key([u.x.floor() as i64, u.y.floor() as i64, u.z.floor() as i64]).map(|k| (k, i as u32))
         })
         .collect();
-    cells.sort_unstable();
+    cells.par_sort_unstable();
     let near = |c: [u32; 3], reach: i64, f: &mut dyn FnMut(usize)| {
         let c = [c[0] as i64, c[1] as i64, c[2] as i64];
         for dz in -reach..reach {
@@ -534,29 +536,39 @@ impl VertexFaces {
                 slots += 1;
             }
         }
+        // The (slot, surface, face) of every asked vertex's faces, found in parallel and
+        // collected in surface then face order, then grouped by slot with a stable sort:
+        // the order one sequential pass would give. Few faces hold an asked vertex; the
+        // scan over every surface's faces is the cost.
+        let slot_ref = &slot;
+        let mut hits: Vec<(u32, u32, u32)> = surfaces
+            .par_iter()
+            .enumerate()
+            .flat_map_iter(|(k, s)| {
+                s.triangles
+                    .par_iter()
+                    .with_min_len(1 << 14)
+                    .enumerate()
+                    .flat_map_iter(|(f, t)| {
+                        t.iter().filter_map(move |&v| {
+                            slot_ref
+                                .get(v as usize)
+                                .filter(|&&j| j != u32::MAX)
+                                .map(|&j| (j, k as u32, f as u32))
+                        })
+                    })
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        hits.par_sort_by_key(|h| h.0);
         let mut start = vec![0u32; slots as usize + 1];
-        for s in surfaces {
-            for &v in s.triangles.iter().flatten() {
-                if let Some(&k) = slot.get(v as usize).filter(|&&k| k != u32::MAX) {
-                    start[k as usize + 1] += 1;
-                }
-            }
+        for h in &hits {
+            start[h.0 as usize + 1] += 1;
         }
         for i in 0..slots as usize {
             start[i + 1] += start[i];
         }
-        let mut fill = start.clone();
-        let mut items = vec![(0u32, 0u32); start[slots as usize] as usize];
-        for (k, s) in surfaces.iter().enumerate() {
-            for (f, t) in s.triangles.iter().enumerate() {
-                for &v in t {
-                    if let Some(&j) = slot.get(v as usize).filter(|&&j| j != u32::MAX) {
-                        items[fill[j as usize] as usize] = (k as u32, f as u32);
-                        fill[j as usize] += 1;
-                    }
-                }
-            }
-        }
+        let items = hits.into_iter().map(|(_, k, f)| (k, f)).collect();
         VertexFaces { slot, start, items }
     }
 
