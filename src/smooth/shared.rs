@@ -776,7 +776,11 @@ pub fn smooth_complex_with(
     );
     phase("setup");
     let n = positions.len();
-    let orig: Vec<DVec3> = positions.iter().map(|q| q.as_dvec3()).collect();
+    let orig: Vec<DVec3> = positions
+        .par_iter()
+        .with_min_len(4096)
+        .map(|q| q.as_dvec3())
+        .collect();
     let centre = if n == 0 {
         DVec3::ZERO
     } else {
@@ -929,10 +933,19 @@ pub fn smooth_complex_with(
         );
     }
     let guard_stats = ctx.res.guard_stats();
-    let out: Vec<Vec3> = p.iter().map(|q| q.as_vec3()).collect();
-    let after: Vec<DVec3> = out.iter().map(|q| q.as_dvec3()).collect();
+    let out: Vec<Vec3> = p
+        .par_iter()
+        .with_min_len(4096)
+        .map(|q| q.as_vec3())
+        .collect();
+    let after: Vec<DVec3> = out
+        .par_iter()
+        .with_min_len(4096)
+        .map(|q| q.as_dvec3())
+        .collect();
     let disp: Vec<f64> = after
-        .iter()
+        .par_iter()
+        .with_min_len(4096)
         .zip(&orig)
         .map(|(a, o)| (*a - *o).length())
         .collect();
@@ -977,6 +990,8 @@ pub fn smooth_complex_with(
         guard: guard_stats,
         staircase_share: ctx.res.staircase_share,
         bounded_vertices: (0..after.len())
+            .into_par_iter()
+            .with_min_len(4096)
             .filter(|&i| ctx.res.at_bound(i, orig[i], after[i]))
             .count(),
         voxel_repair,
