@@ -168,11 +168,15 @@ pub struct Constraint<'a> {
 
 /// Per-vertex staircase detection: `o_f` spread over incident faces > threshold.
 pub fn staircase_vertices(mesh: &Mesh, p: &[DVec3], n: DVec3, threshold: f64) -> Vec<bool> {
-    let fnrm = face_normals(&mesh.triangles, p);
+    // Per face its obliqueness in parallel; the per-vertex extremes (order-free) after.
+    let obl: Vec<f64> = face_normals(&mesh.triangles, p)
+        .par_iter()
+        .with_min_len(4096)
+        .map(|f| 1.0 - f.dot(n).abs())
+        .collect();
     let mut lo = vec![f64::INFINITY; p.len()];
     let mut hi = vec![f64::NEG_INFINITY; p.len()];
-    for (t, fn_) in mesh.triangles.iter().zip(&fnrm) {
-        let o = 1.0 - fn_.dot(n).abs();
+    for (t, &o) in mesh.triangles.iter().zip(&obl) {
         for &v in t {
             lo[v as usize] = lo[v as usize].min(o);
             hi[v as usize] = hi[v as usize].max(o);

@@ -295,7 +295,9 @@ pub fn positions_f64(mesh: &Mesh) -> Vec<DVec3> {
 
 /// Unit face normals (zero for degenerate faces).
 pub fn face_normals(tris: &[[u32; 3]], p: &[DVec3]) -> Vec<DVec3> {
-    tris.iter()
+    use rayon::prelude::*;
+    tris.par_iter()
+        .with_min_len(4096)
         .map(|t| {
             let [a, b, c] = t.map(|v| p[v as usize]);
             (b - a).cross(c - a).normalize_or_zero()
