@@ -3,7 +3,7 @@
 
 use super::guard::{FaceGrid, GridSource, Guard, GuardRule, GuardStats};
 use super::voxel_band::{Band, VoxelBand};
-use super::{face_normals, Adjacency};
+use super::{face_normal, Adjacency};
 use crate::mesh::{Mesh, Surface};
 use crate::volume::Grid;
 use glam::DVec3;
@@ -168,11 +168,13 @@ pub struct Constraint<'a> {
 
 /// Per-vertex staircase detection: `o_f` spread over incident faces > threshold.
 pub fn staircase_vertices(mesh: &Mesh, p: &[DVec3], n: DVec3, threshold: f64) -> Vec<bool> {
-    // Per face its obliqueness in parallel; the per-vertex extremes (order-free) after.
-    let obl: Vec<f64> = face_normals(&mesh.triangles, p)
+    // Per face its obliqueness in parallel (no table of normals: 24 bytes a face on a
+    // 10 M-face complex); the per-vertex extremes (order-free) after.
+    let obl: Vec<f64> = mesh
+        .triangles
         .par_iter()
         .with_min_len(4096)
-        .map(|f| 1.0 - f.dot(n).abs())
+        .map(|t| 1.0 - face_normal(t, p).dot(n).abs())
         .collect();
     let mut lo = vec![f64::INFINITY; p.len()];
     let mut hi = vec![f64::NEG_INFINITY; p.len()];

@@ -293,15 +293,18 @@ pub fn positions_f64(mesh: &Mesh) -> Vec<DVec3> {
     mesh.positions.iter().map(|p| p.as_dvec3()).collect()
 }
 
+/// Unit normal of triangle `t` at positions `p` (zero when degenerate).
+pub fn face_normal(t: &[u32; 3], p: &[DVec3]) -> DVec3 {
+    let [a, b, c] = t.map(|v| p[v as usize]);
+    (b - a).cross(c - a).normalize_or_zero()
+}
+
 /// Unit face normals (zero for degenerate faces).
 pub fn face_normals(tris: &[[u32; 3]], p: &[DVec3]) -> Vec<DVec3> {
     use rayon::prelude::*;
     tris.par_iter()
         .with_min_len(4096)
-        .map(|t| {
-            let [a, b, c] = t.map(|v| p[v as usize]);
-            (b - a).cross(c - a).normalize_or_zero()
-        })
+        .map(|t| face_normal(t, p))
         .collect()
 }
 

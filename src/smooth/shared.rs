@@ -275,7 +275,8 @@ fn complex_adjacency(n: usize, tris: &[[u32; 3]]) -> (Adjacency, Vec<bool>, Vec<
 /// Sorted label set of every vertex (labels of its incident faces, background included).
 /// A vertex → faces table by counting sort, then each vertex's set gathered from its
 /// faces into one CSR array: no allocation per vertex (a vector per vertex took 0.2 s
-/// on the 1.7 M vertices of atlas-like, three times a run).
+/// on the 1.7 M vertices of atlas-like for each of the run's calls: the guard's, the
+/// statistics' and, without a guard run, the protected set's).
 fn vertex_label_sets(n: usize, tris: &[[u32; 3]], face_labels: &[[u16; 2]]) -> VertexLabels {
     let (at, faces) = crate::metrics::vertex_face_table(n, tris);
     // Blocks of vertices in parallel, each a CSR of its own, then joined in vertex order
