@@ -150,6 +150,11 @@ pub(super) fn decimate_surfaces(
 pub(super) struct SharedVertexMap {
     before: Vec<Vec<u32>>,
     vertex_map: Vec<u32>,
+    /// The complex's faces before decimation (the measurement rebuilds the extracted
+    /// label meshes from them).
+    pub(super) triangles_before: Vec<[u32; 3]>,
+    /// Their label pairs.
+    pub(super) face_labels_before: Vec<[u16; 2]>,
 }
 
 impl SharedVertexMap {
@@ -202,7 +207,7 @@ fn label_stats(
 /// fixed), recording each label's statistics: as the options' ratio / target / bound
 /// say, or, when they ask for none, the coarsening to `shared_max_error_mm`. A
 /// per-label `target_faces` becomes one target for the whole surface. Returns where
-/// every label-mesh vertex went. `faces_before`: each label mesh's face count before;
+/// every label-mesh vertex went, and the faces the complex had before. `faces_before`: each label mesh's face count before;
 /// `guard_distances`: the smoothing guard's final distances per complex vertex, when it
 /// ran (the vertices within the margin are protected; without them they are measured).
 pub(super) fn decimate_shared(
@@ -264,8 +269,8 @@ pub(super) fn decimate_shared(
         decimate_complex_with(&sh.positions, &sh.triangles, &sh.face_labels, &q, &progress);
     let vertex_map = d.vertex_map;
     sh.positions = d.positions;
-    sh.triangles = d.triangles;
-    sh.face_labels = d.face_labels;
+    let triangles_before = std::mem::replace(&mut sh.triangles, d.triangles);
+    let face_labels_before = std::mem::replace(&mut sh.face_labels, d.face_labels);
     // Faces per label after (a face naming a label twice counts once), in one pass.
     let mut faces_after = vec![0usize; 1 << 16];
     for l in &sh.face_labels {
@@ -291,5 +296,7 @@ pub(super) fn decimate_shared(
     SharedVertexMap {
         before: backs,
         vertex_map,
+        triangles_before,
+        face_labels_before,
     }
 }

@@ -47,6 +47,7 @@ pub use write::{write_surfaces, Format};
 
 use crate::error::Result;
 use crate::mesh::Mesh;
+use crate::shared_surface::SharedSurface;
 use crate::metrics;
 use crate::volume::Grid;
 use rayon::prelude::*;
@@ -192,37 +193,37 @@ pub fn post_process(
         smooth_stage::warn_uneven_staircase(ex, grid, opts);
     }
     // The extracted meshes, for the measurement only: geometry, no attributes (the
-    // measurement reads none). The shared route rebuilds every label mesh from the
-    // complex afterwards, so there they are moved rather than copied (on a 121-label
-    // atlas they are 100 MB the smoothing need not hold twice, 1 GB at 512 × 512 × 400).
-    let originals: Vec<Mesh> = if ex.shared.is_some() {
-        ex.surfaces
-            .iter_mut()
-            .map(|s| {
-                let mut m = std::mem::take(&mut s.mesh);
-                m.point_data = Vec::new();
-                m.cell_data = Vec::new();
-                m
-            })
-            .collect()
-    } else {
-        ex.surfaces
+    // measurement reads none). On the shared route they are the complex's label meshes,
+    // so only the complex's positions are kept (the faces are the complex's until the
+    // decimation hands its old ones back) and the meshes are rebuilt for the
+    // measurement: the smoothing's peak need not hold 121 label meshes (1 GB at 512 ×
+    // 512 × 400, against 160 MB of positions).
+    let faces: Vec<usize> = ex.surfaces.iter().map(|s| s.mesh.num_faces()).collect();
+    let mut originals: Vec<Mesh> = Vec::new();
+    let positions_before = ex.shared.as_ref().map(|sh| {
+        for s in &mut ex.surfaces {
+            s.mesh = Mesh::default();
+        }
+        sh.positions.clone()
+    });
+    if ex.shared.is_none() {
+        originals = ex
+            .surfaces
             .iter()
             .map(|s| Mesh {
                 positions: s.mesh.positions.clone(),
                 triangles: s.mesh.triangles.clone(),
                 ..Default::default()
             })
-            .collect()
-    };
+            .collect();
+    }
     // Where decimation put every extracted vertex (QEM only), for the measurement.
     let mut maps: Vec<Option<Vec<u32>>> = vec![None; ex.surfaces.len()];
-    if let Some(mut sh) = ex.shared.take() {
+    if let (Some(mut sh), Some(positions_before)) = (ex.shared.take(), positions_before) {
         let guard_distances = smoothing
             .then(|| smooth_stage::smooth_shared(&mut sh, ex, grid, opts, timings))
             .flatten();
-        let faces: Vec<usize> = originals.iter().map(Mesh::num_faces).collect();
-        let moved = decimating_shared.then(|| {
+        let mut moved = decimating_shared.then(|| {
             decimate_stage::decimate_shared(
                 &mut sh,
                 ex,
@@ -240,6 +241,32 @@ pub fn post_process(
             if let Some(m) = &moved {
                 maps[i] = Some(m.label_map(i, &after));
             }
+        }
+        // The extracted label meshes again: the complex before smoothing and decimation
+        // (extraction built them from it with the same call). Without a decimation its
+        // faces are lent and given back.
+        let lent = moved.is_none();
+        let before = match moved.as_mut() {
+            Some(m) => SharedSurface {
+                positions: positions_before,
+                triangles: std::mem::take(&mut m.triangles_before),
+                face_labels: std::mem::take(&mut m.face_labels_before),
+            },
+            None => SharedSurface {
+                positions: positions_before,
+                triangles: std::mem::take(&mut sh.triangles),
+                face_labels: std::mem::take(&mut sh.face_labels),
+            },
+        };
+        drop(moved);
+        originals = before
+            .label_meshes_of(&wanted)
+            .into_iter()
+            .map(|(m, _)| m)
+            .collect();
+        if lent {
+            sh.triangles = before.triangles;
+            sh.face_labels = before.face_labels;
         }
         ex.shared = Some(sh);
     } else {
