@@ -73,6 +73,7 @@ fn decimation_hausdorff_probing(a: &Mesh, b: &Mesh, map: &[u32], probe: usize) -
     let lower = exact_max_of_largest(&pa, &cheap, &used_a, &grid_b, probe);
     let ua = ring_bounds(&pa, &pb, b, &cstart, &members, &cheap, lower);
     let h = refine_max(&pa, &ua, &used_a, &grid_b, lower);
+    drop(grid_b); // not needed for b → a: one grid at a time
 
     // b → a: the distance to the nearest vertex of w's cluster that a face of a uses (a
     // point of a's surface), and where that can beat h, the distance to the faces of a

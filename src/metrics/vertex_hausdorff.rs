@@ -1,20 +1,21 @@
 //! Vertex-sampled two-sided Hausdorff distance, with a bounded search for the common case
 //! of a mesh and its own moved copy.
 
-use super::{distance_points_to_mesh, point_triangle_distance, TriangleIndex};
+use super::distance_points_to_mesh;
 use crate::mesh::Mesh;
-use rayon::prelude::*;
 
 /// Vertex-sampled two-sided Hausdorff distance between `a` and `b` (exact point-to-
 /// triangle distances from every vertex of each to the other surface): cheap enough for
 /// million-triangle cases; dense-sample Hausdorff is [`super::hausdorff`]'s job.
 ///
-/// When `a` is `b` with moved vertices (same triangles: smoothing without decimation) the
-/// result is the same maximum, found with few exact queries: the distance of vertex `i`
-/// to the triangles around its own copy in the other mesh is an upper bound `u_i` (≤ the
-/// vertex's displacement); vertices are then queried exactly in decreasing `u_i`, each
-/// bounded by its `u_i`, until `u_i` falls to the largest exact distance found — no later
-/// vertex can exceed it.
+/// When `a` is `b` with moved vertices (same triangles: smoothing without decimation)
+/// each vertex's copy in the other mesh is where it came from, which is what
+/// [`super::decimation_hausdorff`] needs as its map: the identity. Its search then gives
+/// the same maximum with few exact queries (the distance to the copy bounds each vertex;
+/// the copy's ring, only where that bound can matter; a face grid of the other mesh for
+/// the vertices whose bound can beat the largest exact distance), and no index of either
+/// mesh unless a query needs it. A vertex no face uses is no point of its surface and
+/// is left out (as there).
 pub fn vertex_hausdorff(a: &Mesh, b: &Mesh) -> f64 {
     let pts = |m: &Mesh| m.positions.iter().map(|p| p.as_dvec3()).collect::<Vec<_>>();
     if a.triangles != b.triangles || a.positions.len() != b.positions.len() {
@@ -25,12 +26,8 @@ pub fn vertex_hausdorff(a: &Mesh, b: &Mesh) -> f64 {
     if a.positions == b.positions {
         return 0.0;
     }
-    let (start, faces) = vertex_faces(a);
-    let one_way = |from: &Mesh, to: &Mesh| -> f64 {
-        let order = ring_bounds(from, to, &start, &faces);
-        bounded_max_distance(from, to, &order)
-    };
-    one_way(a, b).max(one_way(b, a))
+    let identity: Vec<u32> = (0..a.positions.len() as u32).collect();
+    super::decimation_hausdorff(a, b, &identity)
 }
 
 /// Vertex → incident faces of `m` as CSR: the faces of vertex `i` are
@@ -61,54 +58,6 @@ pub(crate) fn vertex_face_table(n: usize, tris: &[[u32; 3]]) -> (Vec<u32>, Vec<u
         }
     }
     (start, faces)
-}
-
-/// Per vertex of `from`, the distance to the triangles of `to` around its own index (an
-/// upper bound of its distance to `to`), as `(bound, vertex)` in decreasing bound order.
-fn ring_bounds(from: &Mesh, to: &Mesh, start: &[u32], faces: &[u32]) -> Vec<(f64, u32)> {
-    let mut order: Vec<(f64, u32)> = (0..from.positions.len())
-        .into_par_iter()
-        .map(|i| {
-            let p = from.positions[i].as_dvec3();
-            let ring = &faces[start[i] as usize..start[i + 1] as usize];
-            let u = ring
-                .iter()
-                .map(|&f| {
-                    let [x, y, z] = to.tri(f as usize);
-                    point_triangle_distance(p, x, y, z)
-                })
-                .fold(f64::INFINITY, f64::min);
-            (if u.is_finite() { u } else { 0.0 }, i as u32)
-        })
-        .collect();
-    order.par_sort_unstable_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
-    order
-}
-
-/// The largest exact distance from the vertices of `from` to `to`, querying them in
-/// `order` (decreasing upper bound) and stopping once no bound can beat the best found.
-fn bounded_max_distance(from: &Mesh, to: &Mesh, order: &[(f64, u32)]) -> f64 {
-    let index = TriangleIndex::new(to);
-    let mut best = 0.0f64;
-    // Exact queries in chunks of decreasing upper bound; stop once no bound can win.
-    for chunk in order.chunks(4096) {
-        if chunk[0].0 <= best {
-            break;
-        }
-        let m = chunk
-            .par_iter()
-            .filter(|(u, _)| *u > best)
-            .map(|&(u, i)| {
-                // A hair above the bound so the ring's own nearest point is found.
-                index.distance_within(
-                    from.positions[i as usize].as_dvec3(),
-                    u * (1.0 + 1e-9) + 1e-12,
-                )
-            })
-            .reduce(|| 0.0, f64::max);
-        best = best.max(m);
-    }
-    best
 }
 
 #[cfg(test)]
