@@ -368,7 +368,9 @@ pub fn flipped_faces(before: &Mesh, after: &Mesh) -> usize {
 pub(crate) struct Ctx<'a> {
     pub tris: &'a [[u32; 3]],
     pub adj: Adjacency,
-    pub orig: Vec<DVec3>,
+    /// The positions before smoothing (borrowed: the caller keeps them for its own
+    /// statistics, and one f64 copy of a 13 M-vertex complex is 300 MB).
+    pub orig: &'a [DVec3],
     pub res: constraint::Resolved<'a>,
 }
 
@@ -398,7 +400,7 @@ pub fn smooth(mesh: &Mesh, opts: &SmoothOptions, constraint: &Constraint) -> (Me
     let mut ctx = Ctx {
         tris: &mesh.triangles,
         adj,
-        orig: orig.clone(),
+        orig: &orig,
         res,
     };
     let mut p = orig.clone();
@@ -490,10 +492,10 @@ fn repair_voxels(
     let grid = &v.band.grid;
     let surfaces = [voxel_band::CheckedSurface::new(
         std::borrow::Cow::Borrowed(tris),
-        &voxel_band::to_index(grid, &ctx.orig),
+        &voxel_band::to_index(grid, ctx.orig),
         grid.dims,
     )];
-    let orig = &ctx.orig;
+    let orig = ctx.orig;
     let res = &mut ctx.res;
     let st = voxel_band::repair(&mut band, grid, &surfaces, orig, p, |i, prev, cand| {
         res.guard_quiet(i, orig[i], prev, cand)

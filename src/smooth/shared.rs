@@ -841,7 +841,7 @@ pub fn smooth_complex_with(
     let mut ctx = Ctx {
         tris: triangles,
         adj,
-        orig: orig.clone(),
+        orig: &orig,
         res,
     };
     let mut p = orig.clone();

@@ -183,7 +183,7 @@ pub(crate) fn correct(
     if weights == CorrectionWeights::Displacement {
         let sign = if before < target { 1.0 } else { -1.0 };
         let nrm = vertex_normals(ctx.tris, p);
-        let w = displacement_weights(&ctx.adj, p, &ctx.orig, &nrm, sign);
+        let w = displacement_weights(&ctx.adj, p, ctx.orig, &nrm, sign);
         newton(ctx, p, target, &w, true);
     }
     let uniform = vec![1.0; p.len()];
