@@ -47,8 +47,8 @@ pub use write::{write_surfaces, Format};
 
 use crate::error::Result;
 use crate::mesh::Mesh;
-use crate::shared_surface::SharedSurface;
 use crate::metrics;
+use crate::shared_surface::SharedSurface;
 use crate::volume::Grid;
 use rayon::prelude::*;
 use std::path::Path;
