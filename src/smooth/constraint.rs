@@ -240,9 +240,6 @@ pub fn edge_path_distance(adj: &Adjacency, p: &[DVec3], seeds: &[bool], cutoff: 
 /// A constraint resolved on one mesh.
 pub(crate) struct Resolved<'a> {
     pub w: Vec<f64>,
-    /// Distance-aware: per vertex, the direction towards the nearest neighbour and the
-    /// weight of motion towards it (motion away is not damped).
-    pub toward: Option<Vec<(DVec3, f64)>>,
     iso: Option<f64>,
     dir: Option<(DVec3, f64)>,
     pub(crate) band: Option<Band>,
@@ -308,7 +305,6 @@ impl Resolved<'_> {
 
     /// Installs a distance guard built elsewhere (the multi-label complex's).
     pub(crate) fn set_guard(&mut self, guard: Guard) {
-        self.toward = Some(guard.toward());
         self.guard = Some(guard);
     }
 
@@ -334,8 +330,9 @@ impl Resolved<'_> {
     /// the distance-aware weight on the component towards the nearest neighbour.
     pub fn weighted_step(&self, i: usize, cur: DVec3, cand: DVec3) -> DVec3 {
         let mut step = self.w[i] * (cand - cur);
-        if let Some(t) = &self.toward {
-            let (u, wd) = t[i];
+        // Distance-aware: the component towards the nearest neighbour is damped (motion
+        // away is not).
+        if let Some((u, wd)) = self.guard.as_ref().and_then(|g| g.toward_at(i)) {
             let a = step.dot(u);
             if a > 0.0 {
                 step -= (1.0 - wd) * a * u;
@@ -403,7 +400,6 @@ impl<'a> Constraint<'a> {
         let band = self.voxel.as_ref().map(|v| Band::new(&v.band, p));
         let motion = motion_bound(self, band.as_ref(), p);
         let mut guard = None;
-        let mut toward = None;
         let mut neighbour_grid = None;
         if let Some(da) = &self.distance {
             let m = da.margin_mm.max(0.0);
@@ -434,14 +430,12 @@ impl<'a> Constraint<'a> {
                 };
                 let mut g = Guard::build(grid, rule, p, m, motion);
                 g.localise(adj, da.rings, None);
-                toward = Some(g.toward());
                 guard = Some(g);
                 neighbour_grid = Some(src);
             }
         }
         Resolved {
             w,
-            toward,
             iso: self.max_displacement_mm,
             dir,
             band,

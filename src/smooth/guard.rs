@@ -1183,24 +1183,23 @@ impl Guard {
         }
     }
 
-    /// Per vertex: the unit direction towards its nearest guarded point (zero when none
-    /// within `2·margin`) and the weight of motion along it, `clamp((d − m)/m, 0, 1)`.
-    pub fn toward(&self) -> Vec<(DVec3, f64)> {
+    /// Vertex `i`'s unit direction towards its nearest guarded point and the weight of
+    /// motion along it, `clamp((d − m)/m, 0, 1)`; `None` (no damping) when there is none
+    /// within `2·margin`. Read per step rather than tabled for every vertex (32 bytes a
+    /// vertex: 400 MB on atlas-large's complex, most of it for unguarded vertices).
+    #[inline]
+    pub fn toward_at(&self, i: usize) -> Option<(DVec3, f64)> {
         let m = self.margin;
-        (0..self.d0.len())
-            .map(|i| {
-                let d = self.d0[i];
-                if m <= 0.0 || d.is_nan() || d >= 2.0 * m {
-                    (DVec3::ZERO, 1.0)
-                } else {
-                    // d is finite here: the vertex has a slot.
-                    (
-                        -self.u[self.slot[i] as usize],
-                        ((d - m) / m).clamp(0.0, 1.0),
-                    )
-                }
-            })
-            .collect()
+        let d = self.d0[i];
+        if m <= 0.0 || d.is_nan() || d >= 2.0 * m {
+            None
+        } else {
+            // d is finite here: the vertex has a slot.
+            Some((
+                -self.u[self.slot[i] as usize],
+                ((d - m) / m).clamp(0.0, 1.0),
+            ))
+        }
     }
 
     /// `cand` projected into vertex `i`'s half-space (module docs, step 2).
