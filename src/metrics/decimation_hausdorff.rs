@@ -113,11 +113,16 @@ fn used(m: &Mesh) -> Vec<bool> {
     u
 }
 
+/// Below this many faces a batch is answered on the whole grid ([`LazyGrid::near`]).
+const NEAR_MIN_FACES: usize = 200_000;
+
 /// A [`SurfaceGrid`] of a mesh's triangles, built when first asked for.
 struct LazyGrid<'m> {
     mesh: &'m Mesh,
     pos: &'m [DVec3],
     grid: std::sync::OnceLock<SurfaceGrid>,
+    /// The mesh's longest edge, once asked for ([`LazyGrid::near`]).
+    longest_edge: std::sync::OnceLock<f64>,
 }
 
 impl<'m> LazyGrid<'m> {
@@ -126,6 +131,7 @@ impl<'m> LazyGrid<'m> {
             mesh,
             pos,
             grid: std::sync::OnceLock::new(),
+            longest_edge: std::sync::OnceLock::new(),
         }
     }
 
@@ -143,6 +149,142 @@ impl<'m> LazyGrid<'m> {
             )
         });
         g.nearest(p).map_or(f64::INFINITY, |n| n.distance)
+    }
+
+    /// A face grid of only the faces that can be nearest to one of `queries`, each
+    /// `(point, r)` with `r` an upper bound of the point's distance to the mesh; `None`
+    /// (use [`LazyGrid::distance`]) when a bound is not finite, the whole grid is built
+    /// already, the mesh has fewer than [`NEAR_MIN_FACES`] faces, or there are more than
+    /// one query per 64 faces: then the filter keeps most faces or costs more than the
+    /// grid it saves (atlas-like's label meshes, 10–30 k faces against the 1 024 probes,
+    /// measured slower with it). When it would keep more than a quarter of the faces the
+    /// whole grid is built instead (and `None` returned).
+    ///
+    /// A face within `r` of its point has its centroid within `r + L` of it (`L` the
+    /// mesh's longest edge), so with cubic cells of `max r + L` the centroid lies in the
+    /// point's cell or one of its 26 neighbours: one pass over the faces with one lookup
+    /// each keeps every face a query can end on (its nearest over the kept faces is its
+    /// nearest over all), instead of binning every face into the cells its box covers for
+    /// the few thousand exact queries a measurement makes.
+    fn near(&self, queries: &[(DVec3, f64)]) -> Option<SurfaceGrid> {
+        self.near_with(queries, 1 << 27, NEAR_MIN_FACES)
+    }
+
+    /// [`LazyGrid::near`] with a bit set of at most `bitset_cells` cells (else sorted),
+    /// for meshes of at least `min_faces` faces.
+    fn near_with(
+        &self,
+        queries: &[(DVec3, f64)],
+        bitset_cells: u64,
+        min_faces: usize,
+    ) -> Option<SurfaceGrid> {
+        let nf = self.mesh.triangles.len();
+        if queries.is_empty()
+            || nf < min_faces
+            || queries.len() > nf / 64
+            || self.grid.get().is_some()
+            || queries.iter().any(|q| !q.1.is_finite() || !q.0.is_finite())
+        {
+            return None;
+        }
+        let tri = |t: &[u32; 3]| t.map(|v| self.pos[v as usize]);
+        let lmax = *self.longest_edge.get_or_init(|| {
+            self.mesh
+                .triangles
+                .par_iter()
+                .with_min_len(4096)
+                .map(|t| {
+                    let [a, b, c] = tri(t);
+                    (a - b).length().max((b - c).length()).max((c - a).length())
+                })
+                .reduce(|| 0.0, f64::max)
+        });
+        let rmax = queries.iter().map(|q| q.1).fold(0.0, f64::max);
+        let cell = (rmax + lmax) * (1.0 + 1e-9);
+        // Cells far beyond i64 (a tiny cell against large coordinates): the whole grid.
+        let extent = queries
+            .iter()
+            .map(|q| q.0.abs().max_element())
+            .chain(self.pos.iter().map(|p| p.abs().max_element()))
+            .fold(0.0, f64::max);
+        let representable = cell > 0.0 && extent / cell < 1e15; // false for NaN too
+        if !representable {
+            return None;
+        }
+        let key = |p: DVec3| {
+            let k = (p / cell).floor();
+            [k.x as i64, k.y as i64, k.z as i64]
+        };
+        let mut marks: Vec<[i64; 3]> = Vec::with_capacity(27 * queries.len());
+        for q in queries {
+            let k = key(q.0);
+            for dz in -1..=1 {
+                for dy in -1..=1 {
+                    for dx in -1..=1 {
+                        marks.push([k[0] + dx, k[1] + dy, k[2] + dz]);
+                    }
+                }
+            }
+        }
+        // The marked cells as a bit set over their box (one lookup a face), or sorted
+        // for a binary search when that box is too large.
+        let lo = marks
+            .iter()
+            .fold([i64::MAX; 3], |m, k| [0, 1, 2].map(|a| m[a].min(k[a])));
+        let hi = marks
+            .iter()
+            .fold([i64::MIN; 3], |m, k| [0, 1, 2].map(|a| m[a].max(k[a])));
+        let dims = [0, 1, 2].map(|a| (hi[a] - lo[a] + 1) as u64);
+        let cells = dims[0].saturating_mul(dims[1]).saturating_mul(dims[2]);
+        let index = |k: [i64; 3]| -> Option<u64> {
+            let d = [0, 1, 2].map(|a| k[a] - lo[a]);
+            (0..3)
+                .all(|a| d[a] >= 0 && (d[a] as u64) < dims[a])
+                .then(|| d[0] as u64 + dims[0] * (d[1] as u64 + dims[1] * d[2] as u64))
+        };
+        let bits: Option<Vec<u64>> = (cells <= bitset_cells).then(|| {
+            let mut b = vec![0u64; cells.div_ceil(64) as usize];
+            for &k in &marks {
+                let i = index(k).expect("a mark inside the marks' box");
+                b[(i / 64) as usize] |= 1 << (i % 64);
+            }
+            b
+        });
+        if bits.is_none() {
+            marks.sort_unstable();
+            marks.dedup();
+        }
+        let marked = |k: [i64; 3]| match &bits {
+            Some(b) => index(k).is_some_and(|i| b[(i / 64) as usize] >> (i % 64) & 1 == 1),
+            None => marks.binary_search(&k).is_ok(),
+        };
+        let kept: Vec<[DVec3; 3]> = self
+            .mesh
+            .triangles
+            .par_iter()
+            .with_min_len(4096)
+            .filter_map(|t| {
+                let tr = tri(t);
+                marked(key((tr[0] + tr[1] + tr[2]) / 3.0)).then_some(tr)
+            })
+            .collect();
+        if kept.len() > nf / 4 {
+            // The batch is spread over most of the mesh (e.g. a decimation's long edges
+            // make the cells large): the whole grid, built once for every later query.
+            drop(kept);
+            self.distance(queries[0].0);
+            return None;
+        }
+        Some(SurfaceGrid::with_mean_edge_cells(kept, 2.0, 1.0))
+    }
+}
+
+/// The exact distance from `p` to the target: on the filtered grid of the batch when
+/// there is one ([`LazyGrid::near`]), else on the target's whole grid.
+fn exact_distance(local: Option<&SurfaceGrid>, target: &LazyGrid, p: DVec3) -> f64 {
+    match local {
+        Some(g) => g.nearest(p).map_or(f64::INFINITY, |n| n.distance),
+        None => target.distance(p),
     }
 }
 
@@ -167,8 +309,13 @@ fn exact_max_of_largest(
         top.select_nth_unstable_by(k, by_bound);
         top.truncate(k);
     }
+    let queries: Vec<(DVec3, f64)> = top
+        .iter()
+        .map(|&i| (points[i as usize], bound[i as usize]))
+        .collect();
+    let local = target.near(&queries);
     top.par_iter()
-        .map(|&i| target.distance(points[i as usize]))
+        .map(|&i| exact_distance(local.as_ref(), target, points[i as usize]))
         .reduce(|| 0.0, f64::max)
 }
 
@@ -299,6 +446,12 @@ fn refine_max(
             .total_cmp(&upper[x as usize])
             .then(x.cmp(&y))
     });
+    let queries: Vec<(DVec3, f64)> = order
+        .iter()
+        .map(|&i| (points[i as usize], upper[i as usize]))
+        .collect();
+    let local = target.near(&queries);
+    drop(queries);
     let mut best = lower;
     let mut at = 0;
     while at < order.len() && upper[order[at] as usize] > best {
@@ -309,7 +462,7 @@ fn refine_max(
         best = chunk
             .par_iter()
             .with_min_len(64)
-            .map(|&i| target.distance(points[i as usize]))
+            .map(|&i| exact_distance(local.as_ref(), target, points[i as usize]))
             .reduce(|| best, f64::max);
     }
     best
@@ -402,5 +555,96 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// The filtered grid of a batch answers each query with its exact distance to the
+    /// whole mesh, whatever its bound (tight, loose, or a point far off the surface), and
+    /// is refused where it cannot be right (an unbounded query) or does not pay.
+    #[test]
+    fn near_grid_gives_the_whole_meshs_distance() {
+        let lm = crate::phantom::load("vessel-tree").unwrap().voxelise();
+        let label = lm.label_counts()[0].0;
+        let m = marching_cubes(&lm.mask_of(label), &McOptions::default());
+        let pos: Vec<DVec3> = m.positions.iter().map(|p| p.as_dvec3()).collect();
+        let whole = crate::metrics::TriangleIndex::new(&m);
+        let lazy = LazyGrid::new(&m, &pos);
+        let mut state = 7u64;
+        let mut rnd = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        // Points near vertices, off by up to 0.3 mm, half by up to 1 mm; bounds from exact
+        // to 1.5× loose (a measurement's are its copies' distances: a little above).
+        let mut queries = Vec::new();
+        for k in 0..8 {
+            let v = pos[(k * 7919) % pos.len()];
+            let far = if k % 2 == 0 { 1.0 } else { 0.3 };
+            let off = DVec3::new(rnd() - 0.5, rnd() - 0.5, rnd() - 0.5) * 2.0 * far;
+            let p = v + off;
+            let d = whole.distance(p);
+            queries.push((p, d * (1.0 + 0.5 * rnd())));
+        }
+        for bitset in [1 << 27, 0] {
+            let g = LazyGrid::new(&m, &pos)
+                .near_with(&queries, bitset, 0)
+                .expect("a small bounded batch is filtered");
+            assert!(
+                g.len() < m.num_faces(),
+                "{} of {} faces kept",
+                g.len(),
+                m.num_faces()
+            );
+            for &(p, _) in &queries {
+                let (got, want) = (g.nearest(p).unwrap().distance, whole.distance(p));
+                assert_eq!(got, want, "query {p}, bit set up to {bitset} cells");
+            }
+        }
+        let mut unbounded = queries.clone();
+        unbounded[0].1 = f64::INFINITY;
+        assert!(lazy.near_with(&unbounded, 1 << 27, 0).is_none());
+        assert!(
+            lazy.near(&queries).is_none(),
+            "a small mesh: the whole grid"
+        );
+        let many = vec![queries[0]; m.num_faces() / 64 + 1];
+        assert!(lazy.near_with(&many, 1 << 27, 0).is_none());
+    }
+
+    /// The filter's cell must cover a long face whose centroid is far from the query's
+    /// nearest point on it: a query just above a corner of a 10 mm triangle finds that
+    /// triangle, not the small ones 30 mm away.
+    #[test]
+    fn near_grid_keeps_a_long_face_seen_from_its_corner() {
+        let mut positions = vec![
+            glam::Vec3::new(0.0, 0.0, 0.0),
+            glam::Vec3::new(10.0, 0.0, 0.0),
+            glam::Vec3::new(0.0, 10.0, 0.0),
+        ];
+        let mut triangles = vec![[0u32, 1, 2]];
+        for k in 0..400u32 {
+            let (x, y) = ((k % 20) as f32 * 0.5 + 30.0, (k / 20) as f32 * 0.5);
+            let b = positions.len() as u32;
+            positions.extend([
+                glam::Vec3::new(x, y, 0.0),
+                glam::Vec3::new(x + 0.4, y, 0.0),
+                glam::Vec3::new(x, y + 0.4, 0.0),
+            ]);
+            triangles.push([b, b + 1, b + 2]);
+        }
+        let m = Mesh {
+            positions,
+            triangles,
+            ..Default::default()
+        };
+        let pos: Vec<DVec3> = m.positions.iter().map(|p| p.as_dvec3()).collect();
+        let p = DVec3::new(9.5, 0.2, 0.1);
+        let want = crate::metrics::TriangleIndex::new(&m).distance(p);
+        let g = LazyGrid::new(&m, &pos)
+            .near_with(&[(p, 0.3)], 1 << 27, 0)
+            .expect("filtered");
+        assert_eq!(g.nearest(p).unwrap().distance, want);
+        assert!(want < 0.11, "{want}");
     }
 }
