@@ -121,8 +121,9 @@ struct LazyGrid<'m> {
     mesh: &'m Mesh,
     pos: &'m [DVec3],
     grid: std::sync::OnceLock<SurfaceGrid>,
-    /// The mesh's longest edge, once asked for ([`LazyGrid::near`]).
-    longest_edge: std::sync::OnceLock<f64>,
+    /// The mesh's longest edge and largest absolute coordinate, once asked for
+    /// ([`LazyGrid::near`]).
+    scale: std::sync::OnceLock<(f64, f64)>,
 }
 
 impl<'m> LazyGrid<'m> {
@@ -131,13 +132,20 @@ impl<'m> LazyGrid<'m> {
             mesh,
             pos,
             grid: std::sync::OnceLock::new(),
-            longest_edge: std::sync::OnceLock::new(),
+            scale: std::sync::OnceLock::new(),
         }
     }
 
     /// The exact distance from `p` to the mesh.
     fn distance(&self, p: DVec3) -> f64 {
-        let g = self.grid.get_or_init(|| {
+        self.whole()
+            .nearest(p)
+            .map_or(f64::INFINITY, |n| n.distance)
+    }
+
+    /// The grid of all the mesh's faces, built on the first call.
+    fn whole(&self) -> &SurfaceGrid {
+        self.grid.get_or_init(|| {
             SurfaceGrid::with_mean_edge_cells(
                 self.mesh
                     .triangles
@@ -147,8 +155,7 @@ impl<'m> LazyGrid<'m> {
                 2.0,
                 1.0,
             )
-        });
-        g.nearest(p).map_or(f64::INFINITY, |n| n.distance)
+        })
     }
 
     /// A face grid of only the faces that can be nearest to one of `queries`, each
@@ -188,16 +195,17 @@ impl<'m> LazyGrid<'m> {
             return None;
         }
         let tri = |t: &[u32; 3]| t.map(|v| self.pos[v as usize]);
-        let lmax = *self.longest_edge.get_or_init(|| {
+        let (lmax, mesh_extent) = *self.scale.get_or_init(|| {
             self.mesh
                 .triangles
                 .par_iter()
                 .with_min_len(4096)
                 .map(|t| {
                     let [a, b, c] = tri(t);
-                    (a - b).length().max((b - c).length()).max((c - a).length())
+                    let l = (a - b).length().max((b - c).length()).max((c - a).length());
+                    (l, a.abs().max(b.abs()).max(c.abs()).max_element())
                 })
-                .reduce(|| 0.0, f64::max)
+                .reduce(|| (0.0, 0.0), |x, y| (x.0.max(y.0), x.1.max(y.1)))
         });
         let rmax = queries.iter().map(|q| q.1).fold(0.0, f64::max);
         let cell = (rmax + lmax) * (1.0 + 1e-9);
@@ -205,8 +213,7 @@ impl<'m> LazyGrid<'m> {
         let extent = queries
             .iter()
             .map(|q| q.0.abs().max_element())
-            .chain(self.pos.iter().map(|p| p.abs().max_element()))
-            .fold(0.0, f64::max);
+            .fold(mesh_extent, f64::max);
         let representable = cell > 0.0 && extent / cell < 1e15; // false for NaN too
         if !representable {
             return None;
@@ -272,7 +279,7 @@ impl<'m> LazyGrid<'m> {
             // The batch is spread over most of the mesh (e.g. a decimation's long edges
             // make the cells large): the whole grid, built once for every later query.
             drop(kept);
-            self.distance(queries[0].0);
+            self.whole();
             return None;
         }
         Some(SurfaceGrid::with_mean_edge_cells(kept, 2.0, 1.0))
@@ -568,13 +575,7 @@ mod tests {
         let pos: Vec<DVec3> = m.positions.iter().map(|p| p.as_dvec3()).collect();
         let whole = crate::metrics::TriangleIndex::new(&m);
         let lazy = LazyGrid::new(&m, &pos);
-        let mut state = 7u64;
-        let mut rnd = move || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rnd = crate::test_rng::unit_stream(7);
         // Points near vertices, off by up to 0.3 mm, half by up to 1 mm; bounds from exact
         // to 1.5× loose (a measurement's are its copies' distances: a little above).
         let mut queries = Vec::new();

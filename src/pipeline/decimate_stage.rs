@@ -207,8 +207,8 @@ fn label_stats(
 /// fixed), recording each label's statistics: as the options' ratio / target / bound
 /// say, or, when they ask for none, the coarsening to `shared_max_error_mm`. A
 /// per-label `target_faces` becomes one target for the whole surface. Returns where
-/// every label-mesh vertex went, and the faces the complex had before. `faces_before`: each label mesh's face count before;
-/// `guard_distances`: the smoothing guard's final distances per complex vertex, when it
+/// every label-mesh vertex went, and the faces the complex had before. `faces_before`:
+/// each label mesh's face count before; `guard_distances`: the smoothing guard's final distances per complex vertex, when it
 /// ran (the vertices within the margin are protected; without them they are measured).
 pub(super) fn decimate_shared(
     sh: &mut SharedSurface,

@@ -199,14 +199,13 @@ pub fn post_process(
     // measurement: the smoothing's peak need not hold 121 label meshes (1 GB at 512 ×
     // 512 × 400, against 160 MB of positions).
     let faces: Vec<usize> = ex.surfaces.iter().map(|s| s.mesh.num_faces()).collect();
+    let positions_before = ex.shared.as_ref().map(|sh| sh.positions.clone());
     let mut originals: Vec<Mesh> = Vec::new();
-    let positions_before = ex.shared.as_ref().map(|sh| {
+    if positions_before.is_some() {
         for s in &mut ex.surfaces {
             s.mesh = Mesh::default();
         }
-        sh.positions.clone()
-    });
-    if ex.shared.is_none() {
+    } else {
         originals = ex
             .surfaces
             .iter()
