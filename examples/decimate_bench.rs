@@ -11,7 +11,9 @@
 //! just writes the input mesh there. For QEM it also times the pipeline's measurement of
 //! the result (`metrics::decimation_hausdorff` through the collapse map, as the report's
 //! `hausdorff_to_extracted_mm`) and prints it with its share of the decimation time.
-use medsurf::decimate::{decimate_qem_mapped, decimate_schroeder, QemOptions, SchroederOptions};
+use medsurf::decimate::{
+    decimate_qem_mapped, decimate_schroeder, QemDriver, QemOptions, SchroederOptions,
+};
 use medsurf::extract::marching_cubes::{marching_cubes, McOptions};
 use medsurf::io::vtk::{read_mesh, write_vtp, VtkWriteOptions};
 use medsurf::mesh::Mesh;
@@ -76,7 +78,15 @@ fn main() {
                 // `qem:N` sets `region_faces` (`qem:0` = one global run); a `+balance`
                 // suffix turns the chord balancing on (the pipeline's default after
                 // smoothing), e.g. `qem+balance` or `qem:0+balance`.
+                // A `+passes` suffix selects the pass driver (`QemDriver::Passes`).
                 let mut o = QemOptions::default();
+                let q = match q.strip_suffix("+passes") {
+                    Some(rest) => {
+                        o.driver = QemDriver::Passes;
+                        rest
+                    }
+                    None => q,
+                };
                 let q = match q.strip_suffix("+balance") {
                     Some(rest) => {
                         o.balance = true;

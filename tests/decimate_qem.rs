@@ -1,6 +1,6 @@
 //! Quadric edge collapse: exact tiny cases, phantoms, protected vertices, error bound.
 use glam::{DVec3, Vec3};
-use medsurf::decimate::{decimate_qem, QemOptions, StopReason};
+use medsurf::decimate::{decimate_qem, QemDriver, QemOptions, StopReason};
 use medsurf::extract::marching_cubes::{marching_cubes, McOptions};
 use medsurf::mesh::{Attribute, Mesh};
 use medsurf::metrics::{enclosed_volume, hausdorff, topology, Topology};
@@ -130,17 +130,23 @@ fn octahedron_reduces_to_tetrahedron_at_most() {
 
 #[test]
 fn flat_grid_keeps_its_outline() {
-    flat_grid_case(0);
+    flat_grid_case(0, QemDriver::Heap);
 }
 
 /// The same grid cut into 16 regions: the cuts get no boundary penalty and the region
 /// borders are decimated by the global run.
 #[test]
 fn flat_grid_keeps_its_outline_in_regions() {
-    flat_grid_case(64);
+    flat_grid_case(64, QemDriver::Heap);
 }
 
-fn flat_grid_case(region_faces: usize) {
+/// The same grid with the pass driver.
+#[test]
+fn flat_grid_keeps_its_outline_in_passes() {
+    flat_grid_case(64, QemDriver::Passes);
+}
+
+fn flat_grid_case(region_faces: usize, driver: QemDriver) {
     let n = 20;
     let g = grid(n);
     let (m, s) = decimate_qem(
@@ -148,10 +154,15 @@ fn flat_grid_case(region_faces: usize) {
         &QemOptions {
             reduction: 0.95,
             region_faces,
+            driver,
             ..Default::default()
         },
     );
-    assert_eq!(s.regions > 0, region_faces > 0, "{s:?}");
+    assert_eq!(
+        s.regions > 0,
+        region_faces > 0 && driver == QemDriver::Heap,
+        "{s:?}"
+    );
     eprintln!("{s:?}");
     let t = topology(&m);
     assert!(t.manifold(), "{t:?}");
@@ -320,15 +331,20 @@ fn max_error_stops_where_it_should() {
 
 #[test]
 fn protected_vertices_unchanged_and_attributes_carried() {
-    protected_case(0);
+    protected_case(0, QemDriver::Heap);
 }
 
 #[test]
 fn protected_vertices_unchanged_and_attributes_carried_in_regions() {
-    protected_case(2048);
+    protected_case(2048, QemDriver::Heap);
 }
 
-fn protected_case(region_faces: usize) {
+#[test]
+fn protected_vertices_unchanged_and_attributes_carried_in_passes() {
+    protected_case(2048, QemDriver::Passes);
+}
+
+fn protected_case(region_faces: usize, driver: QemDriver) {
     let (_, mut m) = mc_of("sphere", 1);
     let n = m.num_vertices();
     // Protect every vertex with x above the centre x + 3 mm.
@@ -343,13 +359,18 @@ fn protected_case(region_faces: usize) {
         &QemOptions {
             protected: protected.clone(),
             region_faces,
+            driver,
             // The chord balancing moves the free vertices afterwards; never these.
             balance: true,
             ..Default::default()
         },
     );
     eprintln!("{s:?}");
-    assert_eq!(s.regions > 0, region_faces > 0, "{s:?}");
+    assert_eq!(
+        s.regions > 0,
+        region_faces > 0 && driver == QemDriver::Heap,
+        "{s:?}"
+    );
     assert!(s.balance.moved > 0, "{s:?}");
     assert_closed_manifold(&d, 2);
     let Some(ids) = d.point_attribute("id").and_then(Attribute::as_i32) else {
@@ -414,6 +435,32 @@ fn regions_deterministic_across_thread_counts() {
     assert_eq!(a, c);
 }
 
+/// The pass driver's output does not depend on the number of threads either (its costs
+/// are computed in parallel, its visit order is the edge ids').
+#[test]
+fn passes_deterministic_across_thread_counts() {
+    let (_, m) = mc_of("sphere", 1);
+    let o = QemOptions {
+        driver: QemDriver::Passes,
+        ..Default::default()
+    };
+    let on = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| decimate_qem(&m, &o))
+    };
+    let (a, sa) = on(1);
+    let (b, sb) = on(2);
+    let (c, _) = on(3);
+    assert_eq!(sa.stop, StopReason::Target, "{sa:?}");
+    assert_eq!(sa.regions, 0, "{sa:?}");
+    assert_eq!(sa, sb);
+    assert_eq!(a, b);
+    assert_eq!(a, c);
+}
+
 /// The ~0.86 M-triangle blob surface (blobs-256, all labels) at 90 %: 0 non-manifold
 /// edges (about 10 s in the test profile).
 #[test]
@@ -456,6 +503,31 @@ fn blobs_256_90_percent() {
     );
     assert!(ab.max.max(ba.max) <= 1.05 * sab.max.max(sba.max));
     assert!(ab.mean <= 1.05 * sab.mean && ba.mean <= 1.05 * sba.mean);
+    // The pass driver on the same surface, in one run: the same guarantees, and no
+    // farther from the input than the region-parallel heap (measured 0.911 mm against
+    // 1.054 mm two-sided, docs/decimate.md "Pass driver").
+    let (p, ps) = decimate_qem(
+        &m,
+        &QemOptions {
+            driver: QemDriver::Passes,
+            ..Default::default()
+        },
+    );
+    eprintln!("blobs-256 in passes: {ps:?}");
+    let tp = topology(&p);
+    assert_eq!(ps.stop, StopReason::Target);
+    assert_eq!(ps.regions, 0);
+    assert_eq!(p.num_faces(), d.num_faces());
+    assert_eq!(tp.nonmanifold_edges, 0);
+    assert_eq!(tp.boundary_edges, 0);
+    assert_eq!(tp.euler, t0.euler);
+    let (pab, pba) = hausdorff(&m, &p);
+    eprintln!(
+        "blobs-256 vs input: passes max {:.4}/{:.4} mean {:.4}/{:.4}",
+        pab.max, pba.max, pab.mean, pba.mean
+    );
+    assert!(pab.max.max(pba.max) <= ab.max.max(ba.max));
+    assert!(pab.mean <= 1.05 * ab.mean && pba.mean <= 1.05 * ba.mean);
 }
 
 /// Directed boundary edges as pairs of exact position bit patterns.
@@ -483,15 +555,20 @@ fn boundary_loop(m: &Mesh) -> std::collections::BTreeSet<[[u32; 3]; 2]> {
 
 #[test]
 fn sphere_patch_with_locked_boundary_keeps_its_loop_bit_identical() {
-    locked_patch_case(0);
+    locked_patch_case(0, QemDriver::Heap);
 }
 
 #[test]
 fn sphere_patch_with_locked_boundary_keeps_its_loop_bit_identical_in_regions() {
-    locked_patch_case(512);
+    locked_patch_case(512, QemDriver::Heap);
 }
 
-fn locked_patch_case(region_faces: usize) {
+#[test]
+fn sphere_patch_with_locked_boundary_keeps_its_loop_bit_identical_in_passes() {
+    locked_patch_case(512, QemDriver::Passes);
+}
+
+fn locked_patch_case(region_faces: usize, driver: QemDriver) {
     let (_, m) = mc_of("sphere", 1);
     let cz = m.positions.iter().map(|p| p.z as f64).sum::<f64>() / m.num_vertices() as f64;
     // The cap above the centre plane + 2 mm: an open disk.
@@ -519,11 +596,16 @@ fn locked_patch_case(region_faces: usize) {
             lock_boundary: true,
             reduction: 0.8,
             region_faces,
+            driver,
             ..Default::default()
         },
     );
     eprintln!("{s:?}");
-    assert_eq!(s.regions > 0, region_faces > 0, "{s:?}");
+    assert_eq!(
+        s.regions > 0,
+        region_faces > 0 && driver == QemDriver::Heap,
+        "{s:?}"
+    );
     let t1 = topology(&d);
     assert!(t1.manifold(), "{t1:?}");
     assert_eq!(t1.euler, 1);
@@ -635,7 +717,13 @@ fn non_manifold_input_spots_are_kept_and_none_created() {
 /// Issue 6's goal on smoothed input: the default smoothing first, then 90 % by QEM.
 /// Measures the two-sided Hausdorff to the smoothed (undecimated) mesh and the max
 /// distance to the analytic truth before and after; returns (hausdorff, added to truth).
-fn smoothed_case(name: &str, label: u16, region_faces: usize, balance: bool) -> (f64, f64, f64) {
+fn smoothed_case(
+    name: &str,
+    label: u16,
+    region_faces: usize,
+    driver: QemDriver,
+    balance: bool,
+) -> (f64, f64, f64) {
     use medsurf::smooth::{smooth, Constraint, SmoothOptions};
     let (ph, mc) = mc_of(name, label);
     let (m, _) = smooth(&mc, &SmoothOptions::default(), &Constraint::default());
@@ -643,11 +731,16 @@ fn smoothed_case(name: &str, label: u16, region_faces: usize, balance: bool) -> 
     let o = QemOptions {
         region_faces,
         balance,
+        driver,
         ..Default::default()
     };
     let (d, s) = decimate_qem(&m, &o);
     assert_eq!(s.stop, StopReason::Target, "{s:?}");
-    assert_eq!(s.regions > 0, region_faces > 0, "{s:?}");
+    assert_eq!(
+        s.regions > 0,
+        region_faces > 0 && driver == QemDriver::Heap,
+        "{s:?}"
+    );
     assert_eq!(s.balance.moved > 0, balance, "{s:?}");
     assert!(d.num_faces() <= m.num_faces() / 10 + 1);
     let t = assert_closed_manifold(&d, t0.euler);
@@ -684,7 +777,7 @@ fn smoothed_case(name: &str, label: u16, region_faces: usize, balance: bool) -> 
 
 #[test]
 fn smoothed_sphere_90_percent() {
-    smoothed_sphere(0);
+    smoothed_sphere(0, QemDriver::Heap);
 }
 
 /// The region-parallel driver at regions of 2 048 faces (8 regions, 7 % of the vertices
@@ -692,16 +785,34 @@ fn smoothed_sphere_90_percent() {
 /// single run's bounds.
 #[test]
 fn smoothed_sphere_90_percent_in_regions() {
-    smoothed_sphere(2048);
+    smoothed_sphere(2048, QemDriver::Heap);
+}
+
+/// The pass driver forced onto these small surfaces (2 048-face threshold): the vessel
+/// tree within the single run's bounds; the sphere is not (below).
+#[test]
+fn smoothed_vessel_tree_90_percent_in_passes() {
+    smoothed_vessel_tree(2048, QemDriver::Passes);
+}
+
+/// The smoothed sphere in passes ends farther from its input than the heap's single run
+/// (measured 0.1388 mm against 0.1009; docs/decimate.md "Pass driver"): this asserts the
+/// measured state, rounded up, not the single run's bound of 0.11 mm, and is why the pass
+/// driver is not the default.
+#[test]
+fn smoothed_sphere_90_percent_in_passes_measured() {
+    let (h, added, _) = smoothed_case("sphere", 1, 2048, QemDriver::Passes, false);
+    assert!(added <= 0.05, "added to truth {added}");
+    assert!(h <= 0.15, "hausdorff vs smoothed {h}");
 }
 
 #[test]
 fn smoothed_vessel_tree_90_percent_in_regions() {
-    smoothed_vessel_tree(2048);
+    smoothed_vessel_tree(2048, QemDriver::Heap);
 }
 
-fn smoothed_sphere(region_faces: usize) {
-    let (h, added, _) = smoothed_case("sphere", 1, region_faces, false);
+fn smoothed_sphere(region_faces: usize, driver: QemDriver) {
+    let (h, added, _) = smoothed_case("sphere", 1, region_faces, driver, false);
     // Issue 6 goal: added distance to the truth ≤ 0.05 mm: met.
     assert!(added <= 0.05, "added to truth {added}");
     // Goal 0.05 mm not reached; measured 0.1009 mm.
@@ -710,13 +821,13 @@ fn smoothed_sphere(region_faces: usize) {
 
 #[test]
 fn smoothed_vessel_tree_90_percent() {
-    smoothed_vessel_tree(0);
+    smoothed_vessel_tree(0, QemDriver::Heap);
 }
 
-fn smoothed_vessel_tree(region_faces: usize) {
+fn smoothed_vessel_tree(region_faces: usize, driver: QemDriver) {
     let ph = phantom::load("vessel-tree").unwrap();
     for l in ph.labels() {
-        let (h, added, _) = smoothed_case("vessel-tree", l, region_faces, false);
+        let (h, added, _) = smoothed_case("vessel-tree", l, region_faces, driver, false);
         // Issue 6 goal: added distance to the truth ≤ 0.1 mm: met.
         assert!(added <= 0.1, "added to truth {added}");
         // Goal 0.1 mm not reached; measured 0.1256 mm.
@@ -732,8 +843,8 @@ fn smoothed_vessel_tree(region_faces: usize) {
 #[test]
 fn smoothed_phantoms_90_percent_balanced() {
     for (name, bound) in [("sphere", 0.09), ("vessel-tree", 0.1)] {
-        let (h0, _, v0) = smoothed_case(name, 1, 0, false);
-        let (h, added, v) = smoothed_case(name, 1, 0, true);
+        let (h0, _, v0) = smoothed_case(name, 1, 0, QemDriver::Heap, false);
+        let (h, added, v) = smoothed_case(name, 1, 0, QemDriver::Heap, true);
         assert!(h <= bound, "{name}: hausdorff vs smoothed {h}");
         assert!(h < 0.9 * h0, "{name}: balanced {h} vs plain {h0}");
         assert!(

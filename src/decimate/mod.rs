@@ -26,7 +26,7 @@ pub mod qem;
 pub mod schroeder;
 pub mod shared;
 
-pub use qem::{decimate_qem, decimate_qem_mapped, QemOptions, QemStats, StopReason};
+pub use qem::{decimate_qem, decimate_qem_mapped, QemDriver, QemOptions, QemStats, StopReason};
 pub use schroeder::{decimate_schroeder, SchroederOptions, SchroederStats};
 
 /// Statistics of either decimator (reports serialise the inner struct as is).

@@ -17,7 +17,9 @@
 //!    distance to the merged original planes, in mm²; ties to the lower edge id, edges
 //!    numbered in (lower, higher) vertex order). When a collapse changes an edge's cost
 //!    the edge moves in place; edges that die or merge into another are taken out; a
-//!    refused edge leaves the heap until one of its ends changes.
+//!    refused edge leaves the heap until one of its ends changes. (With
+//!    [`QemDriver::Passes`] large surfaces are collapsed in sorted passes instead, with
+//!    the same checks: [`passes`].)
 //! 4. The cheapest edge is collapsed unless one of the checks below refuses it; the
 //!    kept vertex is the lower index one (or the protected one) and moves to `x`.
 //!
@@ -80,6 +82,7 @@ use crate::metrics::voxel::Lattice;
 use crate::union_find::UnionFind;
 use glam::{DVec3, Vec3};
 
+pub mod passes;
 pub mod regions;
 
 /// Options of [`decimate_qem`]. `Default` is the only home of the defaults.
@@ -139,6 +142,26 @@ pub struct QemOptions {
     /// For surfaces that already agree with their mask (the voxel-consistent smoothing's
     /// output), so the decimated surface agrees as well. Default `None`.
     pub voxel_lattice: Option<Lattice>,
+    /// How surfaces of more than 2 × `region_faces` faces are decimated: region-parallel
+    /// with the heap driver, in one run of batched passes ([`passes`]) with the pass
+    /// driver. Smaller surfaces (and `region_faces` 0) always take one heap run.
+    /// Default [`QemDriver::Heap`].
+    pub driver: QemDriver,
+}
+
+/// The collapse order of [`decimate_qem`] (see [`QemOptions::driver`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum QemDriver {
+    /// Strict cost order from an addressable heap, every changed edge re-ranked at once;
+    /// region-parallel on large surfaces.
+    #[default]
+    Heap,
+    /// Passes in the manner of meshoptimizer's simplifier ([`passes`] module docs): the
+    /// cheapest candidates of a pass in cost order, each vertex in at most one collapse
+    /// per pass, the changed edges re-ranked between passes, in one run over the whole
+    /// surface (instead of the regions).
+    Passes,
 }
 
 impl Default for QemOptions {
@@ -157,6 +180,7 @@ impl Default for QemOptions {
             region_faces: 32768,
             balance: false,
             voxel_lattice: None,
+            driver: QemDriver::default(),
         }
     }
 }
@@ -600,6 +624,8 @@ struct State<'a> {
     /// The vertex each removed vertex was collapsed into (`NONE` while alive): followed
     /// to its end, it tells which output vertex stands for an input vertex.
     merged_into: Vec<u32>,
+    /// The pass driver's state (empty with the heap driver).
+    batch: passes::Batch,
 }
 
 /// Buffers of [`State::moves_a_centre`] (faces before / after, crossings), reused per
@@ -943,6 +969,7 @@ impl State<'_> {
         // Edges: (u, v) dies; (v, w) dies when (u, w) exists (w opposite the edge, by
         // the link condition the only common neighbours), else it becomes (u, w).
         self.edges[e as usize] = [NONE, NONE];
+        self.forget(e);
         let vspan = self.verts[vi].edges;
         for &[w, _] in self.epool.get(vspan) {
             prefetch(&self.epool.data[self.verts[w as usize].edges.start as usize]);
@@ -962,7 +989,7 @@ impl State<'_> {
                 .any(|&[x, _]| x == w);
             let mut ws = self.verts[wi].edges;
             if shared {
-                self.queue.remove(g);
+                self.forget(g);
                 self.edges[g as usize] = [NONE, NONE];
                 self.epool.remove(&mut ws, [v, g]);
                 self.verts[wi].edges = ws;
@@ -986,8 +1013,21 @@ impl State<'_> {
         let qv = self.quadric[vi];
         self.quadric[ui].add(&qv);
         self.merged_into[vi] = u;
-        self.requeue_edges(u);
+        if self.batch.on {
+            self.batch.dirty.push(u);
+        } else {
+            self.requeue_edges(u);
+        }
         removed
+    }
+
+    /// Takes a dead edge out of the candidates.
+    fn forget(&mut self, e: u32) {
+        if self.batch.on {
+            self.batch.cost[e as usize] = f64::INFINITY;
+        } else {
+            self.queue.remove(e);
+        }
     }
 
     /// Queues every live candidate edge at its current cost (costs in parallel).
@@ -1053,10 +1093,11 @@ fn decimate_collapses(mesh: &Mesh, opts: &QemOptions) -> (Mesh, QemStats, Vec<u3
     let nf = mesh.num_faces();
     let target = super::face_target(nf, opts.reduction, opts.target_faces);
     // (A reduction too small for the region phase to do anything goes the single way.)
-    if opts.region_faces > 0
-        && nf > 2 * opts.region_faces
-        && (target as f64) * regions::REGION_KEEP < nf as f64
-    {
+    // Large surfaces go region-parallel with the heap driver, in one pass-structured run
+    // with the pass driver; the rest in one heap run.
+    let large = opts.region_faces > 0 && nf > 2 * opts.region_faces;
+    let passes = large && opts.driver == QemDriver::Passes;
+    if large && !passes && (target as f64) * regions::REGION_KEEP < nf as f64 {
         return regions::decimate_in_regions(mesh, opts, target);
     }
     let fixed = (0..mesh.num_vertices())
@@ -1067,6 +1108,7 @@ fn decimate_collapses(mesh: &Mesh, opts: &QemOptions) -> (Mesh, QemStats, Vec<u3
         frozen: Vec::new(),
         carry: None,
         is_cut: None,
+        passes,
     };
     let (st, mut stats) = run(mesh, opts, target, start);
     let (out, ends) = build_output(mesh, &st);
@@ -1094,6 +1136,8 @@ struct Start<'c> {
     /// Boundary edges of `mesh` that are cuts between regions, not boundaries of the
     /// surface: no penalty plane for them.
     is_cut: Option<&'c (dyn Fn(u32, u32) -> bool + Sync)>,
+    /// Collapse in passes ([`passes`]) instead of in strict heap order.
+    passes: bool,
 }
 
 /// One decimation run on `mesh` down to `target` faces; returns the final state (for
@@ -1179,6 +1223,7 @@ fn setup<'a>(
         }
     };
     let is_cut = |u: u32, w: u32| start.is_cut.is_some_and(|f| f(u, w));
+    let start_passes = start.passes;
     let alive = face_alive.iter().filter(|&&a| a).count();
     // Boundary edges, non-manifold edges: per vertex, count faces per neighbour.
     let mut fixed = start.fixed;
@@ -1342,6 +1387,7 @@ fn setup<'a>(
         progressed: false,
         passes_run: 0,
         merged_into: vec![NONE; nv],
+        batch: passes::Batch::new(start_passes, nv, ne),
     };
     (st, stats)
 }
@@ -1365,6 +1411,9 @@ impl State<'_> {
     /// candidate is left. The heap is filled on the first call and rebuilt (up to
     /// `max_passes` times) when it runs dry after progress.
     fn drive(&mut self, target: usize, cap: f64, stats: &mut QemStats) -> Halt {
+        if self.batch.on {
+            return self.drive_passes(target, cap, stats);
+        }
         let max_err2 = self.opts.max_error_mm * self.opts.max_error_mm;
         loop {
             if self.alive <= target {

@@ -128,6 +128,7 @@ impl<'a, 'f> Region<'a, 'f> {
                 refn: verts.iter().map(|&w| a[w as usize]).collect(),
             }),
             is_cut: Some(&is_cut),
+            passes: false,
         };
         let floor = ((faces.len() as f64 * keep).ceil() as usize + 1).min(faces.len());
         let (st, stats) = setup(&sub, opts, floor, start);
@@ -246,6 +247,7 @@ pub(super) fn decimate_in_regions(
             refn: last.refn,
         }),
         is_cut: None,
+        passes: false,
     };
     let (st, mut stats) = run(&last.mesh, opts, target, start);
     let (out, global) = build_output(&last.mesh, &st);
