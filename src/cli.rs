@@ -118,6 +118,12 @@ enum DecimatorArg {
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
+enum QemDriverArg {
+    Heap,
+    Passes,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
 enum SpaceArg {
     Lps,
     Ras,
@@ -286,6 +292,11 @@ struct RunArgs {
     /// by one global run); 0 = always one global run [default: 32768].
     #[arg(long)]
     qem_region_faces: Option<usize>,
+    /// QEM collapse order: heap (strict cost order, region-parallel on large surfaces) or
+    /// passes (batched passes over the whole surface in one run: on large raw surfaces
+    /// closer to the input at about the same time; see docs/decimate.md) [default: heap].
+    #[arg(long, value_enum)]
+    qem_driver: Option<QemDriverArg>,
     /// QEM: chord balancing of the decimated surface against its input, true or false
     /// (vertices half a chord sag outside convex parts) [default: true when the surface
     /// was smoothed, false on a raw extraction].
@@ -747,6 +758,12 @@ fn apply_decimation_flags(a: &RunArgs, opts: &mut RunOptions) {
     }
     if a.qem_region_faces.is_some() {
         opts.qem_region_faces = a.qem_region_faces;
+    }
+    if let Some(d) = a.qem_driver {
+        opts.qem_driver = match d {
+            QemDriverArg::Heap => crate::decimate::QemDriver::Heap,
+            QemDriverArg::Passes => crate::decimate::QemDriver::Passes,
+        };
     }
     if a.qem_balance.is_some() {
         opts.qem_balance = a.qem_balance;
@@ -1376,6 +1393,11 @@ mod tests {
             ),
             (
                 "surgical-planning",
+                &["--qem-driver", "passes"],
+                serde_json::json!({"qem_driver": "passes"}),
+            ),
+            (
+                "surgical-planning",
                 &["--iterations", "12", "--pass-band", "0.05"],
                 serde_json::json!({"iterations": 12, "pass_band": 0.05}),
             ),
@@ -1476,5 +1498,14 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("option `iterations`"), "{e}");
+        let e = base
+            .with_overrides(
+                serde_json::json!({"qem_driver": "fastest"})
+                    .as_object()
+                    .unwrap(),
+            )
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("option `qem_driver`"), "{e}");
     }
 }

@@ -4,7 +4,7 @@
 //! the pipeline now measures through the collapse map, is the brute-force vertex-sampled
 //! Hausdorff distance.
 
-use medsurf::decimate::{decimate_qem, decimate_qem_mapped, QemOptions};
+use medsurf::decimate::{decimate_qem, decimate_qem_mapped, QemDriver, QemOptions};
 use medsurf::extract::marching_cubes::{marching_cubes, McOptions};
 use medsurf::mesh::Mesh;
 use medsurf::metrics::{decimation_hausdorff, distance_points_to_mesh};
@@ -36,23 +36,34 @@ fn vertex_hausdorff_brute(a: &Mesh, b: &Mesh) -> f64 {
 
 #[test]
 fn pipeline_decimation_equals_the_library_call() {
-    // Raw extraction, single run and region-parallel (forced into 2 048-face regions);
-    // the report's measure is checked against brute force on the way.
-    for region_faces in [None, Some(2048)] {
+    // Raw extraction, single run, region-parallel (forced into 2 048-face regions) and
+    // the pass driver at the same threshold; the report's measure is checked against
+    // brute force on the way.
+    for (region_faces, driver) in [
+        (None, QemDriver::Heap),
+        (Some(2048), QemDriver::Heap),
+        (Some(2048), QemDriver::Passes),
+    ] {
         let opts = RunOptions {
             decimate: Some(0.9),
             qem_region_faces: region_faces,
+            qem_driver: driver,
             ..Default::default()
         };
         let (before, ex) = pipeline_case("phantom:sphere", &opts);
         let lib = QemOptions {
             reduction: 0.9,
             region_faces: region_faces.unwrap_or(QemOptions::default().region_faces),
+            driver,
             ..Default::default()
         };
         let (want, _) = decimate_qem(&before[0], &lib);
         let s = &ex.surfaces[0];
-        assert_same_mesh(&s.mesh, &want, &format!("regions {region_faces:?}"));
+        assert_same_mesh(
+            &s.mesh,
+            &want,
+            &format!("regions {region_faces:?}, {driver:?}"),
+        );
         let h = s.hausdorff_to_extracted_mm.unwrap();
         let brute = vertex_hausdorff_brute(&before[0], &s.mesh);
         assert!(

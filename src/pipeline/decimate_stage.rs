@@ -54,6 +54,7 @@ pub(super) fn qem_options(
     q.max_error_mm = max_error_mm.unwrap_or(q.max_error_mm);
     q.voxel_lattice = (opts.smoothing() && opts.voxel_consistency).then(|| Lattice::new(grid));
     q.region_faces = opts.qem_region_faces.unwrap_or(q.region_faces);
+    q.driver = opts.qem_driver;
     q.balance = opts.qem_balance.unwrap_or(opts.smoothing());
     q
 }

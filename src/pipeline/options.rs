@@ -7,6 +7,7 @@
 //! the run's default is read from that struct's `Default` (the one home of the value).
 
 use crate::components::{Connectivity, KeepRule};
+use crate::decimate::QemDriver;
 use crate::error::{Error, Result};
 use crate::extract::precise_marching_cubes::PmcOptions;
 use crate::io::vtk::VtkWriteOptions;
@@ -228,6 +229,9 @@ pub struct RunOptions {
     /// QEM: region size of the region-parallel driver (`QemOptions::region_faces`;
     /// 0 = one global run); `None`: its default.
     pub qem_region_faces: Option<usize>,
+    /// QEM: collapse order (`QemOptions::driver`): `heap` (strict cost order; region-
+    /// parallel on large surfaces) or `passes` (batched passes in one run).
+    pub qem_driver: QemDriver,
     /// QEM: chord balancing of the output against its input (`QemOptions::balance`);
     /// `None`: on when the surface was smoothed, off on a raw extraction.
     pub qem_balance: Option<bool>,
@@ -288,6 +292,7 @@ impl Default for RunOptions {
             shared_max_error_mm: None,
             decimator: Decimator::default(),
             qem_region_faces: None,
+            qem_driver: QemDriver::default(),
             qem_balance: None,
             compress: VtkWriteOptions::default().compress,
             measure_truth: true,
