@@ -15,7 +15,10 @@ Decimators (each timed in-process, I/O excluded, median of --repeats runs):
                      a user waits for beyond extraction, including the report's measurement
                      of the decimated surface; its distances are to the CLI's own
                      undecimated surface (same run without --decimate)
+  medsurf-cli-passes the same with `--qem-driver passes`
   medsurf-qem        medsurf::decimate::decimate_qem, default options
+  medsurf-qem-passes the same with QemOptions::driver = Passes (one pass-structured run
+                     instead of the regions on surfaces above 65 536 faces)
   medsurf-schroeder  medsurf::decimate::decimate_schroeder, default options
   vtk-quadric        vtkQuadricDecimation, TargetReduction 0.9
   vtk-pro-topo       vtkDecimatePro, TargetReduction 0.9, PreserveTopology on
@@ -185,8 +188,9 @@ CLI_SMOOTHING = {
 }
 
 
-def medsurf_cli(cli, inp_name, repeats, tmp):
-    """The CLI row: (points, faces, median seconds, undecimated surface)."""
+def medsurf_cli(cli, inp_name, repeats, tmp, extra=()):
+    """The CLI row: (points, faces, median seconds, undecimated surface); `extra` are
+    further flags of the decimating run (e.g. the QEM driver)."""
     kind, name = inp_name.split(":", 1)
     case = Path(tmp) / f"{name}.nii.gz"
     if not case.exists():
@@ -201,8 +205,8 @@ def medsurf_cli(cli, inp_name, repeats, tmp):
     rep = Path(tmp) / "cli-report.json"
     times = []
     for _ in range(repeats):
-        subprocess.run([str(cli), "run", str(case), *flags, "--decimate", "0.9", "-o", str(out),
-                        "--report", str(rep)], check=True, capture_output=True)
+        subprocess.run([str(cli), "run", str(case), *flags, *extra, "--decimate", "0.9",
+                        "-o", str(out), "--report", str(rep)], check=True, capture_output=True)
         ts = json.loads(rep.read_text())["timings_s"]
         times.append(ts["decimate"] + ts["measure"])
         print(f"    cli timings_s decimate {ts['decimate']:.3f} measure {ts['measure']:.3f}",
@@ -221,7 +225,9 @@ def compare(binary, cli, inp_name, a, tmp):
           f"= {edge_counts(faces)}", flush=True)
     peers = [
         ("medsurf-cli", None),
+        ("medsurf-cli-passes", None),
         ("medsurf-qem", None),
+        ("medsurf-qem-passes", None),
         ("medsurf-schroeder", None),
         ("fast-simpl", fast_simpl),
         ("meshoptimizer", meshopt),
@@ -236,12 +242,15 @@ def compare(binary, cli, inp_name, a, tmp):
             continue
         ref_in, ref_pts, ref_nf = inp, pts, nf
         try:
-            if name == "medsurf-cli":
-                p, f, secs, ref_in = medsurf_cli(cli, inp_name, a.repeats, tmp)
+            if name in ("medsurf-cli", "medsurf-cli-passes"):
+                extra = ["--qem-driver", "passes"] if name.endswith("passes") else []
+                p, f, secs, ref_in = medsurf_cli(cli, inp_name, a.repeats, tmp, extra)
                 ref_pts, _ = to_numpy(ref_in)
                 ref_nf = ref_in.GetNumberOfPolys()
             elif run is None:
-                p, f, secs = medsurf(binary, name.split("-")[1], src, a.repeats, tmp)
+                method = {"medsurf-qem": "qem", "medsurf-qem-passes": "qem+passes",
+                          "medsurf-schroeder": "schroeder"}[name]
+                p, f, secs = medsurf(binary, method, src, a.repeats, tmp)
             else:
                 times = []
                 for _ in range(a.repeats):
