@@ -250,6 +250,17 @@ pub struct QemStats {
 }
 
 impl QemStats {
+    /// Counts a refused candidate.
+    fn refused(&mut self, r: Refusal) {
+        match r {
+            Refusal::Link => self.rejected_link += 1,
+            Refusal::Flip => self.rejected_flip += 1,
+            Refusal::Quality => self.rejected_quality += 1,
+            Refusal::Protected => self.rejected_protected += 1,
+            Refusal::Voxel => self.rejected_voxel += 1,
+        }
+    }
+
     /// Adds the collapse and refusal counts of `s` (and takes the larger error): the
     /// statistics of several runs (regions, interface patches) as one.
     pub fn add_counts(&mut self, s: &QemStats) {
@@ -1406,6 +1417,43 @@ enum Halt {
 }
 
 impl State<'_> {
+    /// Starts a fill of the candidates (the heap, or the pass driver's costs): false when
+    /// `max_passes` rebuilds are used up.
+    fn refill(&mut self, stats: &mut QemStats) -> bool {
+        if self.passes_run > self.opts.max_passes {
+            return false;
+        }
+        stats.passes += 1;
+        self.passes_run += 1;
+        if self.batch.on {
+            self.fill_costs();
+        } else {
+            self.fill_heap();
+        }
+        self.filled = true;
+        self.progressed = false;
+        true
+    }
+
+    /// The collapse edge (u, v) stands for: (kept vertex, removed vertex, position, cost).
+    /// The fixed end is kept if any, else the lower index; with a voxel lattice the
+    /// position is the one that is written (f32), or rounding could carry the surface
+    /// over a centre the check just missed.
+    fn collapse_of(&self, u: u32, v: u32) -> (u32, u32, DVec3, f64) {
+        let (keep, gone) = if self.verts[v as usize].fixed {
+            (v, u)
+        } else {
+            (u, v)
+        };
+        let (p, cost) = self.placement(u, v);
+        let p = if self.opts.voxel_lattice.is_some() {
+            p.as_vec3().as_dvec3()
+        } else {
+            p
+        };
+        (keep, gone, p, cost)
+    }
+
     /// Collapses in cost order until the face target, the error bound, a candidate
     /// costing more than `cap` (mm², left queued: a later call resumes there), or no
     /// candidate is left. The heap is filled on the first call and rebuilt (up to
@@ -1419,33 +1467,13 @@ impl State<'_> {
             if self.alive <= target {
                 return Halt::Target;
             }
-            if !self.filled {
-                if self.passes_run > self.opts.max_passes {
-                    return Halt::Exhausted;
-                }
-                stats.passes += 1;
-                self.passes_run += 1;
-                self.fill_heap();
-                self.filled = true;
-                self.progressed = false;
+            if !self.filled && !self.refill(stats) {
+                return Halt::Exhausted;
             }
             while let Some((queued, e)) = self.queue.pop() {
                 let [u, v] = self.edges[e as usize];
                 self.prefetch_next();
-                // Keep the fixed end if any, else the lower index.
-                let (keep, gone) = if self.verts[v as usize].fixed {
-                    (v, u)
-                } else {
-                    (u, v)
-                };
-                let (p, cost) = self.placement(u, v);
-                // With a voxel lattice the check must see the position that is written
-                // (f32), or rounding could carry the surface over a centre it just missed.
-                let p = if self.opts.voxel_lattice.is_some() {
-                    p.as_vec3().as_dvec3()
-                } else {
-                    p
-                };
+                let (keep, gone, p, cost) = self.collapse_of(u, v);
                 if Queue::key(cost, e) != Queue::key(queued, e) {
                     // Lazy update: the cost changed since the edge was queued without a
                     // requeue (seen on the shared multi-label route); queue it at its
@@ -1470,11 +1498,7 @@ impl State<'_> {
                             return Halt::Target;
                         }
                     }
-                    Err(Refusal::Link) => stats.rejected_link += 1,
-                    Err(Refusal::Flip) => stats.rejected_flip += 1,
-                    Err(Refusal::Quality) => stats.rejected_quality += 1,
-                    Err(Refusal::Protected) => stats.rejected_protected += 1,
-                    Err(Refusal::Voxel) => stats.rejected_voxel += 1,
+                    Err(r) => stats.refused(r),
                 }
             }
             self.filled = false;

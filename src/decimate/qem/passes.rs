@@ -44,7 +44,7 @@
 //! computed independently per edge and a pass's visit order is the edge ids', so the
 //! output does not depend on the thread count.
 
-use super::{Halt, QemStats, Queue, Refusal, State, NONE};
+use super::{Halt, QemStats, Queue, State, NONE};
 use rayon::prelude::*;
 
 /// A pass takes the candidates costing at most this many times the cost of the
@@ -105,7 +105,7 @@ impl State<'_> {
     }
 
     /// Every edge's candidate cost, in parallel (refusals forgotten).
-    fn fill_costs(&mut self) {
+    pub(super) fn fill_costs(&mut self) {
         let this = &*self;
         let cost: Vec<f64> = (0..self.edges.len() as u32)
             .into_par_iter()
@@ -149,15 +149,8 @@ impl State<'_> {
             if self.alive <= target {
                 return Halt::Target;
             }
-            if !self.filled {
-                if self.passes_run > self.opts.max_passes {
-                    return Halt::Exhausted;
-                }
-                stats.passes += 1;
-                self.passes_run += 1;
-                self.fill_costs();
-                self.filled = true;
-                self.progressed = false;
+            if !self.filled && !self.refill(stats) {
+                return Halt::Exhausted;
             }
             let mut keys = std::mem::take(&mut self.batch.keys);
             keys.clear();
@@ -220,17 +213,7 @@ impl State<'_> {
                 {
                     continue;
                 }
-                let (keep, gone) = if self.verts[v as usize].fixed {
-                    (v, u)
-                } else {
-                    (u, v)
-                };
-                let (p, cost) = self.placement(u, v);
-                let p = if self.opts.voxel_lattice.is_some() {
-                    p.as_vec3().as_dvec3()
-                } else {
-                    p
-                };
+                let (keep, gone, p, cost) = self.collapse_of(u, v);
                 if Queue::key(cost, e) != k {
                     // Not expected (only a collapse's kept vertex changes a cost, and
                     // it is stamped); ranked again in the next pass.
@@ -248,13 +231,7 @@ impl State<'_> {
                     }
                     Err(r) => {
                         self.batch.cost[e as usize] = f64::INFINITY;
-                        match r {
-                            Refusal::Link => stats.rejected_link += 1,
-                            Refusal::Flip => stats.rejected_flip += 1,
-                            Refusal::Quality => stats.rejected_quality += 1,
-                            Refusal::Protected => stats.rejected_protected += 1,
-                            Refusal::Voxel => stats.rejected_voxel += 1,
-                        }
+                        stats.refused(r);
                     }
                 }
             }
