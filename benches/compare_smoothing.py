@@ -30,6 +30,12 @@ medsurf's `smooth` stage from its report, which includes the constraint layer an
 correction).
 
 Usage: .venv/bin/python benches/compare_smoothing.py [--medsurf target/release/medsurf]
+       [--repeat 3] [--cases all]
+
+`--cases all` adds the rest of the analytic zoo (the vessel phantoms, three-labels,
+thin-shell, the r 20 spheres, the torus; about 3 minutes with --repeat 1) and prints, per
+phantom, issue 17's bound (two-sided Hausdorff <= raw marching cubes', mean <= 0.6 x raw)
+and which smoothers meet it.
 """
 
 import argparse
@@ -56,8 +62,25 @@ CASES = [
     ("vessel-tree", [1]),
 ]
 
+# The rest of the analytic zoo (issue 17's "every phantom"): `--cases all` runs them too.
+MORE_CASES = [
+    ("sphere", [1]),
+    ("sphere-aniso", [1]),
+    ("sphere-oblique", [1]),
+    ("torus", [1]),
+    ("three-labels", [1, 2, 3]),
+    ("thin-shell", [1]),
+    ("vessel-y", [1]),
+    ("vessel-cross", [1]),
+    ("vessel-thin", [1]),
+    ("vessel-ring", [1]),
+    ("vessel-kissing", [1]),
+    ("vessel-noisy", [1]),
+]
+
 # medsurf presets run per case (the default everywhere, plus the one meant for the shape).
-PRESETS = {"vessel-tree": ["surgical-planning", "vessels"]}
+PRESETS = {c: ["surgical-planning", "vessels"] for c, _ in CASES + MORE_CASES
+           if c.startswith("vessel-")}
 
 
 def phantom_ref(name):
@@ -127,6 +150,10 @@ def measure(medsurf, path, phantom, label):
         "mean": j["a_to_b_mm"]["mean"],
         "p95": j["a_to_b_mm"]["p95"],
         "max": j["a_to_b_mm"]["max"],
+        # Two-sided: the Hausdorff distance and the mean of the two directed means (the
+        # figures issue 17 compares against raw marching cubes).
+        "hausdorff": j["hausdorff_mm"],
+        "mean2": 0.5 * (j["a_to_b_mm"]["mean"] + j["b_to_a_mm"]["mean"]),
         "vox_share": j["voxels"]["share"],
         "vox_dice": j["voxels"]["dice"],
     }
@@ -172,12 +199,15 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--medsurf", default=os.path.join(ROOT, "target", "release", "medsurf"))
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--cases", default=",".join(c for c, _ in CASES))
+    ap.add_argument("--cases", default=",".join(c for c, _ in CASES),
+                    help="comma-separated phantom names, or `all` for the whole zoo")
     args = ap.parse_args()
     wanted = set(args.cases.split(","))
+    if "all" in wanted:
+        wanted = {c for c, _ in CASES + MORE_CASES}
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for name, labels in CASES:
+        for name, labels in CASES + MORE_CASES:
             if name not in wanted:
                 continue
             ph = phantom_ref(name)
@@ -236,6 +266,8 @@ def main():
                     "mean": max(x["mean"] for x in per),
                     "p95": max(x["p95"] for x in per),
                     "max": max(x["max"] for x in per),
+                    "hausdorff": max(x["hausdorff"] for x in per),
+                    "mean2": max(x["mean2"] for x in per),
                     "vox_share": min(x["vox_share"] for x in per),
                     "vox_dice": min(x["vox_dice"] for x in per),
                     "gap": gap(outs[1], outs[2]) if len(outs) == 2 else None,
@@ -244,13 +276,29 @@ def main():
                 rows.append(row)
                 print(json.dumps(row), file=sys.stderr)
     print(f"{'case':20} {'method':16} {'dV %':>8} {'mean':>7} {'p95':>7} {'max':>7} "
-          f"{'gap':>7} {'s/Mtri':>8} {'vox %':>8} {'Dice':>7}")
+          f"{'H2':>7} {'mean2':>7} {'gap':>7} {'s/Mtri':>8} {'vox %':>8} {'Dice':>7}")
     for r in rows:
         gap_s = "" if r["gap"] is None else f"{r['gap']:.3f}"
         t = "" if r["s_per_mtri"] is None else f"{r['s_per_mtri']:.2f}"
         print(f"{r['case']:20} {r['method']:16} {r['dv_pct']:8.3f} {r['mean']:7.3f} "
-              f"{r['p95']:7.3f} {r['max']:7.3f} {gap_s:>7} {t:>8} "
-              f"{100 * r['vox_share']:8.3f} {r['vox_dice']:7.5f}")
+              f"{r['p95']:7.3f} {r['max']:7.3f} {r['hausdorff']:7.3f} {r['mean2']:7.3f} "
+              f"{gap_s:>7} {t:>8} {100 * r['vox_share']:8.3f} {r['vox_dice']:7.5f}")
+    # Issue 17's goals per case: the default against raw marching cubes (two-sided
+    # Hausdorff <= raw, mean <= 0.6 x raw), and whether any smoother meets them.
+    print()
+    print(f"{'case':20} {'raw H2':>7} {'raw m2':>7} {'default H2':>10} {'m2/raw':>7} "
+          f"{'best smoother H2':>22} {'H2<=raw and m2<=0.6raw':>24}")
+    for case in dict.fromkeys(r["case"] for r in rows):
+        rs = {r["method"]: r for r in rows if r["case"] == case}
+        raw, dflt = rs["raw"], rs["medsurf"]
+        smoothers = {k: v for k, v in rs.items() if k != "raw"}
+        best = min(smoothers, key=lambda k: smoothers[k]["hausdorff"])
+        meets = [k for k, v in smoothers.items()
+                 if v["hausdorff"] <= raw["hausdorff"] and v["mean2"] <= 0.6 * raw["mean2"]]
+        print(f"{case:20} {raw['hausdorff']:7.3f} {raw['mean2']:7.3f} "
+              f"{dflt['hausdorff']:10.3f} {dflt['mean2'] / raw['mean2']:7.2f} "
+              f"{best + ' ' + format(smoothers[best]['hausdorff'], '.3f'):>22} "
+              f"{','.join(meets) or '-':>24}")
 
 
 if __name__ == "__main__":
