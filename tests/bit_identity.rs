@@ -67,7 +67,7 @@ use std::path::{Path, PathBuf};
 /// Then every report when the run options gained `qem_driver` (issue 22's pass driver,
 /// `heap` by default): every model unchanged (every case re-run in release).
 const EXPECTED: &[(&str, u64, u64)] = &[
-    ("islands", 0xd586ffb7b97a44b0, 0x74acdc7f5ec1f1a6),
+    ("islands", 0xe9ed4797505b3b7a, 0xd8693ef281d0ca93),
     ("sphere", 0x59567c4369296883, 0xe9231e7ea2a92208),
     ("sphere-aniso", 0x2dfd24df68127983, 0xa72e5b4d8457e6ce),
     ("sphere-oblique", 0x03dfc0451f8f0657, 0xdd69bd163ecf68c3),
@@ -78,8 +78,8 @@ const EXPECTED: &[(&str, u64, u64)] = &[
     ("torus", 0x2cbdc5115508b93c, 0x526a3425e759e2d4),
     ("two-spheres", 0x26fb4a0c50ecb2ae, 0xf174186f22437f3a),
     ("vessel-cross", 0x0a1b1d51e34a14e1, 0x385fc7ded8f9a329),
-    ("vessel-tree", 0xce5a21344b047c14, 0xe6c78111c98e7065),
-    ("vessel-y", 0xc483afc0ba660e63, 0x28b85a64a2da387b),
+    ("vessel-tree", 0xa468b1610aa06b62, 0xa85cb17c76c37820),
+    ("vessel-y", 0x5532892b6ff940b5, 0x76065261a063f212),
     (
         "islands-keep-largest-26",
         0x7ab6c611cb52ca96,

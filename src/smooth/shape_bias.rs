@@ -24,12 +24,18 @@
 //!    without the dead zone sphere-r40 went from 0.293 to 0.314 mm.
 //! 4. `S(p)_i − b'_i·n_i` replaces the filtered position: the local mean of the surface
 //!    stays where the extraction put it, the steps are still removed.
-//! 5. Concave creases: where `L^c s` (`c =` [`ShapeBias::crease_passes`], a narrower
-//!    window) exceeds [`ShapeBias::crease_threshold`] mean edge lengths, the filter pushed
-//!    a whole neighbourhood outwards: it is filling a crease. Those vertices get a
-//!    bound for the rest of the run (volume correction and voxel repair included): it may
-//!    only move inwards along `n_i` (not outwards, not sideways), so the crotch stays as
-//!    sharp as the extraction made it.
+//! 5. Concave creases: where `L^c s − min(b', 0)` (`c =` [`ShapeBias::crease_passes`], a
+//!    narrower window) exceeds [`ShapeBias::crease_threshold`] mean edge lengths, the
+//!    filter pushed a whole neighbourhood outwards, counting the push-back step 4 gives a
+//!    shrunk neighbourhood: it is filling a crease. Those vertices get a bound for the
+//!    rest of the run (volume correction and voxel repair included): it may only move
+//!    inwards along `n_i` (not outwards, not sideways), so the crotch stays as sharp as
+//!    the extraction made it. The push-back term matters where a crotch joins thin
+//!    tubes: their shrinkage cancels the filling inside the crease window, and step 4
+//!    then pushes the crotch out with the tubes (vessel-ring: crotch vertices 0.13–0.26
+//!    mm outwards with `L^c s` alone, 0.2 of the threshold; with the term vessel-thin
+//!    0.494 → 0.399 mm and vessel-ring 0.372 → 0.316 mm, every other phantom unchanged
+//!    within 0.001 mm; docs/smooth.md gives its margin).
 //!
 //! # Contract
 //!
@@ -129,13 +135,17 @@ pub(crate) fn remove(
     };
     let dead = o.dead_zone * edge;
     let mut st = ShapeBiasStats::default();
-    for ((f, b), n) in filtered.iter_mut().zip(&bias).zip(&nrm) {
+    // Step 5's evidence: the crease window's displacement plus the push-back a shrunk
+    // neighbourhood gets in step 4 (the part of `-b'` that moves outwards).
+    let mut evidence = fill;
+    for (((f, b), n), e) in filtered.iter_mut().zip(&bias).zip(&nrm).zip(&mut evidence) {
         let b = b.signum() * (b.abs() - dead).max(0.0);
         *f -= b * *n;
+        *e -= b.min(0.0);
         st.max_bias_mm = st.max_bias_mm.max(b.abs());
     }
     let limit = o.crease_threshold * edge;
-    let creases: Creases = fill
+    let creases: Creases = evidence
         .iter()
         .zip(&nrm)
         .map(|(c, n)| (*c > limit && *n != DVec3::ZERO).then_some(*n))
@@ -249,6 +259,38 @@ mod tests {
         // A shrink is no crease.
         assert_eq!(st.crease_vertices, 0);
         assert!(creases.iter().all(|c| c.is_none()));
+    }
+
+    #[test]
+    fn a_crease_inside_a_shrunk_tube_is_a_crease() {
+        let (t, p, adj, nrm) = fixture();
+        // The filter shrinks the tube by 0.8 mm but leaves rings 12..18 where they were: a
+        // crotch it filled relative to the tube around it. The crease window alone sees
+        // the surrounding shrinkage; the push-back of step 4 is what moves it out.
+        let bump = |i: usize| i < 30 * 24 && (12..18).contains(&(i / 24));
+        let mut f: Vec<DVec3> = p
+            .iter()
+            .zip(&nrm)
+            .enumerate()
+            .map(|(i, (q, n))| *q + if bump(i) { 0.0 } else { -0.8 } * *n)
+            .collect();
+        let o = ShapeBias::default();
+        let s: Vec<f64> = f
+            .iter()
+            .zip(&p)
+            .zip(&nrm)
+            .map(|((f, p), n)| (*f - *p).dot(*n))
+            .collect();
+        let fill = super::super::volume_correction::low_pass_n(&adj, s, o.crease_passes);
+        let limit = o.crease_threshold * mean_edge_length(&adj, &p);
+        assert!(
+            fill[15 * 24] < limit,
+            "the plain test would find it: {}",
+            fill[15 * 24]
+        );
+        let (creases, st) = remove(&t, &adj, &p, &mut f, &o);
+        assert!(creases[15 * 24].is_some(), "{st:?}");
+        assert!(creases[4 * 24].is_none() && creases[26 * 24].is_none());
     }
 
     #[test]
