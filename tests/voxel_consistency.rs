@@ -174,6 +174,39 @@ fn vessel_tree_keeps_its_voxels_and_its_branches() {
     assert!(mean < mean_off, "mean {mean} vs {mean_off}");
 }
 
+/// The thin tree (radii 1.2–3.5 mm on an oblique 0.45 mm grid, a 1.2 mm branch leaving
+/// the side of a 2.0 mm one): the default preset at least as accurate as raw marching
+/// cubes at its worst point, the mean at most 0.6× raw (issue 17). Its sharpest crotch
+/// was filled before the crease test counted the push-back a shrunk tube gets (the
+/// report's Hausdorff 0.494 mm against raw MC's 0.399; now 0.39898 against 0.39901; with
+/// this test's sampling 0.3990 against 0.4034, mean 0.025 against 0.057, 0.496 without
+/// the shape-bias removal).
+#[test]
+fn vessel_thin_is_no_less_accurate_than_raw_marching_cubes() {
+    let (input, s) = run("phantom:vessel-thin", |_| {});
+    let map = label_of(&input);
+    let grid = map.volume.grid;
+    let (label, mesh) = &s[0];
+    assert!(mesh.check().is_ok(), "{:?}", mesh.check());
+    let inside = |[i, j, k]: [usize; 3]| map.volume.data[[i, j, k]] == *label;
+    assert_eq!(wrong_centres(mesh, &grid, &inside), 0);
+    let (h, mean) = to_truth(&input, *label, mesh);
+    let (_, raw) = run("phantom:vessel-thin", |o| {
+        o.smooth = pipeline::SmoothChoice::None;
+    });
+    let (h_raw, mean_raw) = to_truth(&input, *label, &raw[0].1);
+    let (_, nsb) = run("phantom:vessel-thin", |o| o.shape_bias = false);
+    let (h_nsb, _) = to_truth(&input, *label, &nsb[0].1);
+    eprintln!(
+        "vessel-thin H / mean: default {h:.4} / {mean:.4}, raw MC {h_raw:.4} / {mean_raw:.4}, \
+         no shape bias {h_nsb:.4}"
+    );
+    assert!(h <= h_raw, "Hausdorff {h} vs raw marching cubes' {h_raw}");
+    assert!(mean <= 0.6 * mean_raw, "mean {mean} vs raw {mean_raw}");
+    // The bound can fail: without the shape-bias removal the same preset misses it.
+    assert!(h_nsb > h_raw, "no shape bias: {h_nsb} vs raw {h_raw}");
+}
+
 /// The thick-slice shell (1 × 1 × 2.5 mm, walls 2.4–3.7 voxels): every voxel centre on
 /// its side; the staircase-aware smoothing still moves the surface (Hausdorff to the
 /// truth 0.899 mm against raw marching cubes' 1.250 mm, measured).
