@@ -123,6 +123,84 @@ fn label_of(input: &pipeline::Input) -> medsurf::volume::LabelMap {
     input.phantom.as_ref().unwrap().voxelise()
 }
 
+/// One phantom through the default preset, checked (a valid mesh, every voxel centre on
+/// its side), with its two-sided Hausdorff / mean to the truth, and the same for raw
+/// marching cubes and for the default without the shape-bias removal.
+struct AgainstRaw {
+    input: pipeline::Input,
+    map: medsurf::volume::LabelMap,
+    label: u16,
+    h: f64,
+    mean: f64,
+    h_raw: f64,
+    mean_raw: f64,
+    h_nsb: f64,
+    mean_nsb: f64,
+}
+
+fn against_raw(source: &str) -> AgainstRaw {
+    let (input, s) = run(source, |_| {});
+    let map = label_of(&input);
+    let (label, mesh) = &s[0];
+    assert!(mesh.check().is_ok(), "{:?}", mesh.check());
+    let inside = |[i, j, k]: [usize; 3]| map.volume.data[[i, j, k]] == *label;
+    assert_eq!(
+        wrong_centres(mesh, &map.volume.grid, &inside),
+        0,
+        "voxel centres on the wrong side"
+    );
+    let (h, mean) = to_truth(&input, *label, mesh);
+    let (_, raw) = run(source, |o| o.smooth = pipeline::SmoothChoice::None);
+    let (h_raw, mean_raw) = to_truth(&input, *label, &raw[0].1);
+    let (_, nsb) = run(source, |o| o.shape_bias = false);
+    let (h_nsb, mean_nsb) = to_truth(&input, *label, &nsb[0].1);
+    let label = *label;
+    AgainstRaw {
+        input,
+        map,
+        label,
+        h,
+        mean,
+        h_raw,
+        mean_raw,
+        h_nsb,
+        mean_nsb,
+    }
+}
+
+impl AgainstRaw {
+    /// Issue 17's bound (Hausdorff at most raw marching cubes', mean at most 0.6× raw),
+    /// and that the same preset without the shape-bias removal misses it (so the bound
+    /// can fail).
+    fn assert_bound(&self, name: &str) {
+        let AgainstRaw {
+            h,
+            mean,
+            h_raw,
+            mean_raw,
+            h_nsb,
+            mean_nsb,
+            ..
+        } = *self;
+        eprintln!(
+            "{name} H / mean: default {h:.4} / {mean:.4}, raw MC {h_raw:.4} / {mean_raw:.4}, \
+             no shape bias {h_nsb:.4} / {mean_nsb:.4}"
+        );
+        assert!(
+            h <= h_raw,
+            "{name}: Hausdorff {h} vs raw marching cubes' {h_raw}"
+        );
+        assert!(
+            mean <= 0.6 * mean_raw,
+            "{name}: mean {mean} vs raw {mean_raw}"
+        );
+        assert!(
+            h_nsb > h_raw,
+            "{name}, no shape bias: {h_nsb} vs raw {h_raw}"
+        );
+    }
+}
+
 /// Thin tubes (radius 1.5–4 mm at 0.5 mm voxels): every voxel centre on its side, and
 /// the tree no longer cut back or its crotches filled by the global smoothing strength
 /// (issue 17: the default preset at least as accurate as raw marching cubes, mean at most
@@ -133,40 +211,20 @@ fn label_of(input: &pipeline::Input) -> medsurf::volume::LabelMap {
 /// keep where the extraction put it).
 #[test]
 fn vessel_tree_keeps_its_voxels_and_its_branches() {
-    let (input, s) = run("phantom:vessel-tree", |_| {});
-    let map = label_of(&input);
-    let grid = map.volume.grid;
-    let (label, mesh) = &s[0];
-    assert!(mesh.check().is_ok(), "{:?}", mesh.check());
-    let inside = |[i, j, k]: [usize; 3]| map.volume.data[[i, j, k]] == *label;
-    assert_eq!(
-        wrong_centres(mesh, &grid, &inside),
-        0,
-        "voxel centres on the wrong side"
-    );
-    let (h, mean) = to_truth(&input, *label, mesh);
-    let (_, raw) = run("phantom:vessel-tree", |o| {
-        o.smooth = pipeline::SmoothChoice::None;
-    });
-    let (h_raw, mean_raw) = to_truth(&input, *label, &raw[0].1);
-    let (_, nsb) = run("phantom:vessel-tree", |o| o.shape_bias = false);
-    let (h_nsb, mean_nsb) = to_truth(&input, *label, &nsb[0].1);
+    let r = against_raw("phantom:vessel-tree");
+    let (input, map, label) = (&r.input, &r.map, r.label);
+    let inside = |[i, j, k]: [usize; 3]| map.volume.data[[i, j, k]] == label;
     let (_, off) = run("phantom:vessel-tree", |o| o.voxel_consistency = false);
-    let (h_off, mean_off) = to_truth(&input, *label, &off[0].1);
+    let (h_off, mean_off) = to_truth(input, label, &off[0].1);
     // The check can fail: without the constraint the same smoothing leaves centres out.
-    let wrong_off = wrong_centres(&off[0].1, &grid, &inside);
+    let wrong_off = wrong_centres(&off[0].1, &map.volume.grid, &inside);
     assert!(
         wrong_off > 100,
         "{wrong_off} centres wrong with the constraint off"
     );
-    eprintln!(
-        "vessel-tree H / mean: default {h:.3} / {mean:.3}, raw MC {h_raw:.3} / {mean_raw:.3}, \
-         no shape bias {h_nsb:.3} / {mean_nsb:.3}, constraint off {h_off:.3} / {mean_off:.3}"
-    );
-    assert!(h <= h_raw, "Hausdorff {h} vs raw marching cubes' {h_raw}");
-    assert!(mean <= 0.6 * mean_raw, "mean {mean} vs raw {mean_raw}");
-    // The bounds can fail: without the shape-bias removal the same preset misses both.
-    assert!(h_nsb > h_raw, "no shape bias: {h_nsb} vs raw {h_raw}");
+    eprintln!("vessel-tree, constraint off: {h_off:.3} / {mean_off:.3}");
+    r.assert_bound("vessel-tree");
+    let (h, mean) = (r.h, r.mean);
     assert!(
         h < h_off,
         "Hausdorff {h} vs {h_off} with the constraint off"
@@ -183,28 +241,7 @@ fn vessel_tree_keeps_its_voxels_and_its_branches() {
 /// the shape-bias removal).
 #[test]
 fn vessel_thin_is_no_less_accurate_than_raw_marching_cubes() {
-    let (input, s) = run("phantom:vessel-thin", |_| {});
-    let map = label_of(&input);
-    let grid = map.volume.grid;
-    let (label, mesh) = &s[0];
-    assert!(mesh.check().is_ok(), "{:?}", mesh.check());
-    let inside = |[i, j, k]: [usize; 3]| map.volume.data[[i, j, k]] == *label;
-    assert_eq!(wrong_centres(mesh, &grid, &inside), 0);
-    let (h, mean) = to_truth(&input, *label, mesh);
-    let (_, raw) = run("phantom:vessel-thin", |o| {
-        o.smooth = pipeline::SmoothChoice::None;
-    });
-    let (h_raw, mean_raw) = to_truth(&input, *label, &raw[0].1);
-    let (_, nsb) = run("phantom:vessel-thin", |o| o.shape_bias = false);
-    let (h_nsb, _) = to_truth(&input, *label, &nsb[0].1);
-    eprintln!(
-        "vessel-thin H / mean: default {h:.4} / {mean:.4}, raw MC {h_raw:.4} / {mean_raw:.4}, \
-         no shape bias {h_nsb:.4}"
-    );
-    assert!(h <= h_raw, "Hausdorff {h} vs raw marching cubes' {h_raw}");
-    assert!(mean <= 0.6 * mean_raw, "mean {mean} vs raw {mean_raw}");
-    // The bound can fail: without the shape-bias removal the same preset misses it.
-    assert!(h_nsb > h_raw, "no shape bias: {h_nsb} vs raw {h_raw}");
+    against_raw("phantom:vessel-thin").assert_bound("vessel-thin");
 }
 
 /// The thick-slice shell (1 × 1 × 2.5 mm, walls 2.4–3.7 voxels): every voxel centre on
