@@ -158,9 +158,9 @@ pub enum QemDriver {
     #[default]
     Heap,
     /// Passes in the manner of meshoptimizer's simplifier ([`passes`] module docs): the
-    /// cheapest candidates of a pass in cost order, each vertex in at most one collapse
-    /// per pass, the changed edges re-ranked between passes, in one run over the whole
-    /// surface (instead of the regions).
+    /// candidates under a pass's cost bound visited in memory order, each vertex in at
+    /// most one collapse per pass, the changed edges re-costed between passes, in one run
+    /// over the whole surface (instead of the regions).
     Passes,
 }
 

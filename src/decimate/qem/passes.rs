@@ -115,7 +115,8 @@ impl State<'_> {
         self.batch.dirty.clear();
     }
 
-    /// Recomputes the costs of the edges of the vertices that survived a collapse.
+    /// Recomputes the costs of the edges of the vertices that survived a collapse, each
+    /// edge once (an edge between two such vertices is listed by both).
     fn flush_dirty(&mut self) {
         let mut dirty = std::mem::take(&mut self.batch.dirty);
         if dirty.is_empty() {
@@ -124,17 +125,20 @@ impl State<'_> {
         }
         dirty.sort_unstable();
         dirty.dedup();
-        let this = &*self;
-        let updates: Vec<(u32, f64)> = dirty
-            .par_iter()
-            .flat_map_iter(|&u| {
-                this.epool
-                    .get(this.verts[u as usize].edges)
+        let mut edges: Vec<u32> = dirty
+            .iter()
+            .flat_map(|&u| {
+                self.epool
+                    .get(self.verts[u as usize].edges)
                     .iter()
-                    .map(move |&[_, e]| (e, this.candidate_cost(e)))
+                    .map(|&[_, e]| e)
             })
             .collect();
-        for (e, c) in updates {
+        edges.par_sort_unstable();
+        edges.dedup();
+        let this = &*self;
+        let costs: Vec<f64> = edges.par_iter().map(|&e| this.candidate_cost(e)).collect();
+        for (&e, c) in edges.iter().zip(costs) {
             self.batch.cost[e as usize] = c;
         }
         dirty.clear();
