@@ -33,9 +33,10 @@
 //!    the extraction made it. The push-back term matters where a crotch joins thin
 //!    tubes: their shrinkage cancels the filling inside the crease window, and step 4
 //!    then pushes the crotch out with the tubes (vessel-ring: crotch vertices 0.13–0.26
-//!    mm outwards with `L^c s` alone, 0.2 of the threshold; with the term vessel-thin
-//!    0.494 → 0.399 mm and vessel-ring 0.372 → 0.316 mm, every other phantom unchanged
-//!    within 0.001 mm; docs/smooth.md gives its margin).
+//!    mm outwards, `L^c s` between −0.3 and 0.5 of the threshold at 9 of the 10 vertices
+//!    nearest its two worst truth points; with the term vessel-thin 0.494 → 0.399 mm,
+//!    vessel-ring 0.372 → 0.316 mm and islands' label 1 0.666 → 0.645 mm, every other
+//!    phantom within 0.001 mm; docs/smooth.md gives its margin).
 //!
 //! # Contract
 //!
