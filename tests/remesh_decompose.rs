@@ -8,7 +8,7 @@ use medsurf::mesh::{Attribute, Mesh};
 use medsurf::metrics;
 use medsurf::phantom;
 use medsurf::remesh::centreline::{centreline_graph, CentrelineOptions, NodeKind};
-use medsurf::remesh::decompose::{decompose, DecomposeOptions};
+use medsurf::remesh::decompose::{decompose, decompose_with_cuts, default_cuts, DecomposeOptions};
 use medsurf::remesh::distance_transform::distance_to_background;
 use medsurf::remesh::skeleton::{prune_spurs, skeletonize, PruneOptions};
 use medsurf::smooth::{smooth, Constraint, SmoothOptions};
@@ -71,4 +71,60 @@ fn vessel_tree_patches_have_tube_and_junction_topology() {
         surf.cell_attribute("region"),
         Some(Attribute::I32(v)) if v.len() == surf.num_faces()
     ));
+}
+
+#[test]
+fn growing_one_junctions_cut_takes_faces_from_its_own_tubes_only() {
+    // The assembly grows one junction's cut when its patch cannot be joined; the other
+    // junction's patch and every tube not incident to the grown junction must not change,
+    // and the grown patch must reach farther along its branches (the faces it gains come
+    // from its incident tubes).
+    let ph = phantom::load("vessel-tree").unwrap();
+    let mask = ph.voxelise().mask_of(1);
+    let dist = distance_to_background(&mask);
+    let mut skel = skeletonize(&mask);
+    prune_spurs(&mut skel, &dist, &PruneOptions::default());
+    let graph = centreline_graph(&skel, &dist, &CentrelineOptions::default());
+    let raw = marching_cubes(&mask, &McOptions::default());
+    let (surf, _) = smooth(&raw, &SmoothOptions::default(), &Constraint::default());
+    let opts = DecomposeOptions::default();
+    let (nodes, cuts) = default_cuts(&graph, &opts);
+    assert_eq!(cuts.len(), 2);
+    let base = decompose_with_cuts(&surf, &graph, &cuts);
+    assert_eq!(
+        base,
+        decompose(&surf, &graph, &opts),
+        "default cuts = decompose"
+    );
+    let mut grown_cuts = cuts.clone();
+    grown_cuts[0] *= 2.0;
+    let grown = decompose_with_cuts(&surf, &graph, &grown_cuts);
+    assert_eq!(grown.cut_mm(nodes[0]), Some(grown_cuts[0]));
+    assert_eq!(grown.cut_mm(nodes[1]), Some(cuts[1]));
+    let j0 = (base.tubes) as u32;
+    let incident = &graph.nodes[nodes[0]].branches;
+    let mut gained = 0;
+    for (f, (&a, &b)) in base.region.iter().zip(&grown.region).enumerate() {
+        if a == b {
+            continue;
+        }
+        assert_eq!(
+            b, j0,
+            "face {f} moved from region {a} to {b}, not to the grown junction"
+        );
+        assert!(
+            incident.contains(&(a as usize)),
+            "face {f} came from region {a}, not a tube of the grown junction"
+        );
+        gained += 1;
+    }
+    eprintln!("grown junction gained {gained} faces");
+    assert!(
+        gained > 100,
+        "the grown junction gained only {gained} faces"
+    );
+    // Still one connected piece with the junction's topology.
+    let tp = metrics::topology(&patch(&surf, &grown.region, j0));
+    assert_eq!(tp.components, 1);
+    assert_eq!(tp.euler, 2 - incident.len() as i64);
 }

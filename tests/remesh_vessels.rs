@@ -184,6 +184,48 @@ fn a_ring_is_meshed_like_a_tree_with_genus_one() {
 }
 
 #[test]
+fn a_junction_the_layout_and_the_patch_cannot_join_gets_a_longer_cut_alone() {
+    // Issue 20, fallback granularity: the thin tree's side-branch junction (the pants
+    // layout folds, its triangle patch at the default cut has 2 boundary loops for 3
+    // tubes) and the kissing tubes' four-way junction (1 loop for 4 tubes: the tubes are
+    // fused past the default cut) are meshed with their cut grown, with triangles from the
+    // smoothed patch, and the rest of the tree in quads; before, both trees kept their
+    // triangles as a whole (0 % quads). Measured (docs/remesh.md): thin 90.1 / 86.2 %
+    // quads, kissing 63.9 / 66.7 % (vessels / default preset).
+    for (name, min_quads) in [("vessel-thin", 0.8), ("vessel-kissing", 0.6)] {
+        for preset in ["vessels", "surgical-planning"] {
+            let dir = tempfile::tempdir().unwrap();
+            let out = dir.path().join(format!("{name}.vtp"));
+            let (r, t) = case(name, preset, Some(&out));
+            assert_eq!(r.fallback, None, "{name}/{preset}");
+            assert!(r.component_fallbacks.is_empty(), "{name}/{preset}: {r:?}");
+            assert!(
+                r.junction_fallbacks.iter().any(|j| j.contains("cut grown")),
+                "{name}/{preset}: {r:?}"
+            );
+            assert!(
+                r.closed && r.manifold && r.oriented,
+                "{name}/{preset}: {r:?}"
+            );
+            assert_eq!(euler_of(&out), truth_euler(name), "{name}/{preset}");
+            assert!(r.quad_share >= min_quads, "{name}/{preset}: {r:?}");
+            // Means no larger than raw MC's on the thin tree, and the default preset's
+            // Hausdorff no larger either (0.3990 against 0.3990: the worst point is the
+            // extraction's, outside the remeshed junction); the kissing tubes' are not
+            // (0.293 / 0.298 against 0.250 mm, at the caps): stated in docs/remesh.md.
+            if name == "vessel-thin" {
+                assert!(r.mesh_to_truth_mean_mm.unwrap() <= t.mesh_to_truth_mm.mean);
+                assert!(r.truth_to_mesh_mean_mm.unwrap() <= t.truth_to_mesh_mm.mean);
+                if preset == "surgical-planning" {
+                    let h = r.hausdorff_to_truth_mm.unwrap();
+                    assert!(h <= t.hausdorff_mm, "{h} > raw {}", t.hausdorff_mm);
+                }
+            }
+        }
+    }
+}
+
+#[test]
 fn every_vessel_phantom_stays_closed_and_whole_with_both_presets() {
     // Whatever falls back, the written surface is closed, manifold and oriented and
     // nothing is dropped; a surface that is remeshed has the truth's Euler characteristic.

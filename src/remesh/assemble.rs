@@ -14,9 +14,17 @@
 //!   it, decimated by quadric edge collapse to the target edge, each planar boundary loop
 //!   joined to the end ring of the matching tube by a triangle strip zipped by the angle
 //!   about the ring's axis (advance on the loop whose next vertex has the smaller angle);
-//!   it is listed in the report's `junction_fallbacks`. When the mesh with the layouts
-//!   fails (a fold that relaxation does not undo), the whole assembly is retried once
-//!   with every junction meshed that way, before the component falls back to triangles.
+//!   it is listed in the report's `junction_fallbacks`. A coarsening that folds the
+//!   patch is refused for a gentler one (twice, four times the faces), then for none.
+//!   When the mesh with a layout fails near a junction (a fold that relaxation does not
+//!   undo), that junction alone is meshed this way and the assembly retried; when its
+//!   triangle patch cannot be joined either (not one boundary loop per incident tube:
+//!   tubes fused past the cut, a small side branch whose cut planes meet), that
+//!   junction's cut is grown by `DecomposeOptions::cut_growth` (at most
+//!   `max_cut_growths` times, every incident tube keeping an edge between its cuts) and
+//!   its layout and patch are tried again. A failure blamed on no junction first turns
+//!   every layout off; the component falls back to triangles when nothing is left to
+//!   try.
 //! - **Caps**: each tube end ring at a vessel end is closed by concentric rings of quads
 //!   (same vertex count as the ring) and, for an even ring, a quad grid at the tip (an
 //!   odd ring: a centre vertex with a triangle fan, paired into quads where they are well
@@ -28,7 +36,10 @@
 //! - **Placement**: every vertex (ring vertices included) is then placed on the level set
 //!   of the Gaussian-blurred mask with the blur's curvature shift put back, and the chord
 //!   error of the flat faces balanced ([`place_on_reference`]; off with
-//!   `SnapOptions::sigma_mm <= 0`). On the capsule phantoms the output was 0.34–0.48 mm
+//!   `SnapOptions::sigma_mm <= 0`). Where the placement folds the mesh (the level set
+//!   turns faster than the faces can follow: a saddle between fused tubes, a noise
+//!   dent), the folded faces' vertices go back to their places on the smoothed surface,
+//!   which had no fold, until none is left (at most 8 rounds). On the capsule phantoms the output was 0.34–0.48 mm
 //!   from the truth with the vertices left on the smoothed surface, 0.26–0.35 mm with the
 //!   placement (docs/remesh.md).
 //! - **Assembly**: one [`PolyMesh`] (tube, junction and cap vertices are disjoint sets, the
@@ -50,7 +61,7 @@
 use super::centreline::{
     centreline_graph, short_cycle_branches, CentrelineGraph, CentrelineOptions, NodeKind,
 };
-use super::decompose::{decompose, Decomposition};
+use super::decompose::{decompose_with_cuts, default_cuts, Decomposition};
 use super::distance_transform::distance_to_background;
 use super::hull_layout::hull_layout;
 use super::pants_layout::pants_layout;
@@ -291,7 +302,8 @@ fn remesh_component(
         prune_spurs(&mut skel, &dist, &opts.prune);
         graph = centreline_graph(&skel, &dist, &opts.centreline);
     }
-    let dec = decompose(surface, &graph, &opts.tubes.decompose);
+    let (_, mut cuts) = default_cuts(&graph, &opts.tubes.decompose);
+    let mut dec = decompose_with_cuts(surface, &graph, &cuts);
     let reference = (opts.snap.sigma_mm > 0.0).then(|| {
         let tube = MaskSurface::new(mask, opts.snap.sigma_mm);
         let junction = (opts.snap.junction_sigma_mm > 0.0
@@ -302,10 +314,10 @@ fn remesh_component(
     let snap = reference
         .as_ref()
         .map(|(t, j)| ([t, j.as_ref().unwrap_or(t)], &opts.snap));
-    let run = |layouts: &[bool]| {
+    let run = |dec: &Decomposition, layouts: &[bool]| {
         assemble(
             surface,
-            &dec,
+            dec,
             &graph,
             &opts.tubes,
             &opts.relax,
@@ -315,21 +327,48 @@ fn remesh_component(
     };
     // A failure near a junction with the quad layout (a fold the relaxation does not
     // undo) turns that junction alone into a triangle patch, and the assembly is run
-    // again; the component keeps its triangles only when no junction is left to blame.
+    // again. When the triangle patch fails too (its boundary does not separate into one
+    // loop per tube: tubes fused past the cut, or cuts running into each other), that
+    // junction's cut is grown and both are tried again, up to `DecomposeOptions::max_cut_growths` times
+    // and as long as every incident tube keeps an edge of length between its cuts. The
+    // component keeps its triangles only when no junction is left to blame.
     let nj = dec.junction_nodes.len();
+    let edge = target_edge(&graph, &opts.tubes);
     let mut layouts = vec![true; nj];
+    let mut growths = vec![0usize; nj];
     let mut blamed: Vec<String> = Vec::new();
+    let mut grown: Vec<String> = Vec::new();
     let (pm, mut parts, fallback) = loop {
-        match run(&layouts) {
+        match run(&dec, &layouts) {
             Ok((pm, parts)) => break (pm, parts, None),
-            Err(f) => match f.junction.filter(|&j| layouts[j]) {
-                Some(j) => {
+            Err(f) => match f.junction {
+                Some(j) if layouts[j] => {
                     layouts[j] = false;
                     blamed.push(format!("junction {j}: the quad layout gave: {}", f.reason));
                 }
+                Some(j) if growths[j] < opts.tubes.decompose.max_cut_growths => {
+                    let limit = cut_limit(&graph, &dec, dec.junction_nodes[j], edge);
+                    let next = (cuts[j] * opts.tubes.decompose.cut_growth).min(limit);
+                    if next <= cuts[j] * 1.01 {
+                        break (triangles_as_poly(surface), Parts::default(), Some(f.reason));
+                    }
+                    grown.push(format!(
+                        "junction {j}: cut grown from {:.2} to {next:.2} mm (the triangle \
+                         patch gave: {})",
+                        cuts[j], f.reason
+                    ));
+                    cuts[j] = next;
+                    growths[j] += 1;
+                    layouts[j] = true;
+                    blamed.retain(|b| !b.starts_with(&format!("junction {j}:")));
+                    dec = decompose_with_cuts(surface, &graph, &cuts);
+                }
+                Some(_) => {
+                    break (triangles_as_poly(surface), Parts::default(), Some(f.reason));
+                }
                 None => match layouts.iter().position(|&l| l) {
                     // Not located: every junction's layout is suspect (as before).
-                    Some(_) if f.junction.is_none() && blamed.is_empty() => {
+                    Some(_) if blamed.is_empty() => {
                         blamed.push(format!(
                             "all junctions: the quad layouts gave: {}",
                             f.reason
@@ -344,7 +383,7 @@ fn remesh_component(
         }
     };
     if fallback.is_none() {
-        for b in &blamed {
+        for b in grown.iter().chain(&blamed) {
             parts.junction_fallbacks.push(b.clone());
         }
     }
@@ -369,6 +408,33 @@ fn remesh_component(
         fallback,
     };
     (pm, report)
+}
+
+/// The largest cut distance (mm) junction node `node` may take: every incident branch
+/// keeps at least `edge` of arc length between its two cuts (a vessel end's cut is the
+/// branch radius, as [`tube_rings`] places it; a loop branch with both ends at `node`
+/// gives half its spare length to each).
+fn cut_limit(graph: &CentrelineGraph, dec: &Decomposition, node: usize, edge: f64) -> f64 {
+    let (junctions, cuts) = (&dec.junction_nodes, &dec.cuts_mm);
+    let cut_at = |n: usize, r: f64| match junctions.iter().position(|&x| x == n) {
+        Some(j) => cuts[j],
+        None => r,
+    };
+    graph.nodes[node]
+        .branches
+        .iter()
+        .map(|&b| {
+            let br = &graph.branches[b];
+            let r = median_radius(&br.radii);
+            let spare = br.length() - edge;
+            match (br.nodes[0] == node, br.nodes[1] == node) {
+                (true, true) => 0.5 * spare,
+                (true, false) => spare - cut_at(br.nodes[1], r),
+                (false, true) => spare - cut_at(br.nodes[0], r),
+                (false, false) => f64::INFINITY,
+            }
+        })
+        .fold(f64::INFINITY, f64::min)
 }
 
 /// The triangle surface as a polygon mesh (`region` 0, `cell_type` 3).
@@ -599,15 +665,26 @@ fn clip_to_rings(surface: &Mesh, tris: &[[u32; 3]], rings: &[RingPlane], margin:
 fn coarsen_patch(mesh: Mesh, edge: f64) -> Mesh {
     let area = metrics::area(&mesh);
     let target = (area / (0.25 * 3f64.sqrt() * edge * edge)).ceil() as usize;
-    if target >= mesh.num_faces() {
-        return mesh;
+    let folds = |m: &Mesh| folded_edges(&triangles_as_poly(m)).len();
+    let before = folds(&mesh);
+    // A coarsening that folds the patch (a saddle between fused tubes, a small side
+    // branch) is refused for a gentler one (twice, then four times the faces), then for
+    // none.
+    for t in [target, 2 * target, 4 * target] {
+        if t >= mesh.num_faces() {
+            break;
+        }
+        let opts = crate::decimate::QemOptions {
+            target_faces: Some(t),
+            region_faces: 0,
+            ..Default::default()
+        };
+        let coarse = crate::decimate::decimate_qem(&mesh, &opts).0;
+        if folds(&coarse) <= before {
+            return coarse;
+        }
     }
-    let opts = crate::decimate::QemOptions {
-        target_faces: Some(target),
-        region_faces: 0,
-        ..Default::default()
-    };
-    crate::decimate::decimate_qem(&mesh, &opts).0
+    mesh
 }
 
 /// Angle parameter of a closed loop about a ring's axis, in turns (entry i at vertex i,
@@ -991,14 +1068,29 @@ pub fn assemble(
             junction: near(&pm, &folds),
         });
     }
-    // Every vertex onto the blurred-mask reference, chord error balanced.
+    // Every vertex onto the blurred-mask reference, chord error balanced. Where that
+    // folds the mesh (a saddle between fused tubes, a noise dent: the level set turns
+    // faster than the faces can follow), the folded faces' vertices go back to their
+    // places on the smoothed surface, which had no fold, until none is left.
     if let Some((refs, so)) = reference {
         let mut which = vec![0usize; pm.positions.len()];
         junction_vertices
             .iter()
             .chain(&fine_vertices)
             .for_each(|&v| which[v as usize] = 1);
+        let before = pm.positions.clone();
         place_on_reference(&mut pm, &refs, &which, so.reach_mm, so.balance_passes);
+        for _ in 0..8 {
+            let folds = folded_edges(&pm);
+            if folds.is_empty() {
+                break;
+            }
+            for &f in &folds {
+                for &v in pm.face(f).to_vec().iter() {
+                    pm.positions[v as usize] = before[v as usize];
+                }
+            }
+        }
     }
     let (pm, region) = split_bad_quads(&pm, &region, 30.0, 150.0);
     let (mut pm, region) = pair_triangles(&pm, &region, opts_pair_max_deviation());

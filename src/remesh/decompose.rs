@@ -16,6 +16,13 @@
 //! centreline graph of the same mask; output one region id per face: `b` for the tube
 //! patch of branch `b` (0 ≤ b < branches), `branches + j` for the `j`-th junction node
 //! (in node order). Cost: faces × polyline segments (brute force).
+//!
+//! The cut distance is per junction ([`Decomposition::cuts_mm`]): [`decompose`] puts
+//! every junction's at `cut_factor` × its radius, [`decompose_with_cuts`] takes them
+//! given. The assembly grows one junction's cut when its patch does not separate into
+//! one boundary loop per incident tube at the default distance (tubes fused past the
+//! node, a side branch whose cuts run into each other), so only that junction's patch
+//! gets longer.
 
 use super::centreline::{CentrelineGraph, NodeKind};
 use crate::mesh::{Attribute, Mesh};
@@ -26,11 +33,20 @@ use crate::metrics::closest_point_on_segment;
 pub struct DecomposeOptions {
     /// Cut distance from a junction node along each branch, in units of its radius.
     pub cut_factor: f64,
+    /// Factor by which the assembly grows one junction's cut when that junction's patch
+    /// cannot be joined to its tubes (see the module docs).
+    pub cut_growth: f64,
+    /// How many times one junction's cut may be grown.
+    pub max_cut_growths: usize,
 }
 
 impl Default for DecomposeOptions {
     fn default() -> Self {
-        DecomposeOptions { cut_factor: 1.5 }
+        DecomposeOptions {
+            cut_factor: 1.5,
+            cut_growth: 1.5,
+            max_cut_growths: 5,
+        }
     }
 }
 
@@ -43,6 +59,9 @@ pub struct Decomposition {
     pub tubes: usize,
     /// Node index of each junction patch (region `tubes + j` ↔ `junction_nodes[j]`).
     pub junction_nodes: Vec<usize>,
+    /// Cut distance of each junction patch along its branches (arc length from the
+    /// node, mm), in the order of `junction_nodes`.
+    pub cuts_mm: Vec<f64>,
 }
 
 impl Decomposition {
@@ -51,16 +70,55 @@ impl Decomposition {
         let r = self.region.iter().map(|&x| x as i32).collect();
         mesh.set_cell_data("region", Attribute::I32(r));
     }
+
+    /// The cut distance (mm) of the junction at graph node `node`; `None` when the node
+    /// is not a junction.
+    pub fn cut_mm(&self, node: usize) -> Option<f64> {
+        self.junction_nodes
+            .iter()
+            .position(|&n| n == node)
+            .map(|j| self.cuts_mm[j])
+    }
+}
+
+/// The junction nodes of `graph` (node order) and their default cut distances
+/// (`cut_factor` × the node's radius, mm).
+pub fn default_cuts(graph: &CentrelineGraph, opts: &DecomposeOptions) -> (Vec<usize>, Vec<f64>) {
+    graph
+        .nodes
+        .iter()
+        .enumerate()
+        .filter(|(_, node)| node.kind == NodeKind::Junction)
+        .map(|(n, node)| (n, opts.cut_factor * node.radius))
+        .unzip()
 }
 
 /// Splits `mesh` into tube and junction patches; see the module docs.
 pub fn decompose(mesh: &Mesh, graph: &CentrelineGraph, opts: &DecomposeOptions) -> Decomposition {
+    let (_, cuts) = default_cuts(graph, opts);
+    decompose_with_cuts(mesh, graph, &cuts)
+}
+
+/// [`decompose`] with the cut distance of each junction given (mm, one per junction node
+/// in node order, as [`default_cuts`] lists them).
+///
+/// # Panics
+/// When `cuts_mm` does not have one entry per junction node.
+pub fn decompose_with_cuts(mesh: &Mesh, graph: &CentrelineGraph, cuts_mm: &[f64]) -> Decomposition {
+    let junctions = graph
+        .nodes
+        .iter()
+        .filter(|n| n.kind == NodeKind::Junction)
+        .count();
+    assert_eq!(cuts_mm.len(), junctions, "one cut per junction node");
     let tubes = graph.branches.len();
     let mut junction_of = vec![u32::MAX; graph.nodes.len()];
+    let mut cut_of = vec![0.0; graph.nodes.len()];
     let mut junction_nodes = Vec::new();
     for (n, node) in graph.nodes.iter().enumerate() {
         if node.kind == NodeKind::Junction {
             junction_of[n] = (tubes + junction_nodes.len()) as u32;
+            cut_of[n] = cuts_mm[junction_nodes.len()];
             junction_nodes.push(n);
         }
     }
@@ -94,7 +152,7 @@ pub fn decompose(mesh: &Mesh, graph: &CentrelineGraph, opts: &DecomposeOptions) 
             let nodes = graph.branches[br].nodes;
             for (end, arc) in [(0usize, s), (1, total - s)] {
                 let n = nodes[end];
-                if junction_of[n] != u32::MAX && arc < opts.cut_factor * graph.nodes[n].radius {
+                if junction_of[n] != u32::MAX && arc < cut_of[n] {
                     return junction_of[n];
                 }
             }
@@ -105,5 +163,6 @@ pub fn decompose(mesh: &Mesh, graph: &CentrelineGraph, opts: &DecomposeOptions) 
         region,
         tubes,
         junction_nodes,
+        cuts_mm: cuts_mm.to_vec(),
     }
 }

@@ -120,7 +120,9 @@ pub fn tube_rings(
         let cut = |n: usize| {
             let node = &graph.nodes[br.nodes[n]];
             match node.kind {
-                NodeKind::Junction => opts.decompose.cut_factor * node.radius,
+                NodeKind::Junction => dec
+                    .cut_mm(br.nodes[n])
+                    .unwrap_or(opts.decompose.cut_factor * node.radius),
                 NodeKind::End => r,
             }
         };
