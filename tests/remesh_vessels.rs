@@ -128,9 +128,10 @@ fn remeshed_vessels_are_never_farther_from_the_truth_than_raw_marching_cubes() {
 
 #[test]
 #[ignore = "issue 20 not met on every case: the thin tree, the kissing tubes and the noisy \
-            tree fall back to triangles; the ring and the four-way cross exceed raw MC's \
-            Hausdorff with both presets; the measured table is in docs/remesh.md (run \
-            with --ignored)"]
+            tree have one junction in triangles (64-90 % quads, not 95 %); the thin tree \
+            with the vessels preset, the kissing tubes, the ring and the four-way cross \
+            exceed raw MC's Hausdorff; the \
+            measured table is in docs/remesh.md (run with --ignored)"]
 fn issue_20_prove_it_on_every_vessel_phantom_and_both_presets() {
     let mut failures = Vec::new();
     for name in PHANTOMS {
@@ -222,6 +223,43 @@ fn a_junction_the_layout_and_the_patch_cannot_join_gets_a_longer_cut_alone() {
                 }
             }
         }
+    }
+}
+
+#[test]
+fn the_noisy_tree_is_remeshed_and_nearer_the_truth_than_raw_marching_cubes() {
+    // Issue 20, noise: the noisy tree (every surface voxel flipped with probability 0.05)
+    // is remeshed with both presets (before: the vessels preset folded after the
+    // placement, the default preset's junction patch folded after relaxation, and both
+    // kept their triangles). One junction is meshed with triangles; measured 72.2 / 75.1 %
+    // quads, Hausdorff 0.414 / 0.530 mm against raw MC's 0.750 (docs/remesh.md). With
+    // the default preset the mask's two single-voxel cavities keep their 8-triangle walls
+    // (component fallbacks); the tree itself must be remeshed.
+    for preset in ["vessels", "surgical-planning"] {
+        let (r, t) = case("vessel-noisy", preset, None);
+        assert_eq!(r.fallback, None, "{preset}");
+        assert!(
+            r.component_fallbacks
+                .iter()
+                .all(|c| c.contains("(8 triangles)")),
+            "{preset}: {r:?}"
+        );
+        assert!(r.closed && r.manifold && r.oriented, "{preset}: {r:?}");
+        assert!(r.quad_share >= 0.7, "{preset}: {r:?}");
+        let h = r.hausdorff_to_truth_mm.unwrap();
+        assert!(
+            h <= t.hausdorff_mm,
+            "{preset}: {h} > raw {}",
+            t.hausdorff_mm
+        );
+        assert!(
+            r.mesh_to_truth_mean_mm.unwrap() <= t.mesh_to_truth_mm.mean,
+            "{preset}"
+        );
+        assert!(
+            r.truth_to_mesh_mean_mm.unwrap() <= t.truth_to_mesh_mm.mean,
+            "{preset}"
+        );
     }
 }
 

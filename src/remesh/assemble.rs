@@ -314,8 +314,8 @@ fn remesh_component(
     let snap = reference
         .as_ref()
         .map(|(t, j)| ([t, j.as_ref().unwrap_or(t)], &opts.snap));
-    let run = |dec: &Decomposition, layouts: &[bool]| {
-        assemble(
+    let run = |dec: &Decomposition, layouts: &[bool], margins: &[f64]| {
+        assemble_with_margins(
             surface,
             dec,
             &graph,
@@ -323,6 +323,7 @@ fn remesh_component(
             &opts.relax,
             snap,
             layouts,
+            margins,
         )
     };
     // A failure near a junction with the quad layout (a fold the relaxation does not
@@ -336,15 +337,24 @@ fn remesh_component(
     let edge = target_edge(&graph, &opts.tubes);
     let mut layouts = vec![true; nj];
     let mut growths = vec![0usize; nj];
+    let mut margins = vec![PATCH_MARGINS[0]; nj];
     let mut blamed: Vec<String> = Vec::new();
     let mut grown: Vec<String> = Vec::new();
     let (pm, mut parts, fallback) = loop {
-        match run(&dec, &layouts) {
+        match run(&dec, &layouts, &margins) {
             Ok((pm, parts)) => break (pm, parts, None),
             Err(f) => match f.junction {
                 Some(j) if layouts[j] => {
                     layouts[j] = false;
                     blamed.push(format!("junction {j}: the quad layout gave: {}", f.reason));
+                }
+                Some(j) if margins[j] < PATCH_MARGINS[1] => {
+                    margins[j] = PATCH_MARGINS[1];
+                    grown.push(format!(
+                        "junction {j}: patch clipped {} edge short of its rings (at {} edge \
+                         it gave: {})",
+                        PATCH_MARGINS[1], PATCH_MARGINS[0], f.reason
+                    ));
                 }
                 Some(j) if growths[j] < opts.tubes.decompose.max_cut_growths => {
                     let limit = cut_limit(&graph, &dec, dec.junction_nodes[j], edge);
@@ -360,6 +370,7 @@ fn remesh_component(
                     cuts[j] = next;
                     growths[j] += 1;
                     layouts[j] = true;
+                    margins[j] = PATCH_MARGINS[0];
                     blamed.retain(|b| !b.starts_with(&format!("junction {j}:")));
                     dec = decompose_with_cuts(surface, &graph, &cuts);
                 }
@@ -827,6 +838,31 @@ pub fn assemble(
     reference: Option<([&MaskSurface; 2], &SnapOptions)>,
     layouts: &[bool],
 ) -> Result<(PolyMesh, Parts), AssembleFailure> {
+    let margins = vec![PATCH_MARGINS[0]; dec.junction_nodes.len()];
+    assemble_with_margins(
+        surface, dec, graph, opts, relax, reference, layouts, &margins,
+    )
+}
+
+/// How far short of its tube rings a triangle junction patch is clipped, in target edges:
+/// first half an edge; when the patch cannot be joined at that, a whole edge (the strip
+/// between the clipped loop and the ring gets room on a patch whose cut wobbles, a noisy
+/// or small one) before the junction's cut is grown.
+const PATCH_MARGINS: [f64; 2] = [0.5, 1.0];
+
+/// [`assemble`] with the clip margin of each junction's triangle patch given (in target
+/// edges, one per junction; used where `layouts` is false or the layout fails).
+#[allow(clippy::too_many_arguments)]
+pub fn assemble_with_margins(
+    surface: &Mesh,
+    dec: &Decomposition,
+    graph: &CentrelineGraph,
+    opts: &TubeOptions,
+    relax: &RelaxOptions,
+    reference: Option<([&MaskSurface; 2], &SnapOptions)>,
+    layouts: &[bool],
+    margins: &[f64],
+) -> Result<(PolyMesh, Parts), AssembleFailure> {
     if graph.node_free_loops > 0 {
         return Err(format!(
             "centreline graph has {} loop(s) without a junction (a ring with no branch)",
@@ -953,7 +989,8 @@ pub fn assemble(
             .iter()
             .map(|&(b, e)| RingPlane::new(&pm, &rings[b][e], graph.nodes[node].position))
             .collect();
-        let patch = clip_to_rings(surface, &tris, &ring_planes, 0.5 * edge);
+        let margin = margins.get(j).copied().unwrap_or(PATCH_MARGINS[0]);
+        let patch = clip_to_rings(surface, &tris, &ring_planes, margin * edge);
         let blame = |reason: String| AssembleFailure {
             reason,
             junction: Some(j),
