@@ -19,8 +19,10 @@
 //!   When the mesh with a layout fails near a junction (a fold that relaxation does not
 //!   undo), that junction alone is meshed this way and the assembly retried; when its
 //!   triangle patch cannot be joined either (not one boundary loop per incident tube:
-//!   tubes fused past the cut, a small side branch whose cut planes meet), that
-//!   junction's cut is grown by `DecomposeOptions::cut_growth` (at most
+//!   tubes fused past the cut, a small side branch whose cut planes meet), the patch is
+//!   clipped a whole edge short of its rings instead of half an edge (its strips get
+//!   room where the clipped loop wobbles), and then that junction's cut is grown by
+//!   `DecomposeOptions::cut_growth` (at most
 //!   `max_cut_growths` times, every incident tube keeping an edge between its cuts) and
 //!   its layout and patch are tried again. A failure blamed on no junction first turns
 //!   every layout off; the component falls back to triangles when nothing is left to
@@ -329,10 +331,12 @@ fn remesh_component(
     // A failure near a junction with the quad layout (a fold the relaxation does not
     // undo) turns that junction alone into a triangle patch, and the assembly is run
     // again. When the triangle patch fails too (its boundary does not separate into one
-    // loop per tube: tubes fused past the cut, or cuts running into each other), that
-    // junction's cut is grown and both are tried again, up to `DecomposeOptions::max_cut_growths` times
-    // and as long as every incident tube keeps an edge of length between its cuts. The
-    // component keeps its triangles only when no junction is left to blame.
+    // loop per tube: tubes fused past the cut, or cuts running into each other; its
+    // strips fold), it is clipped a whole edge short of its rings, then that junction's
+    // cut is grown and the layout, the patch and the wider clip are tried again, up to
+    // `DecomposeOptions::max_cut_growths` times and as long as every incident tube keeps
+    // an edge of length between its cuts. The component keeps its triangles only when
+    // no junction is left to blame.
     let nj = dec.junction_nodes.len();
     let edge = target_edge(&graph, &opts.tubes);
     let mut layouts = vec![true; nj];
