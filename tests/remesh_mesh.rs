@@ -265,6 +265,28 @@ fn a_flat_four_way_junction_gets_the_fan_layout() {
 }
 
 #[test]
+fn a_flat_four_way_junction_with_57_degree_crotches_gets_the_fan_layout() {
+    // The flat cross with its two side branches at 57° to the upper one (issue 20): it
+    // fell back to triangles as a whole when first measured (a tube face next to a narrow
+    // crotch folded after the placement); it is meshed since, untested until now.
+    // Measured: 323 faces, 98.8 % quads (junction 67 of 71), quad angles
+    // 40.7..142.6°, Hausdorff to the truth 0.418 mm at a narrow crotch (the smoothed
+    // surface 0.412, raw marching cubes 0.338): above raw MC's, stated in docs/remesh.md;
+    // asserted rounded up.
+    let cross = include_str!("../phantoms/vessel-cross.toml");
+    let text = cross
+        .replace("b = [14.0, 0.0, 9.0]", "b = [12.58, 0.0, 8.17]")
+        .replace("b = [-7.0, 12.0, 9.0]", "b = [-12.58, 0.0, 8.17]")
+        .replace("b = [-7.0, -12.0, 9.0]", "b = [0.0, 0.0, 16.0]");
+    assert_ne!(text, cross);
+    let ph = phantom::from_toml(&text, "cross-57").unwrap();
+    let (share, amin, amax, h) = n_way_case(&ph, "57° cross", 4);
+    assert!(share >= 0.95, "quad share {share}");
+    assert!(amin >= 30.0 && amax <= 150.0, "quad angles {amin}..{amax}");
+    assert!(h <= 0.43, "Hausdorff {h}");
+}
+
+#[test]
 fn a_five_way_junction_gets_the_hull_layout_with_a_four_sided_pole() {
     // A trunk and four children on a cone: the children's directions lie near one plane,
     // so their two hull triangles merge into one quadrilateral face (a pole of valence 4

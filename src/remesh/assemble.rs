@@ -24,7 +24,8 @@
 //!   room where the clipped loop wobbles), and then that junction's cut is grown by
 //!   `DecomposeOptions::cut_growth` (at most
 //!   `max_cut_growths` times, every incident tube keeping an edge between its cuts) and
-//!   its layout and patch are tried again. A failure blamed on no junction first turns
+//!   its patch is tried again (not its layout: on a long junction a layout bridges
+//!   narrow crotches). A failure blamed on no junction first turns
 //!   every layout off; the component falls back to triangles when nothing is left to
 //!   try.
 //! - **Caps**: each tube end ring at a vessel end is closed by concentric rings of quads
@@ -333,10 +334,12 @@ fn remesh_component(
     // again. When the triangle patch fails too (its boundary does not separate into one
     // loop per tube: tubes fused past the cut, or cuts running into each other; its
     // strips fold), it is clipped a whole edge short of its rings, then that junction's
-    // cut is grown and the layout, the patch and the wider clip are tried again, up to
+    // cut is grown and the patch and the wider clip are tried again, up to
     // `DecomposeOptions::max_cut_growths` times and as long as every incident tube keeps
     // an edge of length between its cuts. The component keeps its triangles only when
-    // no junction is left to blame.
+    // no junction is left to blame. The quad layout is not tried again on a grown cut:
+    // a layout of a long junction bridges narrow crotches (a flat cross with 57°
+    // crotches: a sheet 0.98 mm off the truth across one, where its patch is 0.34).
     let nj = dec.junction_nodes.len();
     let edge = target_edge(&graph, &opts.tubes);
     let mut layouts = vec![true; nj];
@@ -373,9 +376,7 @@ fn remesh_component(
                     ));
                     cuts[j] = next;
                     growths[j] += 1;
-                    layouts[j] = true;
                     margins[j] = PATCH_MARGINS[0];
-                    blamed.retain(|b| !b.starts_with(&format!("junction {j}:")));
                     dec = decompose_with_cuts(surface, &graph, &cuts);
                 }
                 Some(_) => {
