@@ -345,19 +345,21 @@ fn remesh_component(
     let mut layouts = vec![true; nj];
     let mut growths = vec![0usize; nj];
     let mut margins = vec![PATCH_MARGINS[0]; nj];
-    let mut blamed: Vec<String> = Vec::new();
-    let mut grown: Vec<String> = Vec::new();
+    // What was tried, in order (the report's `junction_fallbacks`).
+    let mut events: Vec<String> = Vec::new();
+    let mut layout_blamed = false;
     let (pm, mut parts, fallback) = loop {
         match run(&dec, &layouts, &margins) {
             Ok((pm, parts)) => break (pm, parts, None),
             Err(f) => match f.junction {
                 Some(j) if layouts[j] => {
                     layouts[j] = false;
-                    blamed.push(format!("junction {j}: the quad layout gave: {}", f.reason));
+                    layout_blamed = true;
+                    events.push(format!("junction {j}: the quad layout gave: {}", f.reason));
                 }
                 Some(j) if margins[j] < PATCH_MARGINS[1] => {
                     margins[j] = PATCH_MARGINS[1];
-                    grown.push(format!(
+                    events.push(format!(
                         "junction {j}: patch clipped {} edge short of its rings (at {} edge \
                          it gave: {})",
                         PATCH_MARGINS[1], PATCH_MARGINS[0], f.reason
@@ -369,7 +371,7 @@ fn remesh_component(
                     if next <= cuts[j] * 1.01 {
                         break (triangles_as_poly(surface), Parts::default(), Some(f.reason));
                     }
-                    grown.push(format!(
+                    events.push(format!(
                         "junction {j}: cut grown from {:.2} to {next:.2} mm (the triangle \
                          patch gave: {})",
                         cuts[j], f.reason
@@ -384,8 +386,9 @@ fn remesh_component(
                 }
                 None => match layouts.iter().position(|&l| l) {
                     // Not located: every junction's layout is suspect (as before).
-                    Some(_) if blamed.is_empty() => {
-                        blamed.push(format!(
+                    Some(_) if !layout_blamed => {
+                        layout_blamed = true;
+                        events.push(format!(
                             "all junctions: the quad layouts gave: {}",
                             f.reason
                         ));
@@ -399,7 +402,7 @@ fn remesh_component(
         }
     };
     if fallback.is_none() {
-        for b in grown.iter().chain(&blamed) {
+        for b in &events {
             parts.junction_fallbacks.push(b.clone());
         }
     }
