@@ -7,7 +7,7 @@ use medsurf::extract::marching_cubes::{marching_cubes, McOptions};
 use medsurf::mesh::{Attribute, Mesh};
 use medsurf::metrics;
 use medsurf::phantom;
-use medsurf::remesh::centreline::{centreline_graph, CentrelineOptions, NodeKind};
+use medsurf::remesh::centreline::{centreline_graph, CentrelineGraph, CentrelineOptions, NodeKind};
 use medsurf::remesh::decompose::{decompose, decompose_with_cuts, default_cuts, DecomposeOptions};
 use medsurf::remesh::distance_transform::distance_to_background;
 use medsurf::remesh::skeleton::{prune_spurs, skeletonize, PruneOptions};
@@ -29,8 +29,8 @@ fn patch(mesh: &Mesh, region: &[u32], r: u32) -> Mesh {
     m
 }
 
-#[test]
-fn vessel_tree_patches_have_tube_and_junction_topology() {
+/// The vessel-tree phantom's centreline graph and its default-smoothed MC surface.
+fn vessel_tree() -> (CentrelineGraph, Mesh) {
     let ph = phantom::load("vessel-tree").unwrap();
     let mask = ph.voxelise().mask_of(1);
     let dist = distance_to_background(&mask);
@@ -38,7 +38,13 @@ fn vessel_tree_patches_have_tube_and_junction_topology() {
     prune_spurs(&mut skel, &dist, &PruneOptions::default());
     let graph = centreline_graph(&skel, &dist, &CentrelineOptions::default());
     let raw = marching_cubes(&mask, &McOptions::default());
-    let (mut surf, _) = smooth(&raw, &SmoothOptions::default(), &Constraint::default());
+    let (surf, _) = smooth(&raw, &SmoothOptions::default(), &Constraint::default());
+    (graph, surf)
+}
+
+#[test]
+fn vessel_tree_patches_have_tube_and_junction_topology() {
+    let (graph, mut surf) = vessel_tree();
     let t = metrics::topology(&surf);
     assert!(t.closed() && t.manifold());
     let dec = decompose(&surf, &graph, &DecomposeOptions::default());
@@ -79,14 +85,7 @@ fn growing_one_junctions_cut_takes_faces_from_its_own_tubes_only() {
     // junction's patch and every tube not incident to the grown junction must not change,
     // and the grown patch must reach farther along its branches (the faces it gains come
     // from its incident tubes).
-    let ph = phantom::load("vessel-tree").unwrap();
-    let mask = ph.voxelise().mask_of(1);
-    let dist = distance_to_background(&mask);
-    let mut skel = skeletonize(&mask);
-    prune_spurs(&mut skel, &dist, &PruneOptions::default());
-    let graph = centreline_graph(&skel, &dist, &CentrelineOptions::default());
-    let raw = marching_cubes(&mask, &McOptions::default());
-    let (surf, _) = smooth(&raw, &SmoothOptions::default(), &Constraint::default());
+    let (graph, surf) = vessel_tree();
     let opts = DecomposeOptions::default();
     let (nodes, cuts) = default_cuts(&graph, &opts);
     assert_eq!(cuts.len(), 2);
