@@ -380,7 +380,7 @@ fn with_the_layouts_off_junctions_get_triangle_patches() {
         prune_spurs(&mut skel, &dist, &o.prune);
         let graph = centreline_graph(&skel, &dist, &o.centreline);
         let dec = decompose(&surf, &graph, &o.tubes.decompose);
-        let (pm, parts) = assemble(&surf, &dec, &graph, &o.tubes, &o.relax, None, &[false])
+        let (pm, parts) = assemble(&surf, &dec, &graph, &o.tubes, &o.relax, None, &[false], &[])
             .unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(parts.junctions, junctions, "{name}");
         assert_eq!(

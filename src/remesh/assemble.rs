@@ -64,7 +64,7 @@
 use super::centreline::{
     centreline_graph, short_cycle_branches, CentrelineGraph, CentrelineOptions, NodeKind,
 };
-use super::decompose::{decompose_with_cuts, default_cuts, Decomposition};
+use super::decompose::{decompose, decompose_with_cuts, Decomposition};
 use super::distance_transform::distance_to_background;
 use super::hull_layout::hull_layout;
 use super::pants_layout::pants_layout;
@@ -305,8 +305,7 @@ fn remesh_component(
         prune_spurs(&mut skel, &dist, &opts.prune);
         graph = centreline_graph(&skel, &dist, &opts.centreline);
     }
-    let (_, mut cuts) = default_cuts(&graph, &opts.tubes.decompose);
-    let mut dec = decompose_with_cuts(surface, &graph, &cuts);
+    let mut dec = decompose(surface, &graph, &opts.tubes.decompose);
     let reference = (opts.snap.sigma_mm > 0.0).then(|| {
         let tube = MaskSurface::new(mask, opts.snap.sigma_mm);
         let junction = (opts.snap.junction_sigma_mm > 0.0
@@ -318,7 +317,7 @@ fn remesh_component(
         .as_ref()
         .map(|(t, j)| ([t, j.as_ref().unwrap_or(t)], &opts.snap));
     let run = |dec: &Decomposition, layouts: &[bool], margins: &[f64]| {
-        assemble_with_margins(
+        assemble(
             surface,
             dec,
             &graph,
@@ -367,15 +366,17 @@ fn remesh_component(
                 }
                 Some(j) if growths[j] < opts.tubes.decompose.max_cut_growths => {
                     let limit = cut_limit(&graph, &dec, dec.junction_nodes[j], edge);
-                    let next = (cuts[j] * opts.tubes.decompose.cut_growth).min(limit);
-                    if next <= cuts[j] * 1.01 {
+                    let cut = dec.cuts_mm[j];
+                    let next = (cut * opts.tubes.decompose.cut_growth).min(limit);
+                    if next <= cut * 1.01 {
                         break (triangles_as_poly(surface), Parts::default(), Some(f.reason));
                     }
                     events.push(format!(
-                        "junction {j}: cut grown from {:.2} to {next:.2} mm (the triangle \
-                         patch gave: {})",
-                        cuts[j], f.reason
+                        "junction {j}: cut grown from {cut:.2} to {next:.2} mm (the \
+                         triangle patch gave: {})",
+                        f.reason
                     ));
+                    let mut cuts = dec.cuts_mm.clone();
                     cuts[j] = next;
                     growths[j] += 1;
                     margins[j] = PATCH_MARGINS[0];
@@ -434,11 +435,7 @@ fn remesh_component(
 /// branch radius, as [`tube_rings`] places it; a loop branch with both ends at `node`
 /// gives half its spare length to each).
 fn cut_limit(graph: &CentrelineGraph, dec: &Decomposition, node: usize, edge: f64) -> f64 {
-    let (junctions, cuts) = (&dec.junction_nodes, &dec.cuts_mm);
-    let cut_at = |n: usize, r: f64| match junctions.iter().position(|&x| x == n) {
-        Some(j) => cuts[j],
-        None => r,
-    };
+    let cut_at = |n: usize, r: f64| dec.cut_mm(n).unwrap_or(r);
     graph.nodes[node]
         .branches
         .iter()
@@ -832,36 +829,21 @@ fn boundary_loops(tris: &[[u32; 3]]) -> Result<Vec<Vec<u32>>, String> {
     Ok(loops)
 }
 
-/// Tubes, junctions and caps joined into one closed mesh; see the module docs. `Err`
-/// carries the reason the vessel cannot be meshed this way, and the junction it is
-/// blamed on when located. `layouts[j]` false meshes junction `j` with triangles from
-/// its smoothed patch (the retry after its layout folded); a missing entry is `true`.
-/// The graph may have cycles through junctions (a ring): they are meshed like a tree.
-pub fn assemble(
-    surface: &Mesh,
-    dec: &Decomposition,
-    graph: &CentrelineGraph,
-    opts: &TubeOptions,
-    relax: &RelaxOptions,
-    reference: Option<([&MaskSurface; 2], &SnapOptions)>,
-    layouts: &[bool],
-) -> Result<(PolyMesh, Parts), AssembleFailure> {
-    let margins = vec![PATCH_MARGINS[0]; dec.junction_nodes.len()];
-    assemble_with_margins(
-        surface, dec, graph, opts, relax, reference, layouts, &margins,
-    )
-}
-
 /// How far short of its tube rings a triangle junction patch is clipped, in target edges:
 /// first half an edge; when the patch cannot be joined at that, a whole edge (the strip
 /// between the clipped loop and the ring gets room on a patch whose cut wobbles, a noisy
 /// or small one) before the junction's cut is grown.
-const PATCH_MARGINS: [f64; 2] = [0.5, 1.0];
+pub const PATCH_MARGINS: [f64; 2] = [0.5, 1.0];
 
-/// [`assemble`] with the clip margin of each junction's triangle patch given (in target
-/// edges, one per junction; used where `layouts` is false or the layout fails).
+/// Tubes, junctions and caps joined into one closed mesh; see the module docs. `Err`
+/// carries the reason the vessel cannot be meshed this way, and the junction it is
+/// blamed on when located. `layouts[j]` false meshes junction `j` with triangles from
+/// its smoothed patch (the retry after its layout folded); a missing entry is `true`.
+/// `margins[j]` is how far short of its rings that patch is clipped, in target edges
+/// (one of [`PATCH_MARGINS`]); a missing entry is the first.
+/// The graph may have cycles through junctions (a ring): they are meshed like a tree.
 #[allow(clippy::too_many_arguments)]
-pub fn assemble_with_margins(
+pub fn assemble(
     surface: &Mesh,
     dec: &Decomposition,
     graph: &CentrelineGraph,
@@ -1130,10 +1112,12 @@ pub fn assemble_with_margins(
             if folds.is_empty() {
                 break;
             }
-            for &f in &folds {
-                for &v in pm.face(f).to_vec().iter() {
-                    pm.positions[v as usize] = before[v as usize];
-                }
+            let undo: Vec<u32> = folds
+                .iter()
+                .flat_map(|&f| pm.face(f).iter().copied())
+                .collect();
+            for v in undo {
+                pm.positions[v as usize] = before[v as usize];
             }
         }
     }
