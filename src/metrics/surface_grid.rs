@@ -19,6 +19,9 @@
 //! - Exact (Ericson's closest point, f64); among triangles at the same distance the one
 //!   with the smallest index wins, so the answer is a pure function of the triangles and
 //!   the point, equal to a brute-force scan and to [`super::TriangleIndex::nearest`].
+//!   The pruning tests (shell bound, triangle box) carry a relative slack of 10⁻⁹, so a
+//!   triangle at the same computed distance as the best is always scanned, whatever the
+//!   cell and the scan order.
 //! - Meant for query points near the surface (the cost grows with the cube of the
 //!   distance in cells); the cell is chosen by the caller, the grid coarsened so it holds
 //!   at most about one cell per triangle ([`SurfaceGrid::new`]; a caller may allow more,
@@ -27,6 +30,13 @@
 use super::{closest_point_on_triangle, Nearest};
 use glam::DVec3;
 use rayon::prelude::*;
+
+/// Relative slack of the pruning tests: a shell or a triangle box is skipped only when
+/// its lower bound exceeds the best distance by more than this, so a triangle at the
+/// same computed distance as the best (e.g. one sharing the nearest vertex, whose box
+/// gap squared rounds a few ulps above the square of the best's rounded square root)
+/// is always scanned and the smallest index wins whatever the scan order.
+const SLACK: f64 = 1.0 + 1e-9;
 
 /// Triangles listed in every cell of a uniform grid that their bounding box overlaps:
 /// the layout of [`SurfaceGrid`]. (Tried for the distance guard's face grid too: on
@@ -192,7 +202,7 @@ impl SurfaceGrid {
         for r in 0..=max_r {
             if r > 0 {
                 let bound = (r - 1) as f64 * self.cell + off;
-                if best.is_some_and(|b| bound > b.distance) {
+                if best.is_some_and(|b| bound > b.distance * SLACK) {
                     break;
                 }
             }
@@ -231,7 +241,8 @@ impl SurfaceGrid {
                 let gap = (a.min(b).min(w) - p)
                     .max(p - a.max(b).max(w))
                     .max(DVec3::ZERO);
-                if gap.length_squared() > bst.distance * bst.distance {
+                let reach = bst.distance * SLACK;
+                if gap.length_squared() > reach * reach {
                     continue;
                 }
             }
@@ -307,6 +318,62 @@ mod tests {
                 prop_assert_eq!(got.point, want.point);
             }
         }
+    }
+
+    /// A wavy sheet: triangles share vertices and edges, so the nearest point of many
+    /// queries is a vertex several triangles hold at the same computed distance. The
+    /// grid must return the smallest index among them, as the brute force does,
+    /// whatever cell it is built with (the scan order changes with the cell).
+    #[test]
+    fn ties_at_shared_vertices_go_to_the_smallest_index() {
+        let mut next = crate::test_rng::unit_stream(11);
+        let n = 12;
+        let z: Vec<f64> = (0..(n + 1) * (n + 1)).map(|_| 0.2 * next()).collect();
+        let v = |i: usize, j: usize| {
+            DVec3::new(0.5 * i as f64, 0.5 * j as f64, z[i + (n + 1) * j])
+                .as_vec3()
+                .as_dvec3()
+        };
+        let tris: Vec<[DVec3; 3]> = (0..n)
+            .flat_map(|j| (0..n).map(move |i| (i, j)))
+            .flat_map(|(i, j)| {
+                [
+                    [v(i, j), v(i + 1, j), v(i + 1, j + 1)],
+                    [v(i, j), v(i + 1, j + 1), v(i, j + 1)],
+                ]
+            })
+            .collect();
+        let mesh = Mesh {
+            positions: tris.iter().flatten().map(|v| v.as_vec3()).collect(),
+            triangles: (0..tris.len() as u32)
+                .map(|f| [3 * f, 3 * f + 1, 3 * f + 2])
+                .collect(),
+            ..Default::default()
+        };
+        let index = TriangleIndex::new(&mesh);
+        let mut ties = 0;
+        for cell in [0.3, 0.5, 0.8, 1.3] {
+            let grid = SurfaceGrid::new(tris.clone(), cell);
+            for _ in 0..2000 {
+                // Above and below the sheet, beside it and off its corners.
+                let p = DVec3::new(next() * 9.0 - 1.5, next() * 9.0 - 1.5, next() * 6.0 - 3.0);
+                let (got, want) = (grid.nearest(p).unwrap(), index.nearest(p).unwrap());
+                assert_eq!(
+                    (got.distance, got.triangle),
+                    (want.distance, want.triangle),
+                    "{p}"
+                );
+                let at_same = tris
+                    .iter()
+                    .filter(|t| {
+                        (closest_point_on_triangle(p, t[0], t[1], t[2]) - p).length()
+                            == want.distance
+                    })
+                    .count();
+                ties += usize::from(at_same > 1);
+            }
+        }
+        assert!(ties > 1000, "the queries must exercise ties ({ties})");
     }
 
     #[test]
