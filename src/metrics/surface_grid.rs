@@ -270,6 +270,18 @@ mod tests {
     use crate::metrics::TriangleIndex;
     use proptest::prelude::*;
 
+    /// The k-d index over `tris` (corners through f32, as a mesh holds them), the
+    /// brute-force reference of the grid's answers.
+    fn brute_force(tris: &[[DVec3; 3]]) -> TriangleIndex {
+        TriangleIndex::new(&Mesh {
+            positions: tris.iter().flatten().map(|v| v.as_vec3()).collect(),
+            triangles: (0..tris.len() as u32)
+                .map(|f| [3 * f, 3 * f + 1, 3 * f + 2])
+                .collect(),
+            ..Default::default()
+        })
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(48))]
 
@@ -289,12 +301,7 @@ mod tests {
                 .iter()
                 .map(|t| t.map(|v| v.as_vec3().as_dvec3()))
                 .collect();
-            let mesh = Mesh {
-                positions: tris.iter().flatten().map(|v| v.as_vec3()).collect(),
-                triangles: (0..tris.len() as u32).map(|f| [3 * f, 3 * f + 1, 3 * f + 2]).collect(),
-                ..Default::default()
-            };
-            let index = TriangleIndex::new(&mesh);
+            let index = brute_force(&tris);
             let grid = SurfaceGrid::new(tris.clone(), cell);
             for q in 0..150 {
                 // On a triangle, near one, or anywhere in and around the box.
@@ -343,14 +350,7 @@ mod tests {
                 ]
             })
             .collect();
-        let mesh = Mesh {
-            positions: tris.iter().flatten().map(|v| v.as_vec3()).collect(),
-            triangles: (0..tris.len() as u32)
-                .map(|f| [3 * f, 3 * f + 1, 3 * f + 2])
-                .collect(),
-            ..Default::default()
-        };
-        let index = TriangleIndex::new(&mesh);
+        let index = brute_force(&tris);
         let mut ties = 0;
         for cell in [0.3, 0.5, 0.8, 1.3] {
             let grid = SurfaceGrid::new(tris.clone(), cell);
