@@ -128,7 +128,7 @@ fn remeshed_vessels_are_never_farther_from_the_truth_than_raw_marching_cubes() {
 
 #[test]
 #[ignore = "issue 20 not met on every case: the thin tree, the kissing tubes and the noisy \
-            tree have one junction in triangles (64-90 % quads, not 95 %); the thin tree \
+            tree have one junction in triangles (65-91 % quads, not 95 %); the thin tree \
             with the vessels preset, the kissing tubes, the ring and the four-way cross \
             exceed raw MC's Hausdorff; the \
             measured table is in docs/remesh.md (run with --ignored)"]
@@ -191,8 +191,8 @@ fn a_junction_the_layout_and_the_patch_cannot_join_gets_a_longer_cut_alone() {
     // tubes) and the kissing tubes' four-way junction (1 loop for 4 tubes: the tubes are
     // fused past the default cut) are meshed with their cut grown, with triangles from the
     // smoothed patch, and the rest of the tree in quads; before, both trees kept their
-    // triangles as a whole (0 % quads). Measured (docs/remesh.md): thin 90.1 / 86.2 %
-    // quads, kissing 63.9 / 66.7 % (vessels / default preset).
+    // triangles as a whole (0 % quads). Measured (docs/remesh.md): thin 90.8 / 87.2 %
+    // quads, kissing 64.9 / 67.2 % (vessels / default preset).
     for (name, min_quads) in [("vessel-thin", 0.8), ("vessel-kissing", 0.6)] {
         for preset in ["vessels", "surgical-planning"] {
             let dir = tempfile::tempdir().unwrap();

@@ -1457,6 +1457,78 @@ fn split_bad_quads(
     (out, reg)
 }
 
+/// Longest alternating path [`augment_pairs`] follows, in pairs it re-forms.
+const AUGMENT_DEPTH: usize = 8;
+
+/// Grows the greedy pairing by augmenting paths (the step of a maximum matching the greedy
+/// leaves out): from every unpaired triangle, in index order, a depth-first search walks
+/// candidate → current pair → candidate … (each triangle once, candidates in increasing
+/// cost) to another unpaired triangle, and flips the path, so two more triangles are
+/// paired and every triangle on the path stays paired. Without the blossom contraction
+/// of Edmonds' algorithm some paths through odd cycles are missed; every path it takes
+/// is simple, so the result is a valid pairing. Deterministic.
+fn augment_pairs(cands: &[(f64, usize, usize, [u32; 4])], mate: &mut [Option<usize>]) {
+    let nf = mate.len();
+    let mut adj: Vec<Vec<(usize, usize)>> = vec![Vec::new(); nf];
+    for (i, &(_, f, g, _)) in cands.iter().enumerate() {
+        adj[f].push((g, i));
+        adj[g].push((f, i));
+    }
+    let other = |i: usize, x: usize| {
+        if cands[i].1 == x {
+            cands[i].2
+        } else {
+            cands[i].1
+        }
+    };
+    fn walk(
+        x: usize,
+        depth: usize,
+        adj: &[Vec<(usize, usize)>],
+        mate: &mut [Option<usize>],
+        seen: &mut [u32],
+        stamp: u32,
+        other: &dyn Fn(usize, usize) -> usize,
+    ) -> bool {
+        for &(y, i) in &adj[x] {
+            if seen[y] == stamp {
+                continue;
+            }
+            seen[y] = stamp;
+            match mate[y] {
+                None => {
+                    mate[x] = Some(i);
+                    mate[y] = Some(i);
+                    return true;
+                }
+                Some(j) => {
+                    let z = other(j, y);
+                    if depth == 0 || seen[z] == stamp {
+                        continue;
+                    }
+                    seen[z] = stamp;
+                    if walk(z, depth - 1, adj, mate, seen, stamp, other) {
+                        mate[x] = Some(i);
+                        mate[y] = Some(i);
+                        return true;
+                    }
+                }
+            }
+        }
+        false
+    }
+    let mut seen = vec![0u32; nf];
+    let mut stamp = 0;
+    for s in 0..nf {
+        if mate[s].is_some() || adj[s].is_empty() {
+            continue;
+        }
+        stamp += 1;
+        seen[s] = stamp;
+        walk(s, AUGMENT_DEPTH, &adj, mate, &mut seen, stamp, &other);
+    }
+}
+
 /// Largest |corner angle − 90°| of a quad made by [`pair_triangles`], degrees.
 fn opts_pair_max_deviation() -> f64 {
     45.0
@@ -1522,10 +1594,20 @@ pub fn pair_triangles(pm: &PolyMesh, region: &[i32], max_dev: f64) -> (PolyMesh,
         }
     }
     cands.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
-    let mut merged: Vec<Option<[u32; 4]>> = vec![None; pm.num_faces()];
-    let mut used = vec![false; pm.num_faces()];
-    for (_, f, g, q) in cands {
-        if !used[f] && !used[g] {
+    let nf = pm.num_faces();
+    // The pair each triangle is in (an index into `cands`).
+    let mut mate: Vec<Option<usize>> = vec![None; nf];
+    for (i, &(_, f, g, _)) in cands.iter().enumerate() {
+        if mate[f].is_none() && mate[g].is_none() {
+            mate[f] = Some(i);
+            mate[g] = Some(i);
+        }
+    }
+    augment_pairs(&cands, &mut mate);
+    let mut merged: Vec<Option<[u32; 4]>> = vec![None; nf];
+    let mut used = vec![false; nf];
+    for (i, &(_, f, g, q)) in cands.iter().enumerate() {
+        if mate[f] == Some(i) && mate[g] == Some(i) {
             used[f] = true;
             used[g] = true;
             merged[f] = Some(q);
@@ -1547,4 +1629,85 @@ pub fn pair_triangles(pm: &PolyMesh, region: &[i32], max_dev: f64) -> (PolyMesh,
         reg.push(region[f]);
     }
     (out, reg)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::augment_pairs;
+    use proptest::prelude::*;
+
+    type Cand = (f64, usize, usize, [u32; 4]);
+
+    /// The greedy pairing of `pair_triangles`: candidates in the given (cost) order.
+    fn greedy(cands: &[Cand], nf: usize) -> Vec<Option<usize>> {
+        let mut mate = vec![None; nf];
+        for (i, &(_, f, g, _)) in cands.iter().enumerate() {
+            if mate[f].is_none() && mate[g].is_none() {
+                mate[f] = Some(i);
+                mate[g] = Some(i);
+            }
+        }
+        mate
+    }
+
+    /// Every pair is held by both its triangles, and each triangle by at most one pair.
+    fn valid(cands: &[Cand], mate: &[Option<usize>]) -> Result<usize, String> {
+        let mut pairs = 0;
+        for (x, m) in mate.iter().enumerate() {
+            if let Some(i) = *m {
+                let (_, f, g, _) = cands[i];
+                if f != x && g != x {
+                    return Err(format!("triangle {x} holds pair {i} of {f}, {g}"));
+                }
+                let y = if f == x { g } else { f };
+                if mate[y] != Some(i) {
+                    return Err(format!("pair {i}: {x} holds it, {y} does not"));
+                }
+                pairs += 1;
+            }
+        }
+        Ok(pairs / 2)
+    }
+
+    #[test]
+    fn a_path_the_greedy_leaves_half_paired_is_paired_whole() {
+        // Dual path t0 – t1 – t2 – t3 with the middle pair cheapest: the greedy takes
+        // (t1, t2) and strands t0 and t3; the augmenting path t0 – t1 = t2 – t3 pairs all.
+        let cands: Vec<Cand> = vec![
+            (0.0, 1, 2, [0; 4]),
+            (10.0, 0, 1, [0; 4]),
+            (10.0, 2, 3, [0; 4]),
+        ];
+        let mut mate = greedy(&cands, 4);
+        assert_eq!(valid(&cands, &mate), Ok(1));
+        augment_pairs(&cands, &mut mate);
+        assert_eq!(valid(&cands, &mate), Ok(2));
+        assert_eq!(mate, vec![Some(1), Some(1), Some(2), Some(2)]);
+    }
+
+    proptest! {
+        #[test]
+        fn augmenting_keeps_a_pairing_never_loses_a_pair_and_leaves_no_free_neighbours(
+            nf in 2usize..40,
+            raw in proptest::collection::vec((0usize..40, 0usize..40, 0.0f64..45.0), 0..120),
+        ) {
+            let mut cands: Vec<Cand> = raw
+                .into_iter()
+                .map(|(a, b, c)| (c, a % nf, b % nf))
+                .filter(|&(_, a, b)| a != b)
+                .map(|(c, a, b)| (c, a.min(b), a.max(b), [0u32; 4]))
+                .collect();
+            cands.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
+            cands.dedup_by(|x, y| x.1 == y.1 && x.2 == y.2);
+            let mut mate = greedy(&cands, nf);
+            let before = valid(&cands, &mate).unwrap();
+            augment_pairs(&cands, &mut mate);
+            let after = valid(&cands, &mate).map_err(TestCaseError::fail)?;
+            prop_assert!(after >= before);
+            // Maximal: no candidate joins two unpaired triangles.
+            for &(_, f, g, _) in &cands {
+                prop_assert!(mate[f].is_some() || mate[g].is_some(), "{f} and {g} both free");
+            }
+        }
+    }
 }
