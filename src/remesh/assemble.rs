@@ -1457,6 +1457,22 @@ fn split_bad_quads(
     (out, reg)
 }
 
+/// A candidate pair of [`pair_triangles`]: (cost, lower face, higher face, merged quad).
+type PairCandidate = (f64, usize, usize, [u32; 4]);
+
+/// The greedy pairing: candidates in the given (increasing cost) order, each taken when
+/// both its triangles are free. Per face, the candidate it is paired by.
+fn greedy_pairs(cands: &[PairCandidate], nf: usize) -> Vec<Option<usize>> {
+    let mut mate = vec![None; nf];
+    for (i, &(_, f, g, _)) in cands.iter().enumerate() {
+        if mate[f].is_none() && mate[g].is_none() {
+            mate[f] = Some(i);
+            mate[g] = Some(i);
+        }
+    }
+    mate
+}
+
 /// Longest alternating path [`augment_pairs`] follows, in pairs it re-forms.
 const AUGMENT_DEPTH: usize = 8;
 
@@ -1467,7 +1483,7 @@ const AUGMENT_DEPTH: usize = 8;
 /// paired and every triangle on the path stays paired. Without the blossom contraction
 /// of Edmonds' algorithm some paths through odd cycles are missed; every path it takes
 /// is simple, so the result is a valid pairing. Deterministic.
-fn augment_pairs(cands: &[(f64, usize, usize, [u32; 4])], mate: &mut [Option<usize>]) {
+fn augment_pairs(cands: &[PairCandidate], mate: &mut [Option<usize>]) {
     let nf = mate.len();
     let mut adj: Vec<Vec<(usize, usize)>> = vec![Vec::new(); nf];
     for (i, &(_, f, g, _)) in cands.iter().enumerate() {
@@ -1595,14 +1611,7 @@ pub fn pair_triangles(pm: &PolyMesh, region: &[i32], max_dev: f64) -> (PolyMesh,
     }
     cands.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
     let nf = pm.num_faces();
-    // The pair each triangle is in (an index into `cands`).
-    let mut mate: Vec<Option<usize>> = vec![None; nf];
-    for (i, &(_, f, g, _)) in cands.iter().enumerate() {
-        if mate[f].is_none() && mate[g].is_none() {
-            mate[f] = Some(i);
-            mate[g] = Some(i);
-        }
-    }
+    let mut mate = greedy_pairs(&cands, nf);
     augment_pairs(&cands, &mut mate);
     let mut merged: Vec<Option<[u32; 4]>> = vec![None; nf];
     let mut used = vec![false; nf];
@@ -1633,22 +1642,8 @@ pub fn pair_triangles(pm: &PolyMesh, region: &[i32], max_dev: f64) -> (PolyMesh,
 
 #[cfg(test)]
 mod tests {
-    use super::augment_pairs;
+    use super::{augment_pairs, greedy_pairs as greedy, PairCandidate as Cand};
     use proptest::prelude::*;
-
-    type Cand = (f64, usize, usize, [u32; 4]);
-
-    /// The greedy pairing of `pair_triangles`: candidates in the given (cost) order.
-    fn greedy(cands: &[Cand], nf: usize) -> Vec<Option<usize>> {
-        let mut mate = vec![None; nf];
-        for (i, &(_, f, g, _)) in cands.iter().enumerate() {
-            if mate[f].is_none() && mate[g].is_none() {
-                mate[f] = Some(i);
-                mate[g] = Some(i);
-            }
-        }
-        mate
-    }
 
     /// Every pair is held by both its triangles, and each triangle by at most one pair.
     fn valid(cands: &[Cand], mate: &[Option<usize>]) -> Result<usize, String> {
