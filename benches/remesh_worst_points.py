@@ -33,6 +33,8 @@ import vtk
 from vtk.util.numpy_support import numpy_to_vtk, vtk_to_numpy
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "benches"))
+from compare_decimate import read_vtp as read  # noqa: E402
 
 # A point near a second capsule lies on a crease (a crotch, or where two vessels touch)
 # unless the two are consecutive pieces of one bent vessel: they share an end and their
@@ -114,13 +116,6 @@ class Capsules:
         dist = np.linalg.norm(cand - p[:, None], axis=2)
         dist[inside] = np.inf
         return cand[np.arange(len(p)), dist.argmin(1)]
-
-
-def read(path):
-    r = vtk.vtkXMLPolyDataReader()
-    r.SetFileName(str(path))
-    r.Update()
-    return r.GetOutput()
 
 
 def triangles(pd):
