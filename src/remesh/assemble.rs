@@ -1613,27 +1613,17 @@ pub fn pair_triangles(pm: &PolyMesh, region: &[i32], max_dev: f64) -> (PolyMesh,
     let nf = pm.num_faces();
     let mut mate = greedy_pairs(&cands, nf);
     augment_pairs(&cands, &mut mate);
-    let mut merged: Vec<Option<[u32; 4]>> = vec![None; nf];
-    let mut used = vec![false; nf];
-    for (i, &(_, f, g, q)) in cands.iter().enumerate() {
-        if mate[f] == Some(i) && mate[g] == Some(i) {
-            used[f] = true;
-            used[g] = true;
-            merged[f] = Some(q);
-        }
-    }
     let mut out = PolyMesh {
         positions: pm.positions.clone(),
         ..Default::default()
     };
     let mut reg = Vec::new();
-    for f in 0..pm.num_faces() {
-        if let Some(q) = merged[f] {
-            out.push_face(&q);
-        } else if used[f] {
-            continue;
-        } else {
-            out.push_face(pm.face(f));
+    // A pair is written at its lower face (as the quad) and dropped at its higher one.
+    for f in 0..nf {
+        match mate[f] {
+            Some(i) if cands[i].1 == f => out.push_face(&cands[i].3),
+            Some(_) => continue,
+            None => out.push_face(pm.face(f)),
         }
         reg.push(region[f]);
     }
