@@ -3,7 +3,8 @@
 
 An analysis tool for issue 20, not a test: it prints the worst points of a surface in both
 directions (mesh samples -> truth, truth samples -> mesh) and says what each lies on (a
-free end's cap, a crotch between two capsules, or the tube), and it can measure what a
+free end's cap, a crease between two capsules: a crotch, or where two vessels touch, or
+the tube), and it can measure what a
 perfect reference would give: with `--oracle`, every vertex (or, with `--near MM`, every
 vertex within MM of a second capsule's surface, i.e. near a crease) is first moved to the
 nearest point of the analytic surface, so the residual is what the mesh's connectivity
@@ -106,16 +107,22 @@ class Capsules:
         pts = np.concatenate(out)
         return pts[np.abs(self.sdf(pts)) < 1e-9]
 
-    def nearest_on_surface(self, p):
-        """Nearest point of the union's surface among the capsules' own nearest points."""
-        q, _ = self.axis_points(p)
-        d = p[:, None] - q
-        n = np.linalg.norm(d, axis=2, keepdims=True)
-        cand = q + d / np.maximum(n, 1e-12) * self.r[None, :, None]
-        inside = self.sdf(cand.reshape(-1, 3)).reshape(len(p), -1) < -1e-6
-        dist = np.linalg.norm(cand - p[:, None], axis=2)
-        dist[inside] = np.inf
-        return cand[np.arange(len(p)), dist.argmin(1)]
+    def nearest_on_surface(self, p, rounds=20):
+        """A point of the union's surface near each of `p`: moved to the surface of the
+        capsule its signed distance comes from, again while that lands inside another
+        capsule (near a crease it converges onto the crease line)."""
+        x = p.copy()
+        for _ in range(rounds):
+            q, _ = self.axis_points(x)
+            s = np.linalg.norm(x[:, None] - q, axis=2) - self.r[None]
+            c = s.argmin(1)
+            if np.all(np.abs(s[np.arange(len(x)), c]) < 1e-9):
+                break
+            qc = q[np.arange(len(x)), c]
+            d = x - qc
+            d /= np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None]
+            x = qc + d * self.r[c][:, None]
+        return x
 
 
 def triangles(pd):
