@@ -255,7 +255,8 @@ fn a_flat_four_way_junction_gets_the_fan_layout() {
     assert_ne!(text, cross);
     let ph = phantom::from_toml(&text, "flat-cross").unwrap();
     let (share, amin, amax, h) = n_way_case(&ph, "flat cross", 4);
-    // Measured: 312 faces, 310 quads (99.4 %; the junction 68 of 70, mean |a − 90°|
+    // Measured: 372 faces, 370 quads (99.5 %, caps at `cap_spacing` 0.7; 312 faces with
+    // caps at the tube's edge; the junction 68 of 70, mean |a − 90°|
     // 13.3°), quad angles 41.3–134.4°, Hausdorff to the truth 0.359 mm at the four
     // right-angled crotches (the smoothed surface 0.345 mm); share and angles asserted
     // with the bounds, the distance rounded up.
@@ -416,12 +417,78 @@ fn a_four_way_junction_gets_the_hull_layout() {
     // the whole mesh closed, manifold, oriented and near the truth.
     let ph = phantom::load("vessel-cross").unwrap();
     let (share, amin, amax, h) = n_way_case(&ph, "four-way", 4);
-    // Measured 346 faces, 344 quads (99.4 %; the junction 68 of 70, mean |a − 90°|
+    // Measured 406 faces, 404 quads (99.5 %; the junction 68 of 70, mean |a − 90°|
     // 10.1°; with the triangle patch junction of before: 381 faces, 85.3 %), corners
-    // 52.2–123.8°, Hausdorff 0.338 mm (the worst points on the junction's crotches and on
-    // the r 2.5 caps with the default 1.9 mm edge, as on the Y; smoothed surface 0.272
+    // 52.2–126.3°, Hausdorff 0.330 mm at the junction's crotches (0.338 with caps at the
+    // tube's edge, 346 faces, where the r 2.5 caps were as far; smoothed surface 0.272
     // mm); share and angles asserted with the bounds, the distance rounded up.
     assert!(share >= 0.95, "quad share {share}");
     assert!(amin >= 30.0 && amax <= 150.0, "quad angles {amin}..{amax}");
     assert!(h <= 0.35, "Hausdorff {h}");
+}
+
+/// Largest distance to the analytic surface over a face's bilinear samples (its corners'
+/// bilinear patch at a 5 × 5 lattice for quads, barycentric 15 points for triangles).
+fn face_max_error(ph: &phantom::Phantom, pm: &medsurf::poly_mesh::PolyMesh, f: usize) -> f64 {
+    let p: Vec<glam::DVec3> = pm
+        .face(f)
+        .iter()
+        .map(|&v| pm.positions[v as usize].as_dvec3())
+        .collect();
+    let mut worst = 0.0f64;
+    for i in 0..=4 {
+        for j in 0..=4 {
+            let (u, w) = (i as f64 / 4.0, j as f64 / 4.0);
+            let q = if p.len() == 4 {
+                p[0] * (1.0 - u) * (1.0 - w)
+                    + p[1] * u * (1.0 - w)
+                    + p[2] * u * w
+                    + p[3] * (1.0 - u) * w
+            } else if i + j <= 4 {
+                p[0] * (1.0 - u - w) + p[1] * u + p[2] * w
+            } else {
+                continue;
+            };
+            worst = worst.max(ph.sdf(1, q).abs());
+        }
+    }
+    worst
+}
+
+#[test]
+fn caps_are_no_farther_from_the_truth_than_the_tubes() {
+    // A sphere quad of side e sags e² / 4r at its centre, twice a tube quad's e² / 8r:
+    // caps meshed at the tube's edge were the mesh's largest chord error on the Y and the
+    // four-way cross (docs/remesh.md). With the default `cap_spacing` (0.7) the worst cap
+    // face is no farther from the capsule than the worst tube face of the same mesh, to
+    // within 5 % (measured: Y 0.216 against 0.215 mm, cross 0.208 / 0.216, tree 0.218 /
+    // 0.230; with caps at the tube's edge, `cap_spacing` 1: Y 0.245 (+14 %), cross 0.314
+    // (+45 %)). What is left on the caps is the reference's error, not the chords.
+    let mut bad = Vec::new();
+    for name in ["vessel-y", "vessel-cross", "vessel-tree"] {
+        let ph = phantom::load(name).unwrap();
+        let mask = ph.voxelise().mask_of(1);
+        let surf = vessels_smoothed(&marching_cubes(&mask, &McOptions::default()));
+        let (pm, rep) = remesh_tubes(&mask, &surf, &TubeMeshOptions::default());
+        assert_eq!(rep.fallback, None, "{name}: {rep:?}");
+        let region = pm
+            .cell_attribute("region")
+            .and_then(|a| a.as_i32())
+            .unwrap();
+        let (nt, nj) = (rep.tubes as i32, rep.junctions as i32);
+        let (mut tube, mut cap) = (0.0f64, 0.0f64);
+        for (f, &r) in region.iter().enumerate() {
+            let e = face_max_error(&ph, &pm, f);
+            if r < nt {
+                tube = tube.max(e);
+            } else if r >= nt + nj {
+                cap = cap.max(e);
+            }
+        }
+        eprintln!("{name}: worst tube face {tube:.3} mm, worst cap face {cap:.3} mm");
+        if cap > 1.05 * tube {
+            bad.push(format!("{name}: cap {cap:.3} > tube {tube:.3} mm"));
+        }
+    }
+    assert!(bad.is_empty(), "{bad:?}");
 }

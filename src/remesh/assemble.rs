@@ -1051,14 +1051,17 @@ pub fn assemble(
                 continue;
             }
             let id = (nb + nj + caps) as i32;
+            let patch: Vec<[DVec3; 3]> = (0..surface.num_faces())
+                .filter(|&f| dec.region[f] == b as u32)
+                .map(|f| surface.tri(f))
+                .collect();
             let new = cap(
                 &mut pm,
                 &mut region,
                 id,
-                surface,
-                dec,
-                b,
+                &patch,
                 &strip_order(b, end),
+                opts.cap_spacing,
             )
             .map_err(|e| format!("cap of branch {b}: {e}"))?;
             if thin[b] {
@@ -1190,15 +1193,15 @@ fn nearest_junction(
 }
 
 /// Closes the ring `ring` (in the order the cap uses its edges) with a quad disc on the
-/// cap of branch `b`'s patch; returns the new vertex ids.
+/// cap of its branch's patch (`branch_patch`, the branch's smoothed-surface triangles),
+/// quads of `spacing` × the ring's edge; returns the new vertex ids.
 fn cap(
     pm: &mut PolyMesh,
     region: &mut Vec<i32>,
     id: i32,
-    surface: &Mesh,
-    dec: &Decomposition,
-    b: usize,
+    branch_patch: &[[DVec3; 3]],
     ring: &[u32],
+    spacing: f64,
 ) -> Result<Vec<u32>, String> {
     use std::f64::consts::FRAC_PI_2;
     let n = ring.len();
@@ -1219,10 +1222,10 @@ fn cap(
     if t == DVec3::ZERO {
         return Err("degenerate end ring".into());
     }
-    let tris: Vec<[DVec3; 3]> = (0..surface.num_faces())
-        .filter(|&f| dec.region[f] == b as u32)
-        .map(|f| surface.tri(f))
+    let tris: Vec<[DVec3; 3]> = branch_patch
+        .iter()
         .filter(|tr| tr.iter().any(|p| (*p - c).dot(t) > 0.0))
+        .copied()
         .collect();
     let h = tris
         .iter()
@@ -1243,9 +1246,10 @@ fn cap(
         best.1
     };
     let mean_r = pts.iter().map(|p| (*p - c).length()).sum::<f64>() / n as f64;
-    let edge = (0..n)
-        .map(|k| (pts[(k + 1) % n] - pts[k]).length())
-        .sum::<f64>()
+    let edge = spacing
+        * (0..n)
+            .map(|k| (pts[(k + 1) % n] - pts[k]).length())
+            .sum::<f64>()
         / n as f64;
     let mut new = Vec::new();
     let mut add = |pm: &mut PolyMesh, g: DVec3| -> u32 {
@@ -1254,7 +1258,8 @@ fn cap(
         new.push(v);
         v
     };
-    // Quarter-ellipse arc length ≈ π/2 · mean(r, h); one level per edge length.
+    // Quarter-ellipse arc length ≈ π/2 · mean(r, h); one level per `spacing` × the ring's
+    // edge, and the tip grid's cells scaled alike.
     let arc = FRAC_PI_2 * 0.5 * (mean_r + h);
     // An even ring closes with an a × b grid (2(a + b) = n boundary vertices) around the
     // tip, reached by concentric quad rings; an odd ring with a triangle fan.

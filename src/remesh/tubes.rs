@@ -34,6 +34,14 @@ pub struct TubeOptions {
     /// Round every ring vertex count to an even number, so that caps close with quads
     /// only and junction half rings pair up (see [`super::pants_layout`]).
     pub even_ring_vertices: bool,
+    /// Size of a cap's quads relative to its ring's edge (both the spacing of its
+    /// concentric rings along the meridian and the cells of the grid at the tip). A
+    /// sphere quad of side e sags e² / 4r at its centre, twice a tube quad's e² / 8r,
+    /// so caps at the tube's edge were the worst chord error of the mesh (the four-way
+    /// cross: 0.314 mm at its caps against 0.216 on its tubes; 0.7 gives 0.208; measured
+    /// in docs/remesh.md "Caps"). Below 1 the first cap quads are e × 0.7e (diagonal² 1.49
+    /// e² instead of 2 e²).
+    pub cap_spacing: f64,
     /// The cuts used by the decomposition (rings start this far from junctions).
     pub decompose: DecomposeOptions,
 }
@@ -44,6 +52,7 @@ impl Default for TubeOptions {
             target_edge_mm: None,
             min_ring_vertices: 8,
             even_ring_vertices: true,
+            cap_spacing: 0.7,
             decompose: DecomposeOptions::default(),
         }
     }
