@@ -39,6 +39,20 @@ if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c "import vtk, pyvista, niba
 fi
 export MEDSURF_PYTHON="$PWD/.venv/bin/python"
 
+# ParaView's pvpython (Debian's python3-paraview, with ParaView itself; about 2 minutes on
+# a fresh machine) for the test that opens every remeshed vessel in ParaView
+# (tests/remesh_vessels.rs). Only where apt-get can install as root; elsewhere that test
+# skips with a note (and fails under CI=true).
+if [ -z "${MEDSURF_PVPYTHON:-}" ] && ! command -v pvpython >/dev/null 2>&1 \
+    && command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+    echo "== installing ParaView's pvpython (Debian's python3-paraview)"
+    apt_log=$(mktemp)
+    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+        --no-install-recommends python3-paraview; } >"$apt_log" 2>&1 \
+        || { echo "== WARNING: python3-paraview not installed:"; tail -5 "$apt_log"; }
+    rm -f "$apt_log"
+fi
+
 if ! cargo clippy --version >/dev/null 2>&1; then rustup component add clippy rustfmt; fi
 
 echo "== cargo fmt --check"

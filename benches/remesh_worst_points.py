@@ -124,6 +124,37 @@ class Capsules:
             x = qc + d * self.r[c][:, None]
         return x
 
+    def crease_pair(self, c, c2):
+        """Whether capsules c and c2 meet in a crease (not two pieces of one bent vessel)."""
+        turn = np.degrees(np.arccos(np.clip(abs(self.dir[c] @ self.dir[c2]), -1, 1)))
+        joined = min(np.linalg.norm(x - y) for x in (self.a[c], self.b[c])
+                     for y in (self.a[c2], self.b[c2])) < 1e-6
+        return turn > CROTCH_TURN_DEG or not joined
+
+    def on_capsule(self, x, c):
+        q, _ = self.axis_points(x[None])
+        q = q[0, c]
+        d = x - q
+        return q + d / max(np.linalg.norm(d), 1e-12) * self.r[c]
+
+    def nearest_on_crease(self, x, rounds=60):
+        """The point of the crease line of the two capsules nearest `x` (alternating
+        projection onto their surfaces), or None when `x`'s two nearest capsules do not
+        form a crease or the point lies inside a third."""
+        s = self.sdfs(x[None])[0][0]
+        if len(s) < 2:
+            return None
+        c, c2 = np.argsort(s)[:2]
+        if not self.crease_pair(c, c2):
+            return None
+        y = x.copy()
+        for _ in range(rounds):
+            y = self.on_capsule(self.on_capsule(y, c), c2)
+        s = self.sdfs(y[None])[0][0]
+        if abs(s[c]) > 1e-6 or abs(s[c2]) > 1e-6 or s.min() < -1e-6:
+            return None
+        return y
+
 
 def triangles(pd):
     f = vtk.vtkTriangleFilter()
@@ -153,6 +184,9 @@ def main():
                     help="move vertices to the nearest point of the truth first")
     ap.add_argument("--near", type=float, default=None,
                     help="with --oracle: only vertices within this many mm of a second capsule's surface")
+    ap.add_argument("--crease", type=float, default=None,
+                    help="with --oracle: vertices within this many mm of a crease line go onto "
+                    "it (a row of vertices on the crease, where the mesh has one near)")
     ap.add_argument("--write", help="write the (moved) mesh here")
     ap.add_argument("--top", type=int, default=5)
     a = ap.parse_args()
@@ -165,6 +199,14 @@ def main():
             s = np.sort(caps.sdfs(p)[0], axis=1)
             keep = ~(s[:, 1] < a.near) if s.shape[1] > 1 else np.ones(len(p), bool)
             moved[keep] = p[keep]
+        if a.crease is not None:
+            on = 0
+            for k in range(len(p)):
+                y = caps.nearest_on_crease(p[k])
+                if y is not None and np.linalg.norm(y - p[k]) < a.crease:
+                    moved[k] = y
+                    on += 1
+            print(f"oracle: {on} vertices onto a crease line")
         shift = np.linalg.norm(moved - p, axis=1)
         print(f"oracle: {int((shift > 0).sum())} of {len(p)} vertices moved, "
               f"by up to {shift.max():.3f} mm")

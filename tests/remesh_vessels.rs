@@ -7,8 +7,8 @@
 //!
 //! Also: each phantom's remeshed `.vtp` opened in ParaView (`pvpython`, see
 //! `tests/python/pv_open.py`); when no `pvpython` is on the PATH (or in
-//! `$MEDSURF_PVPYTHON`) that test prints a note and passes (CI machines do not install
-//! ParaView: `apt-get install python3-paraview` provides it).
+//! `$MEDSURF_PVPYTHON`) that test prints a note and passes, except under `CI=true`, where
+//! it fails (test.sh installs Debian's `python3-paraview`, which provides it).
 
 use medsurf::pipeline::{load_preset, run, Remesh, RemeshReport, TruthReport};
 use serde_json::Value;
@@ -303,10 +303,14 @@ fn pvpython() -> Option<PathBuf> {
 #[test]
 fn every_remeshed_vessel_opens_in_paraview() {
     let Some(pv) = pvpython() else {
-        eprintln!(
-            "NOTE: skipping: no pvpython (ParaView's Python) on the PATH or in \
-             MEDSURF_PVPYTHON; `apt-get install python3-paraview` provides it"
-        );
+        let msg = "no pvpython (ParaView's Python) on the PATH or in MEDSURF_PVPYTHON; \
+                   `apt-get install python3-paraview` provides it (test.sh installs it \
+                   where it runs as root with apt-get)";
+        // CI runs test.sh, which installs it: there a missing pvpython is a failure.
+        if std::env::var("CI").is_ok_and(|v| v == "true") {
+            panic!("{msg} (CI=true, so this is a failure)");
+        }
+        eprintln!("NOTE: skipping: {msg}");
         return;
     };
     let dir = tempfile::tempdir().unwrap();
