@@ -474,7 +474,11 @@ pub struct TriangleIndex {
 impl TriangleIndex {
     /// Builds the index over all triangles of `mesh` (positions converted to f64).
     pub fn new(mesh: &Mesh) -> Self {
-        let tris: Vec<[DVec3; 3]> = (0..mesh.num_faces()).map(|f| mesh.tri(f)).collect();
+        Self::from_triangles((0..mesh.num_faces()).map(|f| mesh.tri(f)).collect())
+    }
+
+    /// Builds the index over a triangle soup (ids are the positions in `tris`).
+    pub fn from_triangles(tris: Vec<[DVec3; 3]>) -> Self {
         let centres: Vec<DVec3> = tris.iter().map(|t| (t[0] + t[1] + t[2]) / 3.0).collect();
         let radii: Vec<f64> = tris
             .iter()

@@ -74,7 +74,7 @@ use super::snap::{place_on_reference, MaskSurface, SnapOptions};
 use super::tubes::{median_radius, target_edge, tube_rings, TubeOptions};
 use crate::components::{label_components, Connectivity};
 use crate::mesh::{Attribute, Mesh};
-use crate::metrics::{self, closest_point_on_triangle, TriangleIndex};
+use crate::metrics::{self, TriangleIndex};
 use crate::poly_mesh::PolyMesh;
 use crate::volume::Volume;
 use glam::{DVec3, Vec3};
@@ -1234,17 +1234,8 @@ fn cap(
     if tris.is_empty() || h <= 0.0 {
         return Err("no surface beyond the end ring".into());
     }
-    let project = |g: DVec3| -> DVec3 {
-        let mut best = (f64::INFINITY, g);
-        for tr in &tris {
-            let q = closest_point_on_triangle(g, tr[0], tr[1], tr[2]);
-            let d = (q - g).length_squared();
-            if d < best.0 {
-                best = (d, q);
-            }
-        }
-        best.1
-    };
+    let index = TriangleIndex::from_triangles(tris);
+    let project = |g: DVec3| -> DVec3 { index.nearest(g).map_or(g, |x| x.point) };
     let mean_r = pts.iter().map(|p| (*p - c).length()).sum::<f64>() / n as f64;
     let edge = spacing
         * (0..n)

@@ -83,6 +83,11 @@ pub(super) struct Ctx<'a> {
     pub(super) tris: &'a [[DVec3; 3]],
     pub(super) c: DVec3,
     pub(super) new: Vec<u32>,
+    /// The triangles with a point within `near_radius` of the centre (a superset, by
+    /// bounding spheres): a ray's first hit closer than that radius is among them, so
+    /// [`Ctx::cast`] looks there first and at every triangle only when it finds none.
+    near: Vec<[DVec3; 3]>,
+    near_radius: f64,
 }
 
 impl<'a> Ctx<'a> {
@@ -98,11 +103,30 @@ impl<'a> Ctx<'a> {
         if rings.iter().any(|r| r.len() < 4) {
             return Err("end ring with fewer than 4 vertices".into());
         }
+        // Twice the farthest ring vertex: the layouts cast towards points between the
+        // rings, whose surface hits lie about that far.
+        let near_radius = 2.0
+            * rings
+                .iter()
+                .flatten()
+                .map(|&i| (pm.positions[i as usize].as_dvec3() - centre).length())
+                .fold(0.0, f64::max);
+        let near = tris
+            .iter()
+            .filter(|t| {
+                let m = (t[0] + t[1] + t[2]) / 3.0;
+                let r = t.iter().map(|v| (*v - m).length()).fold(0.0, f64::max);
+                (m - centre).length() - r <= near_radius
+            })
+            .copied()
+            .collect();
         let ctx = Ctx {
             pm,
             tris,
             c: centre,
             new: Vec::new(),
+            near,
+            near_radius,
         };
         let cen: Vec<DVec3> = rings
             .iter()
@@ -121,7 +145,13 @@ impl<'a> Ctx<'a> {
     /// The surface point seen from the centre in the direction of `g`.
     pub(super) fn cast(&self, g: DVec3) -> DVec3 {
         let d = (g - self.c).normalize_or_zero();
-        match first_hit(self.tris, self.c, d) {
+        // A hit at t ≤ near_radius lies within the ball, so its triangle is in `near`
+        // and no triangle outside can be hit earlier: the same t as over every triangle.
+        let hit = match first_hit(&self.near, self.c, d) {
+            Some(t) if t <= self.near_radius => Some(t),
+            _ => first_hit(self.tris, self.c, d),
+        };
+        match hit {
             Some(t) => self.c + d * t,
             None => g,
         }

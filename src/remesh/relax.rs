@@ -13,6 +13,7 @@
 use crate::metrics::TriangleIndex;
 use crate::poly_mesh::PolyMesh;
 use glam::{DVec3, Vec3};
+use rayon::prelude::*;
 
 /// Options of [`relax_tangential`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -104,7 +105,10 @@ pub fn relax_tangential(
                 ideal[vi].1 += 1;
             }
         }
+        // Jacobi: every vertex from the previous positions, in parallel (the result does
+        // not depend on the thread count).
         let next: Vec<Option<Vec3>> = (0..nv)
+            .into_par_iter()
             .map(|v| {
                 if !free[v] || nbrs[v].is_empty() {
                     return None;

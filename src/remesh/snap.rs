@@ -26,6 +26,7 @@
 use crate::extract::mask_field::gaussian_mask_field;
 use crate::volume::Volume;
 use glam::{DMat3, DVec3};
+use rayon::prelude::*;
 
 /// The blurred-mask reference surface; see the module docs.
 pub struct MaskSurface {
@@ -217,16 +218,17 @@ pub fn place_on_reference(
     if refs.is_empty() {
         return 0;
     }
-    let rf = |v: usize| refs[which.get(v).copied().unwrap_or(0).min(refs.len() - 1)];
+    let ref_of = |v: usize| which.get(v).copied().unwrap_or(0).min(refs.len() - 1);
+    let placed: Vec<Option<Option<DVec3>>> = (0..nv)
+        .into_par_iter()
+        .map(|v| used[v].then(|| refs[ref_of(v)].snap(pm.positions[v].as_dvec3(), reach)))
+        .collect();
     let mut missed = 0;
-    for (v, &u) in used.iter().enumerate() {
-        if !u {
-            continue;
-        }
-        let p = pm.positions[v].as_dvec3();
-        match rf(v).snap(p, reach) {
-            Some(q) => pm.positions[v] = q.as_vec3(),
-            None => missed += 1,
+    for (v, q) in placed.into_iter().enumerate() {
+        match q {
+            Some(Some(q)) => pm.positions[v] = q.as_vec3(),
+            Some(None) => missed += 1,
+            None => {}
         }
     }
     // Chord balancing: a flat face spanning a curved surface lies inside it (convex) or
@@ -235,6 +237,9 @@ pub fn place_on_reference(
     // sample points of its faces (fan-triangle centroids and edge midpoints, the
     // triangulation the writers use) is centred on the reference: vertices end up
     // about half a sag outside a convex part, the face interiors half a sag inside.
+    // A face's sample offsets are computed once per pass for each reference its
+    // vertices use (not once per vertex), in parallel; the result does not depend on
+    // the thread count.
     let mut faces_of: Vec<Vec<usize>> = vec![Vec::new(); nv];
     for f in 0..pm.num_faces() {
         for &v in pm.face(f) {
@@ -242,41 +247,62 @@ pub fn place_on_reference(
         }
     }
     for _ in 0..balance_passes {
-        let samples: Vec<Vec<DVec3>> = (0..pm.num_faces())
+        let pm_ref = &*pm;
+        // Per face: (reference index, signed offsets of its samples) for each reference
+        // one of its vertices uses.
+        let offsets: Vec<Vec<(usize, Vec<Option<f64>>)>> = (0..pm_ref.num_faces())
+            .into_par_iter()
             .map(|f| {
-                let p: Vec<DVec3> = pm
-                    .face(f)
+                let ids = pm_ref.face(f);
+                let p: Vec<DVec3> = ids
                     .iter()
-                    .map(|&i| pm.positions[i as usize].as_dvec3())
+                    .map(|&i| pm_ref.positions[i as usize].as_dvec3())
                     .collect();
-                let mut s = Vec::new();
+                let mut samples = Vec::new();
                 for k in 0..p.len() {
-                    s.push(0.5 * (p[k] + p[(k + 1) % p.len()]));
+                    samples.push(0.5 * (p[k] + p[(k + 1) % p.len()]));
                 }
                 for k in 1..p.len().saturating_sub(1) {
-                    s.push((p[0] + p[k] + p[k + 1]) / 3.0);
+                    samples.push((p[0] + p[k] + p[k + 1]) / 3.0);
                     if k > 1 {
-                        s.push(0.5 * (p[0] + p[k]));
+                        samples.push(0.5 * (p[0] + p[k]));
                     }
                 }
-                s
+                let mut out: Vec<(usize, Vec<Option<f64>>)> = Vec::new();
+                for &i in ids {
+                    let r = ref_of(i as usize);
+                    if out.iter().any(|(q, _)| *q == r) {
+                        continue;
+                    }
+                    let offs = samples
+                        .iter()
+                        .map(|&x| signed_offset(refs[r], x, reach))
+                        .collect();
+                    out.push((r, offs));
+                }
+                out
             })
             .collect();
         let moved: Vec<Option<DVec3>> = (0..nv)
+            .into_par_iter()
             .map(|v| {
                 if !used[v] {
                     return None;
                 }
-                let r = rf(v);
-                let p = pm.positions[v].as_dvec3();
+                let ri = ref_of(v);
+                let r = refs[ri];
+                let p = pm_ref.positions[v].as_dvec3();
                 let mut lo = signed_offset(r, p, reach)?;
                 let mut hi = lo;
                 for &f in &faces_of[v] {
-                    for &x in &samples[f] {
-                        if let Some(s) = signed_offset(r, x, reach) {
-                            lo = lo.min(s);
-                            hi = hi.max(s);
-                        }
+                    let offs = offsets[f]
+                        .iter()
+                        .find(|(q, _)| *q == ri)
+                        .map(|(_, o)| o.as_slice())
+                        .unwrap_or(&[]);
+                    for s in offs.iter().flatten() {
+                        lo = lo.min(*s);
+                        hi = hi.max(*s);
                     }
                 }
                 let delta = (-0.5 * (lo + hi)).clamp(-0.5 * reach, 0.5 * reach);

@@ -19,7 +19,7 @@
 use super::centreline::{CentrelineGraph, NodeKind};
 use super::decompose::{DecomposeOptions, Decomposition};
 use crate::mesh::{Attribute, Mesh};
-use crate::metrics::closest_point_on_triangle;
+use crate::metrics::TriangleIndex;
 use crate::poly_mesh::PolyMesh;
 use glam::{DVec3, Vec3};
 
@@ -152,6 +152,7 @@ pub fn tube_rings(
         if tris.is_empty() {
             continue;
         }
+        let index = TriangleIndex::from_triangles(tris);
         let base = out.positions.len() as u32;
         // Parallel transport of the first ring's reference direction.
         let (_, t0) = at_arc(&br.points, s0);
@@ -183,16 +184,9 @@ pub fn tube_rings(
             for k in 0..n {
                 let th = 2.0 * std::f64::consts::PI * k as f64 / n as f64;
                 let guess = c + r * (th.cos() * u + th.sin() * w);
-                let mut best = (f64::INFINITY, guess);
-                for tri in &tris {
-                    let q = closest_point_on_triangle(guess, tri[0], tri[1], tri[2]);
-                    let d = (q - guess).length_squared();
-                    if d < best.0 {
-                        best = (d, q);
-                    }
-                }
+                let q = index.nearest(guess).map_or(guess, |x| x.point);
                 out.positions
-                    .push(Vec3::new(best.1.x as f32, best.1.y as f32, best.1.z as f32));
+                    .push(Vec3::new(q.x as f32, q.y as f32, q.z as f32));
             }
         }
         for i in 0..rings - 1 {
