@@ -152,22 +152,25 @@ pub struct Parts {
     pub handles_removed: usize,
 }
 
-/// Why [`assemble`] refused, and the junction the failure is next to when it is located
-/// (the nearest junction node to the faces that folded, or the junction whose patch could
-/// not be joined): the caller can mesh that junction alone with triangles and retry.
+/// Why [`assemble`] refused, and the junctions the failure is next to when it is located
+/// (for each face that folded, the junction node nearest to it; or the junction whose
+/// patch could not be joined): the caller can mesh those junctions alone with triangles
+/// and retry.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AssembleFailure {
     /// What went wrong.
     pub reason: String,
-    /// Junction index (into `Decomposition::junction_nodes`) it is blamed on.
-    pub junction: Option<usize>,
+    /// Junction indices (into `Decomposition::junction_nodes`) it is blamed on, ascending;
+    /// empty when it is not located.
+    pub junctions: Vec<usize>,
 }
 
 impl std::fmt::Display for AssembleFailure {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self.junction {
-            Some(j) => write!(f, "{} (at junction {j})", self.reason),
-            None => f.write_str(&self.reason),
+        match self.junctions.as_slice() {
+            [] => f.write_str(&self.reason),
+            [j] => write!(f, "{} (at junction {j})", self.reason),
+            js => write!(f, "{} (at junctions {js:?})", self.reason),
         }
     }
 }
@@ -176,7 +179,7 @@ impl From<String> for AssembleFailure {
     fn from(reason: String) -> Self {
         AssembleFailure {
             reason,
-            junction: None,
+            junctions: Vec::new(),
         }
     }
 }
@@ -350,55 +353,65 @@ fn remesh_component(
     let (pm, mut parts, fallback) = loop {
         match run(&dec, &layouts, &margins) {
             Ok((pm, parts)) => break (pm, parts, None),
-            Err(f) => match f.junction {
-                Some(j) if layouts[j] => {
-                    layouts[j] = false;
-                    layout_blamed = true;
-                    events.push(format!("junction {j}: the quad layout gave: {}", f.reason));
-                }
-                Some(j) if margins[j] < PATCH_MARGINS[1] => {
-                    margins[j] = PATCH_MARGINS[1];
-                    events.push(format!(
-                        "junction {j}: patch clipped {} edge short of its rings (at {} edge \
-                         it gave: {})",
-                        PATCH_MARGINS[1], PATCH_MARGINS[0], f.reason
-                    ));
-                }
-                Some(j) if growths[j] < opts.tubes.decompose.max_cut_growths => {
-                    let limit = cut_limit(&graph, &dec, dec.junction_nodes[j], edge);
-                    let cut = dec.cuts_mm[j];
-                    let next = (cut * opts.tubes.decompose.cut_growth).min(limit);
-                    if next <= cut * 1.01 {
-                        break (triangles_as_poly(surface), Parts::default(), Some(f.reason));
-                    }
-                    events.push(format!(
-                        "junction {j}: cut grown from {cut:.2} to {next:.2} mm (the \
-                         triangle patch gave: {})",
-                        f.reason
-                    ));
-                    let mut cuts = dec.cuts_mm.clone();
-                    cuts[j] = next;
-                    growths[j] += 1;
-                    margins[j] = PATCH_MARGINS[0];
-                    dec = decompose_with_cuts(surface, &graph, &cuts);
-                }
-                Some(_) => {
-                    break (triangles_as_poly(surface), Parts::default(), Some(f.reason));
-                }
-                None => match layouts.iter().position(|&l| l) {
-                    // Not located: every junction's layout is suspect (as before).
-                    Some(_) if !layout_blamed => {
+            // Every blamed junction takes its next rung, all before one re-run.
+            Err(f) if !f.junctions.is_empty() => {
+                let mut cuts = dec.cuts_mm.clone();
+                let mut regrow = false;
+                let mut stuck = false;
+                for &j in &f.junctions {
+                    if layouts[j] {
+                        layouts[j] = false;
                         layout_blamed = true;
+                        events.push(format!("junction {j}: the quad layout gave: {}", f.reason));
+                    } else if margins[j] < PATCH_MARGINS[1] {
+                        margins[j] = PATCH_MARGINS[1];
                         events.push(format!(
-                            "all junctions: the quad layouts gave: {}",
+                            "junction {j}: patch clipped {} edge short of its rings (at {} \
+                             edge it gave: {})",
+                            PATCH_MARGINS[1], PATCH_MARGINS[0], f.reason
+                        ));
+                    } else if growths[j] < opts.tubes.decompose.max_cut_growths {
+                        let limit = cut_limit(&graph, &dec, &cuts, dec.junction_nodes[j], edge);
+                        let cut = cuts[j];
+                        let next = (cut * opts.tubes.decompose.cut_growth).min(limit);
+                        if next <= cut * 1.01 {
+                            stuck = true;
+                            break;
+                        }
+                        events.push(format!(
+                            "junction {j}: cut grown from {cut:.2} to {next:.2} mm (the \
+                             triangle patch gave: {})",
                             f.reason
                         ));
-                        layouts.iter_mut().for_each(|l| *l = false);
+                        cuts[j] = next;
+                        growths[j] += 1;
+                        margins[j] = PATCH_MARGINS[0];
+                        regrow = true;
+                    } else {
+                        stuck = true;
+                        break;
                     }
-                    _ => {
-                        break (triangles_as_poly(surface), Parts::default(), Some(f.reason));
-                    }
-                },
+                }
+                if stuck {
+                    break (triangles_as_poly(surface), Parts::default(), Some(f.reason));
+                }
+                if regrow {
+                    dec = decompose_with_cuts(surface, &graph, &cuts);
+                }
+            }
+            Err(f) => match layouts.iter().position(|&l| l) {
+                // Not located: every junction's layout is suspect (as before).
+                Some(_) if !layout_blamed => {
+                    layout_blamed = true;
+                    events.push(format!(
+                        "all junctions: the quad layouts gave: {}",
+                        f.reason
+                    ));
+                    layouts.iter_mut().for_each(|l| *l = false);
+                }
+                _ => {
+                    break (triangles_as_poly(surface), Parts::default(), Some(f.reason));
+                }
             },
         }
     };
@@ -434,15 +447,31 @@ fn remesh_component(
 /// keeps at least `edge` of arc length between its two cuts (a vessel end's cut is the
 /// branch radius, as [`tube_rings`] places it; a loop branch with both ends at `node`
 /// gives half its spare length to each).
-fn cut_limit(graph: &CentrelineGraph, dec: &Decomposition, node: usize, edge: f64) -> f64 {
-    let cut_at = |n: usize, r: f64| dec.cut_mm(n).unwrap_or(r);
+fn cut_limit(
+    graph: &CentrelineGraph,
+    dec: &Decomposition,
+    cuts: &[f64],
+    node: usize,
+    edge: f64,
+) -> f64 {
+    // The other end's cut as it will be (`cuts`, one per junction of `dec`, may already
+    // hold this round's growth of a neighbouring junction).
+    let cut_at = |n: usize, r: f64| {
+        dec.junction_nodes
+            .iter()
+            .position(|&x| x == n)
+            .map_or(r, |j| cuts[j])
+    };
     graph.nodes[node]
         .branches
         .iter()
         .map(|&b| {
             let br = &graph.branches[b];
             let r = median_radius(&br.radii);
-            let spare = br.length() - edge;
+            // A thousandth of an edge to spare: at the limit exactly, [`tube_rings`]'s own
+            // `s1 − s0 < edge` test can fail by rounding (seen: 0.617278 against 0.617279
+            // on a 63-capsule tree, which then kept its triangles as a whole).
+            let spare = br.length() - 1.001 * edge;
             match (br.nodes[0] == node, br.nodes[1] == node) {
                 (true, true) => 0.5 * spare,
                 (true, false) => spare - cut_at(br.nodes[1], r),
@@ -983,7 +1012,7 @@ pub fn assemble(
         let patch = clip_to_rings(surface, &tris, &ring_planes, margin * edge);
         let blame = |reason: String| AssembleFailure {
             reason,
-            junction: Some(j),
+            junctions: vec![j],
         };
         if patch.triangles.is_empty() {
             return Err(blame(format!("junction {j} has an empty patch")));
@@ -1086,16 +1115,15 @@ pub fn assemble(
         relax_tangential(&mut pm, &is_free, &index, relax);
         folds = folded_edges(&pm);
     }
-    let near = |pm: &PolyMesh, folds: &[usize]| -> Option<usize> {
-        nearest_junction(pm, folds, graph, dec)
-    };
+    let near =
+        |pm: &PolyMesh, folds: &[usize]| -> Vec<usize> { nearest_junctions(pm, folds, graph, dec) };
     if !folds.is_empty() {
         return Err(AssembleFailure {
             reason: format!(
                 "{} folded edge(s) (faces turned by more than {FOLD_DEG}°) left after relaxation",
                 folds.len() / 2
             ),
-            junction: near(&pm, &folds),
+            junctions: near(&pm, &folds),
         });
     }
     // Every vertex onto the blurred-mask reference, chord error balanced. Where that
@@ -1133,7 +1161,7 @@ pub fn assemble(
                 "{} folded edge(s) (faces turned by more than {FOLD_DEG}°) in the assembled mesh",
                 folds.len() / 2
             ),
-            junction: near(&pm, &folds),
+            junctions: near(&pm, &folds),
         });
     }
     let nf = pm.num_faces();
@@ -1169,27 +1197,31 @@ pub fn assemble(
     ))
 }
 
-/// The junction whose node is nearest to the centroid of the faces on `edges` (the two
-/// faces of each folded edge, as [`folded_edges`] lists them); `None` without junctions.
-fn nearest_junction(
+/// For each of `faces`, the junction whose node is nearest to the face's centroid; the
+/// distinct ones, ascending (empty without faces or junctions). Per face, not for the
+/// faces' common centroid: on a tree with many junctions the folds of one run can lie at
+/// several of them, and their centroid is near none (a 31-junction tree blamed all of
+/// its 159 folds on one junction and kept its triangles as a whole).
+fn nearest_junctions(
     pm: &PolyMesh,
     faces: &[usize],
     graph: &CentrelineGraph,
     dec: &Decomposition,
-) -> Option<usize> {
-    if faces.is_empty() {
-        return None;
-    }
-    let c = faces
+) -> Vec<usize> {
+    let mut out: Vec<usize> = faces
         .iter()
-        .map(|&f| centroid(pm, pm.face(f)))
-        .sum::<DVec3>()
-        / faces.len() as f64;
-    (0..dec.junction_nodes.len()).min_by(|&a, &b| {
-        let da = (graph.nodes[dec.junction_nodes[a]].position - c).length_squared();
-        let db = (graph.nodes[dec.junction_nodes[b]].position - c).length_squared();
-        da.total_cmp(&db)
-    })
+        .filter_map(|&f| {
+            let c = centroid(pm, pm.face(f));
+            (0..dec.junction_nodes.len()).min_by(|&a, &b| {
+                let da = (graph.nodes[dec.junction_nodes[a]].position - c).length_squared();
+                let db = (graph.nodes[dec.junction_nodes[b]].position - c).length_squared();
+                da.total_cmp(&db)
+            })
+        })
+        .collect();
+    out.sort_unstable();
+    out.dedup();
+    out
 }
 
 /// Closes the ring `ring` (in the order the cap uses its edges) with a quad disc on the
@@ -1630,6 +1662,47 @@ pub fn pair_triangles(pm: &PolyMesh, region: &[i32], max_dev: f64) -> (PolyMesh,
 mod tests {
     use super::{augment_pairs, greedy_pairs as greedy, PairCandidate as Cand};
     use proptest::prelude::*;
+
+    #[test]
+    fn folds_at_two_junctions_blame_both_not_the_one_nearest_their_centroid() {
+        use super::super::centreline::{CentrelineGraph, Node, NodeKind};
+        use super::super::decompose::Decomposition;
+        use crate::poly_mesh::PolyMesh;
+        use glam::{DVec3, Vec3};
+        // Three junction nodes on a line; one folded face next to each outer one. Their
+        // common centroid is at the middle node, which neither fold is near.
+        let node = |x: f64| Node {
+            kind: NodeKind::Junction,
+            position: DVec3::new(x, 0.0, 0.0),
+            radius: 1.0,
+            branches: Vec::new(),
+        };
+        let graph = CentrelineGraph {
+            nodes: vec![node(-10.0), node(0.0), node(10.0)],
+            ..Default::default()
+        };
+        let dec = Decomposition {
+            junction_nodes: vec![0, 1, 2],
+            cuts_mm: vec![1.5; 3],
+            ..Default::default()
+        };
+        let mut pm = PolyMesh::default();
+        for x in [-10.0f32, 10.0] {
+            let b = pm.positions.len() as u32;
+            pm.positions.extend([
+                Vec3::new(x, 1.0, 0.0),
+                Vec3::new(x + 0.5, 1.0, 0.0),
+                Vec3::new(x, 1.5, 0.0),
+            ]);
+            pm.push_face(&[b, b + 1, b + 2]);
+        }
+        assert_eq!(
+            super::nearest_junctions(&pm, &[0, 1], &graph, &dec),
+            vec![0, 2]
+        );
+        assert_eq!(super::nearest_junctions(&pm, &[1], &graph, &dec), vec![2]);
+        assert!(super::nearest_junctions(&pm, &[], &graph, &dec).is_empty());
+    }
 
     /// Every pair is held by both its triangles, and each triangle by at most one pair.
     fn valid(cands: &[Cand], mate: &[Option<usize>]) -> Result<usize, String> {
