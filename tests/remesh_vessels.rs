@@ -128,7 +128,7 @@ fn remeshed_vessels_are_never_farther_from_the_truth_than_raw_marching_cubes() {
 
 #[test]
 #[ignore = "issue 20 not met on every case: the thin tree, the kissing tubes and the noisy \
-            tree have one junction in triangles (65-91 % quads, not 95 %); the thin tree \
+            tree have one junction in triangles (68-92 % quads, not 95 %); the thin tree \
             with the vessels preset, the kissing tubes, the ring and the four-way cross \
             exceed raw MC's Hausdorff; the \
             measured table is in docs/remesh.md (run with --ignored)"]
