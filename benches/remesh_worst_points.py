@@ -8,7 +8,9 @@ the tube), and it can measure what a
 perfect reference would give: with `--oracle`, every vertex (or, with `--near MM`, every
 vertex within MM of a second capsule's surface, i.e. near a crease) is first moved to the
 nearest point of the analytic surface, so the residual is what the mesh's connectivity
-and edge lengths alone leave (faces that bridge a crease, chords across a cap).
+and edge lengths alone leave (faces that bridge a crease, chords across a cap); with
+`--crease MM` the vertices within MM of a crease line (where two capsules' surfaces
+meet) are moved onto that line, as a mesh with a row of vertices there would have them.
 
 Truth: the phantom's capsules (every vessel phantom in phantoms/ is a union of
 capsules; its signed distance is the minimum over the capsules, exact outside, a lower
@@ -20,7 +22,8 @@ mesh lies inside the truth there.
 
 Usage (the venv of benches/requirements.txt):
   medsurf run phantom:vessel-cross --preset vessels --remesh tubes -o cross.vtp
-  python benches/remesh_worst_points.py vessel-cross cross.vtp [--oracle [--near 1.0]] \
+  python benches/remesh_worst_points.py vessel-cross cross.vtp [--oracle [--near 1.0]
+      [--crease 0.5]] \
       [--write moved.vtp] [--top 5]
 """
 
