@@ -79,12 +79,10 @@ class Capsules:
         s, t = s[0], t[0]
         order = np.argsort(s)
         c, c2 = order[0], order[1] if len(order) > 1 else order[0]
-        turn = np.degrees(np.arccos(np.clip(abs(self.dir[c] @ self.dir[c2]), -1, 1)))
         if t[c] < 1e-3 and self.free(self.a[c]) or t[c] > 1 - 1e-3 and self.free(self.b[c]):
             return f"cap of capsule {c} (r {self.r[c]})"
-        joined = min(np.linalg.norm(x - y) for x in (self.a[c], self.b[c])
-                     for y in (self.a[c2], self.b[c2])) < 1e-6
-        if len(order) > 1 and s[c2] < 1.5 and (turn > CROTCH_TURN_DEG or not joined):
+        turn, joined = self.turn_joined(c, c2)
+        if len(order) > 1 and s[c2] < 1.5 and self.crease_pair(c, c2):
             return (f"crease of capsules {c} / {c2} (r {self.r[c]} / {self.r[c2]}, "
                     f"{s[c2]:.2f} mm from the second, axes {turn:.0f} deg apart"
                     f"{'' if joined else ', no common end'})")
@@ -127,11 +125,17 @@ class Capsules:
             x = qc + d * self.r[c][:, None]
         return x
 
-    def crease_pair(self, c, c2):
-        """Whether capsules c and c2 meet in a crease (not two pieces of one bent vessel)."""
+    def turn_joined(self, c, c2):
+        """The angle between the axes of capsules c and c2 (degrees) and whether they
+        share an end."""
         turn = np.degrees(np.arccos(np.clip(abs(self.dir[c] @ self.dir[c2]), -1, 1)))
         joined = min(np.linalg.norm(x - y) for x in (self.a[c], self.b[c])
                      for y in (self.a[c2], self.b[c2])) < 1e-6
+        return turn, joined
+
+    def crease_pair(self, c, c2):
+        """Whether capsules c and c2 meet in a crease (not two pieces of one bent vessel)."""
+        turn, joined = self.turn_joined(c, c2)
         return turn > CROTCH_TURN_DEG or not joined
 
     def on_capsule(self, x, c):

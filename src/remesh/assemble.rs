@@ -947,6 +947,13 @@ pub fn assemble(
     let nj = dec.junction_nodes.len();
     let edge = target_edge(graph, opts);
     let all_tris: Vec<[DVec3; 3]> = (0..surface.num_faces()).map(|f| surface.tri(f)).collect();
+    // The surface's faces per decomposition region (ascending), in one pass.
+    let mut faces_by_region: Vec<Vec<usize>> = vec![Vec::new(); nb + nj];
+    for (f, &r) in dec.region.iter().enumerate() {
+        if let Some(v) = faces_by_region.get_mut(r as usize) {
+            v.push(f);
+        }
+    }
     let mut free: Vec<u32> = Vec::new();
     let mut junction_fallbacks = Vec::new();
     let mut junction_vertices: Vec<u32> = Vec::new();
@@ -997,9 +1004,9 @@ pub fn assemble(
                 ));
             }
         }
-        let tris: Vec<[u32; 3]> = (0..surface.num_faces())
-            .filter(|&f| dec.region[f] == id)
-            .map(|f| surface.triangles[f])
+        let tris: Vec<[u32; 3]> = faces_by_region[id as usize]
+            .iter()
+            .map(|&f| surface.triangles[f])
             .collect();
         // The tube rings stand at the patch's cut, so the patch reaches up to (and past)
         // them; zipped as it is, its strips fold back over it. Cut it by a plane parallel
@@ -1080,10 +1087,7 @@ pub fn assemble(
                 continue;
             }
             let id = (nb + nj + caps) as i32;
-            let patch: Vec<[DVec3; 3]> = (0..surface.num_faces())
-                .filter(|&f| dec.region[f] == b as u32)
-                .map(|f| surface.tri(f))
-                .collect();
+            let patch: Vec<[DVec3; 3]> = faces_by_region[b].iter().map(|&f| all_tris[f]).collect();
             let new = cap(
                 &mut pm,
                 &mut region,
