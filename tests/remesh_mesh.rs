@@ -366,7 +366,7 @@ fn with_the_layouts_off_junctions_get_triangle_patches() {
     // The retry after a layout that folds: every junction meshed with triangles from its
     // smoothed patch (cut short of the rings, coarsened, zipped), the mesh still closed,
     // manifold and oriented; on the four-way cross and on the Y.
-    use medsurf::remesh::assemble::assemble;
+    use medsurf::remesh::assemble::{assemble, AssemblePlan};
     use medsurf::remesh::centreline::centreline_graph;
     use medsurf::remesh::decompose::decompose;
     use medsurf::remesh::distance_transform::distance_to_background;
@@ -381,7 +381,11 @@ fn with_the_layouts_off_junctions_get_triangle_patches() {
         prune_spurs(&mut skel, &dist, &o.prune);
         let graph = centreline_graph(&skel, &dist, &o.centreline);
         let dec = decompose(&surf, &graph, &o.tubes.decompose);
-        let (pm, parts) = assemble(&surf, &dec, &graph, &o.tubes, &o.relax, None, &[false], &[])
+        let plan = AssemblePlan {
+            layouts: vec![false],
+            ..Default::default()
+        };
+        let (pm, parts) = assemble(&surf, &dec, &graph, &o.tubes, &o.relax, None, &plan)
             .unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(parts.junctions, junctions, "{name}");
         assert_eq!(
@@ -491,4 +495,191 @@ fn caps_are_no_farther_from_the_truth_than_the_tubes() {
         }
     }
     assert!(bad.is_empty(), "{bad:?}");
+}
+
+/// Mask, smoothed surface, centreline graph and default decomposition of a phantom, as
+/// `remesh_tubes` builds them for a tree without noise handles.
+fn tree_parts(
+    ph: &phantom::Phantom,
+) -> (
+    Mesh,
+    medsurf::remesh::centreline::CentrelineGraph,
+    medsurf::remesh::decompose::Decomposition,
+) {
+    use medsurf::remesh::centreline::centreline_graph;
+    use medsurf::remesh::decompose::decompose;
+    use medsurf::remesh::distance_transform::distance_to_background;
+    use medsurf::remesh::skeleton::{prune_spurs, skeletonize};
+    let mask = ph.voxelise().mask_of(1);
+    let surf = vessels_smoothed(&marching_cubes(&mask, &McOptions::default()));
+    let o = TubeMeshOptions::default();
+    let dist = distance_to_background(&mask);
+    let mut skel = skeletonize(&mask);
+    prune_spurs(&mut skel, &dist, &o.prune);
+    let graph = centreline_graph(&skel, &dist, &o.centreline);
+    let dec = decompose(&surf, &graph, &o.tubes.decompose);
+    (surf, graph, dec)
+}
+
+#[test]
+fn absorbed_branches_are_meshed_inside_their_junctions_patch() {
+    // The ladder's last rung for a junction whose patch cannot be joined: a branch meshed
+    // with triangles inside the patch of the junction(s) at its ends. A leaf (its tube
+    // and its cap go), the branch between the tree's two junctions (the two then share
+    // one patch), and both: each mesh closed, 2-manifold, oriented, outward, genus 0, no
+    // face left in the absorbed branch's region, and as near the truth as the smoothed
+    // surface the patches come from.
+    use medsurf::remesh::assemble::{assemble, junction_groups, AssemblePlan};
+    use medsurf::remesh::centreline::NodeKind;
+    let ph = phantom::load("vessel-tree").unwrap();
+    let (surf, graph, dec) = tree_parts(&ph);
+    let o = TubeMeshOptions::default();
+    let nb = graph.branches.len();
+    assert_eq!((nb, dec.junction_nodes.len()), (5, 2));
+    let is = |b: usize, kind: NodeKind| {
+        graph.branches[b]
+            .nodes
+            .iter()
+            .any(|&n| graph.nodes[n].kind == kind)
+    };
+    let inner = (0..nb)
+        .find(|&b| !is(b, NodeKind::End))
+        .expect("an inner branch");
+    let leaf = (0..nb)
+        .find(|&b| is(b, NodeKind::End))
+        .expect("a leaf branch");
+    let (s2t, st2m) = truth_distances(&ph, 1, &surf);
+    let smoothed = s2t.max.max(st2m.max);
+    for absorbed in [vec![leaf], vec![inner], vec![leaf, inner]] {
+        let mut plan = AssemblePlan {
+            absorbed: vec![false; nb],
+            max_deviation_mm: Some(0.5),
+            ..Default::default()
+        };
+        absorbed.iter().for_each(|&b| plan.absorbed[b] = true);
+        let groups = junction_groups(&graph, &dec, &plan);
+        assert_eq!(
+            groups[0] == groups[1],
+            absorbed.contains(&inner),
+            "{groups:?}"
+        );
+        let (pm, parts) = assemble(&surf, &dec, &graph, &o.tubes, &o.relax, None, &plan)
+            .unwrap_or_else(|e| panic!("absorbed {absorbed:?}: {e}"));
+        assert_eq!(parts.tubes, nb - absorbed.len(), "{absorbed:?}");
+        assert_eq!(
+            parts.caps,
+            4 - usize::from(absorbed.contains(&leaf)),
+            "{absorbed:?}"
+        );
+        let region = pm
+            .cell_attribute("region")
+            .and_then(|a| a.as_i32())
+            .unwrap();
+        for &b in &absorbed {
+            assert!(!region.contains(&(b as i32)), "branch {b} still has a tube");
+        }
+        let tri = triangulate(&pm);
+        let topo = metrics::topology(&tri);
+        assert!(topo.closed() && topo.manifold(), "{absorbed:?}: {topo:?}");
+        assert_eq!(
+            (topo.inconsistent_edges, topo.components, topo.euler),
+            (0, 1, 2)
+        );
+        assert!(metrics::enclosed_volume(&tri) > 0.0, "outward");
+        let (m2t, t2m) = truth_distances(&ph, 1, &tri);
+        let h = m2t.max.max(t2m.max);
+        eprintln!(
+            "absorbed {absorbed:?}: {} faces, {:.1} % quads, Hausdorff {h:.3} mm (smoothed \
+             surface {smoothed:.3})",
+            pm.num_faces(),
+            100.0
+                * (0..pm.num_faces())
+                    .filter(|&f| pm.face(f).len() == 4)
+                    .count() as f64
+                / pm.num_faces() as f64
+        );
+        // No reference placement here (None): the vertices stay on the smoothed surface,
+        // so the bound is that surface's own distance to the truth, plus 5 %.
+        assert!(h <= 1.05 * smoothed, "{h} against {smoothed}");
+    }
+}
+
+#[test]
+fn a_face_off_the_smoothed_surface_refuses_the_mesh_and_names_its_region() {
+    // The acceptance check (`AssemblePlan::max_deviation_mm`): at one voxel the Y's mesh
+    // passes (its faces are within 0.2 mm of the smoothed surface); at 0.02 mm it is
+    // refused, and the failure names tubes and the junction, which the ladder then
+    // absorbs or moves to its next rung.
+    use medsurf::remesh::assemble::{assemble, AssemblePlan};
+    let ph = phantom::load("vessel-y").unwrap();
+    let (surf, graph, dec) = tree_parts(&ph);
+    let o = TubeMeshOptions::default();
+    for (tol, ok) in [(0.5, true), (0.02, false)] {
+        let plan = AssemblePlan {
+            max_deviation_mm: Some(tol),
+            ..Default::default()
+        };
+        let r = assemble(&surf, &dec, &graph, &o.tubes, &o.relax, None, &plan);
+        match r {
+            Ok(_) => assert!(ok, "accepted at {tol} mm"),
+            Err(f) => {
+                assert!(!ok, "refused at {tol} mm: {f}");
+                assert!(f.reason.contains("farther than"), "{f}");
+                assert!(!f.branches.is_empty() && f.junctions == [0], "{f:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn the_organ_scale_tree_is_remeshed_with_its_fused_siblings_in_triangles() {
+    // phantoms/vessel-tree-large.toml: 63 capsules, 31 junctions, 0.5 mm voxels. Two pairs
+    // of siblings 24° apart fuse over half their length: the skeleton puts the junction
+    // 8 mm past the true one, with two stubs (4 and 4.8 mm) and a trunk whose section is
+    // two overlapping circles. Before the ladder's absorption rung and the acceptance
+    // check, one junction there (2 boundary loops for 3 tubes at every cut) sent the whole
+    // tree back to triangles; with absorption alone it meshed with a face 1.22 mm inside
+    // the truth (the trunk's round rings across the two lobes). Now: meshed, the stub and
+    // that trunk in triangles, every face centre within 0.45 mm of the truth (measured
+    // 0.30; raw marching cubes' own Hausdorff is 0.51, at the crotches).
+    let ph = phantom::load(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/phantoms/vessel-tree-large.toml"
+    ))
+    .unwrap();
+    let mask = ph.voxelise().mask_of(1);
+    let surf = vessels_smoothed(&marching_cubes(&mask, &McOptions::default()));
+    let t0 = std::time::Instant::now();
+    let (pm, rep) = remesh_tubes(&mask, &surf, &TubeMeshOptions::default());
+    eprintln!("remesh_tubes: {:?} (not asserted)", t0.elapsed());
+    assert_eq!(rep.fallback, None, "{:?}", rep.junction_fallbacks);
+    assert!(rep.component_fallbacks.is_empty());
+    assert!(rep.closed && rep.manifold && rep.oriented);
+    assert_eq!(rep.junctions, 31);
+    assert!(
+        rep.junction_fallbacks
+            .iter()
+            .any(|e| e.contains("absorbed")),
+        "{:?}",
+        rep.junction_fallbacks
+    );
+    // Measured 88.8 % (13 junctions lose their layout to folds in the first round).
+    assert!(rep.quad_share() >= 0.85, "{}", rep.quad_share());
+    let worst = (0..pm.num_faces())
+        .map(|f| {
+            let ids = pm.face(f);
+            let c = ids
+                .iter()
+                .map(|&v| pm.positions[v as usize].as_dvec3())
+                .sum::<glam::DVec3>()
+                / ids.len() as f64;
+            ph.sdf(1, c).abs()
+        })
+        .fold(0.0, f64::max);
+    eprintln!(
+        "{} faces, {:.1} % quads, worst face centre {worst:.3} mm from the truth",
+        rep.faces,
+        100.0 * rep.quad_share()
+    );
+    assert!(worst <= 0.45, "{worst}");
 }

@@ -25,9 +25,14 @@
 //!   `DecomposeOptions::cut_growth` (at most
 //!   `max_cut_growths` times, every incident tube keeping an edge between its cuts) and
 //!   its patch is tried again (not its layout: on a long junction a layout bridges
-//!   narrow crotches). A failure blamed on no junction first turns
-//!   every layout off; the component falls back to triangles when nothing is left to
-//!   try.
+//!   narrow crotches); when the cut can grow no further, the junction absorbs its
+//!   shortest branch into its patch (at most `DecomposeOptions::max_absorbed_branches`;
+//!   a branch between two junctions makes them one patch, [`junction_groups`]). A
+//!   failure blamed on no junction first turns every layout off; the component falls
+//!   back to triangles when nothing is left to try.
+//! - **Acceptance**: a mesh with a face farther than `TubeMeshOptions::max_deviation_voxels`
+//!   from the smoothed surface is refused, blamed on that face's tube or cap (whose
+//!   branch is then absorbed into a junction's patch) or junction (its next rung).
 //! - **Caps**: each tube end ring at a vessel end is closed by concentric rings of quads
 //!   (same vertex count as the ring) and, for an even ring, a quad grid at the tip (an
 //!   odd ring: a centre vertex with a triangle fan, paired into quads where they are well
@@ -71,17 +76,18 @@ use super::pants_layout::pants_layout;
 use super::relax::{relax_tangential, RelaxOptions};
 use super::skeleton::{prune_spurs, skeletonize, PruneOptions};
 use super::snap::{place_on_reference, MaskSurface, SnapOptions};
-use super::tubes::{median_radius, target_edge, tube_rings, TubeOptions};
+use super::tubes::{median_radius, target_edge, tube_rings_except, TubeOptions};
 use crate::components::{label_components, Connectivity};
 use crate::mesh::{Attribute, Mesh};
 use crate::metrics::{self, TriangleIndex};
 use crate::poly_mesh::PolyMesh;
+use crate::union_find::UnionFind;
 use crate::volume::Volume;
 use glam::{DVec3, Vec3};
 use std::collections::HashMap;
 
 /// Options of [`remesh_tubes`].
-#[derive(Debug, Clone, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct TubeMeshOptions {
     /// Spur pruning of the skeleton.
     pub prune: PruneOptions,
@@ -93,6 +99,24 @@ pub struct TubeMeshOptions {
     pub relax: RelaxOptions,
     /// Final placement of every vertex on the blurred-mask reference.
     pub snap: SnapOptions,
+    /// The acceptance check ([`AssemblePlan::max_deviation_mm`]) in voxels (the cube
+    /// root of the voxel volume): a face farther than this from the smoothed surface
+    /// refuses the mesh and its tube, cap or junction takes the next rung of the fallback
+    /// ladder. 0: no check.
+    pub max_deviation_voxels: f64,
+}
+
+impl Default for TubeMeshOptions {
+    fn default() -> Self {
+        TubeMeshOptions {
+            prune: PruneOptions::default(),
+            centreline: CentrelineOptions::default(),
+            tubes: TubeOptions::default(),
+            relax: RelaxOptions::default(),
+            snap: SnapOptions::default(),
+            max_deviation_voxels: 1.0,
+        }
+    }
 }
 
 /// What [`remesh_tubes`] produced.
@@ -163,14 +187,23 @@ pub struct AssembleFailure {
     /// Junction indices (into `Decomposition::junction_nodes`) it is blamed on, ascending;
     /// empty when it is not located.
     pub junctions: Vec<usize>,
+    /// Branches whose tube (or cap) it is blamed on, ascending: the caller can absorb
+    /// them into a junction's triangle patch and retry (see
+    /// [`AssemblePlan::max_deviation_mm`]).
+    pub branches: Vec<usize>,
 }
 
 impl std::fmt::Display for AssembleFailure {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.reason)?;
         match self.junctions.as_slice() {
-            [] => f.write_str(&self.reason),
-            [j] => write!(f, "{} (at junction {j})", self.reason),
-            js => write!(f, "{} (at junctions {js:?})", self.reason),
+            [] => {}
+            [j] => write!(f, " (at junction {j})")?,
+            js => write!(f, " (at junctions {js:?})")?,
+        }
+        match self.branches.as_slice() {
+            [] => Ok(()),
+            bs => write!(f, " (on branches {bs:?})"),
         }
     }
 }
@@ -180,6 +213,7 @@ impl From<String> for AssembleFailure {
         AssembleFailure {
             reason,
             junctions: Vec::new(),
+            branches: Vec::new(),
         }
     }
 }
@@ -319,17 +353,8 @@ fn remesh_component(
     let snap = reference
         .as_ref()
         .map(|(t, j)| ([t, j.as_ref().unwrap_or(t)], &opts.snap));
-    let run = |dec: &Decomposition, layouts: &[bool], margins: &[f64]| {
-        assemble(
-            surface,
-            dec,
-            &graph,
-            &opts.tubes,
-            &opts.relax,
-            snap,
-            layouts,
-            margins,
-        )
+    let run = |dec: &Decomposition, plan: &AssemblePlan| {
+        assemble(surface, dec, &graph, &opts.tubes, &opts.relax, snap, plan)
     };
     // A failure near a junction with the quad layout (a fold the relaxation does not
     // undo) turns that junction alone into a triangle patch, and the assembly is run
@@ -338,58 +363,158 @@ fn remesh_component(
     // strips fold), it is clipped a whole edge short of its rings, then that junction's
     // cut is grown and the patch and the wider clip are tried again, up to
     // `DecomposeOptions::max_cut_growths` times and as long as every incident tube keeps
-    // an edge of length between its cuts. The component keeps its triangles only when
-    // no junction is left to blame. The quad layout is not tried again on a grown cut:
-    // a layout of a long junction bridges narrow crotches (a flat cross with 57°
-    // crotches: a sheet 0.98 mm off the truth across one, where its patch is 0.34).
+    // an edge of length between its cuts. When the cut can grow no further, the
+    // junction absorbs its shortest branch into its patch (up to
+    // `DecomposeOptions::max_absorbed_branches`; a branch to another junction joins the
+    // two into one patch) and its patch is tried again from the first margin. The
+    // component keeps its triangles only when no junction is left to blame. The quad
+    // layout is not tried again on a grown cut: a layout of a long junction bridges
+    // narrow crotches (a flat cross with 57° crotches: a sheet 0.98 mm off the truth
+    // across one, where its patch is 0.34).
     let nj = dec.junction_nodes.len();
+    let nb = graph.branches.len();
     let edge = target_edge(&graph, &opts.tubes);
-    let mut layouts = vec![true; nj];
+    let dopts = &opts.tubes.decompose;
+    let sp = mask.grid.spacing;
+    let mut plan = AssemblePlan {
+        layouts: vec![true; nj],
+        margins: vec![PATCH_MARGINS[0]; nj],
+        absorbed: vec![false; nb],
+        max_deviation_mm: (opts.max_deviation_voxels > 0.0)
+            .then(|| opts.max_deviation_voxels * (sp[0] * sp[1] * sp[2]).cbrt()),
+    };
     let mut growths = vec![0usize; nj];
-    let mut margins = vec![PATCH_MARGINS[0]; nj];
     // What was tried, in order (the report's `junction_fallbacks`).
     let mut events: Vec<String> = Vec::new();
     let mut layout_blamed = false;
     let (pm, mut parts, fallback) = loop {
-        match run(&dec, &layouts, &margins) {
+        match run(&dec, &plan) {
             Ok((pm, parts)) => break (pm, parts, None),
-            // Every blamed junction takes its next rung, all before one re-run.
-            Err(f) if !f.junctions.is_empty() => {
+            // Every blamed junction (group) takes its next rung, all before one re-run.
+            Err(f) if !f.junctions.is_empty() || !f.branches.is_empty() => {
                 let mut cuts = dec.cuts_mm.clone();
                 let mut regrow = false;
                 let mut stuck = false;
-                for &j in &f.junctions {
-                    if layouts[j] {
-                        layouts[j] = false;
+                let mut done: Vec<usize> = Vec::new();
+                // A tube or cap that cannot follow its surface goes into the patch of a
+                // junction at its ends (the group of both when it joins two).
+                for &b in &f.branches {
+                    let at = graph.branches[b]
+                        .nodes
+                        .iter()
+                        .find_map(|&n| dec.junction_nodes.iter().position(|&x| x == n));
+                    let Some(at) = at.filter(|_| !plan.is_absorbed(b)) else {
+                        stuck = true;
+                        break;
+                    };
+                    plan.absorbed[b] = true;
+                    let group = junction_groups(&graph, &dec, &plan);
+                    let k = group[at];
+                    plan.layouts[k] = false;
+                    plan.margins[k] = PATCH_MARGINS[0];
+                    growths[k] = (0..nj)
+                        .filter(|&m| group[m] == k)
+                        .map(|m| growths[m])
+                        .max()
+                        .unwrap_or(0);
+                    events.push(format!(
+                        "branch {b}: absorbed into the patch of junction {k} ({})",
+                        f.reason
+                    ));
+                    done.push(k);
+                }
+                for &blamed in f.junctions.iter().filter(|_| !stuck) {
+                    let group = junction_groups(&graph, &dec, &plan);
+                    let j = group[blamed];
+                    if done.contains(&j) {
+                        continue;
+                    }
+                    let members: Vec<usize> = (0..nj).filter(|&m| group[m] == j).collect();
+                    let why = reason_for(&f, j);
+                    if plan.layouts[j] {
+                        plan.layouts[j] = false;
                         layout_blamed = true;
-                        events.push(format!("junction {j}: the quad layout gave: {}", f.reason));
-                    } else if margins[j] < PATCH_MARGINS[1] {
-                        margins[j] = PATCH_MARGINS[1];
+                        events.push(format!("junction {j}: the quad layout gave: {}", why));
+                        done.push(j);
+                        continue;
+                    }
+                    if plan.margins[j] < PATCH_MARGINS[1] {
+                        plan.margins[j] = PATCH_MARGINS[1];
                         events.push(format!(
                             "junction {j}: patch clipped {} edge short of its rings (at {} \
                              edge it gave: {})",
-                            PATCH_MARGINS[1], PATCH_MARGINS[0], f.reason
+                            PATCH_MARGINS[1], PATCH_MARGINS[0], why
                         ));
-                    } else if growths[j] < opts.tubes.decompose.max_cut_growths {
-                        let limit = cut_limit(&graph, &dec, &cuts, dec.junction_nodes[j], edge);
-                        let cut = cuts[j];
-                        let next = (cut * opts.tubes.decompose.cut_growth).min(limit);
-                        if next <= cut * 1.01 {
+                        done.push(j);
+                        continue;
+                    }
+                    // Grow the cut of every junction of the group that can grow.
+                    let mut grown = Vec::new();
+                    if growths[j] < dopts.max_cut_growths {
+                        for &m in &members {
+                            let node = dec.junction_nodes[m];
+                            let limit = cut_limit(&graph, &dec, &cuts, &plan, node, edge);
+                            let next = (cuts[m] * dopts.cut_growth).min(limit);
+                            if next > cuts[m] * 1.01 {
+                                grown.push(format!("{:.2} to {next:.2} mm", cuts[m]));
+                                cuts[m] = next;
+                            }
+                        }
+                    }
+                    if !grown.is_empty() {
+                        events.push(format!(
+                            "junction {j}: cut grown from {} (the triangle patch gave: {})",
+                            grown.join(", "),
+                            why
+                        ));
+                        growths[j] += 1;
+                        plan.margins[j] = PATCH_MARGINS[0];
+                        regrow = true;
+                        done.push(j);
+                        continue;
+                    }
+                    // Absorb the group's shortest branch.
+                    let swallowed = (0..nb)
+                        .filter(|&b| {
+                            plan.is_absorbed(b)
+                                && graph.branches[b]
+                                    .nodes
+                                    .iter()
+                                    .any(|&n| members.iter().any(|&m| dec.junction_nodes[m] == n))
+                        })
+                        .count();
+                    let shortest = members
+                        .iter()
+                        .flat_map(|&m| graph.nodes[dec.junction_nodes[m]].branches.iter().copied())
+                        .filter(|&b| !plan.is_absorbed(b))
+                        .min_by(|&x, &y| {
+                            let (lx, ly) = (graph.branches[x].length(), graph.branches[y].length());
+                            lx.total_cmp(&ly).then(x.cmp(&y))
+                        });
+                    match shortest {
+                        Some(b) if swallowed < dopts.max_absorbed_branches => {
+                            plan.absorbed[b] = true;
+                            let group = junction_groups(&graph, &dec, &plan);
+                            let k = group[j];
+                            plan.layouts[k] = false;
+                            plan.margins[k] = PATCH_MARGINS[0];
+                            growths[k] = (0..nj)
+                                .filter(|&m| group[m] == k)
+                                .map(|m| growths[m])
+                                .max()
+                                .unwrap_or(0);
+                            events.push(format!(
+                                "junction {j}: branch {b} ({:.2} mm) absorbed into its patch (the \
+                                 triangle patch gave: {})",
+                                graph.branches[b].length(),
+                                why
+                            ));
+                            done.push(k);
+                        }
+                        _ => {
                             stuck = true;
                             break;
                         }
-                        events.push(format!(
-                            "junction {j}: cut grown from {cut:.2} to {next:.2} mm (the \
-                             triangle patch gave: {})",
-                            f.reason
-                        ));
-                        cuts[j] = next;
-                        growths[j] += 1;
-                        margins[j] = PATCH_MARGINS[0];
-                        regrow = true;
-                    } else {
-                        stuck = true;
-                        break;
                     }
                 }
                 if stuck {
@@ -399,7 +524,7 @@ fn remesh_component(
                     dec = decompose_with_cuts(surface, &graph, &cuts);
                 }
             }
-            Err(f) => match layouts.iter().position(|&l| l) {
+            Err(f) => match plan.layouts.iter().position(|&l| l) {
                 // Not located: every junction's layout is suspect (as before).
                 Some(_) if !layout_blamed => {
                     layout_blamed = true;
@@ -407,7 +532,7 @@ fn remesh_component(
                         "all junctions: the quad layouts gave: {}",
                         f.reason
                     ));
-                    layouts.iter_mut().for_each(|l| *l = false);
+                    plan.layouts.iter_mut().for_each(|l| *l = false);
                 }
                 _ => {
                     break (triangles_as_poly(surface), Parts::default(), Some(f.reason));
@@ -443,14 +568,25 @@ fn remesh_component(
     (pm, report)
 }
 
+/// The part of a failure's reason that is junction `j`'s own (the assembly joins one
+/// reason per failing patch with "; ", each starting "junction j:"), else all of it.
+fn reason_for(f: &AssembleFailure, j: usize) -> &str {
+    let own = format!("junction {j}:");
+    f.reason
+        .split("; ")
+        .find(|r| r.starts_with(&own))
+        .unwrap_or(&f.reason)
+}
+
 /// The largest cut distance (mm) junction node `node` may take: every incident branch
-/// keeps at least `edge` of arc length between its two cuts (a vessel end's cut is the
-/// branch radius, as [`tube_rings`] places it; a loop branch with both ends at `node`
-/// gives half its spare length to each).
+/// not absorbed by `plan` keeps at least `edge` of arc length between its two cuts (a
+/// vessel end's cut is the branch radius, as [`tube_rings_except`] places it; a loop
+/// branch with both ends at `node` gives half its spare length to each).
 fn cut_limit(
     graph: &CentrelineGraph,
     dec: &Decomposition,
     cuts: &[f64],
+    plan: &AssemblePlan,
     node: usize,
     edge: f64,
 ) -> f64 {
@@ -465,6 +601,7 @@ fn cut_limit(
     graph.nodes[node]
         .branches
         .iter()
+        .filter(|&&b| !plan.is_absorbed(b))
         .map(|&b| {
             let br = &graph.branches[b];
             let r = median_radius(&br.radii);
@@ -864,12 +1001,75 @@ fn boundary_loops(tris: &[[u32; 3]]) -> Result<Vec<Vec<u32>>, String> {
 /// or small one) before the junction's cut is grown.
 pub const PATCH_MARGINS: [f64; 2] = [0.5, 1.0];
 
+/// What [`assemble`] is asked to do per junction and per branch: the state of the
+/// fallback ladder of [`remesh_tubes`]. A missing entry takes the first rung, so
+/// `AssemblePlan::default()` is every junction's quad layout, nothing absorbed.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct AssemblePlan {
+    /// Per junction (index into `Decomposition::junction_nodes`): `false` meshes it with
+    /// triangles from its smoothed patch instead of the quad layout; missing: `true`.
+    pub layouts: Vec<bool>,
+    /// Per junction: how far short of its rings that patch is clipped, in target edges
+    /// (one of [`PATCH_MARGINS`]); missing: the first.
+    pub margins: Vec<f64>,
+    /// Per branch: `true` meshes the branch (its tube, and its cap at a vessel end) as
+    /// part of the triangle patch of the junction(s) at its ends instead of as a tube;
+    /// two junctions joined by an absorbed branch share one patch ([`junction_groups`]).
+    /// Missing: `false`.
+    pub absorbed: Vec<bool>,
+    /// The acceptance check: a mesh with a face farther than this (mm) from the
+    /// smoothed surface it remeshes is refused, blamed on that face's tube (its branch),
+    /// cap (its branch) or junction. The remesh places vertices on the blurred mask's
+    /// level set, which differs from the smoothed surface by at most 0.35 mm on the 14
+    /// phantom cases (measured; docs/remesh.md, Contract); a face farther off is a
+    /// tube whose rings cannot follow its cross-section (two fused siblings) or a strip
+    /// that spans a crease. `None`: no check.
+    pub max_deviation_mm: Option<f64>,
+}
+
+impl AssemblePlan {
+    fn layout(&self, j: usize) -> bool {
+        self.layouts.get(j).copied().unwrap_or(true)
+    }
+
+    fn margin(&self, j: usize) -> f64 {
+        self.margins.get(j).copied().unwrap_or(PATCH_MARGINS[0])
+    }
+
+    /// Whether branch `b` is absorbed into a junction patch.
+    pub fn is_absorbed(&self, b: usize) -> bool {
+        self.absorbed.get(b).copied().unwrap_or(false)
+    }
+}
+
+/// The group of each junction (index into `dec.junction_nodes`): junctions joined by an
+/// absorbed branch share one triangle patch, named by the smallest junction index of
+/// the group (a junction alone is its own group).
+pub fn junction_groups(
+    graph: &CentrelineGraph,
+    dec: &Decomposition,
+    plan: &AssemblePlan,
+) -> Vec<usize> {
+    let nj = dec.junction_nodes.len();
+    let junction_of = |n: usize| dec.junction_nodes.iter().position(|&x| x == n);
+    let mut uf = UnionFind::new(nj);
+    for (b, br) in graph.branches.iter().enumerate() {
+        if plan.is_absorbed(b) {
+            if let (Some(x), Some(y)) = (junction_of(br.nodes[0]), junction_of(br.nodes[1])) {
+                uf.union_min(x, y);
+            }
+        }
+    }
+    (0..nj).map(|j| uf.find(j)).collect()
+}
+
 /// Tubes, junctions and caps joined into one closed mesh; see the module docs. `Err`
-/// carries the reason the vessel cannot be meshed this way, and the junction it is
-/// blamed on when located. `layouts[j]` false meshes junction `j` with triangles from
-/// its smoothed patch (the retry after its layout folded); a missing entry is `true`.
-/// `margins[j]` is how far short of its rings that patch is clipped, in target edges
-/// (one of [`PATCH_MARGINS`]); a missing entry is the first.
+/// carries the reason the vessel cannot be meshed this way, and the junctions (group
+/// names, see [`junction_groups`]) it is blamed on when located. `plan` says per
+/// junction whether its quad layout is tried and how far short of its rings its triangle
+/// patch is clipped, and per branch whether it is absorbed into its junctions' patch
+/// (see [`AssemblePlan`]). A group of junctions, or a junction with an absorbed branch,
+/// always gets the triangle patch.
 /// The graph may have cycles through junctions (a ring): they are meshed like a tree.
 #[allow(clippy::too_many_arguments)]
 pub fn assemble(
@@ -879,8 +1079,7 @@ pub fn assemble(
     opts: &TubeOptions,
     relax: &RelaxOptions,
     reference: Option<([&MaskSurface; 2], &SnapOptions)>,
-    layouts: &[bool],
-    margins: &[f64],
+    plan: &AssemblePlan,
 ) -> Result<(PolyMesh, Parts), AssembleFailure> {
     if graph.node_free_loops > 0 {
         return Err(format!(
@@ -895,9 +1094,11 @@ pub fn assemble(
     if let Some(b) = graph.branches.iter().position(|b| b.nodes[0] == b.nodes[1]) {
         return Err(format!("branch {b} starts and ends at the same node").into());
     }
-    let (mut pm, tubes) = tube_rings(surface, dec, graph, opts);
-    if tubes.len() != graph.branches.len() {
-        let missing = (0..graph.branches.len())
+    let (mut pm, tubes) = tube_rings_except(surface, dec, graph, opts, &plan.absorbed);
+    let wanted = (0..graph.branches.len()).filter(|&b| !plan.is_absorbed(b));
+    if tubes.len() != wanted.clone().count() {
+        let missing = wanted
+            .clone()
             .find(|b| !tubes.iter().any(|t| t.branch == *b))
             .unwrap_or(0);
         return Err(format!(
@@ -910,9 +1111,10 @@ pub fn assemble(
         _ => return Err(String::from("tube mesh without region").into()),
     };
     pm.cell_data.clear();
-    // Ring vertex ids per (branch, end), in ring order (k increasing).
+    // Ring vertex ids per (branch, end), in ring order (k increasing); none for an
+    // absorbed branch.
     let mut base = 0u32;
-    let mut rings: Vec<[Vec<u32>; 2]> = Vec::new();
+    let mut rings: Vec<[Vec<u32>; 2]> = vec![[Vec::new(), Vec::new()]; graph.branches.len()];
     // The caps of thin branches are placed on the finer (junction) field, see
     // `SnapOptions::thin_radius_factor`.
     let thin: Vec<bool> = graph
@@ -931,7 +1133,7 @@ pub fn assemble(
         let last: Vec<u32> = (0..n)
             .map(|k| base + (t.rings as u32 - 1) * n + k)
             .collect();
-        rings.push([first, last]);
+        rings[t.branch] = [first, last];
         base += t.rings as u32 * n;
     }
     // The ring as the strip/cap uses its edges: at end 0 the tube uses k → k+1, so the
@@ -957,18 +1159,44 @@ pub fn assemble(
     let mut free: Vec<u32> = Vec::new();
     let mut junction_fallbacks = Vec::new();
     let mut junction_vertices: Vec<u32> = Vec::new();
-    // Junctions.
+    // Junctions, one patch per group (a junction alone, or junctions joined by absorbed
+    // branches; see `junction_groups`).
+    let group = junction_groups(graph, dec, plan);
+    let mut patch_failures: Vec<(usize, String)> = Vec::new();
     for (j, &node) in dec.junction_nodes.iter().enumerate() {
+        if group[j] != j {
+            continue;
+        }
         let id = (nb + j) as u32;
-        let ends: Vec<(usize, usize)> = graph.nodes[node]
-            .branches
-            .iter()
-            .flat_map(|&b| {
-                (0..2)
-                    .filter(move |&e| graph.branches[b].nodes[e] == node)
-                    .map(move |e| (b, e))
+        let member_nodes: Vec<usize> = (0..nj)
+            .filter(|&m| group[m] == j)
+            .map(|m| dec.junction_nodes[m])
+            .collect();
+        // The branches meshed inside this patch, and the tube ends it joins.
+        let swallowed: Vec<usize> = (0..nb)
+            .filter(|&b| {
+                plan.is_absorbed(b)
+                    && graph.branches[b]
+                        .nodes
+                        .iter()
+                        .any(|n| member_nodes.contains(n))
             })
             .collect();
+        let ends: Vec<(usize, usize)> = member_nodes
+            .iter()
+            .flat_map(|&n| {
+                graph.nodes[n]
+                    .branches
+                    .iter()
+                    .filter(|&&b| !plan.is_absorbed(b))
+                    .flat_map(move |&b| {
+                        (0..2)
+                            .filter(move |&e| graph.branches[b].nodes[e] == n)
+                            .map(move |e| (b, e))
+                    })
+            })
+            .collect();
+        let end_node = |(b, e): (usize, usize)| &graph.nodes[graph.branches[b].nodes[e]];
         let ring_loops: Vec<Vec<u32>> = ends.iter().map(|&(b, e)| strip_order(b, e)).collect();
         let nv = pm.positions.len();
         let layout = if ring_loops.len() == 3 {
@@ -976,7 +1204,13 @@ pub fn assemble(
         } else {
             hull_layout
         };
-        let laid = if layouts.get(j).copied().unwrap_or(true) {
+        let single = member_nodes.len() == 1 && swallowed.is_empty();
+        let laid = if !single {
+            Err(format!(
+                "quad layout off (one patch for junction nodes {member_nodes:?} and \
+                 branches {swallowed:?})"
+            ))
+        } else if plan.layout(j) {
             layout(
                 &mut pm,
                 &all_tris,
@@ -1004,86 +1238,112 @@ pub fn assemble(
                 ));
             }
         }
-        let tris: Vec<[u32; 3]> = faces_by_region[id as usize]
-            .iter()
-            .map(|&f| surface.triangles[f])
+        let mut faces: Vec<usize> = (0..nj)
+            .filter(|&m| group[m] == j)
+            .map(|m| nb + m)
+            .chain(swallowed.iter().copied())
+            .flat_map(|r| faces_by_region[r].iter().copied())
             .collect();
+        faces.sort_unstable();
+        let tris: Vec<[u32; 3]> = faces.iter().map(|&f| surface.triangles[f]).collect();
         // The tube rings stand at the patch's cut, so the patch reaches up to (and past)
         // them; zipped as it is, its strips fold back over it. Cut it by a plane parallel
         // to each ring, half an edge short of it, so each strip joins two parallel loops.
         let ring_planes: Vec<RingPlane> = ends
             .iter()
-            .map(|&(b, e)| RingPlane::new(&pm, &rings[b][e], graph.nodes[node].position))
+            .map(|&(b, e)| RingPlane::new(&pm, &rings[b][e], end_node((b, e)).position))
             .collect();
-        let margin = margins.get(j).copied().unwrap_or(PATCH_MARGINS[0]);
+        let margin = plan.margin(j);
         let patch = clip_to_rings(surface, &tris, &ring_planes, margin * edge);
-        let blame = |reason: String| AssembleFailure {
-            reason,
-            junctions: vec![j],
+        // Every junction's patch is tried before a failure is returned, so that one
+        // re-run of the ladder moves all of them on (a 31-junction tree took one run
+        // per failing patch).
+        let join = || -> Result<(), String> {
+            if patch.triangles.is_empty() {
+                return Err(format!("junction {j} has an empty patch"));
+            }
+            let patch = coarsen_patch(patch, edge);
+            let loops = boundary_loops(&patch.triangles)?;
+            if loops.len() != ends.len() {
+                return Err(format!(
+                    "junction {j}: {} boundary loops for {} incident tubes",
+                    loops.len(),
+                    ends.len()
+                ));
+            }
+            let first = pm.positions.len() as u32;
+            pm.positions.extend(&patch.positions);
+            // Placed like a layout junction's vertices (the finer reference near crotches).
+            junction_vertices.extend(first..pm.positions.len() as u32);
+            for t in &patch.triangles {
+                pm.push_face(&t.map(|v| first + v));
+                region.push(id as i32);
+            }
+            let loops: Vec<Vec<u32>> = loops
+                .iter()
+                .map(|l| l.iter().map(|&v| first + v).collect())
+                .collect();
+            // Match loops to rings by centroid distance (greedy over sorted pairs).
+            let mut pairs = Vec::new();
+            for (li, l) in loops.iter().enumerate() {
+                let cl = centroid(&pm, l);
+                for (ei, &(b, e)) in ends.iter().enumerate() {
+                    let d = (centroid(&pm, &rings[b][e]) - cl).length();
+                    pairs.push((d, li, ei));
+                }
+            }
+            pairs.sort_by(|x, y| x.0.total_cmp(&y.0));
+            let (mut lu, mut eu) = (vec![false; loops.len()], vec![false; ends.len()]);
+            for (d, li, ei) in pairs {
+                if lu[li] || eu[ei] {
+                    continue;
+                }
+                let (b, e) = ends[ei];
+                let r = end_node((b, e)).radius;
+                if d > 2.0 * r {
+                    return Err(format!(
+                        "junction {j}: boundary loop {d:.2} mm from the ring of branch {b}"
+                    ));
+                }
+                lu[li] = true;
+                eu[ei] = true;
+                zip(
+                    &mut pm,
+                    &mut region,
+                    id as i32,
+                    &strip_order(b, e),
+                    &loops[li],
+                    &ring_planes[ei],
+                );
+            }
+            Ok(())
         };
-        if patch.triangles.is_empty() {
-            return Err(blame(format!("junction {j} has an empty patch")));
+        if let Err(reason) = join() {
+            let own = format!("junction {j}:");
+            patch_failures.push((
+                j,
+                if reason.starts_with(&own) {
+                    reason
+                } else {
+                    format!("{own} {reason}")
+                },
+            ));
         }
-        let patch = coarsen_patch(patch, edge);
-        let loops = boundary_loops(&patch.triangles).map_err(blame)?;
-        if loops.len() != ends.len() {
-            return Err(blame(format!(
-                "junction {j}: {} boundary loops for {} incident tubes",
-                loops.len(),
-                ends.len()
-            )));
-        }
-        let first = pm.positions.len() as u32;
-        pm.positions.extend(&patch.positions);
-        // Placed like a layout junction's vertices (the finer reference near crotches).
-        junction_vertices.extend(first..pm.positions.len() as u32);
-        for t in &patch.triangles {
-            pm.push_face(&t.map(|v| first + v));
-            region.push(id as i32);
-        }
-        let loops: Vec<Vec<u32>> = loops
-            .iter()
-            .map(|l| l.iter().map(|&v| first + v).collect())
-            .collect();
-        // Match loops to rings by centroid distance (greedy over sorted pairs).
-        let mut pairs = Vec::new();
-        for (li, l) in loops.iter().enumerate() {
-            let cl = centroid(&pm, l);
-            for (ei, &(b, e)) in ends.iter().enumerate() {
-                let d = (centroid(&pm, &rings[b][e]) - cl).length();
-                pairs.push((d, li, ei));
-            }
-        }
-        pairs.sort_by(|x, y| x.0.total_cmp(&y.0));
-        let (mut lu, mut eu) = (vec![false; loops.len()], vec![false; ends.len()]);
-        for (d, li, ei) in pairs {
-            if lu[li] || eu[ei] {
-                continue;
-            }
-            let (b, e) = ends[ei];
-            let r = graph.nodes[node].radius;
-            if d > 2.0 * r {
-                return Err(blame(format!(
-                    "junction {j}: boundary loop {d:.2} mm from the ring of branch {b}"
-                )));
-            }
-            lu[li] = true;
-            eu[ei] = true;
-            zip(
-                &mut pm,
-                &mut region,
-                id as i32,
-                &strip_order(b, e),
-                &loops[li],
-                &ring_planes[ei],
-            );
-        }
+    }
+    if !patch_failures.is_empty() {
+        let reasons: Vec<&str> = patch_failures.iter().map(|(_, r)| r.as_str()).collect();
+        return Err(AssembleFailure {
+            reason: reasons.join("; "),
+            junctions: patch_failures.iter().map(|&(j, _)| j).collect(),
+            branches: Vec::new(),
+        });
     }
     // Caps.
     let mut caps = 0;
+    let mut cap_branch: Vec<usize> = Vec::new();
     for (b, br) in graph.branches.iter().enumerate() {
         for end in 0..2 {
-            if graph.nodes[br.nodes[end]].kind != NodeKind::End {
+            if graph.nodes[br.nodes[end]].kind != NodeKind::End || plan.is_absorbed(b) {
                 continue;
             }
             let id = (nb + nj + caps) as i32;
@@ -1102,6 +1362,7 @@ pub fn assemble(
             }
             free.extend(new);
             caps += 1;
+            cap_branch.push(b);
         }
     }
     // Junction and cap vertices relaxed on the smoothed surface (ring vertices fixed).
@@ -1119,8 +1380,16 @@ pub fn assemble(
         relax_tangential(&mut pm, &is_free, &index, relax);
         folds = folded_edges(&pm);
     }
-    let near =
-        |pm: &PolyMesh, folds: &[usize]| -> Vec<usize> { nearest_junctions(pm, folds, graph, dec) };
+    // Blame goes to the group's patch (named by its smallest junction).
+    let near = |pm: &PolyMesh, folds: &[usize]| -> Vec<usize> {
+        let mut js: Vec<usize> = nearest_junctions(pm, folds, graph, dec)
+            .into_iter()
+            .map(|j| group[j])
+            .collect();
+        js.sort_unstable();
+        js.dedup();
+        js
+    };
     if !folds.is_empty() {
         return Err(AssembleFailure {
             reason: format!(
@@ -1128,6 +1397,7 @@ pub fn assemble(
                 folds.len() / 2
             ),
             junctions: near(&pm, &folds),
+            branches: Vec::new(),
         });
     }
     // Every vertex onto the blurred-mask reference, chord error balanced. Where that
@@ -1166,7 +1436,11 @@ pub fn assemble(
                 folds.len() / 2
             ),
             junctions: near(&pm, &folds),
+            branches: Vec::new(),
         });
+    }
+    if let Some(tol) = plan.max_deviation_mm {
+        check_deviation(&pm, &region, &index, tol, nb, &group, &cap_branch)?;
     }
     let nf = pm.num_faces();
     let cell_type: Vec<i32> = (0..nf).map(|f| pm.face(f).len() as i32).collect();
@@ -1199,6 +1473,87 @@ pub fn assemble(
             handles_removed: 0,
         },
     ))
+}
+
+/// The acceptance check of [`AssemblePlan::max_deviation_mm`]: every face of `pm`
+/// (corners and centroid of each fan triangle's inner points) within `tol` of the
+/// smoothed surface (`index`). `Err` names the regions farther off, as the branches of
+/// tubes and caps and the groups (`group`) of junctions, with the worst distance of each.
+fn check_deviation(
+    pm: &PolyMesh,
+    region: &[i32],
+    index: &TriangleIndex,
+    tol: f64,
+    nb: usize,
+    group: &[usize],
+    cap_branch: &[usize],
+) -> Result<(), AssembleFailure> {
+    use rayon::prelude::*;
+    let reach = 2.0 * tol;
+    let dev: Vec<f64> = (0..pm.num_faces())
+        .into_par_iter()
+        .map(|f| {
+            let ids = pm.face(f);
+            let p = |k: usize| pm.positions[ids[k] as usize].as_dvec3();
+            let mut worst = 0.0f64;
+            for k in 1..ids.len() - 1 {
+                let (a, b, c) = (p(0), p(k), p(k + 1));
+                for w in [
+                    [1.0, 1.0, 1.0],
+                    [4.0, 1.0, 1.0],
+                    [1.0, 4.0, 1.0],
+                    [1.0, 1.0, 4.0],
+                ] {
+                    let x = (a * w[0] + b * w[1] + c * w[2]) / (w[0] + w[1] + w[2]);
+                    worst = worst.max(index.distance_within(x, reach));
+                }
+            }
+            worst
+        })
+        .collect();
+    let nj = group.len();
+    let mut junctions: Vec<(usize, f64)> = Vec::new();
+    let mut branches: Vec<(usize, f64)> = Vec::new();
+    for (f, &d) in dev.iter().enumerate() {
+        if d <= tol {
+            continue;
+        }
+        let r = region[f] as usize;
+        let (list, key) = if r < nb {
+            (&mut branches, r)
+        } else if r < nb + nj {
+            (&mut junctions, group[r - nb])
+        } else {
+            match cap_branch.get(r - nb - nj) {
+                Some(&b) => (&mut branches, b),
+                None => continue,
+            }
+        };
+        match list.iter_mut().find(|(k, _)| *k == key) {
+            Some(e) => e.1 = e.1.max(d),
+            None => list.push((key, d)),
+        }
+    }
+    if junctions.is_empty() && branches.is_empty() {
+        return Ok(());
+    }
+    junctions.sort_by_key(|e| e.0);
+    branches.sort_by_key(|e| e.0);
+    let name = |what: &str, l: &[(usize, f64)]| {
+        l.iter()
+            .map(|(k, d)| format!("{what} {k} {d:.2} mm"))
+            .collect::<Vec<_>>()
+    };
+    let mut parts = name("branch", &branches);
+    parts.extend(name("junction", &junctions));
+    Err(AssembleFailure {
+        reason: format!(
+            "faces farther than {tol:.2} mm from the smoothed surface ({})",
+            parts.join(", ")
+        ),
+        junctions: junctions.iter().map(|e| e.0).collect(),
+        branches: branches.iter().map(|e| e.0).collect(),
+    })
 }
 
 /// For each of `faces`, the junction whose node is nearest to the face's centroid; the

@@ -38,6 +38,12 @@ pub struct DecomposeOptions {
     pub cut_growth: f64,
     /// How many times one junction's cut may be grown.
     pub max_cut_growths: usize,
+    /// How many of its branches a junction may absorb into its triangle patch when its
+    /// cut can grow no further and the patch still cannot be joined (the shortest
+    /// incident branch first: a stub of fused siblings, or the short branch of a
+    /// near-trifurcation, whose two junctions then share one patch); the component keeps
+    /// its triangles only after that.
+    pub max_absorbed_branches: usize,
 }
 
 impl Default for DecomposeOptions {
@@ -46,6 +52,7 @@ impl Default for DecomposeOptions {
             cut_factor: 1.5,
             cut_growth: 1.5,
             max_cut_growths: 5,
+            max_absorbed_branches: 2,
         }
     }
 }

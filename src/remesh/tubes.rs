@@ -114,6 +114,19 @@ pub fn tube_rings(
     graph: &CentrelineGraph,
     opts: &TubeOptions,
 ) -> (PolyMesh, Vec<Tube>) {
+    tube_rings_except(surface, dec, graph, opts, &[])
+}
+
+/// [`tube_rings`] without the branches marked in `absorbed` (a missing entry is
+/// `false`): those are meshed as part of a junction's triangle patch (the assembly's
+/// last rung for a junction that cannot be joined, see [`super::assemble`]).
+pub fn tube_rings_except(
+    surface: &Mesh,
+    dec: &Decomposition,
+    graph: &CentrelineGraph,
+    opts: &TubeOptions,
+    absorbed: &[bool],
+) -> (PolyMesh, Vec<Tube>) {
     let radii: Vec<f64> = graph
         .branches
         .iter()
@@ -124,6 +137,9 @@ pub fn tube_rings(
     let mut region = Vec::new();
     let mut tubes = Vec::new();
     for (b, br) in graph.branches.iter().enumerate() {
+        if absorbed.get(b).copied().unwrap_or(false) {
+            continue;
+        }
         let r = radii[b];
         let total = br.length();
         let cut = |n: usize| {
