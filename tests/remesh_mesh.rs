@@ -683,3 +683,54 @@ fn the_organ_scale_tree_is_remeshed_with_its_fused_siblings_in_triangles() {
     );
     assert!(worst <= 0.45, "{worst}");
 }
+
+#[test]
+fn a_branch_too_short_for_a_tube_is_blamed_on_itself_and_absorbed() {
+    // Cuts grown until the vessel tree's inner branch (between its two junctions) has no
+    // room for a tube: the failure names that branch (the ladder then absorbs it, instead
+    // of the component keeping its triangles), and with it absorbed the two junctions
+    // share one patch and the mesh is closed, manifold and oriented.
+    use medsurf::remesh::assemble::{assemble, AssemblePlan};
+    use medsurf::remesh::centreline::NodeKind;
+    use medsurf::remesh::decompose::decompose_with_cuts;
+    let ph = phantom::load("vessel-tree").unwrap();
+    let (surf, graph, _) = tree_parts(&ph);
+    let o = TubeMeshOptions::default();
+    let nb = graph.branches.len();
+    let inner = (0..nb)
+        .find(|&b| {
+            graph.branches[b]
+                .nodes
+                .iter()
+                .all(|&n| graph.nodes[n].kind == NodeKind::Junction)
+        })
+        .unwrap();
+    let half = 0.5 * graph.branches[inner].length();
+    let dec = decompose_with_cuts(&surf, &graph, &[half, half]);
+    let f = assemble(
+        &surf,
+        &dec,
+        &graph,
+        &o.tubes,
+        &o.relax,
+        None,
+        &AssemblePlan::default(),
+    )
+    .expect_err("no room for the inner tube");
+    assert_eq!(f.branches, [inner], "{f}");
+    assert!(f.reason.contains("too short"), "{f}");
+    let mut plan = AssemblePlan {
+        absorbed: vec![false; nb],
+        ..Default::default()
+    };
+    plan.absorbed[inner] = true;
+    let (pm, parts) = assemble(&surf, &dec, &graph, &o.tubes, &o.relax, None, &plan)
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(parts.tubes, nb - 1);
+    let topo = metrics::topology(&triangulate(&pm));
+    assert!(
+        topo.closed() && topo.manifold() && topo.inconsistent_edges == 0,
+        "{topo:?}"
+    );
+    assert_eq!(topo.euler, 2);
+}

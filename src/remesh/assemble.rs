@@ -1095,16 +1095,20 @@ pub fn assemble(
         return Err(format!("branch {b} starts and ends at the same node").into());
     }
     let (mut pm, tubes) = tube_rings_except(surface, dec, graph, opts, &plan.absorbed);
-    let wanted = (0..graph.branches.len()).filter(|&b| !plan.is_absorbed(b));
-    if tubes.len() != wanted.clone().count() {
-        let missing = wanted
-            .clone()
-            .find(|b| !tubes.iter().any(|t| t.branch == *b))
-            .unwrap_or(0);
-        return Err(format!(
-            "branch {missing} too short for a tube between its cuts (not tubular)"
-        )
-        .into());
+    // A branch too short for a tube between its cuts is blamed on itself: the ladder
+    // absorbs it into the patch of a junction at its ends (a spur that pruning kept, the
+    // short branch of a near-trifurcation).
+    let missing: Vec<usize> = (0..graph.branches.len())
+        .filter(|&b| !plan.is_absorbed(b) && !tubes.iter().any(|t| t.branch == b))
+        .collect();
+    if !missing.is_empty() {
+        return Err(AssembleFailure {
+            reason: format!(
+                "branch(es) {missing:?} too short for a tube between their cuts (not tubular)"
+            ),
+            junctions: Vec::new(),
+            branches: missing,
+        });
     }
     let mut region = match pm.cell_attribute("region") {
         Some(Attribute::I32(r)) => r.clone(),
