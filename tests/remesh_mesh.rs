@@ -521,6 +521,17 @@ fn tree_parts(
     (surf, graph, dec)
 }
 
+/// The first branch with a junction at both ends.
+fn inner_branch(graph: &medsurf::remesh::centreline::CentrelineGraph) -> Option<usize> {
+    use medsurf::remesh::centreline::NodeKind;
+    (0..graph.branches.len()).find(|&b| {
+        graph.branches[b]
+            .nodes
+            .iter()
+            .all(|&n| graph.nodes[n].kind == NodeKind::Junction)
+    })
+}
+
 #[test]
 fn absorbed_branches_are_meshed_inside_their_junctions_patch() {
     // The ladder's last rung for a junction whose patch cannot be joined: a branch meshed
@@ -542,9 +553,7 @@ fn absorbed_branches_are_meshed_inside_their_junctions_patch() {
             .iter()
             .any(|&n| graph.nodes[n].kind == kind)
     };
-    let inner = (0..nb)
-        .find(|&b| !is(b, NodeKind::End))
-        .expect("an inner branch");
+    let inner = inner_branch(&graph).expect("an inner branch");
     let leaf = (0..nb)
         .find(|&b| is(b, NodeKind::End))
         .expect("a leaf branch");
@@ -691,20 +700,12 @@ fn a_branch_too_short_for_a_tube_is_blamed_on_itself_and_absorbed() {
     // of the component keeping its triangles), and with it absorbed the two junctions
     // share one patch and the mesh is closed, manifold and oriented.
     use medsurf::remesh::assemble::{assemble, AssemblePlan};
-    use medsurf::remesh::centreline::NodeKind;
     use medsurf::remesh::decompose::decompose_with_cuts;
     let ph = phantom::load("vessel-tree").unwrap();
     let (surf, graph, _) = tree_parts(&ph);
     let o = TubeMeshOptions::default();
     let nb = graph.branches.len();
-    let inner = (0..nb)
-        .find(|&b| {
-            graph.branches[b]
-                .nodes
-                .iter()
-                .all(|&n| graph.nodes[n].kind == NodeKind::Junction)
-        })
-        .unwrap();
+    let inner = inner_branch(&graph).expect("an inner branch");
     let half = 0.5 * graph.branches[inner].length();
     let dec = decompose_with_cuts(&surf, &graph, &[half, half]);
     let f = assemble(

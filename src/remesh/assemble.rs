@@ -384,6 +384,26 @@ fn remesh_component(
             .then(|| opts.max_deviation_voxels * (sp[0] * sp[1] * sp[2]).cbrt()),
     };
     let mut growths = vec![0usize; nj];
+    // Branch `b` absorbed into the patch of junction `at`'s group; that group (perhaps
+    // now joined with the one at b's other end) starts its patch over at the first
+    // margin, with the most cut growths any of its junctions had. Returns its name.
+    let absorb = |plan: &mut AssemblePlan,
+                  growths: &mut [usize],
+                  dec: &Decomposition,
+                  b: usize,
+                  at: usize| {
+        plan.absorbed[b] = true;
+        let group = junction_groups(&graph, dec, plan);
+        let k = group[at];
+        plan.layouts[k] = false;
+        plan.margins[k] = PATCH_MARGINS[0];
+        growths[k] = (0..nj)
+            .filter(|&m| group[m] == k)
+            .map(|m| growths[m])
+            .max()
+            .unwrap_or(0);
+        k
+    };
     // What was tried, in order (the report's `junction_fallbacks`).
     let mut events: Vec<String> = Vec::new();
     let mut layout_blamed = false;
@@ -407,16 +427,7 @@ fn remesh_component(
                         stuck = true;
                         break;
                     };
-                    plan.absorbed[b] = true;
-                    let group = junction_groups(&graph, &dec, &plan);
-                    let k = group[at];
-                    plan.layouts[k] = false;
-                    plan.margins[k] = PATCH_MARGINS[0];
-                    growths[k] = (0..nj)
-                        .filter(|&m| group[m] == k)
-                        .map(|m| growths[m])
-                        .max()
-                        .unwrap_or(0);
+                    let k = absorb(&mut plan, &mut growths, &dec, b, at);
                     events.push(format!(
                         "branch {b}: absorbed into the patch of junction {k} ({})",
                         f.reason
@@ -493,16 +504,7 @@ fn remesh_component(
                         });
                     match shortest {
                         Some(b) if swallowed < dopts.max_absorbed_branches => {
-                            plan.absorbed[b] = true;
-                            let group = junction_groups(&graph, &dec, &plan);
-                            let k = group[j];
-                            plan.layouts[k] = false;
-                            plan.margins[k] = PATCH_MARGINS[0];
-                            growths[k] = (0..nj)
-                                .filter(|&m| group[m] == k)
-                                .map(|m| growths[m])
-                                .max()
-                                .unwrap_or(0);
+                            let k = absorb(&mut plan, &mut growths, &dec, b, j);
                             events.push(format!(
                                 "junction {j}: branch {b} ({:.2} mm) absorbed into its patch (the \
                                  triangle patch gave: {})",
