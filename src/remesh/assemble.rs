@@ -1174,10 +1174,8 @@ pub fn assemble(
             continue;
         }
         let id = (nb + j) as u32;
-        let member_nodes: Vec<usize> = (0..nj)
-            .filter(|&m| group[m] == j)
-            .map(|m| dec.junction_nodes[m])
-            .collect();
+        let members: Vec<usize> = (0..nj).filter(|&m| group[m] == j).collect();
+        let member_nodes: Vec<usize> = members.iter().map(|&m| dec.junction_nodes[m]).collect();
         // The branches meshed inside this patch, and the tube ends it joins.
         let swallowed: Vec<usize> = (0..nb)
             .filter(|&b| {
@@ -1244,9 +1242,9 @@ pub fn assemble(
                 ));
             }
         }
-        let mut faces: Vec<usize> = (0..nj)
-            .filter(|&m| group[m] == j)
-            .map(|m| nb + m)
+        let mut faces: Vec<usize> = members
+            .iter()
+            .map(|&m| nb + m)
             .chain(swallowed.iter().copied())
             .flat_map(|r| faces_by_region[r].iter().copied())
             .collect();
